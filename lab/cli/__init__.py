@@ -1,0 +1,75 @@
+"""The ``qlab`` command: one entry point, one verb per module in this package.
+
+Each verb module defines ``register(subparsers)`` which adds its parser and sets
+``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an exit code).
+Errors the user can fix are raised as :class:`lab.errors.QlabError` and printed as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from lab import __version__
+from lab.errors import QlabError
+
+# Verb modules, in the order they appear in ``qlab --help``.
+VERB_MODULES = ["execute", "build", "db", "learn", "gridworld", "replay"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors are one line (no usage dump), exit code 2."""
+
+    def error(self, message: str) -> None:  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the full ``qlab`` parser with every available verb registered."""
+    parser = _Parser(
+        prog="qlab",
+        description="qlab robot lab: execute transitions, build reward databases, learn off-line.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'qlab VERB --help' for a verb's options and an example.",
+    )
+    parser.add_argument("--version", action="version", version=f"qlab {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    for name in VERB_MODULES:
+        try:
+            module = importlib.import_module(f"lab.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"lab.cli.{name}":
+                continue  # verb not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
+    """Parse ``argv`` and run the verb; return the exit code (never raises for user errors)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    return guarded(args.func, args, prog=prog_errors)
+
+
+def guarded(func, args, *, prog: str) -> int:
+    """Call ``func(args)``, turning user errors into one line on stderr and an exit code."""
+    try:
+        return int(func(args) or 0)
+    except QlabError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    sys.exit(run(argv))
