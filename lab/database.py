@@ -1,21 +1,92 @@
 """Reward-database file format (HDF5), SPEC.md section 6: the one module that reads and writes it.
 
-INTERFACE STUB: filled in by the database-format work. The names below are the contract.
+A reward database holds every measured repeat of every posture-to-posture transition of one
+robot on one terrain, the statistics over repeats and the normalised rewards the off-line
+learner looks up (seed 001, section 2: execute every transition several times, average, and
+normalise). Arrays are indexed ``[from_state, to_state]``; repeats are the first axis.
+
+Public API: :func:`compute_statistics`, :func:`write`, :func:`read`, :func:`verify`,
+:func:`summary`, and the :class:`RewardDatabase` / :class:`VerifyReport` /
+:class:`ExtraReward` records.
+
+Decisions beyond SPEC.md section 6 (schema additions are marked "added"):
+
+- ``samples/failed`` (added): (R, S, S) uint8, 1 where the sample was flagged failed (simulation
+  blow-up, robot flipped). Failed samples are NaN in every ``samples/<measure>``; they are
+  never stored as numbers (SPEC section 5). Stored as uint8, not HDF5's bool enum, so that any
+  HDF5 reader sees plain 0/1; :func:`read` returns it as bool.
+- A sample is either measured or not: the NaN pattern of dx, dy, dyaw and tilt is identical.
+  In an incomplete database a NaN sample is "not executed yet" (or failed); in a ``complete``
+  database every sample was executed, so a NaN sample must be flagged failed.
+- ``std`` is the sample standard deviation (ddof=1) and is NaN where ``count < 2`` (one repeat
+  carries no spread information; reporting 0 would claim a perfectly repeatable transition).
+- ``mean`` is NaN where ``count == 0``; so are the rewards. A ``complete`` database has
+  ``count >= 1`` everywhere, hence finite means and rewards.
+- ``scale`` of a reward is ``max |mean|`` over finite means, in mm or degrees; if that is 0 (or
+  there is no finite mean) the scale is 1.0 and the reward is 0 (NaN stays NaN).
+- ``reward/*`` attrs (added beyond ``scale``): ``unit`` ("mm" / "deg"), ``source`` (the dataset
+  normalised, e.g. "mean/dx") and ``description``. Extra rewards (e.g. the weighting rule's
+  "combined", seed 001 section 5.2) carry the same attrs.
+- Root attrs (added): ``qlab_version``, ``pybullet_version``, ``numpy_version``,
+  ``h5py_version``, ``hdf5_version``; ``config`` is a JSON string with sorted keys.
+- Every dataset is chunked, shuffled, gzip-compressed and fletcher32-checksummed; the writer
+  never records object timestamps, so the same inputs (and ``created_utc``) give the same bytes.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib.metadata
+import json
+import math
+import os
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 
+import h5py
 import numpy as np
+
+from lab.errors import QlabError
 
 FORMAT = "qlab-reward-db"
 FORMAT_VERSION = 1
+SUPPORTED_FORMAT_VERSIONS = (1,)  # versions read() accepts
 MEASURES = ("dx", "dy", "dyaw", "tilt")  # float64 sample datasets, (R, S, S)
 MEAN_MEASURES = ("dx", "dy", "dyaw")  # averaged measures
 REWARDS = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}  # reward name -> measure it normalises
 UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg", "tilt": "deg"}
+
+# Root attrs every file carries (SPEC section 6 plus the version attrs).
+VERSION_ATTRS = ("qlab_version", "pybullet_version", "numpy_version", "h5py_version")
+REQUIRED_ATTRS = (
+    "format",
+    "format_version",
+    "robot",
+    "terrain",
+    "n_states",
+    "n_repeats",
+    "complete",
+    "urdf_sha256",
+    "config",
+    "seed",
+    "created_utc",
+    *VERSION_ATTRS,
+)
+_RESERVED_ATTRS = (*REQUIRED_ATTRS, "hdf5_version")
+
+# Tolerance when comparing stored statistics with ones recomputed from the samples.
+STAT_TOLERANCE = 1e-12
+
+_REWARD_DESCRIPTIONS = {
+    "rx": "forward travel per step (mean dx) / max |mean dx|",
+    "ry": "leftward travel per step (mean dy) / max |mean dy|",
+    "ryaw": "counter-clockwise turn per step (mean dyaw) / max |mean dyaw|",
+}
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
+_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 
 
 @dataclass(frozen=True)
@@ -25,7 +96,9 @@ class RewardDatabase:
     robot: str
     terrain: str
     postures: np.ndarray  # (S, J) float64, degrees
-    samples: dict[str, np.ndarray]  # dx, dy, dyaw, tilt: (R, S, S) float64 NaN = not executed/failed; steps: int32; failed: (R,S,S) bool
+    # dx, dy, dyaw, tilt: (R, S, S) float64, mm / mm / deg / deg, NaN = not executed or failed;
+    # steps: (R, S, S) int32; failed: (R, S, S) bool
+    samples: dict[str, np.ndarray]
     mean: dict[str, np.ndarray]  # dx, dy, dyaw: (S, S) float64, mm / mm / deg
     std: dict[str, np.ndarray]  # same keys, sample std (ddof=1), NaN where count < 2
     count: np.ndarray  # (S, S) int32
@@ -34,6 +107,9 @@ class RewardDatabase:
     reward_unit: dict[str, str]  # reward name -> "mm" / "deg"
     attrs: dict = field(default_factory=dict)  # root attrs; attrs["config"] parsed from JSON
     path: Path | None = None
+    reward_info: dict[str, dict[str, str]] = field(
+        default_factory=dict
+    )  # name -> source, description
 
     @property
     def n_states(self) -> int:
@@ -44,3 +120,858 @@ class RewardDatabase:
     def n_repeats(self) -> int:
         """Number of repeats R."""
         return int(self.samples["dx"].shape[0])
+
+    @property
+    def complete(self) -> bool:
+        """Whether the build finished (every transition measured at least once)."""
+        return bool(self.attrs.get("complete", False))
+
+
+@dataclass(frozen=True)
+class ExtraReward:
+    """An additional normalised reward stored under ``reward/<name>`` (e.g. "combined").
+
+    Attributes:
+        values: (S, S) float64 in [-1, 1]; NaN where undefined.
+        scale: the physical amount that 1.0 stands for (in ``unit``).
+        unit: physical unit of ``scale`` ("mm", "deg", ...).
+        source: what was normalised, e.g. "w*rx + s*sgn(w)*(1-|w|)*ry, w=0.5, s=+1".
+        description: one human-readable line.
+    """
+
+    values: np.ndarray  # (S, S) float64, dimensionless in [-1, 1]
+    scale: float  # units of `unit` per 1.0 of reward
+    unit: str
+    source: str
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """Result of :func:`verify`: ``ok`` only if no problem was found."""
+
+    ok: bool
+    problems: list[str]  # one line each
+    checks: list[str]  # what was checked, one line each
+    path: Path | None = None
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def compute_statistics(samples: Mapping[str, np.ndarray], failed: np.ndarray | None) -> dict:
+    """Statistics over repeats of the sampled transitions.
+
+    Sums run over repeats in index order in an explicit loop, so the result depends only on the
+    sample values (not on memory layout or numpy's reduction strategy): the same samples give
+    the same bytes, which is what lets a resumed build match an uninterrupted one.
+
+    Args:
+        samples: ``dx``, ``dy``, ``dyaw`` (mm, mm, degrees), each (R, S, S) float64 with NaN
+            where the sample was not executed or failed. Other keys are ignored.
+        failed: (R, S, S) bool, True where a sample was flagged failed, or None (none failed).
+            Failed samples must be NaN.
+
+    Returns:
+        A dict with ``mean`` and ``std`` (measure -> (S, S) float64; mean NaN where count is 0,
+        std with ddof=1 and NaN where count < 2), ``count`` ((S, S) int32, finite samples),
+        ``reward`` (rx/ry/ryaw -> (S, S) float64, mean / scale, NaN where mean is NaN),
+        ``scale`` (reward -> float, max |mean| in mm or degrees, 1.0 if that is 0) and
+        ``reward_unit`` (reward -> "mm" / "deg").
+
+    Raises:
+        ValueError: missing measures, wrong shapes, infinite values, measures whose NaN
+            patterns differ, or failed samples holding numbers.
+    """
+    arrays = {}
+    for name in MEAN_MEASURES:
+        if name not in samples:
+            raise ValueError(f"samples lacks {name!r} (need {', '.join(MEAN_MEASURES)})")
+        arr = np.ascontiguousarray(samples[name], dtype=np.float64)
+        if arr.ndim != 3 or arr.shape[1] != arr.shape[2] or arr.shape[0] < 1:
+            raise ValueError(f"samples[{name!r}] must be (R, S, S) with R >= 1, got {arr.shape}")
+        if np.isinf(arr).any():
+            raise ValueError(f"samples[{name!r}] holds infinite values; use NaN and flag failed")
+        arrays[name] = arr
+    shape = arrays["dx"].shape
+    for name, arr in arrays.items():
+        if arr.shape != shape:
+            raise ValueError(f"samples[{name!r}] has shape {arr.shape}, samples['dx'] {shape}")
+    valid = np.isfinite(arrays["dx"])
+    for name in MEAN_MEASURES[1:]:
+        if not np.array_equal(np.isfinite(arrays[name]), valid):
+            raise ValueError(f"samples[{name!r}] is NaN at other places than samples['dx']")
+    if failed is not None:
+        failed = np.asarray(failed)
+        if failed.shape != shape:
+            raise ValueError(f"failed has shape {failed.shape}, samples {shape}")
+        if (failed.astype(bool) & valid).any():
+            raise ValueError("failed samples must be NaN in every measure (SPEC section 5)")
+
+    n_repeats = shape[0]
+    count = np.zeros(shape[1:], dtype=np.int32)
+    for r in range(n_repeats):
+        count += valid[r]
+    has_mean = count > 0
+    has_std = count > 1
+
+    mean: dict[str, np.ndarray] = {}
+    std: dict[str, np.ndarray] = {}
+    for name, arr in arrays.items():
+        total = np.zeros(shape[1:], dtype=np.float64)
+        for r in range(n_repeats):
+            total += np.where(valid[r], arr[r], 0.0)
+        m = np.full(shape[1:], np.nan)
+        np.divide(total, count, out=m, where=has_mean)
+        sq = np.zeros(shape[1:], dtype=np.float64)
+        for r in range(n_repeats):
+            dev = np.where(valid[r], arr[r] - np.where(has_mean, m, 0.0), 0.0)
+            sq += dev * dev
+        var = np.full(shape[1:], np.nan)
+        np.divide(sq, count - 1, out=var, where=has_std)
+        mean[name] = m
+        std[name] = np.sqrt(var, out=var, where=has_std)
+
+    reward: dict[str, np.ndarray] = {}
+    scale: dict[str, float] = {}
+    reward_unit: dict[str, str] = {}
+    for rname, measure in REWARDS.items():
+        m = mean[measure]
+        peak = float(np.max(np.abs(m[has_mean]))) if has_mean.any() else 0.0
+        s = peak if peak > 0.0 else 1.0
+        reward[rname] = m / s  # NaN stays NaN
+        scale[rname] = s
+        reward_unit[rname] = UNITS[measure]
+    return {
+        "mean": mean,
+        "std": std,
+        "count": count,
+        "reward": reward,
+        "scale": scale,
+        "reward_unit": reward_unit,
+    }
+
+
+# --------------------------------------------------------------------------- write
+
+
+def _versions() -> dict[str, str]:
+    """Versions of the packages that shaped the file (pybullet is never imported here)."""
+    from lab import __version__
+
+    try:
+        pybullet_version = importlib.metadata.version("pybullet")
+    except importlib.metadata.PackageNotFoundError:
+        pybullet_version = "not installed"
+    return {
+        "qlab_version": __version__,
+        "pybullet_version": pybullet_version,
+        "numpy_version": np.__version__,
+        "h5py_version": h5py.__version__,
+        "hdf5_version": h5py.version.hdf5_version,
+    }
+
+
+def _utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _create(group: h5py.Group, name: str, data: np.ndarray, chunks: tuple[int, ...]) -> None:
+    """Create one checksummed, compressed dataset (no timestamps: byte-reproducible)."""
+    group.create_dataset(
+        name,
+        data=data,
+        chunks=chunks,
+        compression="gzip",
+        compression_opts=6,
+        shuffle=True,
+        fletcher32=True,
+        track_times=False,
+    )
+
+
+def _check_extra(name: str, extra: ExtraReward | Mapping, n_states: int) -> ExtraReward:
+    if not isinstance(extra, ExtraReward):
+        try:
+            extra = ExtraReward(**dict(extra))
+        except TypeError as exc:
+            raise ValueError(f"extra reward {name!r}: {exc}") from None
+    if name in REWARDS or not _NAME.match(name):
+        raise ValueError(
+            f"extra reward name {name!r} must be new (not rx/ry/ryaw) and [A-Za-z0-9_]"
+        )
+    values = np.asarray(extra.values, dtype=np.float64)
+    if values.shape != (n_states, n_states):
+        raise ValueError(
+            f"extra reward {name!r} must be ({n_states}, {n_states}), got {values.shape}"
+        )
+    finite = values[~np.isnan(values)]
+    if not np.isfinite(finite).all() or (np.abs(finite) > 1.0).any():
+        raise ValueError(f"extra reward {name!r} must lie in [-1, 1] (NaN allowed)")
+    scale = float(extra.scale)
+    if not math.isfinite(scale) or scale <= 0.0:
+        raise ValueError(f"extra reward {name!r}: scale must be a positive number, got {scale}")
+    return ExtraReward(values, scale, str(extra.unit), str(extra.source), str(extra.description))
+
+
+def _attr_value(value):
+    """Convert an extra root attr to something HDF5 stores faithfully."""
+    if isinstance(value, Mapping | list | tuple):
+        return json.dumps(value, sort_keys=True)
+    if isinstance(value, bool | int | float | str | np.generic):
+        return value
+    raise ValueError(f"extra attr of type {type(value).__name__} cannot be stored")
+
+
+def write(
+    path: str | os.PathLike,
+    *,
+    robot: str,
+    terrain: str,
+    postures: np.ndarray,
+    samples: Mapping[str, np.ndarray],
+    config: dict,
+    seed: int,
+    urdf_sha256: str,
+    complete: bool = True,
+    extra_rewards: Mapping[str, ExtraReward | Mapping] | None = None,
+    extra_attrs: Mapping | None = None,
+    created_utc: str | None = None,
+) -> Path:
+    """Write a reward database atomically and return its path.
+
+    Statistics and rewards are computed here from the samples (:func:`compute_statistics`), so
+    a file can never hold means that disagree with its samples. The file is written to a
+    temporary ``.<name>.tmp-<pid>.h5`` next to ``path``, fsynced, then renamed onto ``path``:
+    a crash leaves either the old file or the new one, never a half-written one; on any error
+    the temporary file is removed and an existing ``path`` is left untouched.
+
+    Args:
+        path: target file, conventionally ``databases/<robot>-<terrain>.h5``.
+        robot: robot name, e.g. "caterpillar".
+        terrain: terrain name, e.g. "flat".
+        postures: (S, J) joint angles in degrees of each posture id.
+        samples: ``dx``, ``dy``, ``dyaw``, ``tilt`` ((R, S, S) float64; mm, mm, deg, deg; NaN
+            where not executed or failed), ``steps`` ((R, S, S) int, simulation steps) and
+            optionally ``failed`` ((R, S, S) bool; default none failed).
+        config: everything needed to rebuild; stored as JSON (must be JSON-serialisable).
+        seed: root seed of the build (int >= 0).
+        urdf_sha256: SHA-256 hex digest of the robot's URDF.
+        complete: True once every transition was measured; then ``count >= 1`` must hold
+            everywhere.
+        extra_rewards: more normalised rewards, name -> :class:`ExtraReward` (or a mapping
+            with its fields).
+        extra_attrs: more root attrs (str / number / bool; dicts and lists are stored as
+            JSON); may not replace the schema's attrs.
+        created_utc: ISO 8601 creation time; default now. Fix it to get reproducible bytes.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: inconsistent or invalid inputs (nothing is written).
+        OSError: the file system failed (nothing is left behind).
+    """
+    path = Path(path)
+    postures = np.ascontiguousarray(postures, dtype=np.float64)
+    if postures.ndim != 2 or postures.shape[0] < 1 or not np.isfinite(postures).all():
+        raise ValueError(f"postures must be a finite (S, J) array, got shape {postures.shape}")
+    n_states = postures.shape[0]
+    missing = [k for k in (*MEASURES, "steps") if k not in samples]
+    if missing:
+        raise ValueError(f"samples lacks {', '.join(missing)}")
+    arrays = {k: np.ascontiguousarray(samples[k], dtype=np.float64) for k in MEASURES}
+    shape = arrays["dx"].shape
+    if len(shape) != 3 or shape[1:] != (n_states, n_states):
+        raise ValueError(f"samples must be (R, {n_states}, {n_states}), got {shape}")
+    for k, arr in arrays.items():
+        if arr.shape != shape:
+            raise ValueError(f"samples[{k!r}] has shape {arr.shape}, samples['dx'] {shape}")
+    if not np.array_equal(np.isfinite(arrays["tilt"]), np.isfinite(arrays["dx"])):
+        raise ValueError("samples['tilt'] is NaN at other places than samples['dx']")
+    steps_in = np.asarray(samples["steps"])
+    if steps_in.shape != shape or not np.issubdtype(steps_in.dtype, np.integer):
+        raise ValueError(
+            f"samples['steps'] must be integer {shape}, got {steps_in.dtype} {steps_in.shape}"
+        )
+    if (steps_in < 0).any() or (steps_in > np.iinfo(np.int32).max).any():
+        raise ValueError("samples['steps'] must lie in [0, 2**31)")
+    steps = np.ascontiguousarray(steps_in, dtype=np.int32)
+    failed = samples.get("failed")
+    failed = np.zeros(shape, dtype=bool) if failed is None else np.asarray(failed)
+    if failed.shape != shape or failed.dtype.kind not in "bui":
+        raise ValueError(
+            f"samples['failed'] must be bool {shape}, got {failed.dtype} {failed.shape}"
+        )
+    if not np.isin(failed, (0, 1)).all():
+        raise ValueError("samples['failed'] must hold only 0/1 (False/True)")
+    failed = failed.astype(bool)
+    stats = compute_statistics(arrays, failed)  # validates NaN patterns and failed samples
+    if complete and (stats["count"] < 1).any():
+        n = int((stats["count"] < 1).sum())
+        raise ValueError(f"complete=True but {n} transition(s) have no finite sample")
+    if complete and (np.isnan(arrays["dx"]) & ~failed).any():
+        raise ValueError("complete=True but some samples are NaN without being flagged failed")
+    if not isinstance(urdf_sha256, str) or not _SHA256.match(urdf_sha256):
+        raise ValueError("urdf_sha256 must be a 64-digit lowercase hex SHA-256 digest")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    for label, value in (("robot", robot), ("terrain", terrain)):
+        if not isinstance(value, str) or not value:
+            raise ValueError(f"{label} must be a non-empty string")
+    if not isinstance(config, dict):
+        raise ValueError("config must be a dict")
+    try:
+        config_json = json.dumps(config, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"config is not JSON-serialisable: {exc}") from None
+    extras = {
+        name: _check_extra(name, extra, n_states) for name, extra in (extra_rewards or {}).items()
+    }
+    more_attrs = {}
+    for key, value in (extra_attrs or {}).items():
+        if key in _RESERVED_ATTRS:
+            raise ValueError(f"extra attr {key!r} would replace a schema attr")
+        more_attrs[str(key)] = _attr_value(value)
+
+    attrs = {
+        "format": FORMAT,
+        "format_version": np.int64(FORMAT_VERSION),
+        "robot": robot,
+        "terrain": terrain,
+        "n_states": np.int64(n_states),
+        "n_repeats": np.int64(shape[0]),
+        "complete": np.bool_(complete),
+        "urdf_sha256": urdf_sha256,
+        "config": config_json,
+        "seed": np.int64(seed),
+        "created_utc": created_utc if created_utc is not None else _utc_now(),
+        **_versions(),
+    }
+    cube_chunks = (1, n_states, n_states)  # one chunk per repeat
+    square = (n_states, n_states)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.h5")
+    try:
+        with h5py.File(tmp, "w") as f:
+            for key, value in attrs.items():
+                f.attrs[key] = value
+            for key, value in more_attrs.items():
+                f.attrs[key] = value
+            _create(f, "postures", postures, postures.shape)
+            g = f.create_group("samples")
+            for k in MEASURES:
+                _create(g, k, arrays[k], cube_chunks)
+            _create(g, "steps", steps, cube_chunks)
+            _create(g, "failed", failed.astype(np.uint8), cube_chunks)
+            for group_name in ("mean", "std"):
+                g = f.create_group(group_name)
+                for k in MEAN_MEASURES:
+                    _create(g, k, stats[group_name][k], square)
+            _create(f, "count", stats["count"], square)
+            g = f.create_group("reward")
+            for rname, measure in REWARDS.items():
+                _create(g, rname, stats["reward"][rname], square)
+                d = g[rname]
+                d.attrs["scale"] = np.float64(stats["scale"][rname])
+                d.attrs["unit"] = stats["reward_unit"][rname]
+                d.attrs["source"] = f"mean/{measure}"
+                d.attrs["description"] = _REWARD_DESCRIPTIONS[rname]
+            for name, extra in extras.items():
+                _create(g, name, extra.values, square)
+                d = g[name]
+                d.attrs["scale"] = np.float64(extra.scale)
+                d.attrs["unit"] = extra.unit
+                d.attrs["source"] = extra.source
+                d.attrs["description"] = extra.description
+            f.flush()
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename durable (best effort: not every platform can open a directory)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- read
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _plain(value):
+    """HDF5 attr value -> plain Python (str, int, float, bool, list)."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def _check_path(path: Path) -> None:
+    if not path.exists():
+        raise QlabError(f"{path}: no such file")
+    if not path.is_file():
+        raise QlabError(f"{path}: not a file")
+
+
+def _open(path: Path) -> h5py.File:
+    _check_path(path)
+    try:
+        is_hdf5 = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise QlabError(f"{path}: cannot be read: {_one_line(exc)}") from None
+    if not is_hdf5:
+        raise QlabError(f"{path}: not an HDF5 file (expected a {FORMAT} database)")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise QlabError(f"{path}: damaged or truncated HDF5 file: {_one_line(exc)}") from None
+
+
+def _check_format(path: Path, attrs: Mapping) -> None:
+    fmt = _plain(attrs.get("format"))
+    if fmt is None:
+        raise QlabError(f"{path}: no 'format' attr; not a {FORMAT} database")
+    if fmt != FORMAT:
+        raise QlabError(f"{path}: format is {fmt!r}, expected {FORMAT!r}")
+    version = _plain(attrs.get("format_version"))
+    supported = ", ".join(str(v) for v in SUPPORTED_FORMAT_VERSIONS)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise QlabError(f"{path}: format_version {version!r} is not an integer")
+    if version not in SUPPORTED_FORMAT_VERSIONS:
+        if version > max(SUPPORTED_FORMAT_VERSIONS):
+            hint = "newer than this qlab supports; upgrade qlab"
+        else:
+            hint = "older than this qlab supports; rebuild the database"
+        raise QlabError(
+            f"{path}: format_version {version} is {hint} (supported versions: {supported})"
+        )
+
+
+def _dataset(
+    f: h5py.File, path: Path, name: str, shape: tuple[int, ...], dtypes: tuple
+) -> np.ndarray:
+    """Read one dataset in full, checking shape, dtype and the fletcher32 checksum."""
+    obj = f.get(name)
+    if obj is None:
+        raise QlabError(f"{path}: missing dataset '{name}'")
+    if not isinstance(obj, h5py.Dataset):
+        raise QlabError(f"{path}: '{name}' is not a dataset")
+    if obj.shape != shape:
+        raise QlabError(f"{path}: dataset '{name}' has shape {obj.shape}, expected {shape}")
+    if obj.dtype not in dtypes:
+        expected = " or ".join(str(np.dtype(d)) for d in dtypes)
+        raise QlabError(f"{path}: dataset '{name}' has dtype {obj.dtype}, expected {expected}")
+    if not obj.fletcher32:
+        raise QlabError(f"{path}: dataset '{name}' carries no fletcher32 checksum")
+    try:
+        return obj[()]
+    except OSError as exc:
+        raise QlabError(
+            f"{path}: dataset '{name}' is corrupt (checksum or decompression failed): "
+            f"{_one_line(exc)}"
+        ) from None
+
+
+def read(path: str | os.PathLike) -> RewardDatabase:
+    """Read and structurally validate a reward database.
+
+    Every dataset is read in full, so a fletcher32 checksum mismatch anywhere is detected.
+    Consistency of statistics with samples is :func:`verify`'s job.
+
+    Args:
+        path: a file written by :func:`write`.
+
+    Returns:
+        The database; ``attrs["config"]`` is the parsed config dict.
+
+    Raises:
+        QlabError: with a one-line message, for a missing path, a non-file, a non-HDF5 or
+            truncated file, a wrong ``format`` / unsupported ``format_version``, missing
+            attrs or datasets, wrong shapes or dtypes, and checksum failures.
+    """
+    path = Path(path)
+    f = _open(path)
+    try:
+        with f:
+            return _read_open(f, path)
+    except QlabError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        # Damaged metadata surfaces from h5py as assorted exceptions; none is the user's bug.
+        raise QlabError(f"{path}: damaged reward database: {_one_line(exc)}") from None
+
+
+def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
+    raw_attrs = dict(f.attrs)
+    _check_format(path, raw_attrs)
+    missing = [a for a in REQUIRED_ATTRS if a not in raw_attrs]
+    if missing:
+        raise QlabError(f"{path}: missing root attr(s) {', '.join(missing)}")
+    attrs = {k: _plain(v) for k, v in raw_attrs.items()}
+    for key in ("n_states", "n_repeats", "seed"):
+        if isinstance(attrs[key], bool) or not isinstance(attrs[key], int) or attrs[key] < 0:
+            raise QlabError(f"{path}: root attr {key!r} must be a non-negative integer")
+    if not isinstance(attrs["complete"], bool):
+        raise QlabError(f"{path}: root attr 'complete' must be a bool")
+    try:
+        attrs["config"] = json.loads(attrs["config"])
+    except (TypeError, ValueError) as exc:
+        raise QlabError(f"{path}: root attr 'config' is not valid JSON: {_one_line(exc)}") from None
+    if not isinstance(attrs["config"], dict):
+        raise QlabError(f"{path}: root attr 'config' must be a JSON object")
+    n, r = attrs["n_states"], attrs["n_repeats"]
+    if n < 1 or r < 1:
+        raise QlabError(f"{path}: n_states and n_repeats must be >= 1, got {n} and {r}")
+
+    f64 = (np.dtype(np.float64),)
+    postures = f.get("postures")
+    if not isinstance(postures, h5py.Dataset) or postures.ndim != 2:
+        raise QlabError(f"{path}: missing or malformed dataset 'postures' (need (S, J) float64)")
+    postures = _dataset(f, path, "postures", (n, postures.shape[1]), f64)
+    cube, square = (r, n, n), (n, n)
+    samples = {k: _dataset(f, path, f"samples/{k}", cube, f64) for k in MEASURES}
+    samples["steps"] = _dataset(f, path, "samples/steps", cube, (np.dtype(np.int32),))
+    failed_types = (np.dtype(np.uint8), np.dtype(bool))
+    samples["failed"] = _dataset(f, path, "samples/failed", cube, failed_types).astype(bool)
+    mean = {k: _dataset(f, path, f"mean/{k}", square, f64) for k in MEAN_MEASURES}
+    std = {k: _dataset(f, path, f"std/{k}", square, f64) for k in MEAN_MEASURES}
+    count = _dataset(f, path, "count", square, (np.dtype(np.int32),))
+
+    group = f.get("reward")
+    if not isinstance(group, h5py.Group):
+        raise QlabError(f"{path}: missing group 'reward'")
+    names = list(REWARDS) + sorted(k for k in group if k not in REWARDS)
+    reward, scale, unit, info = {}, {}, {}, {}
+    for name in names:
+        reward[name] = _dataset(f, path, f"reward/{name}", square, f64)
+        d_attrs = group[name].attrs
+        for key in ("scale", "unit", "source"):
+            if key not in d_attrs:
+                raise QlabError(f"{path}: dataset 'reward/{name}' lacks attr {key!r}")
+        s = _plain(d_attrs["scale"])
+        if isinstance(s, bool) or not isinstance(s, int | float) or not s > 0 or s == math.inf:
+            raise QlabError(f"{path}: reward/{name} scale must be a positive number, got {s!r}")
+        scale[name] = float(s)
+        unit[name] = str(_plain(d_attrs["unit"]))
+        info[name] = {
+            "source": str(_plain(d_attrs["source"])),
+            "description": str(_plain(d_attrs.get("description", ""))),
+        }
+    return RewardDatabase(
+        robot=str(attrs["robot"]),
+        terrain=str(attrs["terrain"]),
+        postures=postures,
+        samples=samples,
+        mean=mean,
+        std=std,
+        count=count,
+        reward=reward,
+        scale=scale,
+        reward_unit=unit,
+        attrs=attrs,
+        path=path,
+        reward_info=info,
+    )
+
+
+# --------------------------------------------------------------------------- verify
+
+
+def _scan_checksums(path: Path) -> tuple[list[str], int]:
+    """Read every dataset in the file; return (problems, number of datasets read)."""
+    problems: list[str] = []
+    names: list[str] = []
+    f = _open(path)
+    try:
+        with f:
+            f.visititems(
+                lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None
+            )
+            for name in names:
+                dset = f[name]
+                if not dset.fletcher32:
+                    problems.append(f"dataset '{name}' carries no fletcher32 checksum")
+                    continue
+                try:
+                    dset[()]
+                except OSError as exc:
+                    problems.append(
+                        f"dataset '{name}' is corrupt (checksum or decompression failed): "
+                        f"{_one_line(exc)}"
+                    )
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        problems.append(f"damaged HDF5 structure: {_one_line(exc)}")
+    return problems, len(names)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> tuple[bool, bool]:
+    """(exactly equal incl. NaN positions, equal within STAT_TOLERANCE incl. NaN positions)."""
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    if not np.array_equal(nan_a, nan_b):
+        return False, False
+    fa, fb = a[~nan_a], b[~nan_b]
+    if np.array_equal(fa, fb):
+        return True, True
+    tol = STAT_TOLERANCE * np.maximum(1.0, np.abs(fb))
+    return False, bool((np.abs(fa - fb) <= tol).all())
+
+
+def verify(path: str | os.PathLike) -> VerifyReport:
+    """Check a reward database in full: checksums, schema, and that its numbers add up.
+
+    Checks that every dataset reads (fletcher32), the schema of :func:`read`, that samples are
+    NaN only where failed or not executed (and in a ``complete`` database only where failed),
+    that ``count`` equals the finite samples, that ``mean`` / ``std`` recomputed from the
+    samples equal the stored ones (exactly, or within 1e-12 relative), that rewards equal
+    mean / scale with the scale equal to max |mean|, and that every |reward| <= 1.
+
+    Args:
+        path: the database file.
+
+    Returns:
+        A report; an unreadable or damaged file is a problem entry, not an exception.
+
+    Raises:
+        QlabError: ``path`` does not exist or is not a file.
+    """
+    path = Path(path)
+    _check_path(path)
+    checks: list[str] = []
+    try:
+        problems, n_datasets = _scan_checksums(path)
+    except QlabError as exc:
+        return VerifyReport(False, [_strip_path(str(exc), path)], checks, path)
+    if problems:
+        return VerifyReport(False, problems, checks, path)
+    checks.append(f"all {n_datasets} datasets read with valid fletcher32 checksums")
+    try:
+        db = read(path)
+    except QlabError as exc:
+        return VerifyReport(False, [_strip_path(str(exc), path)], checks, path)
+    checks.append(
+        f"schema: format {FORMAT} v{db.attrs['format_version']}, required attrs and datasets, "
+        f"shapes match n_states={db.n_states} and n_repeats={db.n_repeats}, dtypes"
+    )
+    problems = _check_consistency(db, checks)
+    return VerifyReport(not problems, problems, checks, path)
+
+
+def _strip_path(message: str, path: Path) -> str:
+    prefix = f"{path}: "
+    return message[len(prefix) :] if message.startswith(prefix) else message
+
+
+def _check_consistency(db: RewardDatabase, checks: list[str]) -> list[str]:
+    problems: list[str] = []
+    failed = db.samples["failed"]
+    complete = db.complete
+
+    if not np.isfinite(db.postures).all():
+        problems.append("postures hold non-finite angles")
+    checks.append("postures are finite")
+
+    valid = np.isfinite(db.samples["dx"])
+    for k in MEASURES:
+        arr = db.samples[k]
+        if np.isinf(arr).any():
+            problems.append(f"samples/{k} holds infinite values")
+        if not np.array_equal(np.isfinite(arr), valid):
+            problems.append(f"samples/{k} is NaN at other places than samples/dx")
+    if (failed & valid).any():
+        n = int((failed & valid).sum())
+        problems.append(f"{n} failed sample(s) hold numbers (failed samples must be NaN)")
+    if complete and (~valid & ~failed).any():
+        n = int((~valid & ~failed).sum())
+        problems.append(f"complete database has {n} NaN sample(s) not flagged failed")
+    if (db.samples["steps"] < 0).any():
+        problems.append("samples/steps holds negative step counts")
+    checks.append(
+        "samples: same NaN pattern in every measure, failed samples are NaN"
+        + (", NaN only where failed (complete)" if complete else "")
+        + ", steps >= 0"
+    )
+
+    count = valid.sum(axis=0, dtype=np.int32)
+    if not np.array_equal(count, db.count):
+        n = int((count != db.count).sum())
+        problems.append(f"count differs from the number of finite samples at {n} transition(s)")
+    checks.append("count equals the number of finite samples")
+    if complete:
+        if (db.count < 1).any():
+            problems.append(
+                f"complete database has {int((db.count < 1).sum())} unmeasured transition(s)"
+            )
+        for k in MEAN_MEASURES:
+            if not np.isfinite(db.mean[k]).all():
+                problems.append(f"complete database has non-finite mean/{k}")
+        checks.append("complete: count >= 1 everywhere and finite means")
+
+    if problems:  # statistics cannot be recomputed meaningfully from inconsistent samples
+        return problems
+    stats = compute_statistics(db.samples, failed)
+    exact = True
+    for group in ("mean", "std"):
+        for k in MEAN_MEASURES:
+            same, close = _same(getattr(db, group)[k], stats[group][k])
+            exact &= same
+            if not close:
+                problems.append(f"{group}/{k} differs from the value recomputed from the samples")
+    word = "exactly" if exact and not problems else f"within {STAT_TOLERANCE:g}"
+    checks.append(f"mean and std recomputed from samples match the stored ones ({word})")
+
+    for rname, measure in REWARDS.items():
+        if rname not in db.reward:
+            continue
+        s_expected = stats["scale"][rname]
+        s_stored = db.scale[rname]
+        if abs(s_stored - s_expected) > STAT_TOLERANCE * max(1.0, s_expected):
+            problems.append(
+                f"reward/{rname} scale {s_stored!r} is not max |mean/{measure}| = {s_expected!r}"
+            )
+        _, close = _same(db.reward[rname], db.mean[measure] / s_stored)
+        if not close:
+            problems.append(f"reward/{rname} differs from mean/{measure} / scale")
+        if db.reward_unit[rname] != UNITS[measure]:
+            problems.append(
+                f"reward/{rname} unit {db.reward_unit[rname]!r}, expected {UNITS[measure]!r}"
+            )
+    checks.append("rx/ry/ryaw equal mean / scale with scale = max |mean|")
+
+    for name, values in db.reward.items():
+        finite = values[~np.isnan(values)]
+        if not np.isfinite(finite).all() or (np.abs(finite) > 1.0).any():
+            problems.append(f"reward/{name} leaves [-1, 1]")
+        if complete and np.isnan(values).any():
+            problems.append(f"complete database has NaN in reward/{name}")
+    checks.append(f"|reward| <= 1 for {', '.join(db.reward)}")
+    return problems
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _num(x) -> float | None:
+    """Plain float, None for NaN (strict JSON has no NaN)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _range(arr: np.ndarray) -> dict:
+    finite = arr[np.isfinite(arr)]
+    if finite.size == 0:
+        return {"min": None, "max": None}
+    return {"min": _num(finite.min()), "max": _num(finite.max())}
+
+
+def _config_summary(config: Mapping, prefix: str = "") -> dict:
+    """Flatten a config to dotted keys; long lists are summarised by their length."""
+    out: dict = {}
+    for key in sorted(config):
+        value = config[key]
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_config_summary(value, f"{name}."))
+        elif isinstance(value, list | tuple):
+            scalar = all(isinstance(v, str | int | float | bool) or v is None for v in value)
+            out[name] = list(value) if scalar and len(value) <= 8 else f"[{len(value)} items]"
+        else:
+            out[name] = value
+    return out
+
+
+def summary(db: RewardDatabase) -> dict:
+    """A JSON-serialisable overview of a database (what ``qlab show`` prints).
+
+    Args:
+        db: a database from :func:`read`.
+
+    Returns:
+        Plain dict: robot, terrain, sizes, completeness, ranges of means (physical units) and
+        rewards, the largest per-transition std of each measure and where it occurs, failures
+        and provenance. Undefined numbers (e.g. the range of an all-NaN array) are None.
+    """
+    n = db.n_states
+    measured = int((db.count >= 1).sum())
+    failed = db.samples["failed"]
+    largest = {}
+    for k in MEAN_MEASURES:
+        s = db.std[k]
+        if np.isfinite(s).any():
+            i, j = np.unravel_index(int(np.nanargmax(s)), s.shape)
+            largest[k] = {"value": _num(s[i, j]), "unit": UNITS[k], "from": int(i), "to": int(j)}
+        else:
+            largest[k] = {"value": None, "unit": UNITS[k], "from": None, "to": None}
+    attrs = db.attrs
+    return {
+        "path": str(db.path) if db.path is not None else None,
+        "robot": db.robot,
+        "terrain": db.terrain,
+        "n_states": n,
+        "n_repeats": db.n_repeats,
+        "n_joints": int(db.postures.shape[1]),
+        "completeness": {
+            "complete": db.complete,
+            "transitions": n * n,
+            "measured": measured,
+            "fraction": measured / (n * n),
+            "min_count": int(db.count.min()),
+            "max_count": int(db.count.max()),
+        },
+        "mean": {k: {**_range(db.mean[k]), "unit": UNITS[k]} for k in MEAN_MEASURES},
+        "reward": {
+            name: {
+                **_range(values),
+                "scale": db.scale[name],
+                "unit": db.reward_unit[name],
+                "source": db.reward_info.get(name, {}).get("source", ""),
+            }
+            for name, values in db.reward.items()
+        },
+        "largest_std": largest,
+        "failures": {
+            "samples": int(failed.sum()),
+            "transitions": int(failed.any(axis=0).sum()),
+        },
+        "provenance": {
+            "format_version": attrs.get("format_version"),
+            "seed": attrs.get("seed"),
+            "urdf_sha256": attrs.get("urdf_sha256"),
+            "created_utc": attrs.get("created_utc"),
+            "versions": {
+                k.removesuffix("_version"): attrs[k]
+                for k in (*VERSION_ATTRS, "hdf5_version")
+                if k in attrs
+            },
+            "config": _config_summary(attrs.get("config", {})),
+        },
+    }
