@@ -1,0 +1,242 @@
+"""Tabular MDPs as plain arrays: the model the off-line simulator learns on (seed 001, 3.3).
+
+A :class:`TabularMDP` is deterministic: taking action ``a`` in state ``s`` leads to
+``next_state[s, a]`` with reward ``reward[s, a]``. It is built from a reward database
+(:meth:`TabularMDP.from_database`: the action is the target posture, so ``T[s, a] = a``) or
+from the grid world of seed 000 (:mod:`lab.gridworld`).
+
+Step semantics shared by the learners, the exact references and the environments:
+
+- A step ends the trial ("done") when it is a failure (``failure[s, a]``) or enters a terminal
+  state (``terminal[next_state[s, a]]``). A done step is not bootstrapped (its target is the
+  reward alone) and the next trial starts at the next start state (``start_states`` rotate).
+- Only ``valid`` actions may be taken (edge cells of the grid world have 3 of 4 actions).
+  Invalid entries hold ``next_state = s`` and zero rewards so that every array stays finite.
+- ``physical`` is the reward in physical units (e.g. mean dx in mm), used only for evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lab.errors import QlabError
+
+__all__ = ["TabularMDP", "DEFAULT_REWARD"]
+
+DEFAULT_REWARD = "rx"
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, copy=True)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class TabularMDP:
+    """A deterministic tabular MDP held as plain arrays (S states, A actions).
+
+    Attributes:
+        next_state: (S, A) int64, the state reached by action a in state s.
+        reward: (S, A) float64, the learning reward (normalised, dimensionless for databases).
+        failure: (S, A) bool, the step is a failure (ends the trial; two-mode learning records
+            the trace that led to it, seed 000 section 2).
+        terminal: (S,) bool, entering this state ends the trial (grid world success / fail).
+        start_states: (K,) int64, trial i starts at ``start_states[i % K]``.
+        valid: (S, A) bool, the action exists in this state.
+        physical: (S, A) float64, the reward in physical units (``unit``) for evaluation.
+        unit: physical unit of ``physical`` ("mm", "deg", or "" for the grid world).
+        name: a label, e.g. "caterpillar-flat:rx".
+        robot: robot name for robot databases ("" otherwise); picks paper defaults.
+        reward_name: the database reward used ("" otherwise).
+        scale: physical units that a reward of 1.0 stands for (1.0 if not from a database).
+    """
+
+    next_state: np.ndarray
+    reward: np.ndarray
+    failure: np.ndarray
+    terminal: np.ndarray
+    start_states: np.ndarray
+    valid: np.ndarray
+    physical: np.ndarray
+    unit: str = ""
+    name: str = ""
+    robot: str = ""
+    reward_name: str = ""
+    scale: float = 1.0
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        try:
+            ns = np.asarray(self.next_state)
+            if ns.ndim != 2 or ns.shape[0] < 1 or ns.shape[1] < 1:
+                raise QlabError(f"next_state must be a non-empty (S, A) array, got {ns.shape}")
+            if not np.issubdtype(ns.dtype, np.integer):
+                raise QlabError(f"next_state must hold integers, got dtype {ns.dtype}")
+            n_s, n_a = ns.shape
+            set_(self, "next_state", _frozen(ns.astype(np.int64)))
+            for name in ("reward", "physical"):
+                arr = np.asarray(getattr(self, name), dtype=np.float64)
+                if arr.shape != (n_s, n_a):
+                    raise QlabError(f"{name} must have shape {(n_s, n_a)}, got {arr.shape}")
+                set_(self, name, _frozen(arr))
+            for name in ("failure", "valid"):
+                arr = np.asarray(getattr(self, name))
+                if arr.shape != (n_s, n_a) or arr.dtype != np.bool_:
+                    raise QlabError(
+                        f"{name} must be a bool array of shape {(n_s, n_a)}, "
+                        f"got {arr.dtype} {arr.shape}"
+                    )
+                set_(self, name, _frozen(arr))
+            term = np.asarray(self.terminal)
+            if term.shape != (n_s,) or term.dtype != np.bool_:
+                raise QlabError(f"terminal must be a bool array of shape {(n_s,)}")
+            set_(self, "terminal", _frozen(term))
+            starts = np.atleast_1d(np.asarray(self.start_states))
+            if starts.ndim != 1 or starts.size < 1 or not np.issubdtype(starts.dtype, np.integer):
+                raise QlabError("start_states must be a non-empty 1-D integer array")
+            set_(self, "start_states", _frozen(starts.astype(np.int64)))
+        except (TypeError, ValueError) as exc:
+            raise QlabError(f"invalid MDP arrays: {exc}") from None
+
+        if ((self.next_state < 0) | (self.next_state >= n_s)).any():
+            raise QlabError(f"next_state entries must lie in [0, {n_s})")
+        v = self.valid
+        if not np.isfinite(self.reward[v]).all():
+            raise QlabError("reward must be finite on every valid action")
+        if not np.isfinite(self.physical[v]).all():
+            raise QlabError("physical must be finite on every valid action")
+        if (self.failure & ~v).any():
+            raise QlabError("failure is set on an invalid action")
+        live = ~self.terminal
+        no_action = live & ~v.any(axis=1)
+        if no_action.any():
+            raise QlabError(
+                f"non-terminal state(s) {np.flatnonzero(no_action)[:10].tolist()} have no valid "
+                "action"
+            )
+        if ((self.start_states < 0) | (self.start_states >= n_s)).any():
+            raise QlabError(f"start_states must lie in [0, {n_s})")
+        if self.terminal[self.start_states].any():
+            raise QlabError("a start state is terminal")
+        if not (isinstance(self.scale, int | float | np.floating) and np.isfinite(self.scale)):
+            raise QlabError(f"scale must be a finite number, got {self.scale!r}")
+        if self.scale <= 0:
+            raise QlabError(f"scale must be positive, got {self.scale!r}")
+        set_(self, "scale", float(self.scale))
+        for name in ("unit", "name", "robot", "reward_name"):
+            if not isinstance(getattr(self, name), str):
+                raise QlabError(f"{name} must be a string")
+
+    @property
+    def n_states(self) -> int:
+        """Number of states S."""
+        return int(self.next_state.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        """Number of actions A (the table width; some may be invalid in some states)."""
+        return int(self.next_state.shape[1])
+
+    @property
+    def done(self) -> np.ndarray:
+        """(S, A) bool: the step ends the trial (failure or entering a terminal state)."""
+        return self.valid & (self.failure | self.terminal[self.next_state])
+
+    @property
+    def episodic(self) -> bool:
+        """Whether any step can end a trial (False for a robot database without failures)."""
+        return bool(self.done.any())
+
+    @property
+    def start(self) -> int:
+        """The first start state: where evaluation walks begin."""
+        return int(self.start_states[0])
+
+    def reset_next(self) -> np.ndarray:
+        """(S, A) int64: the state after each step when done steps restart at :attr:`start`.
+
+        This is the functional graph greedy walks follow during evaluation.
+        """
+        return np.where(self.done, self.start, self.next_state)
+
+    @classmethod
+    def from_database(
+        cls,
+        db,
+        reward: str = DEFAULT_REWARD,
+        *,
+        start: int | None = None,
+        failure_threshold: float | None = None,
+    ) -> TabularMDP:
+        """Build the MDP of a reward database (seed 001, 3.3 and Fig. 4).
+
+        The action is the target posture, so ``T[s, a] = a`` and every action is valid; the
+        reward is ``db.reward[reward][s, a]``; ``physical`` is the mean measure the reward
+        normalises (``db.mean["dx"]`` for "rx", in mm), or ``reward * scale`` for an extra
+        reward such as the weighting rule's "combined". The robot never terminates.
+
+        Args:
+            db: a :class:`lab.database.RewardDatabase`.
+            reward: reward name: "rx", "ry", "ryaw" or any extra reward of the database.
+            start: start posture id; default the posture closest to all joints at 0 degrees
+                (the straight caterpillar, id 12; the level starfish, id 40).
+            failure_threshold: if given, a transition whose fraction of failed repeats is at
+                least this (0 < f <= 1) is a failure step (the robot is reset to the start
+                posture). Default: no failures, as with the paper's robots.
+
+        Raises:
+            QlabError: unknown reward name (the message lists the available ones), a
+                transition without a finite reward (incomplete database), a bad start.
+        """
+        available = sorted(db.reward)
+        if reward not in db.reward:
+            raise QlabError(f"unknown reward {reward!r}; this database has: {', '.join(available)}")
+        r = np.asarray(db.reward[reward], dtype=np.float64)
+        n = r.shape[0]
+        if r.shape != (n, n) or np.asarray(db.postures).shape[0] != n:
+            raise QlabError(f"reward {reward!r} has shape {r.shape}, expected ({n}, {n})")
+        if not np.isfinite(r).all():
+            bad = int((~np.isfinite(r)).sum())
+            raise QlabError(
+                f"reward {reward!r} is undefined for {bad} transition(s) (never measured); "
+                "finish building the database"
+            )
+        from lab.database import REWARDS  # no PyBullet: the format module is h5py only
+
+        scale = float(db.scale[reward])
+        if reward in REWARDS:
+            physical = np.asarray(db.mean[REWARDS[reward]], dtype=np.float64)
+        else:
+            physical = r * scale
+        unit = str(db.reward_unit.get(reward, ""))
+        if start is None:
+            postures = np.asarray(db.postures, dtype=np.float64)
+            start = int(np.argmin(np.abs(postures).sum(axis=1)))
+        if isinstance(start, bool) or not isinstance(start, int | np.integer):
+            raise QlabError(f"start posture must be an integer id, got {start!r}")
+        if not 0 <= start < n:
+            raise QlabError(f"start posture {start} is not a posture id in [0, {n})")
+        failure = np.zeros((n, n), dtype=bool)
+        if failure_threshold is not None:
+            f = float(failure_threshold)
+            if not (np.isfinite(f) and 0.0 < f <= 1.0):
+                raise QlabError(f"failure_threshold must lie in (0, 1], got {failure_threshold!r}")
+            failed = np.asarray(db.samples.get("failed", np.zeros((1, n, n), bool)), dtype=bool)
+            failure = failed.mean(axis=0) >= f
+        return cls(
+            next_state=np.broadcast_to(np.arange(n, dtype=np.int64), (n, n)),
+            reward=r,
+            failure=failure,
+            terminal=np.zeros(n, dtype=bool),
+            start_states=np.array([start], dtype=np.int64),
+            valid=np.ones((n, n), dtype=bool),
+            physical=physical,
+            unit=unit,
+            name=f"{db.robot}-{db.terrain}:{reward}",
+            robot=str(db.robot),
+            reward_name=reward,
+            scale=scale,
+        )

@@ -1,0 +1,97 @@
+"""Terrains as data (``lab/data/terrains.toml``): a slope and a carpet surface.
+
+Example:
+    >>> t = load_terrain("uphill")
+    >>> t.slope_deg, t.surface.lateral_friction
+    (5.0, 0.7)
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from lab.errors import QlabError
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Contact parameters of a ground surface (Bullet units)."""
+
+    name: str
+    lateral_friction: float  # Coulomb coefficient (dimensionless)
+    spinning_friction: float  # m (Bullet's torsional friction)
+    rolling_friction: float  # m
+    contact_stiffness: float  # N/m; 0 = rigid contact
+    contact_damping: float  # N*s/m
+    restitution: float = 0.0
+
+    def __post_init__(self):
+        for key in ("lateral_friction", "spinning_friction", "rolling_friction", "contact_stiffness",
+                    "contact_damping", "restitution"):
+            v = getattr(self, key)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise QlabError(f"surface {self.name!r}: {key} must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """One large plane of a surface, inclined by ``slope_deg`` about the y axis (+x climbs)."""
+
+    name: str
+    slope_deg: float  # deg, positive: the robot's +x heading climbs
+    surface: Surface
+    summary: str = ""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.slope_deg) and -45.0 < self.slope_deg < 45.0):
+            raise QlabError(f"terrain {self.name!r}: slope_deg must be in (-45, 45), got {self.slope_deg!r}")
+
+    def gravity(self, g: float = 9.81) -> tuple[float, float, float]:
+        """Gravity (m/s^2) in the plane's frame: the plane stays level, gravity tilts by the slope."""
+        a = math.radians(self.slope_deg)
+        return (-g * math.sin(a), 0.0, -g * math.cos(a))
+
+
+def _load_table(path: Path | None = None) -> dict:
+    if path is None:
+        with resources.files("lab").joinpath("data/terrains.toml").open("rb") as fh:
+            return tomllib.load(fh)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"cannot read terrain file {path}: {exc}") from None
+
+
+def terrain_names(path: Path | None = None) -> list[str]:
+    """Names of the terrains defined in the table (built-in by default)."""
+    return list(_load_table(path).get("terrains", {}))
+
+
+def load_terrain(name: str | Terrain, path: Path | None = None) -> Terrain:
+    """Load terrain ``name`` from the built-in table (or from ``path``, same layout).
+
+    Raises:
+        QlabError: unknown name (the message lists the valid ones) or bad parameters.
+    """
+    if isinstance(name, Terrain):
+        return name
+    table = _load_table(path)
+    terrains = table.get("terrains", {})
+    if name not in terrains:
+        raise QlabError(f"unknown terrain {name!r}; valid: {', '.join(terrains)}")
+    t = terrains[name]
+    sname = t.get("surface", "")
+    surfaces = table.get("surfaces", {})
+    if sname not in surfaces:
+        raise QlabError(f"terrain {name!r}: unknown surface {sname!r}; valid: {', '.join(surfaces)}")
+    s = surfaces[sname]
+    try:
+        surface = Surface(name=sname, **s)
+    except TypeError as exc:
+        raise QlabError(f"surface {sname!r}: {exc}") from None
+    return Terrain(name=name, slope_deg=float(t.get("slope_deg", 0.0)), surface=surface, summary=str(t.get("summary", "")))
