@@ -508,7 +508,7 @@ def learn(
         wf = np.zeros((n_s, n_a), dtype=np.float64)
         ev_step = np.zeros(n_eval, dtype=np.int64)
         ev_trial = np.zeros(n_eval, dtype=np.int64)
-        ev_greedy = np.zeros((n_eval, n_s), dtype=np.int64)
+        ev_greedy = np.zeros((n_eval, n_s), dtype=np.int32)
         ev_acc = np.zeros(n_eval, dtype=np.float64)
         traj_s = np.zeros(record_steps, dtype=np.int64)
         traj_a = np.zeros(record_steps, dtype=np.int64)

@@ -1,0 +1,261 @@
+"""Evaluation during learning: motion forms, travel per step, learning curves, convergence.
+
+The greedy policy of a Q table, followed from the start posture, falls into a cycle of
+postures: the **motion form** (seed 001, 4.2). Its mean physical reward per step (mm of travel
+for "rx") is the learning curve of seed 001 Fig. 6 and 14; the 20-step cumulative travel from
+the start posture is Fig. 11's measure. Convergence follows seed 002, 3.1: the perturbation of
+the accumulated Q table between evaluation points stays under a threshold 20 times in a row.
+
+Conventions (documented once, used everywhere):
+
+- Greedy ties go to the lowest action id (``numpy.argmax`` over the valid actions).
+- A motion form is the tuple of states of the cycle in visiting order, rotated to start at
+  its smallest id. A done step (failure, or entering a terminal state) restarts the walk at the
+  start state, so an episodic greedy walk's "cycle" is its path from the start.
+- The perturbation at evaluation point i is ``|A_i - A_{i-1}| / N`` with A the accumulated Q
+  table (the sum of all N valid, non-terminal Q entries): the mean change per entry, in reward
+  units, so one threshold fits tables of any size. It is NaN at the first point.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from lab.errors import QlabError
+from lab.learners import LearningRun
+from lab.mdp import TabularMDP
+
+__all__ = [
+    "CONVERGENCE_WINDOW",
+    "DEFAULT_THRESHOLD",
+    "TRAVEL_STEPS",
+    "RunEvaluation",
+    "greedy_actions",
+    "motion_form",
+    "form_mean",
+    "cumulative_travel",
+    "convergence_step",
+    "stable_step",
+    "evaluate",
+    "consensus",
+]
+
+CONVERGENCE_WINDOW = 20  # consecutive points under the threshold (seed 002, 3.1)
+DEFAULT_THRESHOLD = 1e-3  # reward units per Q entry between evaluation points
+TRAVEL_STEPS = 20  # seed 001 Fig. 11: cumulative travel over 20 steps
+
+
+def greedy_actions(mdp: TabularMDP, q: np.ndarray) -> np.ndarray:
+    """(S,) greedy action of every state, ties to the lowest id; -1 for terminal states."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (mdp.n_states, mdp.n_actions):
+        raise QlabError(f"Q table has shape {q.shape}, expected {(mdp.n_states, mdp.n_actions)}")
+    masked = np.where(mdp.valid, q, -np.inf)
+    g = np.argmax(masked, axis=1).astype(np.int64)
+    g[mdp.terminal] = -1
+    return g
+
+
+@numba.njit(cache=True)
+def _forms(eff, phys, greedy, start, n_travel, out_ids, out_len, out_mean, out_travel):
+    n_e, n_s = greedy.shape
+    seen = np.full(n_s, -1, dtype=np.int64)
+    path = np.zeros(n_s + 1, dtype=np.int64)
+    for e in range(n_e):
+        seen[:] = -1
+        s = start
+        t = 0
+        while seen[s] < 0:
+            seen[s] = t
+            path[t] = s
+            s = eff[s, greedy[e, s]]
+            t += 1
+        first = seen[s]
+        length = t - first
+        lo = first
+        for i in range(first, t):
+            if path[i] < path[lo]:
+                lo = i
+        total = 0.0
+        for i in range(length):
+            z = path[first + (lo - first + i) % length]
+            out_ids[e, i] = z
+            total += phys[z, greedy[e, z]]
+        out_len[e] = length
+        out_mean[e] = total / length
+        s = start
+        travel = 0.0
+        for _ in range(n_travel):
+            a = greedy[e, s]
+            travel += phys[s, a]
+            s = eff[s, a]
+        out_travel[e] = travel
+
+
+def _batch(mdp: TabularMDP, greedy: np.ndarray, n_travel: int = TRAVEL_STEPS):
+    greedy = np.ascontiguousarray(np.atleast_2d(greedy), dtype=np.int64)
+    n_e, n_s = greedy.shape
+    ids = np.full((n_e, n_s), -1, dtype=np.int64)
+    lens = np.zeros(n_e, dtype=np.int64)
+    means = np.zeros(n_e)
+    travel = np.zeros(n_e)
+    _forms(mdp.reset_next(), mdp.physical, greedy, mdp.start, n_travel, ids, lens, means, travel)
+    forms = [tuple(int(x) for x in ids[e, : lens[e]]) for e in range(n_e)]
+    return forms, means, travel
+
+
+def motion_form(mdp: TabularMDP, greedy: np.ndarray) -> tuple[int, ...]:
+    """The motion form of a greedy policy from the start state (seed 001, 4.2).
+
+    Args:
+        mdp: the problem.
+        greedy: (S,) action of every state (e.g. from :func:`greedy_actions`).
+
+    Returns:
+        The cycle's states in visiting order, rotated to start at the smallest id.
+    """
+    return _batch(mdp, greedy)[0][0]
+
+
+def form_mean(mdp: TabularMDP, greedy: np.ndarray) -> float:
+    """Mean physical reward per step over the motion form (e.g. mm per step for "rx")."""
+    return float(_batch(mdp, greedy)[1][0])
+
+
+def cumulative_travel(mdp: TabularMDP, greedy: np.ndarray, n: int = TRAVEL_STEPS) -> np.ndarray:
+    """(n + 1,) cumulative physical reward of the greedy walk from the start (Fig. 11)."""
+    eff = mdp.reset_next()
+    s = mdp.start
+    out = np.zeros(n + 1)
+    for i in range(n):
+        a = int(greedy[s])
+        out[i + 1] = out[i] + mdp.physical[s, a]
+        s = int(eff[s, a])
+    return out
+
+
+def convergence_step(
+    steps: np.ndarray,
+    perturbation: np.ndarray,
+    threshold: float = DEFAULT_THRESHOLD,
+    window: int = CONVERGENCE_WINDOW,
+) -> int | None:
+    """Step at which the perturbation has stayed under ``threshold`` ``window`` points in a row.
+
+    Seed 002, 3.1: learning is judged converged (and may stop) at the window-th consecutive
+    point under the threshold. Returns None if that never happens.
+    """
+    run = 0
+    for i in range(1, len(steps)):
+        run = run + 1 if perturbation[i] < threshold else 0
+        if run >= window:
+            return int(steps[i])
+    return None
+
+
+def stable_step(steps: np.ndarray, forms: Sequence[tuple[int, ...]]) -> int:
+    """First evaluation step from which the motion form never changes again."""
+    last = len(forms) - 1
+    i = last
+    while i > 0 and forms[i - 1] == forms[last]:
+        i -= 1
+    return int(steps[i])
+
+
+@dataclass(frozen=True, eq=False)
+class RunEvaluation:
+    """Learning curves and convergence of one run.
+
+    Attributes:
+        steps: (E,) learning steps of the evaluation points.
+        trials: (E,) trials completed there.
+        forms: motion form at each point.
+        mean: (E,) mean physical reward per step of the form (mm / deg per step).
+        travel: (E,) cumulative physical reward of the first ``TRAVEL_STEPS`` greedy steps.
+        accumulated: (E,) accumulated Q table.
+        perturbation: (E,) perturbation per entry (NaN at the first point).
+        converged_step: step of convergence per seed 002, or None.
+        stable_step: first step from which the form never changes again.
+        threshold: the perturbation threshold used.
+        unit: physical unit of ``mean`` and ``travel``.
+    """
+
+    steps: np.ndarray
+    trials: np.ndarray
+    forms: list[tuple[int, ...]]
+    mean: np.ndarray
+    travel: np.ndarray
+    accumulated: np.ndarray
+    perturbation: np.ndarray
+    converged_step: int | None
+    stable_step: int
+    threshold: float
+    unit: str
+
+    @property
+    def final_form(self) -> tuple[int, ...]:
+        """Motion form at the last evaluation point."""
+        return self.forms[-1]
+
+    @property
+    def final_mean(self) -> float:
+        """Mean physical reward per step of the final form."""
+        return float(self.mean[-1])
+
+
+def evaluate(
+    mdp: TabularMDP,
+    run: LearningRun,
+    *,
+    threshold: float = DEFAULT_THRESHOLD,
+    window: int = CONVERGENCE_WINDOW,
+) -> RunEvaluation:
+    """Evaluate every recorded point of a run: forms, curves, convergence.
+
+    Args:
+        mdp: the problem the run learned.
+        run: a run with recorded evaluation points (``eval_every > 0``).
+        threshold: perturbation threshold (reward units per Q entry).
+        window: consecutive points under the threshold that mean convergence.
+    """
+    if run.eval_step.size == 0:
+        raise QlabError("the run recorded no evaluation points (eval_every was 0)")
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise QlabError(f"threshold must be a positive number, got {threshold!r}")
+    forms, means, travel = _batch(mdp, run.eval_greedy)
+    live = mdp.valid & ~mdp.terminal[:, None]
+    n_entries = max(int(live.sum()), 1)
+    pert = np.full(run.eval_step.size, np.nan)
+    pert[1:] = np.abs(np.diff(run.eval_accumulated)) / n_entries
+    return RunEvaluation(
+        steps=run.eval_step,
+        trials=run.eval_trial,
+        forms=forms,
+        mean=means,
+        travel=travel,
+        accumulated=run.eval_accumulated,
+        perturbation=pert,
+        converged_step=convergence_step(run.eval_step, pert, threshold, window),
+        stable_step=stable_step(run.eval_step, forms),
+        threshold=float(threshold),
+        unit=mdp.unit,
+    )
+
+
+def consensus(evals: Sequence[RunEvaluation]) -> tuple[tuple[int, ...], float, int]:
+    """The final motion form most runs agree on; ties go to the faster form.
+
+    Returns:
+        (form, its mean physical reward per step, number of runs that ended in it).
+    """
+    if not evals:
+        raise QlabError("no runs to summarise")
+    counts = Counter(e.final_form for e in evals)
+    speed = {e.final_form: e.final_mean for e in evals}
+    form = max(counts, key=lambda f: (counts[f], speed[f], [-x for x in f]))
+    return form, speed[form], counts[form]
