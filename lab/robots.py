@@ -84,7 +84,10 @@ class ServoSpec:
     no_load_speed_dps: float  # deg/s, the joint velocity cap
 
     def __post_init__(self):
-        for label, v in (("stall_torque_nm", self.stall_torque_nm), ("no_load_speed_dps", self.no_load_speed_dps)):
+        for label, v in (
+            ("stall_torque_nm", self.stall_torque_nm),
+            ("no_load_speed_dps", self.no_load_speed_dps),
+        ):
             if not (math.isfinite(v) and v > 0):
                 raise QlabError(f"servo.{label} must be a positive number, got {v!r}")
 
@@ -169,7 +172,9 @@ class RobotSpec:
         except (TypeError, ValueError):
             ok = False
         if not ok or not 0 <= pid < self.n_postures:
-            raise QlabError(f"{self.name}: posture id {posture_id!r} out of range; valid ids are 0..{self.n_postures - 1}")
+            raise QlabError(
+                f"{self.name}: posture id {posture_id!r} out of range; valid ids are 0..{self.n_postures - 1}"
+            )
         return pid
 
     def joint(self, name: str) -> JointSpec:
@@ -215,7 +220,9 @@ def _resolve(name_or_path: str | Path) -> Path:
         return builtin
     if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
         raise QlabError(f"no robot description at {name_or_path!s}: expected a robot.toml file or a folder holding one")
-    raise QlabError(f"unknown robot {str(name_or_path)!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)")
+    raise QlabError(
+        f"unknown robot {str(name_or_path)!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)"
+    )
 
 
 def _urdf_joints(urdf_path: Path) -> tuple[dict[str, tuple[str, float, float]], list[str]]:
@@ -267,7 +274,9 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
     for jd in joints_d:
         jname = jd.get("name")
         if jname not in movable:
-            raise QlabError(f"{where}: joint {jname!r} is not a movable joint of {urdf_path.name}; movable joints: {sorted(movable)}")
+            raise QlabError(
+                f"{where}: joint {jname!r} is not a movable joint of {urdf_path.name}; movable joints: {sorted(movable)}"
+            )
         _, lo, hi = movable[jname]
         joints.append(JointSpec(jname, bool(jd.get("enabled", True)), float(jd.get("hold_deg", 0.0)), lo, hi))
     names = [j.name for j in joints]
@@ -283,7 +292,9 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
     for jname in order:
         grid = tuple(float(v) for v in per_joint.get(jname, post_d.get("grid_deg", [])))
         if not grid:
-            raise QlabError(f"{where}: no grid positions for joint {jname!r} (postures.grid_deg or postures.grids_deg.{jname})")
+            raise QlabError(
+                f"{where}: no grid positions for joint {jname!r} (postures.grid_deg or postures.grids_deg.{jname})"
+            )
         if any(not math.isfinite(v) for v in grid) or len(set(grid)) != len(grid):
             raise QlabError(f"{where}: grid of joint {jname!r} must be distinct finite angles, got {list(grid)}")
         js = next(j for j in joints if j.name == jname)
@@ -296,7 +307,9 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
         grids.append(grid)
     for j in joints:
         if not j.enabled and not j.lower_deg <= j.hold_deg <= j.upper_deg:
-            raise QlabError(f"{where}: hold_deg {j.hold_deg} of joint {j.name!r} outside [{j.lower_deg:.1f}, {j.upper_deg:.1f}]")
+            raise QlabError(
+                f"{where}: hold_deg {j.hold_deg} of joint {j.name!r} outside [{j.lower_deg:.1f}, {j.upper_deg:.1f}]"
+            )
     heading = d.get("heading_link", links[0] if links else "")
     if heading not in links:
         raise QlabError(f"{where}: heading_link {heading!r} is not a link of {urdf_path.name}; links: {links}")
@@ -310,7 +323,10 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
         order=order,
         grids_deg=tuple(grids),
         home=0,
-        servo=ServoSpec(float(servo_d.get("stall_torque_nm", math.nan)), float(servo_d.get("no_load_speed_dps", math.nan))),
+        servo=ServoSpec(
+            float(servo_d.get("stall_torque_nm", math.nan)),
+            float(servo_d.get("no_load_speed_dps", math.nan)),
+        ),
         link_names=tuple(links),
     )
     home = spec.check_posture(post_d.get("home", 0))
@@ -323,7 +339,9 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
 def _symmetry(spec: RobotSpec, sd: dict, where: str) -> Symmetry:
     perm = tuple(sd.get("permutation", ()))
     if sorted(perm) != sorted(spec.order):
-        raise QlabError(f"{where}: symmetry {sd.get('name')!r}: permutation {list(perm)} must reorder {list(spec.order)}")
+        raise QlabError(
+            f"{where}: symmetry {sd.get('name')!r}: permutation {list(perm)} must reorder {list(spec.order)}"
+        )
     src = [spec.order.index(j) for j in perm]
     if any(spec.grids_deg[k] != spec.grids_deg[s] for k, s in enumerate(src)):
         raise QlabError(f"{where}: symmetry {sd.get('name')!r} maps joints with different grids")

@@ -30,8 +30,14 @@ class Surface:
     restitution: float = 0.0
 
     def __post_init__(self):
-        for key in ("lateral_friction", "spinning_friction", "rolling_friction", "contact_stiffness",
-                    "contact_damping", "restitution"):
+        for key in (
+            "lateral_friction",
+            "spinning_friction",
+            "rolling_friction",
+            "contact_stiffness",
+            "contact_damping",
+            "restitution",
+        ):
             v = getattr(self, key)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise QlabError(f"surface {self.name!r}: {key} must be a finite number >= 0, got {v!r}")
@@ -94,4 +100,9 @@ def load_terrain(name: str | Terrain, path: Path | None = None) -> Terrain:
         surface = Surface(name=sname, **s)
     except TypeError as exc:
         raise QlabError(f"surface {sname!r}: {exc}") from None
-    return Terrain(name=name, slope_deg=float(t.get("slope_deg", 0.0)), surface=surface, summary=str(t.get("summary", "")))
+    return Terrain(
+        name=name,
+        slope_deg=float(t.get("slope_deg", 0.0)),
+        surface=surface,
+        summary=str(t.get("summary", "")),
+    )

@@ -28,6 +28,10 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from lab.errors import QlabError
+from lab.robots import RobotSpec, load_robot
+from lab.terrains import Terrain, load_terrain
+
 
 def _libc_fflush() -> None:
     try:
@@ -40,33 +44,38 @@ def _libc_fflush() -> None:
 
 @contextlib.contextmanager
 def _quiet_stdout():
-    """Silence C-level writes to fd 1 (PyBullet prints its build time and argv[0] there).
+    """Silence C-level writes to fd 1 and 2 while PyBullet loads and connects.
 
-    ``qlab ... --json`` must print nothing but JSON on stdout.
+    PyBullet prints its build time and ``argv[0]=`` on connect; ``qlab ... --json`` must print
+    nothing but JSON on stdout, and errors must be one line on stderr.
     """
     try:
-        sys.stdout.flush()
-        saved = os.dup(1)
-    except (OSError, ValueError):
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        saved = (os.dup(1), os.dup(2))
+    except (OSError, ValueError, AttributeError):
         yield
         return
     try:
         with open(os.devnull, "w") as devnull:
             os.dup2(devnull.fileno(), 1)
+            os.dup2(devnull.fileno(), 2)
             yield
     finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                stream.flush()
         _libc_fflush()
-        os.dup2(saved, 1)
-        os.close(saved)
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
 
 
 with _quiet_stdout():
     import pybullet
     from pybullet_utils import bullet_client
 
-from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
-from lab.terrains import Terrain, load_terrain
 
 # Result flags (bit mask). FAILED flags mean the record holds no trustworthy numbers.
 FLAG_TIMEOUT = 1  # the time cap was reached before the joints and body were at rest
@@ -178,8 +187,13 @@ class World:
         perturbation: servo angle errors and friction scale (default: none).
     """
 
-    def __init__(self, robot: RobotSpec | str, terrain: Terrain | str = "flat",
-                 config: WorldConfig | None = None, perturbation: Perturbation | None = None):
+    def __init__(
+        self,
+        robot: RobotSpec | str,
+        terrain: Terrain | str = "flat",
+        config: WorldConfig | None = None,
+        perturbation: Perturbation | None = None,
+    ):
         self.robot = robot if isinstance(robot, RobotSpec) else load_robot(robot)
         self.terrain = load_terrain(terrain)
         self.config = config or WorldConfig()
@@ -196,7 +210,7 @@ class World:
 
     # ----- construction ----------------------------------------------------------------------
     def _build(self) -> None:
-        c, cfg, surf = self._client, self.config, self.terrain.surface
+        c, cfg = self._client, self.config
         c.resetSimulation()
         c.setPhysicsEngineParameter(
             fixedTimeStep=cfg.time_step,
@@ -206,8 +220,12 @@ class World:
         )
         c.setGravity(*self.terrain.gravity(cfg.gravity))
         plane_shape = c.createCollisionShape(pybullet.GEOM_PLANE)
-        plane_visual = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[5, 5, 0.0005],
-                                           visualFramePosition=[0, 0, -0.0005], rgbaColor=[0.55, 0.45, 0.38, 1])
+        plane_visual = c.createVisualShape(
+            pybullet.GEOM_BOX,
+            halfExtents=[5, 5, 0.0005],
+            visualFramePosition=[0, 0, -0.0005],
+            rgbaColor=[0.55, 0.45, 0.38, 1],
+        )
         self.plane = c.createMultiBody(0, plane_shape, plane_visual)
         self._apply_surface()
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
@@ -229,8 +247,16 @@ class World:
         self.link_masses = np.array([c.getDynamicsInfo(self.body, i)[0] for i in range(-1, c.getNumJoints(self.body))])
         self.total_mass = float(self.link_masses.sum())
         for i in range(-1, c.getNumJoints(self.body)):
-            c.changeDynamics(self.body, i, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
-                             restitution=0.0, linearDamping=0.0, angularDamping=0.0)
+            c.changeDynamics(
+                self.body,
+                i,
+                lateralFriction=1.0,
+                spinningFriction=0.0,
+                rollingFriction=0.0,
+                restitution=0.0,
+                linearDamping=0.0,
+                angularDamping=0.0,
+            )
         self._link_ids = list(range(c.getNumJoints(self.body)))
         self._torque = self.robot.servo.stall_torque_nm
         self._speed = math.radians(self.robot.servo.no_load_speed_dps)
@@ -240,9 +266,15 @@ class World:
         kw = {}
         if s.contact_stiffness > 0:
             kw = {"contactStiffness": s.contact_stiffness, "contactDamping": s.contact_damping}
-        self._client.changeDynamics(self.plane, -1, lateralFriction=s.lateral_friction * self.perturbation.friction_scale,
-                                    spinningFriction=s.spinning_friction, rollingFriction=s.rolling_friction,
-                                    restitution=s.restitution, **kw)
+        self._client.changeDynamics(
+            self.plane,
+            -1,
+            lateralFriction=s.lateral_friction * self.perturbation.friction_scale,
+            spinningFriction=s.spinning_friction,
+            rollingFriction=s.rolling_friction,
+            restitution=s.restitution,
+            **kw,
+        )
 
     def close(self) -> None:
         """Disconnect the client (idempotent)."""
@@ -276,9 +308,15 @@ class World:
     def _command(self, targets: np.ndarray) -> None:
         c = self._client
         for j, q in zip(self.joint_index, targets, strict=True):
-            c.setJointMotorControl2(self.body, j, pybullet.POSITION_CONTROL, targetPosition=float(q),
-                                    force=self._torque, maxVelocity=self._speed,
-                                    positionGain=self.config.position_gain)
+            c.setJointMotorControl2(
+                self.body,
+                j,
+                pybullet.POSITION_CONTROL,
+                targetPosition=float(q),
+                force=self._torque,
+                maxVelocity=self._speed,
+                positionGain=self.config.position_gain,
+            )
 
     def center_of_mass(self) -> np.ndarray:
         """Robot centre of mass (m, plane frame)."""
@@ -349,8 +387,10 @@ class World:
                 break
             if steps < min_steps:
                 continue
-            at_rest = (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] < vlin2
-                       and ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] < vang2)
+            at_rest = (
+                lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] < vlin2
+                and ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] < vang2
+            )
             if at_rest:
                 for s, q in zip(c.getJointStates(body, jidx), targets, strict=True):
                     if abs(s[0] - q) > tol or abs(s[1]) > vj:

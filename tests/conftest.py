@@ -1,0 +1,84 @@
+"""Shared fixtures: every output goes to tmp_path; tiny deterministic robots and worlds."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args, prog: str = "lab.cli", timeout: float = 300, cwd=None) -> subprocess.CompletedProcess:
+    """Run ``python -m <prog> args...`` in a subprocess and capture its output."""
+    return subprocess.run(
+        [sys.executable, "-m", prog, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+    )
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess) -> None:
+    """A user error: non-zero exit, exactly one line on stderr, no traceback."""
+    assert proc.returncode != 0, proc
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+TWO_JOINT_URDF = """<?xml version="1.0"?>
+<robot name="inchworm">
+  <link name="body">
+    <inertial><mass value="0.1"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="4e-5" iyz="0" izz="4e-5"/></inertial>
+    <collision><geometry><box size="0.08 0.03 0.03"/></geometry></collision>
+    <visual><geometry><box size="0.08 0.03 0.03"/></geometry></visual>
+  </link>
+  <link name="paddle_a">
+    <inertial><origin xyz="0.02 0 0"/><mass value="0.02"/><inertia ixx="2e-6" ixy="0" ixz="0" iyy="4e-6" iyz="0" izz="4e-6"/></inertial>
+    <collision><origin xyz="0.02 0 0"/><geometry><box size="0.04 0.03 0.03"/></geometry></collision>
+  </link>
+  <link name="paddle_b">
+    <inertial><origin xyz="-0.02 0 0"/><mass value="0.02"/><inertia ixx="2e-6" ixy="0" ixz="0" iyy="4e-6" iyz="0" izz="4e-6"/></inertial>
+    <collision><origin xyz="-0.02 0 0"/><geometry><box size="0.04 0.03 0.03"/></geometry></collision>
+  </link>
+  <joint name="a" type="revolute"><parent link="body"/><child link="paddle_a"/><origin xyz="0.04 0 0"/>
+    <axis xyz="0 -1 0"/><limit lower="-1.0" upper="1.0" effort="1" velocity="5"/></joint>
+  <joint name="b" type="revolute"><parent link="body"/><child link="paddle_b"/><origin xyz="-0.04 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.0" upper="1.0" effort="1" velocity="5"/></joint>
+</robot>
+"""
+
+TWO_JOINT_TOML = """name = "inchworm"
+urdf = "inchworm.urdf"
+heading_link = "body"
+[servo]
+stall_torque_nm = 0.5
+no_load_speed_dps = 200.0
+[[joints]]
+name = "a"
+[[joints]]
+name = "b"
+[postures]
+order = ["a", "b"]
+grid_deg = [-40.0, 0.0, 40.0]
+home = 4
+[[symmetries]]
+name = "swap"
+permutation = ["b", "a"]
+displacement = [[-1.0, 0.0], [0.0, 1.0]]
+yaw_sign = -1.0
+"""
+
+
+@pytest.fixture
+def user_robot_dir(tmp_path) -> Path:
+    """A tiny two-joint robot that exists only in the test: a URDF and a robot.toml, no code."""
+    d = tmp_path / "inchworm"
+    d.mkdir()
+    (d / "inchworm.urdf").write_text(TWO_JOINT_URDF)
+    (d / "robot.toml").write_text(TWO_JOINT_TOML)
+    return d
