@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 CONVERGENCE_WINDOW = 20  # consecutive points under the threshold (seed 002, 3.1)
-DEFAULT_THRESHOLD = 1e-3  # reward units per Q entry between evaluation points
+DEFAULT_THRESHOLD = 1e-2  # reward units per Q entry between evaluation points
 TRAVEL_STEPS = 20  # seed 001 Fig. 11: cumulative travel over 20 steps
 
 

@@ -42,6 +42,9 @@ __all__ = [
     "learn_grid",
     "seed_state",
     "q_learning_python",
+    "failure_q",
+    "paper_defaults",
+    "PAPER_DEFAULTS",
 ]
 
 LEARNERS = ("q", "two-mode")
@@ -100,9 +103,7 @@ class LearnerConfig:
 
     def __post_init__(self):
         if self.learner not in LEARNERS:
-            raise QlabError(
-                f"unknown learner {self.learner!r}; choose one of {', '.join(LEARNERS)}"
-            )
+            raise QlabError(f"unknown learner {self.learner!r}; choose one of {', '.join(LEARNERS)}")
         if self.policy not in POLICIES:
             raise QlabError(f"unknown policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
         if self.learner == "two-mode" and self.policy != "boltzmann":
@@ -697,3 +698,18 @@ def q_learning_python(
         q[s][a] = old + alpha * (rew[s][a] + gamma * max(q[s2]) - old)
         s = s2
     return np.array(q, dtype=np.float64)
+
+
+# Paper defaults per robot (SPEC.md section 7; seed 001 sections 4.1 and 5.1). Seed 001 gives
+# no step count for the starfish: 100000 keeps the caterpillar's ~16 visits per transition
+# (10000 steps / 625 transitions) for its 6561 transitions.
+PAPER_DEFAULTS = {
+    "caterpillar": {"alpha": 0.9, "gamma": 0.8, "steps": 10000, "runs": 3},
+    "starfish": {"alpha": 0.9, "gamma": 0.9, "steps": 100000, "runs": 3},
+}
+GENERIC_DEFAULTS = {"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3}
+
+
+def paper_defaults(robot: str) -> dict:
+    """alpha, gamma, steps and runs of the paper for ``robot`` (generic values otherwise)."""
+    return dict(PAPER_DEFAULTS.get(robot, GENERIC_DEFAULTS))
