@@ -1,0 +1,94 @@
+"""``qlab build``: build reward databases (every transition, several repeats) in parallel."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from lab.errors import QlabError
+
+EXAMPLE = """\
+examples:
+  qlab build caterpillar --terrain flat --repeats 4
+  qlab build caterpillar --terrain flat,uphill,downhill --repeats 16 --workers 2
+  qlab build starfish --repeats 4 --scheduler tcp://10.0.0.5:8786
+  qlab build --preset paper            # the databases the reproduce report uses
+
+A killed build resumes from its checkpoint when rerun with the same options; --restart
+discards the checkpoint (and rebuilds databases that are already up to date).
+"""
+
+PRESETS = {
+    # seed 001: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
+    "paper": [("caterpillar", "flat", 16), ("caterpillar", "uphill", 16), ("caterpillar", "downhill", 16),
+              ("starfish", "flat", 4)],
+}
+
+
+def register(sub) -> None:
+    """Add the ``build`` verb."""
+    p = sub.add_parser(
+        "build",
+        help="execute every transition several times and write HDF5 reward databases",
+        description="Execute all posture-to-posture transitions of ROBOT on each terrain, --repeats times "
+        "(each repeat a different random Euler tour), and write DIR/<robot>-<terrain>.h5.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("robot", nargs="?", help="robot name or path to a robot.toml (omit with --preset)")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="build a named set of databases")
+    p.add_argument("--terrain", default="flat", help="comma-separated terrains (default: flat)")
+    p.add_argument("--repeats", type=int, default=4, help="repeats per transition (default: 4)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
+    g.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786 (extra [cluster])")
+    p.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    p.add_argument("--out", type=Path, default=Path("databases"), help="output folder (default: databases/)")
+    p.add_argument("--no-noise", action="store_true", help="no servo angle error or friction variation")
+    p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
+    p.add_argument("--segment-length", type=int, default=625, metavar="N",
+                   help="transitions per work unit (part of the config; default: 625)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the verb."""
+    from lab.builder import BuildConfig, NoiseConfig, build
+
+    if args.preset:
+        if args.robot:
+            raise QlabError("give a ROBOT or --preset, not both")
+        specs = PRESETS[args.preset]
+    else:
+        if not args.robot:
+            raise QlabError("give a ROBOT (caterpillar, starfish, or a robot.toml path) or --preset paper")
+        specs = [(args.robot, t.strip(), args.repeats) for t in args.terrain.split(",") if t.strip()]
+    if args.workers is not None and args.workers < 1:
+        raise QlabError("--workers must be >= 1")
+    noise = NoiseConfig(enabled=not args.no_noise)
+    configs = [BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length,
+                           noise=noise) for r, t, n in specs]
+    executor = None
+    client = None
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise QlabError("--scheduler needs dask.distributed: pip install 'qlab[cluster]'") from None
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise QlabError(f"cannot reach Dask scheduler {args.scheduler}: {exc}") from None
+        executor = client.get_executor()
+    try:
+        summaries = build(configs, args.out, executor=executor, workers=args.workers or os.cpu_count(),
+                          restart=args.restart, progress=not args.quiet)
+    finally:
+        if client is not None:
+            client.close()
+    for s in summaries:
+        print(s.line())
+    return 0
