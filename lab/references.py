@@ -32,16 +32,15 @@ def _values(mdp: TabularMDP, q: np.ndarray) -> np.ndarray:
     return v
 
 
-def value_iteration(
-    mdp: TabularMDP, gamma: float, *, tol: float = 1e-12, max_iter: int = 1_000_000
-) -> np.ndarray:
+def value_iteration(mdp: TabularMDP, gamma: float, *, tol: float = 1e-12, max_iter: int = 2000) -> np.ndarray:
     """Optimal action values Q* of ``mdp`` at discount ``gamma``.
 
     Value iteration Q <- R + gamma (1 - done) max_a' Q(T, a') until the sup-norm change is at
-    most ``tol`` (1 - gamma) / gamma, then policy iteration from the greedy policy (exact
-    policy evaluation by a linear solve) until the policy is stable. The second stage makes the
-    result exact to rounding even for gamma close to 1, where value iteration alone would need
-    ~ log(tol) / log(gamma) sweeps to separate near-tied policies.
+    most ``tol`` (1 - gamma) / gamma or ``max_iter`` sweeps, then policy iteration from the
+    greedy policy (exact policy evaluation by a linear solve, a policy switches only where it
+    gains more than rounding) until no state can improve. The second stage makes the result
+    exact to rounding for any gamma < 1, including gamma close to 1 where value iteration alone
+    would need ~ log(tol) / log(gamma) sweeps.
 
     Args:
         mdp: the problem (done steps are not bootstrapped, as in the learners).
@@ -63,28 +62,27 @@ def value_iteration(
         q = q_new
         if delta <= stop:
             break
-    # policy iteration polish
     n = mdp.n_states
     rows = np.arange(n)
     live = ~mdp.terminal
-    for _ in range(100):
-        pol = np.argmax(np.where(mdp.valid, q, -np.inf), axis=1)
-        a = np.where(live, pol, 0)
-        r = np.where(live, mdp.reward[rows, a], 0.0)
-        cont = live & ~mdp.done[rows, a]
+    valid_q = np.where(mdp.valid, q, -np.inf)
+    pol = np.where(live, np.argmax(valid_q, axis=1), 0)
+    for _ in range(10 * n + 100):  # policy iteration terminates; the bound is a safeguard
+        r = np.where(live, mdp.reward[rows, pol], 0.0)
+        cont = live & ~mdp.done[rows, pol]
         m = np.eye(n)
-        m[rows[cont], mdp.next_state[rows[cont], a[cont]]] -= gamma
+        m[rows[cont], mdp.next_state[rows[cont], pol[cont]]] -= gamma
         v = np.linalg.solve(m, r)
         v[~live] = 0.0
-        q_new = _bellman(mdp, v, gamma)
-        q_new[mdp.terminal] = 0.0
-        pol_new = np.argmax(np.where(mdp.valid, q_new, -np.inf), axis=1)
-        stable = np.array_equal(pol_new[live], pol[live]) or np.allclose(
-            q_new.max(axis=1), q_new[rows, pol], rtol=0, atol=1e-14
-        )
-        q = q_new
-        if stable:
+        q = _bellman(mdp, v, gamma)
+        q[mdp.terminal] = 0.0
+        valid_q = np.where(mdp.valid, q, -np.inf)
+        best = valid_q.max(axis=1)
+        current = q[rows, pol]
+        gain = live & (best > current + 1e-12 * np.maximum(1.0, np.abs(current)))
+        if not gain.any():
             break
+        pol = np.where(gain, np.argmax(valid_q, axis=1), pol)
     return q
 
 

@@ -1,0 +1,168 @@
+"""TabularMDP: construction from reward databases, validation, no PyBullet."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lab import database
+from lab.errors import QlabError
+from lab.mdp import TabularMDP
+
+GRID = (-52.0, -26.0, 0.0, 26.0, 52.0)
+
+
+def synthetic_samples(n_grid=5, n_joints=2, repeats=2, seed=0, planted=(2, 14, 20), boost=5.0):
+    """Samples of a caterpillar-shaped database with one planted fast cycle (mm, deg)."""
+    rng = np.random.default_rng(seed)
+    grid = np.linspace(-52.0, 52.0, n_grid)
+    idx = np.stack(np.meshgrid(*[np.arange(n_grid)] * n_joints, indexing="ij"), -1)
+    postures = grid[idx.reshape(-1, n_joints)]
+    s = postures.shape[0]
+    base = {k: rng.normal(0.0, 1.0, (s, s)) for k in ("dx", "dy", "dyaw")}
+    for a, b in zip(planted, planted[1:] + planted[:1], strict=True):
+        base["dx"][a, b] += boost
+    samples = {k: base[k][None] + rng.normal(0.0, 0.05, (repeats, s, s)) for k in base}
+    samples["tilt"] = np.abs(rng.normal(5.0, 1.0, (repeats, s, s)))
+    samples["steps"] = np.full((repeats, s, s), 100, dtype=np.int32)
+    return postures, samples
+
+
+def write_synthetic(path, robot="caterpillar", **kwargs):
+    """Write a small synthetic database with lab.database.write and return its path."""
+    postures, samples = synthetic_samples(**kwargs)
+    return database.write(
+        path,
+        robot=robot,
+        terrain="flat",
+        postures=postures,
+        samples=samples,
+        config={"synthetic": True},
+        seed=0,
+        urdf_sha256="0" * 64,
+    )
+
+
+@pytest.fixture(scope="module")
+def cat_db(tmp_path_factory):
+    return database.read(write_synthetic(tmp_path_factory.mktemp("db") / "cat.h5"))
+
+
+def tiny(**over):
+    arrays = dict(
+        next_state=np.array([[1, 2], [0, 2], [0, 1]]),
+        reward=np.array([[0.5, -0.2], [0.1, 1.0], [-1.0, 0.3]]),
+        failure=np.zeros((3, 2), bool),
+        terminal=np.zeros(3, bool),
+        start_states=np.array([0]),
+        valid=np.ones((3, 2), bool),
+        physical=np.zeros((3, 2)),
+    )
+    arrays.update(over)
+    return TabularMDP(**arrays)
+
+
+def test_from_database_is_target_posture_mdp(cat_db):
+    mdp = TabularMDP.from_database(cat_db, "rx")
+    n = cat_db.n_states
+    assert mdp.next_state.shape == (n, n)
+    assert (mdp.next_state == np.arange(n)[None, :]).all()
+    np.testing.assert_array_equal(mdp.reward, cat_db.reward["rx"])
+    np.testing.assert_array_equal(mdp.physical, cat_db.mean["dx"])
+    assert mdp.start == 12  # the straight caterpillar: both joints at 0
+    assert mdp.unit == "mm" and mdp.scale == pytest.approx(cat_db.scale["rx"])
+    assert not mdp.episodic and not mdp.terminal.any() and mdp.valid.all()
+    np.testing.assert_allclose(mdp.reward * mdp.scale, mdp.physical, rtol=1e-12, atol=1e-12)
+
+
+def test_from_database_other_rewards_and_start(cat_db):
+    mdp = TabularMDP.from_database(cat_db, "ryaw", start=3)
+    assert mdp.unit == "deg" and mdp.start == 3
+    np.testing.assert_array_equal(mdp.physical, cat_db.mean["dyaw"])
+
+
+def test_unknown_reward_lists_available(cat_db):
+    with pytest.raises(QlabError, match=r"unknown reward 'rz'.*rx, ry, ryaw"):
+        TabularMDP.from_database(cat_db, "rz")
+
+
+def test_bad_start_posture(cat_db):
+    with pytest.raises(QlabError, match="start posture 25"):
+        TabularMDP.from_database(cat_db, "rx", start=25)
+
+
+def test_failure_threshold(tmp_path):
+    postures, samples = synthetic_samples()
+    failed = np.zeros_like(samples["dx"], dtype=bool)
+    failed[:, 3, 4] = [True, False]  # half of the repeats failed
+    for k in ("dx", "dy", "dyaw", "tilt"):
+        samples[k][failed] = np.nan
+    samples["failed"] = failed
+    path = database.write(
+        tmp_path / "f.h5",
+        robot="caterpillar",
+        terrain="flat",
+        postures=postures,
+        samples=samples,
+        config={},
+        seed=0,
+        urdf_sha256="0" * 64,
+    )
+    db = database.read(path)
+    assert not TabularMDP.from_database(db).failure.any()
+    mdp = TabularMDP.from_database(db, failure_threshold=0.5)
+    assert mdp.failure.sum() == 1 and mdp.failure[3, 4]
+    assert not TabularMDP.from_database(db, failure_threshold=1.0).failure.any()
+    with pytest.raises(QlabError, match="failure_threshold"):
+        TabularMDP.from_database(db, failure_threshold=0.0)
+
+
+def test_arrays_are_frozen_copies():
+    r = np.array([[0.5, -0.2], [0.1, 1.0], [-1.0, 0.3]])
+    mdp = tiny(reward=r)
+    r[0, 0] = 99.0
+    assert mdp.reward[0, 0] == 0.5
+    with pytest.raises(ValueError):
+        mdp.reward[0, 0] = 1.0
+    with pytest.raises(AttributeError):
+        mdp.unit = "mm"
+
+
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        ({"next_state": np.array([[1, 3], [0, 2], [0, 1]])}, "next_state entries"),
+        ({"next_state": np.zeros((3, 2)) + 0.5}, "integers"),
+        ({"reward": np.array([[np.nan, 0], [0, 0], [0, 0]])}, "reward must be finite"),
+        ({"reward": np.zeros((2, 2))}, "reward must have shape"),
+        ({"failure": np.zeros((3, 2), int)}, "failure must be a bool"),
+        ({"terminal": np.array([True, False, False])}, "start state is terminal"),
+        ({"start_states": np.array([5])}, "start_states must lie"),
+        ({"valid": np.array([[True, True], [False, False], [True, True]])}, "no valid action"),
+    ],
+)
+def test_validation(over, message):
+    with pytest.raises(QlabError, match=message):
+        tiny(**over)
+
+
+def test_nan_allowed_on_invalid_action():
+    valid = np.array([[True, False], [True, True], [True, True]])
+    mdp = tiny(reward=np.array([[0.5, np.nan], [0.1, 1.0], [-1.0, 0.3]]), valid=valid)
+    assert not mdp.valid[0, 1]
+
+
+def test_offline_simulator_never_imports_pybullet():
+    code = (
+        "import sys\n"
+        "import lab.mdp, lab.learners, lab.evaluation, lab.references, lab.gridworld\n"
+        "import lab.envs, lab.results, lab.cli.learn, lab.cli.gridworld\n"
+        "assert 'pybullet' not in sys.modules, 'pybullet imported'\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "ok"
