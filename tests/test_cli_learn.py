@@ -1,0 +1,165 @@
+"""qlab learn: output, JSON keys, results file, refusal of bad input."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+import lab.cli
+from lab.results import read_results
+from tests.conftest import assert_one_line_error, run_cli
+from tests.test_mdp import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def db_path(tmp_path_factory):
+    return write_synthetic(tmp_path_factory.mktemp("learn") / "caterpillar-flat.h5")
+
+
+def run_json(capsys, *argv):
+    code = lab.cli.run(["learn", *map(str, argv), "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    return json.loads(captured.out)
+
+
+def test_json_keys_and_paper_defaults(db_path, capsys):
+    out = run_json(capsys, db_path)
+    for key in ("motion_form", "mm_per_step", "optimum", "converged_step", "updates_per_second"):
+        assert key in out
+    assert out["alpha"] == 0.9 and out["gamma"] == 0.8 and out["steps"] == 10000
+    assert out["policy"] == "random" and out["unit"] == "mm" and out["start"] == 12
+    assert len(out["runs"]) == 3
+    for run in out["runs"]:
+        assert set(run) >= {"motion_form", "mm_per_step", "curve"}
+        assert run["curve"]["step"][0] == 0 and run["curve"]["step"][-1] == 10000
+        assert len(run["curve"]["step"]) == len(run["curve"]["mm_per_step"]) == 101
+    # the planted fast cycle is the exact optimum and the learners find it
+    assert out["optimum"]["motion_form"] == [2, 14, 20]
+    assert out["motion_form"] == out["optimum"]["motion_form"]
+    assert out["mm_per_step"] == pytest.approx(out["optimum"]["mm_per_step"])
+    assert out["updates_per_second"] > 1e6
+
+
+def test_same_seed_same_output(db_path, capsys):
+    a = run_json(capsys, db_path, "--steps", "2000", "--seed", "4")
+    b = run_json(capsys, db_path, "--steps", "2000", "--seed", "4")
+    c = run_json(capsys, db_path, "--steps", "2000", "--seed", "5")
+    assert [r["curve"] for r in a["runs"]] == [r["curve"] for r in b["runs"]]
+    assert [r["curve"] for r in a["runs"]] != [r["curve"] for r in c["runs"]]
+
+
+def test_options(db_path, capsys):
+    out = run_json(
+        capsys,
+        db_path,
+        "--reward",
+        "ryaw",
+        "--alpha",
+        "0.5",
+        "--gamma",
+        "0.5",
+        "--steps",
+        "500",
+        "--runs",
+        "2",
+        "--policy",
+        "egreedy",
+        "--eval-every",
+        "50",
+    )
+    assert out["unit"] == "deg" and len(out["runs"]) == 2
+    assert len(out["runs"][0]["curve"]["step"]) == 11
+    two = run_json(capsys, db_path, "--learner", "two-mode", "--steps", "500", "--runs", "1")
+    assert two["policy"] == "boltzmann"
+
+
+def test_human_output_and_results_file(db_path, tmp_path, capsys):
+    out_file = tmp_path / "runs.h5"
+    code = lab.cli.run(["learn", str(db_path), "--steps", "3000", "--out", str(out_file)])
+    text = capsys.readouterr().out
+    assert code == 0
+    for word in ("motion form", "mm/step", "optimum", "converge", "M updates/s"):
+        assert word in text
+    res = read_results(out_file)
+    assert len(res.runs) == 3 and res.optimum_form == (2, 14, 20)
+    run = res.runs[0]
+    assert run.q.shape == (25, 25) and run.curve["step"][-1] == 3000
+    assert len(run.forms) == len(run.curve["step"]) and run.forms[-1] == run.motion_form
+    assert res.config["robot"] == "caterpillar" and res.config["steps"] == 3000
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_subprocess_entry_point(db_path):
+    proc = run_cli("learn", db_path, "--steps", "1000", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["steps"] == 1000
+
+
+def test_subprocess_bad_input_is_one_line(db_path):
+    assert_one_line_error(run_cli("learn", db_path, "--alpha", "0"))
+
+
+@pytest.fixture()
+def tampered(db_path, tmp_path):
+    bad = tmp_path / "tampered.h5"
+    bad.write_bytes(db_path.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        data = f["mean/dx"][()]
+        data[0, 0] += 1.0
+        del f["mean/dx"]
+        f.create_dataset("mean/dx", data=data)
+    return bad
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--reward", "rz"], "unknown reward 'rz'"),
+        (["--alpha", "0"], "--alpha must lie in (0, 1]"),
+        (["--alpha", "1.5"], "--alpha must lie in (0, 1]"),
+        (["--alpha", "nan"], "--alpha must be a finite number"),
+        (["--gamma", "1"], "--gamma must lie in [0, 1)"),
+        (["--gamma", "-0.5"], "--gamma must lie in [0, 1)"),
+        (["--gamma", "nan"], "--gamma must be a finite number"),
+        (["--steps", "0"], "--steps must be > 0"),
+        (["--runs", "0"], "--runs must be > 0"),
+        (["--eval-every", "0"], "--eval-every must be > 0"),
+        (["--learner", "two-mode", "--policy", "random"], "Boltzmann"),
+        (["--start", "99"], "start posture 99"),
+    ],
+)
+def test_bad_input(db_path, capsys, extra, message):
+    code = lab.cli.run(["learn", str(db_path), *extra])
+    err = capsys.readouterr().err
+    assert code != 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in err
+
+
+def test_refuses_database_that_fails_verification(tampered, capsys):
+    code = lab.cli.run(["learn", str(tampered)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "failed verification" in err[0]
+
+
+def test_missing_database(tmp_path, capsys):
+    code = lab.cli.run(["learn", str(tmp_path / "nope.h5")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1
+
+
+def test_help_has_example(capsys):
+    with pytest.raises(SystemExit):
+        lab.cli.run(["learn", "--help"])
+    text = capsys.readouterr().out
+    assert "example:" in text and "qlab learn databases/" in text
+
+
+def test_curve_reaches_optimum(db_path, capsys):
+    out = run_json(capsys, db_path, "--runs", "1")
+    curve = np.array(out["runs"][0]["curve"]["mm_per_step"])
+    assert curve[0] < curve[-1] == pytest.approx(out["optimum"]["mm_per_step"])
