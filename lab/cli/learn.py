@@ -29,7 +29,8 @@ optimum: the maximum mean cycle of the posture graph (Karp) and the greedy cycle
 --json keys: motion_form, mm_per_step, agreeing_runs, optimum {motion_form, mm_per_step},
 q_star {motion_form, mm_per_step}, converged_step (the last run's, null unless all
 converged), updates_per_second, runs [{motion_form, mm_per_step, converged_step,
-stable_step, curve {step, mm_per_step}}]. mm_per_step is in the unit printed (mm or deg).
+stable_step, curve {step, mm_per_step, travel_20}}]. mm_per_step (and travel_20, the
+cumulative travel of the first 20 greedy steps) are in the unit printed (mm or deg).
 """
 
 
@@ -209,7 +210,11 @@ def run(args) -> int:
                     "mm_per_step": e.final_mean,
                     "converged_step": e.converged_step,
                     "stable_step": e.stable_step,
-                    "curve": {"step": e.steps.tolist(), "mm_per_step": e.mean.tolist()},
+                    "curve": {
+                        "step": e.steps.tolist(),
+                        "mm_per_step": e.mean.tolist(),
+                        "travel_20": e.travel.tolist(),
+                    },
                 }
                 for e in evals
             ],
