@@ -85,10 +85,7 @@ class TabularMDP:
             for name in ("failure", "valid"):
                 arr = np.asarray(getattr(self, name))
                 if arr.shape != (n_s, n_a) or arr.dtype != np.bool_:
-                    raise QlabError(
-                        f"{name} must be a bool array of shape {(n_s, n_a)}, "
-                        f"got {arr.dtype} {arr.shape}"
-                    )
+                    raise QlabError(f"{name} must be a bool array of shape {(n_s, n_a)}, got {arr.dtype} {arr.shape}")
                 set_(self, name, _frozen(arr))
             term = np.asarray(self.terminal)
             if term.shape != (n_s,) or term.dtype != np.bool_:
@@ -113,10 +110,7 @@ class TabularMDP:
         live = ~self.terminal
         no_action = live & ~v.any(axis=1)
         if no_action.any():
-            raise QlabError(
-                f"non-terminal state(s) {np.flatnonzero(no_action)[:10].tolist()} have no valid "
-                "action"
-            )
+            raise QlabError(f"non-terminal state(s) {np.flatnonzero(no_action)[:10].tolist()} have no valid action")
         if ((self.start_states < 0) | (self.start_states >= n_s)).any():
             raise QlabError(f"start_states must lie in [0, {n_s})")
         if self.terminal[self.start_states].any():
@@ -201,8 +195,7 @@ class TabularMDP:
         if not np.isfinite(r).all():
             bad = int((~np.isfinite(r)).sum())
             raise QlabError(
-                f"reward {reward!r} is undefined for {bad} transition(s) (never measured); "
-                "finish building the database"
+                f"reward {reward!r} is undefined for {bad} transition(s) (never measured); finish building the database"
             )
         from lab.database import REWARDS  # no PyBullet: the format module is h5py only
 
