@@ -21,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import sys
@@ -354,35 +355,40 @@ class World:
     # ----- stepping --------------------------------------------------------------------------
     def _run(self, targets: np.ndarray, cap_s: float) -> tuple[int, float, int]:
         """Step until at rest near ``targets`` or the cap; return (steps, max tilt, flags)."""
-        c, cfg, body = self._client, self.config, self.body
-        step = c.stepSimulation
+        cfg, body = self.config, self.body
+        cid = self._client._client  # raw pybullet calls: this loop is the builder's hot path
+        step = functools.partial(pybullet.stepSimulation, physicsClientId=cid)
+        get_pose = functools.partial(pybullet.getBasePositionAndOrientation, body, physicsClientId=cid)
+        get_vel = functools.partial(pybullet.getBaseVelocity, body, physicsClientId=cid)
+        get_joints = functools.partial(pybullet.getJointStates, body, self.joint_index, physicsClientId=cid)
+        isfinite = math.isfinite
         tol = math.radians(cfg.joint_tolerance_deg)
         vlin2 = cfg.rest_linear_speed**2
-        vang = math.radians(cfg.rest_angular_speed)
-        vang2 = vang * vang
+        vang2 = math.radians(cfg.rest_angular_speed) ** 2
         vj = math.radians(cfg.rest_joint_speed)
         cap = max(1, int(round(cap_s / cfg.time_step)))
         min_steps = int(round(cfg.min_duration / cfg.time_step))
         every = cfg.check_every
-        jidx = self.joint_index
+        flip = cfg.flip_tilt_deg
+        targets = [float(q) for q in targets]
         steps = 0
         calm = 0
-        max_tilt = _tilt_deg(c.getBasePositionAndOrientation(body)[1])
+        max_tilt = _tilt_deg(get_pose()[1])
         flags = 0
         while steps < cap:
             n = min(every, cap - steps)
             for _ in range(n):
                 step()
             steps += n
-            pos, quat = c.getBasePositionAndOrientation(body)
-            lin, ang = c.getBaseVelocity(body)
-            if not all(math.isfinite(v) for v in (*pos, *quat, *lin, *ang)) or abs(pos[2]) > 10 or abs(lin[2]) > 50:
+            pos, quat = get_pose()
+            lin, ang = get_vel()
+            if not isfinite(sum(pos) + sum(quat) + sum(lin) + sum(ang)) or abs(pos[2]) > 10 or abs(lin[2]) > 50:
                 flags |= FLAG_BLOWUP
                 break
             tilt = _tilt_deg(quat)
             if tilt > max_tilt:
                 max_tilt = tilt
-            if tilt > cfg.flip_tilt_deg:
+            if tilt > flip:
                 flags |= FLAG_FLIPPED
                 break
             if steps < min_steps:
@@ -392,8 +398,8 @@ class World:
                 and ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] < vang2
             )
             if at_rest:
-                for s, q in zip(c.getJointStates(body, jidx), targets, strict=True):
-                    if abs(s[0] - q) > tol or abs(s[1]) > vj:
+                for st, q in zip(get_joints(), targets, strict=True):
+                    if abs(st[0] - q) > tol or abs(st[1]) > vj:
                         at_rest = False
                         break
             calm = calm + 1 if at_rest else 0

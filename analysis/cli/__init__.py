@@ -1,0 +1,54 @@
+"""The ``qlab-analyze`` command: one verb per module in this package.
+
+Each verb module defines ``register(subparsers)`` (adds its parser, sets ``func``); user errors
+are :class:`lab.errors.QlabError` and become one line on stderr, exactly as for ``qlab``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from lab import __version__
+from lab.cli import _Parser, guarded
+
+VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the ``qlab-analyze`` parser with every available verb registered."""
+    parser = _Parser(
+        prog="qlab-analyze",
+        description="Analyse reward databases and learning results: motion forms, slopes, planar motion, "
+        "learning studies, and the one-command reproduce report.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'qlab-analyze VERB --help' for a verb's options and an example.\n"
+        "The main job: qlab-analyze reproduce --out report/",
+    )
+    parser.add_argument("--version", action="version", version=f"qlab-analyze {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    for name in VERB_MODULES:
+        try:
+            module = importlib.import_module(f"analysis.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"analysis.cli.{name}":
+                continue  # verb not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` and run the verb; return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    return guarded(args.func, args, prog="qlab-analyze")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    sys.exit(run(argv))
