@@ -73,10 +73,12 @@ def main():
             t_builds.append(time.perf_counter() - t0)
         t_raws.append(raw_baseline(cfg, unit["steps"], settle))
     ratios = [b / r for b, r in zip(t_builds, t_raws, strict=True)]
-    print(f"1. overhead: build (1 repeat, 1 worker) {min(t_builds):.2f} s, raw stepSimulation of the same "
-          f"{int(unit['sim_steps'])} steps {min(t_raws):.2f} s (best of {args.rounds}); "
-          f"ratio of bests {min(t_builds) / min(t_raws):.3f}, per-round ratios "
-          f"{', '.join(f'{r:.3f}' for r in ratios)} (bar <= 1.15)")
+    print(
+        f"1. overhead: build (1 repeat, 1 worker) {min(t_builds):.2f} s, raw stepSimulation of the same "
+        f"{int(unit['sim_steps'])} steps {min(t_raws):.2f} s (best of {args.rounds}); "
+        f"ratio of bests {min(t_builds) / min(t_raws):.3f}, per-round ratios "
+        f"{', '.join(f'{r:.3f}' for r in ratios)} (bar <= 1.15)"
+    )
     # 2. scaling
     cfg_r = BuildConfig("caterpillar", "flat", repeats=args.scaling_repeats)
     times = {}
@@ -85,15 +87,19 @@ def main():
             t0 = time.perf_counter()
             build([cfg_r], Path(tmp), workers=w, progress=False)
             times[w] = time.perf_counter() - t0
-    print(f"2. scaling: {args.scaling_repeats} repeats, 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s, "
-          f"speed-up {times[1] / times[2]:.2f}x (bar >= 1.8x)")
+    print(
+        f"2. scaling: {args.scaling_repeats} repeats, 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s, "
+        f"speed-up {times[1] / times[2]:.2f}x (bar >= 1.8x)"
+    )
     # 3. settle detection
     dt = cfg.world_config().time_step
     cap = cfg.world_config().transition_cap
     mean_s = s.measured_steps / s.transitions * dt
-    print(f"3. settle detection: mean simulated time per transition {mean_s:.3f} s "
-          f"({s.measured_steps / s.transitions:.1f} steps) vs fixed worst case {cap:.3f} s: "
-          f"{cap / mean_s:.1f}x less; {s.timeouts} of {s.transitions} transitions hit the cap")
+    print(
+        f"3. settle detection: mean simulated time per transition {mean_s:.3f} s "
+        f"({s.measured_steps / s.transitions:.1f} steps) vs fixed worst case {cap:.3f} s: "
+        f"{cap / mean_s:.1f}x less; {s.timeouts} of {s.transitions} transitions hit the cap"
+    )
     # 4. history dependence
     for p in args.db:
         h = history(p)

@@ -74,13 +74,17 @@ def main():
     if args.json:
         print(json.dumps(report, indent=2))
         return
-    print(f"fidelity of dx, {args.n} random transitions on {args.terrain}; default dt={base_cfg.time_step:.5f} s, "
-          f"solver iterations {base_cfg.solver_iterations}")
+    print(
+        f"fidelity of dx, {args.n} random transitions on {args.terrain}; default dt={base_cfg.time_step:.5f} s, "
+        f"solver iterations {base_cfg.solver_iterations}"
+    )
     for name, res in report["robots"].items():
         for label in variants:
             r = res[label]
-            print(f"  {name:12s} vs {label:20s} correlation {r['correlation']:.4f}  "
-                  f"mean relative difference {r['mean_relative_difference']:.3f}  (n={r['n']})")
+            print(
+                f"  {name:12s} vs {label:20s} correlation {r['correlation']:.4f}  "
+                f"mean relative difference {r['mean_relative_difference']:.3f}  (n={r['n']})"
+            )
 
 
 if __name__ == "__main__":

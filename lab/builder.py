@@ -122,8 +122,9 @@ class BuildConfig:
 
     def fingerprint(self, urdf_sha256: str) -> str:
         """sha256 of the config, the robot files and the file-format version."""
-        blob = json.dumps({"config": self.to_dict(), "urdf": urdf_sha256, "format": dbfile.FORMAT_VERSION},
-                          sort_keys=True)
+        blob = json.dumps(
+            {"config": self.to_dict(), "urdf": urdf_sha256, "format": dbfile.FORMAT_VERSION}, sort_keys=True
+        )
         return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -270,8 +271,12 @@ class Checkpoint:
         if not self.dir.exists():
             self.dir.mkdir(parents=True)
             tmp = manifest.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"fingerprint": self.fingerprint, "config": self.config,
-                                       "checkpoint_version": CHECKPOINT_VERSION}, sort_keys=True))
+            tmp.write_text(
+                json.dumps(
+                    {"fingerprint": self.fingerprint, "config": self.config, "checkpoint_version": CHECKPOINT_VERSION},
+                    sort_keys=True,
+                )
+            )
             os.replace(tmp, manifest)
         for stale in self.dir.glob("*.tmp*"):
             stale.unlink()
@@ -349,11 +354,12 @@ class BuildSummary:
         """One-line summary for the CLI."""
         if self.skipped:
             return f"{self.path.name}: up to date (same config and robot), not rebuilt"
-        rate = self.transitions / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+        per = max(1, self.transitions)
         return (
             f"{self.path.name}: {self.transitions // self.repeats} transitions x {self.repeats} repeats, "
-            f"{self.failed} failed, {self.timeouts} timeouts, {self.wall_seconds:.1f} s ({rate:.0f} transitions/s), "
-            f"mean {self.measured_steps / max(1, self.transitions):.0f} steps/transition vs cap {self.worst_case_steps // max(1, self.transitions)}"
+            f"{self.failed} failed, {self.timeouts} hit the time cap, {self.rebases} rebases, "
+            f"mean {self.measured_steps / per:.0f} steps/transition (cap {self.worst_case_steps // per}); "
+            f"published {self.wall_seconds:.1f} s after the build started"
         )
 
 
@@ -446,8 +452,9 @@ def build(
     summaries: dict[int, BuildSummary] = {}
     own_pool = executor is None
     if own_pool and any(j.pending for j in jobs):
-        executor = cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1,
-                                          mp_context=_mp_context())
+        n = workers or os.cpu_count() or 1
+        # one worker runs in this process: no pool start-up, same results
+        executor = InlineExecutor() if n == 1 else cf.ProcessPoolExecutor(max_workers=n, mp_context=_mp_context())
     bar = None
     if progress and total:
         from tqdm import tqdm
@@ -463,7 +470,8 @@ def build(
         for ji, job in enumerate(jobs):
             if not job.skipped and not job.pending:
                 summaries[ji] = _publish(job, created_utc, t_start)
-        for fut in cf.as_completed(futures):
+        finished = executor.run_pending() if isinstance(executor, InlineExecutor) else cf.as_completed(futures)
+        for fut in finished:
             ji, u = futures[fut]
             job = jobs[ji]
             try:
@@ -491,8 +499,23 @@ def build(
     out = []
     for ji, job in enumerate(jobs):
         if job.skipped:
-            out.append(BuildSummary(job.target, job.plan.robot.name, job.config.terrain, job.config.repeats,
-                                    job.plan.n_transitions, 0, 0, 0, 0, 0, 0, 0.0, skipped=True))
+            out.append(
+                BuildSummary(
+                    job.target,
+                    job.plan.robot.name,
+                    job.config.terrain,
+                    job.config.repeats,
+                    job.plan.n_transitions,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0.0,
+                    skipped=True,
+                )
+            )
         else:
             out.append(summaries[ji])
     return out
@@ -502,7 +525,41 @@ def _mp_context():
     import multiprocessing as mp
 
     # forkserver/spawn: workers never inherit a parent's PyBullet or thread state
-    return mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["numpy", "lab.builder", "lab.world"])
+        return ctx
+    return mp.get_context("spawn")
+
+
+class InlineExecutor(cf.Executor):
+    """Runs each unit when its result is asked for, in the calling process (``--workers 1``)."""
+
+    def __init__(self):
+        self._calls: list = []
+
+    def submit(self, fn, /, *args, **kwargs) -> cf.Future:  # noqa: D102
+        fut: cf.Future = cf.Future()
+        self._calls.append((fut, fn, args, kwargs))
+        return fut
+
+    def run_pending(self):
+        """Yield futures as each finishes, in submission order."""
+        while self._calls:
+            fut, fn, args, kwargs = self._calls.pop(0)
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args, **kwargs))
+            except Exception as exc:  # handed to the caller like a pool would
+                fut.set_exception(exc)
+            yield fut
+
+    def shutdown(self, wait=True, *, cancel_futures=False):  # noqa: D102
+        if cancel_futures:
+            for fut, *_ in self._calls:
+                fut.cancel()
+            self._calls.clear()
 
 
 def _up_to_date(target: Path, fingerprint: str) -> bool:
@@ -536,17 +593,27 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
             seed=config.seed,
             urdf_sha256=plan.robot.urdf_sha256,
             complete=bool(np.all(np.isfinite(samples["dx"]).any(axis=0))),
-            extra_attrs={"build_fingerprint": fp, "builder": f"qlab {__version__}",
-                         "timeouts": int(((flags & FLAG_TIMEOUT) != 0).sum())},
+            extra_attrs={
+                "build_fingerprint": fp,
+                "builder": f"qlab {__version__}",
+                "timeouts": int(((flags & FLAG_TIMEOUT) != 0).sum()),
+            },
             created_utc=created_utc,
         )
     except (ValueError, OSError) as exc:
         raise QlabError(f"cannot write {job.target.name}: {exc}") from None
     job.checkpoint.remove()
     return BuildSummary(
-        path=job.target, robot=plan.robot.name, terrain=config.terrain, repeats=config.repeats,
-        transitions=plan.n_transitions, failed=int(samples["failed"].sum()),
-        timeouts=int(((flags & FLAG_TIMEOUT) != 0).sum()), rebases=rebases, measured_steps=measured,
-        sim_steps=sim, worst_case_steps=plan.n_transitions * cap_steps,
+        path=job.target,
+        robot=plan.robot.name,
+        terrain=config.terrain,
+        repeats=config.repeats,
+        transitions=plan.n_transitions,
+        failed=int(samples["failed"].sum()),
+        timeouts=int(((flags & FLAG_TIMEOUT) != 0).sum()),
+        rebases=rebases,
+        measured_steps=measured,
+        sim_steps=sim,
+        worst_case_steps=plan.n_transitions * cap_steps,
         wall_seconds=time.perf_counter() - t_start,
     )

@@ -66,8 +66,10 @@ def test_same_seed_one_and_two_workers_identical(user_robot_dir, tmp_path):
 def test_build_on_local_dask_cluster(user_robot_dir, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     cfg = _cfg(user_robot_dir, repeats=1)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         (s,) = build([cfg], tmp_path / "dask", executor=client.get_executor(), progress=False)
     (ref,) = build([cfg], tmp_path / "local", workers=1, progress=False)
     assert np.array_equal(_means(s.path)["dx"], _means(ref.path)["dx"])
@@ -134,8 +136,9 @@ def test_sigkill_and_resume_gives_identical_means(user_robot_dir, tmp_path):
     kills = 0
     resumed_units = 0
     for _ in range(4):
-        proc = subprocess.Popen(_build_cmd(toml, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            _build_cmd(toml, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
         time.sleep(float(rng.uniform(0.3, 0.7)) * t_ref)
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)  # the builder and its workers, like a power loss
@@ -170,10 +173,11 @@ def test_cli_build_bad_input(tmp_path):
 
 
 def test_cli_build_one_line_summary(user_robot_dir, tmp_path):
-    proc = run_cli("build", user_robot_dir / "robot.toml", "--repeats", "1", "--out", tmp_path, "--quiet",
-                   "--workers", "1")
+    proc = run_cli(
+        "build", user_robot_dir / "robot.toml", "--repeats", "1", "--out", tmp_path, "--quiet", "--workers", "1"
+    )
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.count("\n") == 1 and "inchworm-flat.h5: 81 transitions x 1 repeats" in proc.stdout
+    assert proc.stdout.count("\n") == 1 and "inchworm-flat.h5: 81 transitions x 1 repeats, 0 failed" in proc.stdout
 
 
 def test_run_unit_prefix_reproduces_samples(user_robot_dir):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
+import time
 from pathlib import Path
 
 from lab.errors import QlabError
@@ -22,8 +22,12 @@ discards the checkpoint (and rebuilds databases that are already up to date).
 
 PRESETS = {
     # seed 001: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
-    "paper": [("caterpillar", "flat", 16), ("caterpillar", "uphill", 16), ("caterpillar", "downhill", 16),
-              ("starfish", "flat", 4)],
+    "paper": [
+        ("caterpillar", "flat", 16),
+        ("caterpillar", "uphill", 16),
+        ("caterpillar", "downhill", 16),
+        ("starfish", "flat", 4),
+    ],
 }
 
 
@@ -48,8 +52,13 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("databases"), help="output folder (default: databases/)")
     p.add_argument("--no-noise", action="store_true", help="no servo angle error or friction variation")
     p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
-    p.add_argument("--segment-length", type=int, default=625, metavar="N",
-                   help="transitions per work unit (part of the config; default: 625)")
+    p.add_argument(
+        "--segment-length",
+        type=int,
+        default=625,
+        metavar="N",
+        help="transitions per work unit (part of the config; default: 625)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -69,8 +78,10 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise QlabError("--workers must be >= 1")
     noise = NoiseConfig(enabled=not args.no_noise)
-    configs = [BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length,
-                           noise=noise) for r, t, n in specs]
+    configs = [
+        BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise)
+        for r, t, n in specs
+    ]
     executor = None
     client = None
     if args.scheduler:
@@ -83,12 +94,24 @@ def run(args) -> int:
         except (OSError, TimeoutError) as exc:
             raise QlabError(f"cannot reach Dask scheduler {args.scheduler}: {exc}") from None
         executor = client.get_executor()
+    t0 = time.perf_counter()
     try:
-        summaries = build(configs, args.out, executor=executor, workers=args.workers or os.cpu_count(),
-                          restart=args.restart, progress=not args.quiet)
+        summaries = build(
+            configs,
+            args.out,
+            executor=executor,
+            workers=args.workers or os.cpu_count(),
+            restart=args.restart,
+            progress=not args.quiet,
+        )
     finally:
         if client is not None:
             client.close()
     for s in summaries:
         print(s.line())
+    built = [s for s in summaries if not s.skipped]
+    if len(built) > 1:
+        n = sum(s.transitions for s in built)
+        dt = time.perf_counter() - t0
+        print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0

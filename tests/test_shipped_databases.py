@@ -1,0 +1,61 @@
+"""The databases shipped in databases/: sound, made by the current robots, reproducible."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lab import database
+from lab.builder import BuildConfig, make_plan, run_unit
+from lab.robots import load_robot
+
+from .conftest import REPO, run_cli
+
+SHIPPED = sorted((REPO / "databases").glob("*.h5"))
+EXPECTED = {"caterpillar-flat.h5", "caterpillar-uphill.h5", "caterpillar-downhill.h5", "starfish-flat.h5"}
+
+
+def test_paper_preset_is_shipped():
+    assert {p.name for p in SHIPPED} == EXPECTED
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_database_verifies(path: Path):
+    report = database.verify(path)
+    assert report.ok, report.problems
+    assert run_cli("verify", path).returncode == 0
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_database_matches_current_robot(path: Path):
+    db = database.read(path)
+    robot = load_robot(db.robot)
+    assert db.attrs["urdf_sha256"] == robot.urdf_sha256, (
+        f"{path.name} was built from another version of the {db.robot} URDF/robot.toml: "
+        "rebuild with `qlab build --preset paper --restart`"
+    )
+    assert np.array_equal(db.postures, robot.posture_table)
+    assert db.complete and db.n_repeats == (16 if db.robot == "caterpillar" else 4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_reexecuting_transitions_reproduces_samples(path: Path):
+    """20 transitions re-executed from the file's own config give its samples back."""
+    db = database.read(path)
+    config = BuildConfig.from_dict(db.attrs["config"])
+    plan = make_plan(config)
+    rng = np.random.default_rng(0)
+    units = rng.choice(plan.n_units, size=4, replace=False)
+    checked = 0
+    for unit in units:
+        res = run_unit(config.to_dict(), int(unit), limit=5)
+        r, _, _ = plan.unit_range(int(unit))
+        for k in ("dx", "dy", "dyaw", "tilt"):
+            stored = db.samples[k][r, res["start"], res["target"]]
+            np.testing.assert_allclose(res[k], stored, rtol=0, atol=1e-9, err_msg=f"{k} of unit {unit}")
+        assert np.array_equal(db.samples["steps"][r, res["start"], res["target"]], res["steps"])
+        checked += len(res["dx"])
+    assert checked == 20
