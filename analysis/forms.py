@@ -1,0 +1,651 @@
+"""Motion forms during learning: history, names, frequency, effective action (seed 001, 4.2-4.3).
+
+The greedy policy of a Q table, walked from the start posture, falls into a cycle: the
+**motion form** (seed 001, 4.2; extraction and its conventions live in :mod:`lab.evaluation`:
+ties go to the lowest posture id, a form is rotated to start at its smallest id). Seed 001
+watched the form every 100 learning steps up to 5000 steps, named the representative ones
+Type A-D (Fig. 7) and drew which one was greedy when (Fig. 8). Section 4.3 then asks which
+step of a form does the work (the rear part "pushes" from 14 to 20): the **effective action**.
+
+Data functions (plain frozen dataclasses with ``to_dict()``: finite numbers, JSON-able):
+
+- ``greedy_form(mdp, q) -> tuple[int, ...]``: the motion form of one Q table.
+- ``form_history(source, *, mdp=None, until=None, every=None, skip_initial=True)
+  -> list[RunForms]``: per run, the evaluation steps and the form greedy at each. ``source``
+  is a results file path (``qlab learn --out``), a :class:`lab.results.Results`, a sequence
+  of :class:`lab.evaluation.RunEvaluation`, or a sequence of :class:`lab.learners.LearningRun`
+  (then ``mdp`` is required).
+- ``name_forms(histories, *, order="run") -> dict[tuple, str]``: "A", "B", ... by first
+  appearance ("AA" follows "Z").
+- ``form_frequency(histories, names=None) -> list[FormStat]``: runs and evaluation points at
+  which each form was greedy, most frequent first.
+- ``form_travels(db, form, measure="dx") -> tuple[float, ...]``: mm of each step of a form.
+- ``effective_actions(db, form, measure="dx") -> EffectiveActions``: each transition's mean
+  travel and its share of the cycle's travel; the effective action is the largest share.
+- ``history_summary(histories, names=None) -> dict``: everything above as one JSON-able dict.
+
+Plot functions (take an ``Axes``, never show): ``plot_timeline(history, names, ax)`` (one run,
+Fig. 8), ``plot_timeline_runs(histories, names, ax, top=8)`` (every run stacked),
+``plot_form_frequency(stats, ax, top=15)``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from lab.errors import QlabError
+from lab.evaluation import RunEvaluation, evaluate, greedy_actions, motion_form
+from lab.learners import LearningRun
+from lab.mdp import TabularMDP
+from lab.results import Results, read_results
+
+__all__ = [
+    "PAPER_EVERY",
+    "PAPER_UNTIL",
+    "RunForms",
+    "FormStat",
+    "Transition",
+    "EffectiveActions",
+    "greedy_form",
+    "form_history",
+    "type_name",
+    "name_forms",
+    "form_frequency",
+    "form_travels",
+    "effective_actions",
+    "history_summary",
+    "format_form",
+    "plot_timeline",
+    "plot_timeline_runs",
+    "plot_form_frequency",
+]
+
+PAPER_EVERY = 100  # seed 001, 4.2: forms extracted every 100 learning steps
+PAPER_UNTIL = 5000  # ... until 5000 steps
+_MEASURE_UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
+
+
+def format_form(form: Sequence[int]) -> str:
+    """``(2, 14, 20)`` -> ``"2-14-20"`` (the project's way of writing a form)."""
+    return "-".join(str(int(s)) for s in form)
+
+
+# ----------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class RunForms:
+    """Motion-form history of one learning run.
+
+    Attributes:
+        run: index of the run in its source.
+        seed: the run's seed, as text.
+        steps: learning steps of the evaluation points.
+        forms: the motion form greedy at each point.
+        mean: physical reward per step of that form (``unit`` per step, e.g. mm/step).
+        unit: physical unit of ``mean``.
+    """
+
+    run: int
+    seed: str
+    steps: tuple[int, ...]
+    forms: tuple[tuple[int, ...], ...]
+    mean: tuple[float, ...]
+    unit: str
+
+    @property
+    def final_form(self) -> tuple[int, ...]:
+        """The form at the last kept evaluation point."""
+        return self.forms[-1]
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (forms as lists)."""
+        return {
+            "run": self.run,
+            "seed": self.seed,
+            "steps": list(self.steps),
+            "forms": [list(f) for f in self.forms],
+            "mean": list(self.mean),
+            "unit": self.unit,
+        }
+
+
+@dataclass(frozen=True)
+class FormStat:
+    """How often one motion form was the greedy cycle.
+
+    Attributes:
+        name: its type name ("A", "B", ...; first appearance).
+        form: posture ids of the cycle.
+        runs: runs in which it was greedy at one evaluation point or more.
+        points: evaluation points (summed over runs) at which it was greedy.
+        share: ``points`` over all evaluation points of all runs, in [0, 1].
+        first_step: earliest learning step at which it was greedy (any run).
+        final_runs: runs whose last evaluation point had it.
+        mean: its physical reward per step (``unit`` per step).
+        unit: physical unit.
+    """
+
+    name: str
+    form: tuple[int, ...]
+    runs: int
+    points: int
+    share: float
+    first_step: int
+    final_runs: int
+    mean: float
+    unit: str
+
+    def to_dict(self) -> dict:
+        """JSON-able dict."""
+        return {
+            "name": self.name,
+            "form": list(self.form),
+            "runs": self.runs,
+            "points": self.points,
+            "share": self.share,
+            "first_step": self.first_step,
+            "final_runs": self.final_runs,
+            "mean": self.mean,
+            "unit": self.unit,
+        }
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One step of a motion form.
+
+    Attributes:
+        source: posture id before the step.
+        target: posture id after it.
+        travel: mean measured travel of the step (``unit``; database ``mean/<measure>``).
+        std: its sample standard deviation over the repeats (0 if unknown).
+        share: ``travel`` over the form's travel per cycle (shares sum to 1; a step that moves
+            the robot backwards has a negative share).
+    """
+
+    source: int
+    target: int
+    travel: float
+    std: float
+    share: float
+
+    def to_dict(self) -> dict:
+        """JSON-able dict."""
+        return {"from": self.source, "to": self.target, "travel": self.travel, "std": self.std, "share": self.share}
+
+
+@dataclass(frozen=True)
+class EffectiveActions:
+    """Which transitions of a motion form carry its travel (seed 001, 4.3's "pushing" step).
+
+    Attributes:
+        form: posture ids of the cycle.
+        measure: database measure used ("dx", "dy" or "dyaw").
+        unit: its unit ("mm" or "deg").
+        transitions: every step of the cycle, in order (the last one closes the cycle).
+        total: travel per cycle (``unit``).
+        mean: travel per step (``unit`` per step).
+        effective: index into ``transitions`` of the largest share (ties: the first).
+    """
+
+    form: tuple[int, ...]
+    measure: str
+    unit: str
+    transitions: tuple[Transition, ...]
+    total: float
+    mean: float
+    effective: int
+
+    @property
+    def effective_transition(self) -> Transition:
+        """The step with the largest share of the travel."""
+        return self.transitions[self.effective]
+
+    def to_dict(self) -> dict:
+        """JSON-able dict."""
+        eff = self.effective_transition
+        return {
+            "form": list(self.form),
+            "measure": self.measure,
+            "unit": self.unit,
+            "total": self.total,
+            "mean": self.mean,
+            "effective": {"from": eff.source, "to": eff.target, "travel": eff.travel, "share": eff.share},
+            "transitions": [t.to_dict() for t in self.transitions],
+        }
+
+
+# ----------------------------------------------------------------------------- extraction
+
+
+def greedy_form(mdp: TabularMDP, q: np.ndarray) -> tuple[int, ...]:
+    """The motion form of Q table ``q``: the greedy cycle from the start state (seed 001, 4.2).
+
+    Args:
+        mdp: the problem.
+        q: (S, A) Q table.
+
+    Returns:
+        The cycle's states in visiting order, rotated to start at the smallest id; greedy ties
+        go to the lowest action id (:mod:`lab.evaluation`'s conventions).
+    """
+    return motion_form(mdp, greedy_actions(mdp, q))
+
+
+def _keep(steps: np.ndarray, until: int | None, every: int | None, skip_initial: bool) -> np.ndarray:
+    keep = np.ones(steps.size, dtype=bool)
+    if skip_initial:
+        keep &= steps > 0
+    if until is not None:
+        keep &= steps <= until
+    if every is not None:
+        keep &= steps % every == 0
+    return keep
+
+
+def _check_count(name: str, value, minimum: int) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise QlabError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def form_history(
+    source,
+    *,
+    mdp: TabularMDP | None = None,
+    until: int | None = None,
+    every: int | None = None,
+    skip_initial: bool = True,
+) -> list[RunForms]:
+    """History of the greedy motion form of every run (seed 001, 4.2 and Fig. 8).
+
+    Args:
+        source: a results file path, a :class:`lab.results.Results`, a sequence of
+            :class:`lab.evaluation.RunEvaluation`, or a sequence of
+            :class:`lab.learners.LearningRun` (evaluated on ``mdp``).
+        mdp: the problem the runs learned (needed for ``LearningRun`` sources only).
+        until: keep evaluation points up to this learning step (seed 001: 5000); None keeps all.
+        every: keep only points whose step is a multiple of this (seed 001: 100); None keeps
+            every recorded point.
+        skip_initial: drop step 0, the untrained all-zero table (whose greedy walk is the
+            lowest-id tie-break, posture 0, not anything learned).
+
+    Returns:
+        One :class:`RunForms` per run, in the source's order.
+
+    Raises:
+        QlabError: an unreadable source, or no evaluation point left after filtering.
+    """
+    until = _check_count("until", until, 1)
+    every = _check_count("every", every, 1)
+    if isinstance(source, str | os.PathLike):
+        source = read_results(source)
+    rows: list[tuple[str, np.ndarray, list, np.ndarray, str]] = []
+    if isinstance(source, Results):
+        unit = str(source.attrs.get("unit", ""))
+        for rec in source.runs:
+            rows.append((rec.seed, np.asarray(rec.curve["step"]), rec.forms, np.asarray(rec.curve["mean"]), unit))
+    else:
+        items = list(source)
+        if not items:
+            raise QlabError("no runs to take a motion-form history from")
+        for item in items:
+            if isinstance(item, LearningRun):
+                if mdp is None:
+                    raise QlabError("form_history needs the mdp to evaluate LearningRun objects")
+                seed = str(item.seed)
+                item = evaluate(mdp, item)
+            elif isinstance(item, RunEvaluation):
+                seed = ""
+            else:
+                raise QlabError(
+                    f"cannot take a motion-form history from {type(item).__name__}; "
+                    "give a results file, Results, RunEvaluation or LearningRun objects"
+                )
+            rows.append((seed, np.asarray(item.steps), item.forms, np.asarray(item.mean), item.unit))
+    if not rows:
+        raise QlabError("the source holds no runs")
+    out = []
+    for i, (seed, steps, forms, mean, unit) in enumerate(rows):
+        keep = _keep(steps, until, every, skip_initial)
+        if not keep.any():
+            raise QlabError(
+                f"run {i} has no evaluation point left (until={until}, every={every}); "
+                f"its points are at steps {steps[:3].tolist()}..."
+            )
+        idx = np.flatnonzero(keep)
+        out.append(
+            RunForms(
+                run=i,
+                seed=seed,
+                steps=tuple(int(steps[k]) for k in idx),
+                forms=tuple(tuple(int(s) for s in forms[k]) for k in idx),
+                mean=tuple(float(mean[k]) for k in idx),
+                unit=unit,
+            )
+        )
+    return out
+
+
+# ----------------------------------------------------------------------------- naming, counting
+
+
+def type_name(index: int) -> str:
+    """Spreadsheet-style type name: 0 -> "A", 25 -> "Z", 26 -> "AA", 27 -> "AB"."""
+    if index < 0:
+        raise QlabError(f"type index must be >= 0, got {index}")
+    name = ""
+    n = index + 1
+    while n:
+        n, r = divmod(n - 1, 26)
+        name = chr(ord("A") + r) + name
+    return name
+
+
+def name_forms(histories: Sequence[RunForms], *, order: str = "run") -> dict[tuple[int, ...], str]:
+    """Name every form seen "Type A", "B", ... by first appearance (seed 001, Fig. 7-8).
+
+    Args:
+        histories: from :func:`form_history`.
+        order: "run": read run 0 from start to end, then run 1, ... (so the first run reads
+            A, B, C in time, like Fig. 8's representative run); "step": by the earliest
+            learning step in any run (ties: lower run index first).
+
+    Returns:
+        Form -> name, in naming order.
+    """
+    if order not in ("run", "step"):
+        raise QlabError(f"order must be 'run' or 'step', got {order!r}")
+    seen: dict[tuple[int, ...], tuple] = {}
+    for h in histories:
+        for k, (step, form) in enumerate(zip(h.steps, h.forms, strict=True)):
+            key = (h.run, k) if order == "run" else (step, h.run, k)
+            if form not in seen or key < seen[form]:
+                seen[form] = key
+    ranked = sorted(seen, key=seen.__getitem__)
+    return {form: type_name(i) for i, form in enumerate(ranked)}
+
+
+def form_frequency(histories: Sequence[RunForms], names: dict | None = None) -> list[FormStat]:
+    """How many runs and evaluation points each form was the greedy cycle.
+
+    Args:
+        histories: from :func:`form_history`.
+        names: from :func:`name_forms` (default: computed with ``order="run"``).
+
+    Returns:
+        One :class:`FormStat` per form, most evaluation points first (ties: naming order).
+    """
+    if not histories:
+        raise QlabError("no runs to count motion forms in")
+    names = name_forms(histories) if names is None else names
+    rank = {f: i for i, f in enumerate(names)}
+    total = sum(len(h.forms) for h in histories)
+    points: dict[tuple, int] = {}
+    runs: dict[tuple, int] = {}
+    first: dict[tuple, int] = {}
+    final: dict[tuple, int] = {}
+    mean: dict[tuple, float] = {}
+    unit = histories[0].unit
+    for h in histories:
+        for step, form, m in zip(h.steps, h.forms, h.mean, strict=True):
+            points[form] = points.get(form, 0) + 1
+            first[form] = min(first.get(form, step), step)
+            mean[form] = m
+        for form in set(h.forms):
+            runs[form] = runs.get(form, 0) + 1
+        final[h.final_form] = final.get(h.final_form, 0) + 1
+    missing = [f for f in points if f not in names]
+    if missing:
+        raise QlabError(f"form {format_form(missing[0])} has no name; build names from the same histories")
+    stats = [
+        FormStat(
+            name=names[f],
+            form=f,
+            runs=runs[f],
+            points=points[f],
+            share=points[f] / total,
+            first_step=int(first[f]),
+            final_runs=final.get(f, 0),
+            mean=float(mean[f]),
+            unit=unit,
+        )
+        for f in points
+    ]
+    stats.sort(key=lambda s: (-s.points, rank[s.form]))
+    return stats
+
+
+# ----------------------------------------------------------------------------- effective action
+
+
+def _db(db):
+    if isinstance(db, str | os.PathLike):
+        from lab import database
+
+        return database.read(db)
+    return db
+
+
+def _check_form(db, form) -> tuple[int, ...]:
+    try:
+        form = tuple(int(s) for s in form)
+    except (TypeError, ValueError):
+        raise QlabError(f"a motion form is a sequence of posture ids, got {form!r}") from None
+    if not form:
+        raise QlabError("a motion form needs at least one posture")
+    n = db.n_states
+    bad = [s for s in form if not 0 <= s < n]
+    if bad:
+        raise QlabError(f"posture id {bad[0]} is not in this {db.robot} database (ids 0..{n - 1})")
+    return form
+
+
+def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, ...]:
+    """Mean travel of each step of a motion form, read from the database (seed 001, Fig. 7, 10).
+
+    Args:
+        db: a :class:`lab.database.RewardDatabase` or a path to one.
+        form: posture ids of the cycle; step i goes from ``form[i]`` to ``form[i + 1]`` (the
+            last step closes the cycle back to ``form[0]``).
+        measure: "dx" (mm, forward), "dy" (mm, left) or "dyaw" (deg).
+
+    Returns:
+        One value per step, in the measure's unit.
+    """
+    db = _db(db)
+    if measure not in _MEASURE_UNITS:
+        raise QlabError(f"unknown measure {measure!r}; choose one of {', '.join(_MEASURE_UNITS)}")
+    form = _check_form(db, form)
+    m = np.asarray(db.mean[measure], dtype=np.float64)
+    vals = [float(m[s, form[(i + 1) % len(form)]]) for i, s in enumerate(form)]
+    if not np.isfinite(vals).all():
+        raise QlabError(f"the database has no measured {measure} for a step of {format_form(form)}")
+    return tuple(vals)
+
+
+def effective_actions(db, form: Sequence[int], measure: str = "dx") -> EffectiveActions:
+    """Per-transition travel of a motion form and each one's share of the cycle's travel.
+
+    Seed 001, 4.3 reads the learned forms step by step (the rear part pushes the robot from 14
+    to the next state); this makes that reading a number: share_i = travel_i / sum(travel).
+
+    Args:
+        db: a :class:`lab.database.RewardDatabase` or a path to one.
+        form: posture ids of the cycle.
+        measure: "dx", "dy" or "dyaw".
+
+    Raises:
+        QlabError: the form travels (almost) nothing per cycle (below 1e-9 of the unit), so
+            shares are undefined; unknown postures or measure.
+    """
+    db = _db(db)
+    travels = form_travels(db, form, measure)
+    form = _check_form(db, form)
+    total = float(np.sum(travels))
+    if abs(total) < 1e-9:
+        raise QlabError(f"motion form {format_form(form)} travels nothing per cycle; no shares to compute")
+    std_table = db.std.get(measure) if hasattr(db, "std") else None
+    trans = []
+    for i, (s, t) in enumerate(zip(form, travels, strict=True)):
+        nxt = form[(i + 1) % len(form)]
+        sd = float(std_table[s, nxt]) if std_table is not None else 0.0
+        trans.append(Transition(s, nxt, t, sd if np.isfinite(sd) else 0.0, t / total))
+    eff = int(np.argmax([t.share for t in trans]))
+    return EffectiveActions(
+        form=form,
+        measure=measure,
+        unit=_MEASURE_UNITS[measure],
+        transitions=tuple(trans),
+        total=total,
+        mean=total / len(form),
+        effective=eff,
+    )
+
+
+def history_summary(histories: Sequence[RunForms], names: dict | None = None) -> dict:
+    """The history, names and frequencies as one JSON-able dict (for the report).
+
+    Returns:
+        ``{"runs", "points", "unit", "names": [{"name", "form"}], "frequency": [FormStat dicts],
+        "final_forms": [{"run", "name", "form", "mean"}], "changes": [per run, number of form
+        changes], "timeline": [{"run", "steps", "names"}]}``.
+    """
+    names = name_forms(histories) if names is None else names
+    stats = form_frequency(histories, names)
+    return {
+        "runs": len(histories),
+        "points": sum(len(h.forms) for h in histories),
+        "unit": histories[0].unit,
+        "names": [{"name": n, "form": list(f)} for f, n in names.items()],
+        "frequency": [s.to_dict() for s in stats],
+        "final_forms": [
+            {"run": h.run, "name": names[h.final_form], "form": list(h.final_form), "mean": h.mean[-1]}
+            for h in histories
+        ],
+        "changes": [sum(a != b for a, b in zip(h.forms, h.forms[1:], strict=False)) for h in histories],
+        "timeline": [{"run": h.run, "steps": list(h.steps), "names": [names[f] for f in h.forms]} for h in histories],
+    }
+
+
+# ----------------------------------------------------------------------------- plots
+
+
+def _label(name: str, form: tuple[int, ...], mean: float, unit: str, width: int = 22) -> str:
+    ids = format_form(form)
+    if len(ids) > width:
+        ids = ids[: width - 3] + "..."
+    return f"Type {name}: {ids} ({mean:.1f} {unit}/step)" if unit else f"Type {name}: {ids}"
+
+
+def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0") -> None:
+    """Fig. 8 of seed 001: which motion form is greedy at each evaluation step of one run.
+
+    The y axis lists the forms this run visited, in naming order (first appearance at the
+    bottom), labelled with their posture ids and travel per step; the line steps between them.
+
+    Args:
+        history: one run's :class:`RunForms`.
+        names: from :func:`name_forms` over the same (or more) histories.
+        ax: matplotlib Axes to draw on.
+        color: line colour.
+    """
+    rank = {f: i for i, f in enumerate(names)}
+    present = sorted(set(history.forms), key=rank.__getitem__)
+    row = {f: i for i, f in enumerate(present)}
+    mean = dict(zip(history.forms, history.mean, strict=True))
+    y = [row[f] for f in history.forms]
+    ax.step(history.steps, y, where="post", color=color, lw=1.2)
+    ax.plot(history.steps, y, "o", ms=2.5, color=color)
+    ax.set_yticks(range(len(present)))
+    ax.set_yticklabels([_label(names[f], f, mean[f], history.unit) for f in present], fontsize=7)
+    ax.set_ylim(-0.6, len(present) - 0.4)
+    ax.set_xlim(0, max(history.steps) * 1.01)
+    ax.set_xlabel("learning step")
+    ax.set_ylabel("greedy motion form")
+    ax.grid(axis="x", alpha=0.3)
+    final = history.final_form
+    ax.set_title(f"run {history.run}: motion form during learning (final: Type {names[final]})", fontsize=9)
+
+
+def plot_timeline_runs(histories: Sequence[RunForms], names: dict, ax, *, top: int = 8) -> None:
+    """Every run as a horizontal band coloured by the greedy form at each evaluation step.
+
+    The ``top`` most frequent forms get their own colour (legend); the others are grey.
+
+    Args:
+        histories: from :func:`form_history`.
+        names: from :func:`name_forms`.
+        ax: matplotlib Axes.
+        top: number of forms with their own colour.
+    """
+    import matplotlib
+
+    stats = form_frequency(histories, names)
+    cmap = matplotlib.colormaps["tab10" if top <= 10 else "tab20"]
+    colored = {s.form: cmap(i % cmap.N) for i, s in enumerate(stats[:top])}
+    other = (0.82, 0.82, 0.82, 1.0)
+    for i, h in enumerate(histories):
+        steps = list(h.steps)
+        width = steps[1] - steps[0] if len(steps) > 1 else 1
+        ends = steps[1:] + [steps[-1] + width]
+        k = 0
+        while k < len(steps):  # merge runs of the same form into one bar
+            j = k
+            while j + 1 < len(steps) and h.forms[j + 1] == h.forms[k]:
+                j += 1
+            ax.broken_barh(
+                [(steps[k], ends[j] - steps[k])],
+                (i - 0.4, 0.8),
+                facecolors=colored.get(h.forms[k], other),
+                edgecolor="white",
+                linewidth=0.3,
+            )
+            k = j + 1
+    from matplotlib.patches import Patch
+
+    handles = [
+        Patch(color=colored[s.form], label=_label(s.name, s.form, s.mean, s.unit, width=18)) for s in stats[:top]
+    ]
+    if len(stats) > top:
+        handles.append(Patch(color=other, label=f"{len(stats) - top} other forms"))
+    ax.legend(handles=handles, fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    ax.set_yticks(range(len(histories)))
+    ax.set_yticklabels([f"run {h.run}" for h in histories], fontsize=7)
+    ax.set_ylim(len(histories) - 0.5, -0.5)
+    last = max(h.steps[-1] for h in histories)
+    ax.set_xlim(0, last * 1.01)
+    ax.set_xlabel("learning step")
+    ax.set_title(f"greedy motion form of {len(histories)} runs", fontsize=9)
+
+
+def plot_form_frequency(stats: Sequence[FormStat], ax, *, top: int = 15) -> None:
+    """Horizontal bars: share of evaluation points at which each form was greedy.
+
+    Each bar is annotated with the number of runs that saw the form and that ended in it.
+
+    Args:
+        stats: from :func:`form_frequency` (most frequent first).
+        ax: matplotlib Axes.
+        top: number of forms shown.
+    """
+    shown = list(stats[:top])
+    if not shown:
+        raise QlabError("no motion forms to plot")
+    y = np.arange(len(shown))
+    ax.barh(y, [100 * s.share for s in shown], color="#4c72b0")
+    for k, s in enumerate(shown):
+        ax.text(100 * s.share, k, f"  {s.runs} run{'s' if s.runs != 1 else ''}, final in {s.final_runs}", va="center", fontsize=6.5)
+    ax.set_yticks(y)
+    ax.set_yticklabels([_label(s.name, s.form, s.mean, s.unit) for s in shown], fontsize=7)
+    ax.set_ylim(len(shown) - 0.5, -0.5)
+    ax.set_xlim(0, 100 * max(s.share for s in shown) * 1.45)
+    ax.set_xlabel("evaluation points with this greedy form (%)")
+    ax.set_title(f"motion-form frequency (top {len(shown)} of {len(stats)} forms)", fontsize=9)
