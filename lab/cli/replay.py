@@ -1,0 +1,110 @@
+"""``qlab replay DB --motion-form 2,14,20``: execute a learned motion form in PyBullet again."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from lab.errors import QlabError
+
+EXAMPLE = """\
+examples:
+  qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15
+  qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15 --terrain uphill --json
+  qlab replay databases/starfish-flat.h5 --motion-form 16,29 --steps 20 --gif starfish.gif
+
+The robot is settled in the form's first posture on the database's terrain (or --terrain) and
+the form's postures are commanded cyclically for --steps transitions, with the database's world
+settings and no rig noise. Travel per step is the net displacement of the centre of mass
+projected on --along (degrees counter-clockwise from +x, the start heading; default 0), divided
+by the steps; x and y are always reported. The prediction dead-reckons the database's mean
+dx, dy, dyaw of the same transitions (on the database's own terrain).
+--json keys: mm_per_step, predicted_mm_per_step, relative_error, travel_mm {x, y},
+predicted_travel_mm {x, y}, mm_per_step_xy {x, y}, direction_deg, trajectory [{x, y, yaw}]
+(mm, mm, deg; row 0 is the settled start), predicted_trajectory, transitions, postures, ...
+--gif renders one frame per step with PyBullet's TinyRenderer (no display needed).
+"""
+
+
+def register(sub) -> None:
+    """Add the ``replay`` verb."""
+    p = sub.add_parser(
+        "replay",
+        help="execute a motion form cyclically in PyBullet and compare with the database",
+        description="Replay a motion form (a cycle of posture ids) in PyBullet for N steps from a settled "
+        "start and report the trajectory of the centre, the travel per step measured and the travel "
+        "per step the database predicted for the same transitions.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("db", metavar="DB", help="reward database file (.h5): robot, terrain, world settings, prediction")
+    p.add_argument("--motion-form", required=True, help="comma-separated posture ids of the cycle, e.g. 2,23,5,4,15")
+    p.add_argument("--terrain", help="terrain to replay on (default: the database's)")
+    p.add_argument("--steps", type=int, default=20, help="transitions to execute (default 20, seed 001 Fig. 11)")
+    p.add_argument("--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--gif", metavar="FILE", help="write an animated GIF of the replay")
+    p.add_argument("--gif-size", default="320x240", metavar="WxH", help="GIF frame size in px (default 320x240)")
+    p.add_argument("--fps", type=float, default=4.0, help="GIF frames (steps) per second (default 4)")
+    p.set_defaults(func=run)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise QlabError(f"--gif-size must look like 320x240, got {text!r}") from None
+    return w, h
+
+
+def run(args) -> int:
+    """Run the verb."""
+    from lab import database
+    from lab.cli.execute import parse_ids
+    from lab.replay import RenderConfig, replay, write_gif
+
+    form = parse_ids(args.motion_form, "motion-form")
+    if not math.isfinite(args.along):
+        raise QlabError(f"--along must be a finite number of degrees, got {args.along}")
+    render = None
+    if args.gif:
+        w, h = _size(args.gif_size)
+        render = RenderConfig(width=w, height=h, fps=args.fps)
+        if Path(args.gif).is_dir():
+            raise QlabError(f"--gif {args.gif} is a directory")
+    db = database.read(args.db)
+    res = replay(db, form, terrain=args.terrain, steps=args.steps, along_deg=args.along, render=render)
+    if args.gif:
+        write_gif(res.frames, args.gif, fps=render.fps)
+    if args.json:
+        out = {"database": Path(args.db).name, **res.to_dict()}
+        if args.gif:
+            out["gif"] = str(args.gif)
+        print(json.dumps(out, allow_nan=False))
+        return 0
+    print(
+        f"replay     {'-'.join(map(str, res.motion_form))} of {Path(args.db).name} ({res.robot}) on {res.terrain}, "
+        f"{res.steps} steps from a settled start in posture {res.motion_form[0]}"
+    )
+    print(f"{'step':>5} {'posture':>8} {'x mm':>9} {'y mm':>9} {'yaw deg':>8} {'pred x':>9} {'pred y':>9}")
+    for k, (x, y, yaw) in enumerate(res.trajectory):
+        px, py, _ = res.predicted[k]
+        print(f"{k:>5} {int(res.postures[k]):>8} {x:>9.2f} {y:>9.2f} {yaw:>8.2f} {px:>9.2f} {py:>9.2f}")
+    if res.failure:
+        print(f"stopped    transition {res.completed_steps + 1} failed ({res.failure})")
+    tx, ty = res.travel_mm
+    print(
+        f"travel     x {tx:.2f} mm, y {ty:.2f} mm over {res.completed_steps} steps, "
+        f"direction {res.direction_deg:.1f} deg"
+    )
+    rel = res.relative_error
+    rel_text = "" if rel is None else f" ({100 * rel:+.1f}% vs predicted)"
+    print(
+        f"per step   {res.mm_per_step:.3f} mm/step along {res.along_deg:g} deg measured, "
+        f"{res.predicted_mm_per_step:.3f} predicted from the {res.database_terrain} database{rel_text}"
+    )
+    if args.gif:
+        print(f"wrote      {args.gif} ({len(res.frames)} frames)")
+    return 0

@@ -1,0 +1,515 @@
+"""Replay a motion form in PyBullet and compare the travel with the database's prediction.
+
+A motion form (seed 001, 4.2) is a cycle of postures, e.g. ``(2, 23, 5, 4, 15)``. Replaying it
+settles the robot in the form's first posture and then commands the form's postures cyclically,
+one transition per step, for ``steps`` transitions: for the form ``(a, b, c)`` the executed
+sequence is ``a -> b -> c -> a -> b -> ...``. This is the check seed 001 makes with its real
+robots (Fig. 11, 15, 16: 20-step cumulative travel and trajectories of the learned forms).
+
+What is measured (decisions documented once, here):
+
+- **Trajectory of the centre.** The robot's centre of mass (SPEC.md section 5: the paper tracked
+  an LED at the centre) in the plane frame after each step: ``x``, ``y`` (mm, relative to the
+  settled start) and the heading ``yaw`` (deg, counter-clockwise from +x, unwrapped). Row 0 is
+  the settled start. The plane frame's +x is the heading the robot is settled in; on the slopes
+  +x points up the plane for "uphill" and down it for "downhill" (slopes tilt gravity, the plane
+  stays level, so x and y are along the plane).
+- **Travel per step.** The *net* displacement of the centre over the replay, projected on a
+  direction fixed in the plane (``along_deg``, default 0 = +x, the start heading), divided by
+  the number of steps: ``(x_N cos(phi) + y_N sin(phi)) / N`` in mm/step. Net, not path length,
+  so that sideways wobble is not progress and slipping back down a slope counts negative
+  (Fig. 11). For the caterpillar and the starfish's +x forms this is the displacement along +x
+  per step; both components are always reported too (``mm_per_step_xy``), and the direction
+  reached, ``atan2(y_N, x_N)`` in degrees (Fig. 16).
+- **Prediction.** The database's mean measures of the same transitions, dead-reckoned: each
+  ``mean dx, dy`` (mm, heading frame at the start of the transition) is rotated by the predicted
+  heading and added, and the heading turns by ``mean dyaw``. The prediction starts from the
+  measured settled heading. With negligible turning this is the learner's ``mm_per_step`` of the
+  form (mean of ``mean dx`` over the cycle) when N is a whole number of cycles.
+- Physics is the database's: its ``config["world"]`` settings, no rig noise (the database
+  averaged noisy repeats; the replay is one clean rollout). No rebasing: the plane is large.
+- A transition the world flags as failed (robot flipped, simulation diverged) ends the replay;
+  ``completed_steps`` says how many transitions were measured and travel per step is over those.
+
+Public API:
+
+- ``replay(db_or_robot, motion_form, *, terrain=None, steps=20, world_config=None,
+  along_deg=0.0, render=None) -> ReplayResult``
+- ``RenderConfig(width=320, height=240, fps=4, trail=True)``: frames for a GIF, rendered with
+  PyBullet's TinyRenderer (no display needed), one frame per step with a fixed camera framing
+  the whole trajectory.
+- ``write_gif(frames, path, *, fps=4) -> Path``: an animated GIF (Pillow), written atomically.
+- ``predict(db, sequence, *, yaw0_deg=0.0) -> np.ndarray``: dead-reckoned (N+1, 3) trajectory.
+
+Example:
+    >>> from lab import database
+    >>> res = replay(database.read("databases/caterpillar-flat.h5"), (2, 23, 5, 4, 15))
+    >>> round(res.mm_per_step, 1), round(res.predicted_mm_per_step, 1)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lab.errors import QlabError
+from lab.robots import RobotSpec, load_robot
+from lab.terrains import Terrain, load_terrain
+from lab.world import World, WorldConfig
+
+__all__ = ["MAX_STEPS", "RenderConfig", "ReplayResult", "predict", "replay", "write_gif"]
+
+MAX_STEPS = 10_000  # transitions; a guard against typos, far beyond any study's needs
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How to render a replay into frames (PyBullet TinyRenderer, software, no display)."""
+
+    width: int = 320  # px
+    height: int = 240  # px
+    fps: float = 4.0  # frames per second of the GIF (one frame per step)
+    trail: bool = True  # draw a small marker at the centre after every step
+
+    def __post_init__(self):
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 16 <= v <= 2048:
+                raise QlabError(f"render {name} must be an integer in 16..2048 px, got {v!r}")
+        if not (isinstance(self.fps, int | float) and math.isfinite(self.fps) and 0 < self.fps <= 60):
+            raise QlabError(f"render fps must be in (0, 60], got {self.fps!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ReplayResult:
+    """What replaying a motion form did, and what the database predicted.
+
+    Attributes:
+        robot: robot name.
+        terrain: terrain name the replay ran on.
+        database_terrain: terrain of the database the prediction comes from ("" without one).
+        motion_form: the form's posture ids, in cycle order.
+        postures: (N+1,) posture ids: the settled start, then the target of each step.
+        trajectory: (K+1, 3) float64: x (mm), y (mm), yaw (deg) of the centre after each of the
+            K completed steps, plane frame, x and y relative to the settled start; row 0 is the
+            settled start.
+        predicted: (N+1, 3) float64, the same from the database's means (dead-reckoned), or
+            None when replaying a bare robot.
+        transitions: the world's record of every completed step (heading-frame dx, dy in mm,
+            dyaw and tilt in deg, steps, flags).
+        along_deg: direction (deg, counter-clockwise from +x) travel per step is measured along.
+        steps: transitions requested (N).
+        completed_steps: transitions measured (K); less than N only after a failed transition.
+        failure: flag names of the failed transition that ended the replay ("" if none).
+        world_config: the physics settings used.
+        frames: rendered RGB frames ((H, W, 3) uint8) if a RenderConfig was given.
+    """
+
+    robot: str
+    terrain: str
+    database_terrain: str
+    motion_form: tuple[int, ...]
+    postures: np.ndarray
+    trajectory: np.ndarray
+    predicted: np.ndarray | None
+    transitions: tuple
+    along_deg: float
+    steps: int
+    completed_steps: int
+    failure: str
+    world_config: dict
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        """Net displacement (x, y) of the centre over the completed steps (mm, plane frame)."""
+        return float(self.trajectory[-1, 0]), float(self.trajectory[-1, 1])
+
+    @property
+    def mm_per_step_xy(self) -> tuple[float, float]:
+        """Net displacement per completed step along +x and +y (mm/step)."""
+        k = max(self.completed_steps, 1)
+        x, y = self.travel_mm
+        return x / k, y / k
+
+    @property
+    def mm_per_step(self) -> float:
+        """Net displacement per completed step along ``along_deg`` (mm/step)."""
+        return _along(self.mm_per_step_xy, self.along_deg)
+
+    @property
+    def direction_deg(self) -> float:
+        """Direction of the net displacement, atan2(y, x) in degrees in [0, 360)."""
+        return _direction(*self.travel_mm)
+
+    @property
+    def predicted_travel_mm(self) -> tuple[float, float] | None:
+        """Predicted net displacement (x, y) over the same completed steps (mm)."""
+        if self.predicted is None:
+            return None
+        row = self.predicted[self.completed_steps]
+        return float(row[0]), float(row[1])
+
+    @property
+    def predicted_mm_per_step_xy(self) -> tuple[float, float] | None:
+        """Predicted net displacement per step along +x and +y (mm/step)."""
+        t = self.predicted_travel_mm
+        if t is None:
+            return None
+        k = max(self.completed_steps, 1)
+        return t[0] / k, t[1] / k
+
+    @property
+    def predicted_mm_per_step(self) -> float | None:
+        """Predicted travel per step along ``along_deg`` (mm/step)."""
+        xy = self.predicted_mm_per_step_xy
+        return None if xy is None else _along(xy, self.along_deg)
+
+    @property
+    def predicted_direction_deg(self) -> float | None:
+        """Direction of the predicted net displacement (deg in [0, 360))."""
+        t = self.predicted_travel_mm
+        return None if t is None else _direction(*t)
+
+    @property
+    def relative_error(self) -> float | None:
+        """(measured - predicted) / |predicted| travel per step; None if no prediction or it is 0."""
+        p = self.predicted_mm_per_step
+        if p is None or p == 0.0:
+            return None
+        return (self.mm_per_step - p) / abs(p)
+
+    def cumulative_travel(self) -> np.ndarray:
+        """(K+1,) travel along ``along_deg`` after each step (mm), 0 at the start (Fig. 11)."""
+        a = math.radians(self.along_deg)
+        return self.trajectory[:, 0] * math.cos(a) + self.trajectory[:, 1] * math.sin(a)
+
+    def predicted_cumulative_travel(self) -> np.ndarray | None:
+        """(N+1,) predicted travel along ``along_deg`` after each step (mm)."""
+        if self.predicted is None:
+            return None
+        a = math.radians(self.along_deg)
+        return self.predicted[:, 0] * math.cos(a) + self.predicted[:, 1] * math.sin(a)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (finite numbers; None where there is no prediction)."""
+        pred = self.predicted_travel_mm
+        pxy = self.predicted_mm_per_step_xy
+        xy = self.mm_per_step_xy
+        return {
+            "robot": self.robot,
+            "terrain": self.terrain,
+            "database_terrain": self.database_terrain,
+            "motion_form": list(self.motion_form),
+            "steps": self.steps,
+            "completed_steps": self.completed_steps,
+            "failure": self.failure,
+            "along_deg": self.along_deg,
+            "mm_per_step": self.mm_per_step,
+            "mm_per_step_xy": {"x": xy[0], "y": xy[1]},
+            "travel_mm": {"x": self.travel_mm[0], "y": self.travel_mm[1]},
+            "direction_deg": self.direction_deg,
+            "predicted_mm_per_step": self.predicted_mm_per_step,
+            "predicted_mm_per_step_xy": None if pxy is None else {"x": pxy[0], "y": pxy[1]},
+            "predicted_travel_mm": None if pred is None else {"x": pred[0], "y": pred[1]},
+            "predicted_direction_deg": self.predicted_direction_deg,
+            "relative_error": self.relative_error,
+            "postures": [int(p) for p in self.postures],
+            "trajectory": [{"x": float(x), "y": float(y), "yaw": float(w)} for x, y, w in self.trajectory],
+            "predicted_trajectory": None
+            if self.predicted is None
+            else [{"x": float(x), "y": float(y), "yaw": float(w)} for x, y, w in self.predicted],
+            "transitions": [t.to_dict() for t in self.transitions],
+        }
+
+
+def _along(xy: tuple[float, float], along_deg: float) -> float:
+    a = math.radians(along_deg)
+    return xy[0] * math.cos(a) + xy[1] * math.sin(a)
+
+
+def _direction(x: float, y: float) -> float:
+    return math.degrees(math.atan2(y, x)) % 360.0
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def _check_form(motion_form: Sequence[int], n_states: int) -> tuple[int, ...]:
+    if isinstance(motion_form, str | bytes) or not isinstance(motion_form, Sequence | np.ndarray):
+        raise QlabError(f"a motion form is a sequence of posture ids, got {motion_form!r}")
+    form = []
+    for p in motion_form:
+        if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 0 <= int(p) < n_states:
+            raise QlabError(f"motion form posture {p!r} is not a posture id in 0..{n_states - 1}")
+        form.append(int(p))
+    if not form:
+        raise QlabError("a motion form needs at least one posture")
+    return tuple(form)
+
+
+def _sequence(form: tuple[int, ...], steps: int) -> np.ndarray:
+    """(steps+1,) posture ids: the first posture, then the form cyclically."""
+    return np.array([form[k % len(form)] for k in range(steps + 1)], dtype=np.int64)
+
+
+def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray:
+    """Dead-reckon the database's mean transitions along a posture sequence.
+
+    Args:
+        db: a :class:`lab.database.RewardDatabase`.
+        sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
+        yaw0_deg: heading at the start (deg, counter-clockwise from +x).
+
+    Returns:
+        (len(sequence), 3) float64: x, y (mm, plane frame, relative to the start) and heading
+        (deg) before the first and after each transition.
+    """
+    seq = [int(s) for s in sequence]
+    mdx, mdy, myaw = (np.asarray(db.mean[k], dtype=np.float64) for k in ("dx", "dy", "dyaw"))
+    out = np.zeros((len(seq), 3))
+    x = y = 0.0
+    yaw = float(yaw0_deg)
+    out[0] = (x, y, yaw)
+    for k, (a, b) in enumerate(zip(seq[:-1], seq[1:], strict=True), start=1):
+        dx, dy, dw = mdx[a, b], mdy[a, b], myaw[a, b]
+        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dw)):
+            raise QlabError(f"the database has no measured mean for transition {a} -> {b}")
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        x += c * dx - s * dy
+        y += s * dx + c * dy
+        yaw += dw
+        out[k] = (x, y, yaw)
+    return out
+
+
+def _resolve(db_or_robot, terrain, world_config):
+    """(robot spec, terrain, world config, database or None)."""
+    from lab import database
+
+    db = None
+    if isinstance(db_or_robot, database.RewardDatabase):
+        db = db_or_robot
+    elif isinstance(db_or_robot, str | os.PathLike) and Path(db_or_robot).suffix in (".h5", ".hdf5"):
+        db = database.read(db_or_robot)
+    if db is None:
+        if not isinstance(db_or_robot, RobotSpec | str | os.PathLike):
+            raise QlabError(f"replay needs a reward database or a robot, got {type(db_or_robot).__name__}")
+        robot = db_or_robot if isinstance(db_or_robot, RobotSpec) else load_robot(db_or_robot)
+        cfg = world_config or WorldConfig()
+        return robot, load_terrain(terrain or "flat"), cfg, None
+    robot = load_robot(db.robot)
+    if robot.n_postures != db.n_states:
+        raise QlabError(f"database has {db.n_states} postures, robot {robot.name!r} has {robot.n_postures}")
+    if world_config is None:
+        settings = db.attrs.get("config", {}).get("world", {})
+        try:
+            world_config = WorldConfig(**settings)
+        except TypeError as exc:
+            raise QlabError(f"the database's world settings do not fit this qlab: {exc}") from None
+    return robot, load_terrain(terrain or db.terrain), world_config, db
+
+
+def replay(
+    db_or_robot,
+    motion_form: Sequence[int],
+    *,
+    terrain: str | Terrain | None = None,
+    steps: int = 20,
+    world_config: WorldConfig | None = None,
+    along_deg: float = 0.0,
+    render: RenderConfig | None = None,
+) -> ReplayResult:
+    """Execute a motion form cyclically in PyBullet from a settled start in its first posture.
+
+    Args:
+        db_or_robot: a :class:`lab.database.RewardDatabase` or the path of one (its robot, its
+            terrain and its world settings are used, and its means give the prediction), or a
+            robot (name, robot.toml path or :class:`RobotSpec`; no prediction).
+        motion_form: posture ids of the cycle, in order; the first is the start posture.
+        terrain: terrain to replay on (default: the database's; "flat" for a bare robot).
+        steps: transitions to execute (seed 001 Fig. 11 uses 20).
+        world_config: physics settings (default: the database's ``config["world"]``).
+        along_deg: direction travel per step is measured along (deg counter-clockwise from +x,
+            the start heading).
+        render: if given, frames for a GIF are rendered after the replay (see RenderConfig).
+
+    Returns:
+        A :class:`ReplayResult`.
+
+    Raises:
+        QlabError: a bad form, step count, direction or database; a settle that fails.
+    """
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or not 1 <= steps <= MAX_STEPS:
+        raise QlabError(f"steps must be an integer in 1..{MAX_STEPS}, got {steps!r}")
+    steps = int(steps)
+    if not (isinstance(along_deg, int | float) and math.isfinite(along_deg)):
+        raise QlabError(f"along_deg must be a finite number of degrees, got {along_deg!r}")
+    robot, terr, cfg, db = _resolve(db_or_robot, terrain, world_config)
+    form = _check_form(motion_form, robot.n_postures)
+    seq = _sequence(form, steps)
+
+    traj = np.zeros((steps + 1, 3))
+    records = []
+    failure = ""
+    with World(robot, terr, cfg) as world:
+        start = world.settle(int(seq[0]))
+        if start.failed:
+            raise QlabError(f"settling {robot.name} in posture {seq[0]} failed ({', '.join(start.flag_names)})")
+        com0 = world.center_of_mass().copy()
+        heading = world.heading_deg()
+        yaw = heading
+        traj[0] = (0.0, 0.0, yaw)
+        poses = [_pose(world)]
+        for k in range(1, steps + 1):
+            rec = world.execute(int(seq[k]))
+            if rec.failed:
+                failure = ",".join(rec.flag_names)
+                break
+            records.append(rec)
+            com = world.center_of_mass()
+            new_heading = world.heading_deg()
+            yaw += _wrap_deg(new_heading - heading)
+            heading = new_heading
+            d = (com - com0) * 1000.0  # m -> mm
+            traj[k] = (d[0], d[1], yaw)
+            poses.append(_pose(world))
+        completed = len(records)
+        traj = traj[: completed + 1]
+        if not np.isfinite(traj).all():
+            raise QlabError("the simulation diverged during the replay (non-finite centre)")
+        frames = _render(world, poses, render) if render is not None else []
+
+    predicted = predict(db, seq, yaw0_deg=traj[0, 2]) if db is not None else None
+    return ReplayResult(
+        robot=robot.name,
+        terrain=terr.name,
+        database_terrain=db.terrain if db is not None else "",
+        motion_form=form,
+        postures=seq,
+        trajectory=traj,
+        predicted=predicted,
+        transitions=tuple(records),
+        along_deg=float(along_deg),
+        steps=steps,
+        completed_steps=completed,
+        failure=failure,
+        world_config=cfg.to_dict(),
+        frames=frames,
+    )
+
+
+# ----- rendering ---------------------------------------------------------------------------
+def _pose(world: World) -> tuple:
+    """Base pose and joint angles: enough to put the robot back for a frame."""
+    c = world.client
+    pos, quat = c.getBasePositionAndOrientation(world.body)
+    joints = [s[0] for s in c.getJointStates(world.body, list(range(c.getNumJoints(world.body))))]
+    return pos, quat, joints, world.center_of_mass().copy()
+
+
+def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndarray]:
+    """Render one frame per recorded pose with a fixed camera framing the whole trajectory.
+
+    Runs after the replay is measured: the robot is put back into each recorded pose (no
+    physics step), so rendering never changes what was measured. The camera's up vector is the
+    terrain's "up" (against gravity), so a slope looks like a slope.
+    """
+    import pybullet
+
+    c = world.client
+    coms = np.array([p[3] for p in poses])
+    lo, hi = coms.min(axis=0), coms.max(axis=0)
+    target = (lo + hi) / 2.0
+    extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))  # m
+    distance = 0.55 + 1.3 * extent  # m: the robot (~0.25 m) and its whole path stay in view
+    g = np.asarray(world.terrain.gravity(1.0))
+    up = -g / np.linalg.norm(g)
+    yaw, pitch = math.radians(-90.0 + 20.0), math.radians(35.0)  # camera at -y (right side), looking down
+    eye_dir = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
+    # express the camera offset in the terrain's frame (tilted like gravity) so a slope looks tilted
+    a = math.radians(world.terrain.slope_deg)
+    rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+    eye = target + distance * (rot @ eye_dir)
+    view = c.computeViewMatrix(cameraEyePosition=eye.tolist(), cameraTargetPosition=target.tolist(), cameraUpVector=up)
+    proj = c.computeProjectionMatrixFOV(fov=40.0, aspect=cfg.width / cfg.height, nearVal=0.01, farVal=20.0)
+    n_joints = c.getNumJoints(world.body)
+    # ground marks every 50 mm so that travel is visible against the plain plane
+    tick = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[0.003, 0.003, 0.0002], rgbaColor=[0.3, 0.24, 0.2, 1])
+    half = 0.5 * distance
+    gx = np.arange(math.floor((target[0] - half) / 0.05), math.ceil((target[0] + half) / 0.05) + 1) * 0.05
+    gy = np.arange(math.floor((target[1] - half) / 0.05), math.ceil((target[1] + half) / 0.05) + 1) * 0.05
+    for x in gx:
+        for y in gy:
+            c.createMultiBody(baseMass=0, baseVisualShapeIndex=tick, basePosition=[float(x), float(y), 0.0002])
+    if cfg.trail:
+        marker = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.004, rgbaColor=[0.95, 0.85, 0.1, 1])
+        start = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.007, rgbaColor=[0.1, 0.7, 0.2, 1])
+    frames = []
+    for i, (pos, quat, joints, com) in enumerate(poses):
+        c.resetBasePositionAndOrientation(world.body, pos, quat)
+        for j in range(n_joints):
+            c.resetJointState(world.body, j, joints[j], 0.0)
+        if cfg.trail:
+            shape = start if i == 0 else marker
+            c.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[com[0], com[1], 0.004])
+        img = c.getCameraImage(
+            cfg.width,
+            cfg.height,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            renderer=pybullet.ER_TINY_RENDERER,
+            shadow=1,
+            lightDirection=[0.4, -0.6, 1.0],
+        )
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (cfg.height, cfg.width, 4))
+        frames.append(rgba[:, :, :3].copy())
+    return frames
+
+
+def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: float = 4.0) -> Path:
+    """Write RGB frames as a looping animated GIF (Pillow), atomically (temp file + rename).
+
+    Args:
+        frames: (H, W, 3) uint8 arrays, all the same size.
+        path: output file.
+        fps: frames per second.
+
+    Returns:
+        The path written.
+    """
+    from PIL import Image
+
+    if not frames:
+        raise QlabError("no frames to write")
+    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+        raise QlabError(f"fps must be a positive number, got {fps!r}")
+    path = Path(path)
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    duration = max(20, int(round(1000.0 / fps)))  # ms per frame
+    last_hold = max(duration, 1000)  # ms: pause on the final pose before looping
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.gif")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        images[0].save(
+            tmp,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=[duration] * (len(images) - 1) + [last_hold],
+            loop=0,
+            optimize=False,
+        )
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise QlabError(f"cannot write {path}: {exc}") from None
+    return path
