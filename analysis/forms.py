@@ -642,7 +642,8 @@ def plot_form_frequency(stats: Sequence[FormStat], ax, *, top: int = 15) -> None
     y = np.arange(len(shown))
     ax.barh(y, [100 * s.share for s in shown], color="#4c72b0")
     for k, s in enumerate(shown):
-        ax.text(100 * s.share, k, f"  {s.runs} run{'s' if s.runs != 1 else ''}, final in {s.final_runs}", va="center", fontsize=6.5)
+        runs = f"{s.runs} run{'s' if s.runs != 1 else ''}"
+        ax.text(100 * s.share, k, f"  {runs}, final in {s.final_runs}", va="center", fontsize=6.5)
     ax.set_yticks(y)
     ax.set_yticklabels([_label(s.name, s.form, s.mean, s.unit) for s in shown], fontsize=7)
     ax.set_ylim(len(shown) - 0.5, -0.5)
