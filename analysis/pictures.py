@@ -401,7 +401,7 @@ def draw_form_strip(
         )
     ax.set_aspect("equal")
     ax.set_xlim(-pitch / 2, (len(form) - 0.5) * pitch)
-    ax.set_ylim(bottom - 0.2 * pitch, top + 0.13 * pitch)
+    ax.set_ylim(bottom - 0.16 * pitch, top + 0.13 * pitch)
     ax.set_axis_off()
     return Strip(postures=form, travels=travels, centers=tuple(centers), panels=len(form))
 

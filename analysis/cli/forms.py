@@ -1,0 +1,280 @@
+"""``qlab-analyze forms SOURCE``: motion forms during learning (seed 001, 4.2-4.3, Fig. 7-8)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from lab.errors import QlabError
+
+EXAMPLE = """\
+example:
+  qlab learn databases/caterpillar-flat.h5 --out runs.h5
+  qlab-analyze forms runs.h5 --out figs/
+  qlab-analyze forms databases/caterpillar-flat.h5 --runs 20 --until 5000 --json
+
+SOURCE is a results file of 'qlab learn --out' or a reward database. Given a database, the
+runs are learned here first with the paper's parameters for its robot (random action policy;
+caterpillar alpha 0.9, gamma 0.8, 10000 steps), evaluated every 100 steps; run i uses child i
+of --seed, exactly as 'qlab learn' does, so both give the same runs.
+
+The greedy motion form (cycle of the greedy policy from the start posture) is read at every
+evaluation point (step 0, the untrained table, is skipped); forms are named Type A, B, ... by
+first appearance (--order run: run 0 first, then run 1, ...; --order step: earliest step in any
+run). Reported: each run's changes and final form, every form's frequency (runs and evaluation
+points where it was greedy), and the effective action of the learned form (--form to choose
+another): each step's mean travel from the database and its share of the travel per cycle.
+The effective action needs the database: given as SOURCE, with --db, or found by the results
+file's database name beside the results file or in ./databases/.
+
+--out DIR writes forms-timeline.png (run --run, Fig. 8), forms-runs.png (every run stacked),
+forms-frequency.png, forms-strip.png (pictures of the form's postures, Fig. 7) and forms.json.
+--json prints the same JSON object: source, mdp, unit, runs, points, names, frequency,
+final_forms, changes, timeline, form, effective (null without a database), figures.
+"""
+
+
+def register(subparsers) -> None:
+    """Add the ``forms`` verb."""
+    p = subparsers.add_parser(
+        "forms",
+        help="motion forms during learning: history, Type A/B/... names, frequency, effective action",
+        description=(
+            "Watch the greedy motion form during learning (seed 001, 4.2): which forms appear and "
+            "disappear, how often each is greedy across runs, and which step of the learned form "
+            "carries its travel."
+        ),
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("source", metavar="SOURCE", help="results file (qlab learn --out) or reward database (.h5)")
+    p.add_argument("--db", help="reward database of a results file (for effective actions and pictures)")
+    p.add_argument("--until", type=int, help="last learning step to read (seed 001: 5000; default: all)")
+    p.add_argument("--every", type=int, help="read every this many steps (default: every recorded point)")
+    p.add_argument("--order", choices=("run", "step"), default="run", help="naming order (default run)")
+    p.add_argument("--run", type=int, default=0, help="run drawn in forms-timeline.png (default 0)")
+    p.add_argument("--form", help="form to analyse, e.g. 2,14,20 (default: the final form most runs reach)")
+    p.add_argument("--top", type=int, default=10, help="forms listed in the frequency table (default 10)")
+    p.add_argument("--runs", type=int, help="database SOURCE: runs to learn (default 3)")
+    p.add_argument("--steps", type=int, help="database SOURCE: learning steps per run (default: paper's)")
+    p.add_argument("--seed", type=int, default=0, help="database SOURCE: root seed (default 0)")
+    p.add_argument("--out", help="folder for the figures and forms.json")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def _file_format(path: Path) -> str:
+    import h5py
+
+    if not path.is_file():
+        raise QlabError(f"{path}: no such file")
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f.attrs.get("format", ""))
+    except OSError as exc:
+        raise QlabError(f"{path}: not an HDF5 file ({exc})") from None
+
+
+def _parse_form(text: str) -> tuple[int, ...]:
+    try:
+        form = tuple(int(x) for x in text.replace("-", ",").split(",") if x.strip())
+    except ValueError:
+        raise QlabError(f"--form must be posture ids separated by commas, e.g. 2,14,20; got {text!r}") from None
+    if not form:
+        raise QlabError("--form needs at least one posture id")
+    return form
+
+
+def _learn(db, args):
+    from analysis.forms import PAPER_EVERY
+    from lab.evaluation import evaluate
+    from lab.learners import LearnerConfig, learn, paper_defaults
+    from lab.mdp import TabularMDP
+    from lab.seeding import spawn
+
+    mdp = TabularMDP.from_database(db)
+    d = paper_defaults(db.robot)
+    steps = d["steps"] if args.steps is None else args.steps
+    n_runs = d["runs"] if args.runs is None else args.runs
+    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
+    runs = learn(mdp, cfg, spawn(args.seed, n_runs), steps=steps, eval_every=PAPER_EVERY)
+    return mdp, [evaluate(mdp, r) for r in runs]
+
+
+def _find_db(results_path: Path, name: str) -> Path | None:
+    if not name:
+        return None
+    for folder in (results_path.parent, Path("databases")):
+        cand = folder / Path(name).name
+        if cand.is_file():
+            return cand
+    return None
+
+
+def run(args) -> int:
+    """Read or learn the runs, analyse their motion forms, print and save."""
+    from analysis import forms as F
+    from lab import database
+    from lab.results import FORMAT as RESULTS_FORMAT
+    from lab.results import read_results
+
+    for name in ("until", "every", "runs", "steps", "top"):
+        v = getattr(args, name)
+        if v is not None and v <= 0:
+            raise QlabError(f"--{name} must be > 0, got {v}")
+    if args.seed < 0:
+        raise QlabError(f"--seed must be >= 0, got {args.seed}")
+    if args.run < 0:
+        raise QlabError(f"--run must be >= 0, got {args.run}")
+    src = Path(args.source)
+    fmt = _file_format(src)
+    db = None
+    if fmt == database.FORMAT:
+        db = database.read(src)
+        mdp, evals = _learn(db, args)
+        histories = F.form_history(evals, until=args.until, every=args.every)
+        mdp_name = mdp.name
+    elif fmt == RESULTS_FORMAT:
+        res = read_results(src)
+        histories = F.form_history(res, until=args.until, every=args.every)
+        mdp_name = str(res.attrs.get("mdp", ""))
+        db_path = Path(args.db) if args.db else _find_db(src, str(res.config.get("database", "")))
+        if db_path is not None:
+            db = database.read(db_path)
+    else:
+        raise QlabError(f"{src}: neither a results file nor a reward database (format {fmt!r})")
+    if args.db and db is None:
+        db = database.read(args.db)
+    if args.run >= len(histories):
+        raise QlabError(f"--run {args.run} is out of range: the source has {len(histories)} runs")
+
+    names = F.name_forms(histories, order=args.order)
+    summary = F.history_summary(histories, names)
+    stats = F.form_frequency(histories, names)
+    if args.form:
+        form = _parse_form(args.form)
+    else:
+        form = max(stats, key=lambda s: (s.final_runs, s.mean)).form
+    effective = F.effective_actions(db, form, measure=_measure(mdp_name)) if db is not None else None
+
+    figures = []
+    if args.out:
+        figures = _figures(Path(args.out), histories, names, stats, args.run, db, form, effective)
+    unit = summary["unit"]
+    out = {
+        "source": src.name,
+        "mdp": mdp_name,
+        "until": args.until,
+        "every": args.every,
+        "order": args.order,
+        **summary,
+        "form": list(form),
+        "form_name": names.get(form),
+        "effective": effective.to_dict() if effective else None,
+        "figures": [p.name for p in figures],
+    }
+    _check_finite(out)
+    if args.out:
+        path = Path(args.out) / "forms.json"
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(out, indent=1))
+        tmp.replace(path)
+        figures.append(path)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    _print(src, mdp_name, unit, histories, names, stats, args, form, effective, figures)
+    return 0
+
+
+def _measure(mdp_name: str) -> str:
+    reward = mdp_name.rsplit(":", 1)[-1] if ":" in mdp_name else "rx"
+    return {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}.get(reward, "dx")
+
+
+def _check_finite(obj) -> None:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise QlabError("a motion-form summary number is not finite")
+    if isinstance(obj, dict):
+        for v in obj.values():
+            _check_finite(v)
+    elif isinstance(obj, list | tuple):
+        for v in obj:
+            _check_finite(v)
+
+
+def _figures(out: Path, histories, names, stats, run_index, db, form, effective) -> list[Path]:
+    from analysis import forms as F
+    from analysis.style import new_figure, save_figure
+
+    if out.exists() and not out.is_dir():
+        raise QlabError(f"--out {out} is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    h = histories[run_index]
+    fig, ax = new_figure(8.0, 1.2 + 0.26 * len(set(h.forms)))
+    F.plot_timeline(h, names, ax)
+    paths.append(save_figure(fig, out / "forms-timeline.png"))
+    fig, ax = new_figure(9.5, 1.3 + 0.35 * max(len(histories), 5))
+    F.plot_timeline_runs(histories, names, ax)
+    paths.append(save_figure(fig, out / "forms-runs.png"))
+    top = min(15, len(stats))
+    fig, ax = new_figure(8.0, 1.2 + 0.28 * top)
+    F.plot_form_frequency(stats, ax, top=top)
+    paths.append(save_figure(fig, out / "forms-frequency.png"))
+    if db is not None and effective is not None:
+        from analysis.pictures import form_strip_figure
+
+        travels = [t.travel for t in effective.transitions]
+        eff = effective.effective_transition
+        name = names.get(form)
+        label = f"Type {name}: " if name else ""
+        title = (
+            f"{db.robot} {db.terrain}, {label}{F.format_form(form)} ({effective.mean:.1f} {effective.unit}/step); "
+            f"effective action {eff.source}\u2192{eff.target} ({100 * eff.share:.0f}%)"
+        )
+        fig = form_strip_figure(db.robot, form, travels, unit=effective.unit, title=title)
+        paths.append(save_figure(fig, out / "forms-strip.png"))
+    return paths
+
+
+def _print(src, mdp_name, unit, histories, names, stats, args, form, effective, figures) -> None:
+    from analysis.forms import format_form
+
+    first, last = histories[0].steps[0], max(h.steps[-1] for h in histories)
+    n_pts = sum(len(h.steps) for h in histories)
+    print(f"source     {src} ({mdp_name}, {len(histories)} runs, {n_pts} evaluation points, steps {first}..{last})")
+    print(f"forms      {len(names)} distinct greedy forms, named by first appearance ({args.order} order)")
+    for h in histories:
+        changes = sum(a != b for a, b in zip(h.forms, h.forms[1:], strict=False))
+        seq = []
+        for k, f in enumerate(h.forms):
+            if k == 0 or f != h.forms[k - 1]:
+                seq.append(names[f])
+        shown = " ".join(seq) if len(seq) <= 24 else " ".join(seq[:22]) + " ... " + seq[-1]
+        fin = h.final_form
+        print(
+            f"run {h.run:<6d} {changes} changes: {shown}; final Type {names[fin]} {format_form(fin)} "
+            f"({h.mean[-1]:.3f} {unit}/step)"
+        )
+    print(f"frequency  top {min(args.top, len(stats))} of {len(stats)} forms")
+    for s in stats[: args.top]:
+        print(
+            f"  Type {s.name:<3s} {format_form(s.form):<22s} {s.mean:7.3f} {unit}/step  {s.runs:3d} runs "
+            f"{s.points:5d} points ({100 * s.share:5.1f}%)  first at {s.first_step:6d}  final in {s.final_runs}"
+        )
+    if effective is None:
+        print(f"effective  skipped for {format_form(form)}: no database (pass --db)")
+    else:
+        e = effective.effective_transition
+        print(
+            f"effective  {format_form(form)}: {e.source}->{e.target} carries {100 * e.share:.1f}% "
+            f"({e.travel:+.2f} of {effective.total:.2f} {effective.unit} per cycle, {effective.mean:.3f} per step)"
+        )
+        for t in effective.transitions:
+            step = f"{t.source:>3d} -> {t.target:<3d} {t.travel:+8.2f} {effective.unit} (std {t.std:.2f})"
+            print(f"  {step}  {100 * t.share:6.1f}%")
+    for p in figures:
+        print(f"wrote      {p}")
