@@ -27,7 +27,8 @@ run). Reported: each run's changes and final form, every form's frequency (runs 
 points where it was greedy), and the effective action of the learned form (--form to choose
 another): each step's mean travel from the database and its share of the travel per cycle.
 The effective action needs the database: given as SOURCE, with --db, or found by the results
-file's database name beside the results file or in ./databases/.
+file's database name beside the results file or in ./databases/ (used only if the recorded
+final forms have the recorded travel in it, so a rebuilt database is not mistaken for it).
 
 --out DIR writes forms-timeline.png (run --run, Fig. 8), forms-runs.png (every run stacked),
 forms-frequency.png, forms-strip.png (pictures of the form's postures, Fig. 7) and forms.json.
@@ -140,13 +141,18 @@ def run(args) -> int:
         res = read_results(src)
         histories = F.form_history(res, until=args.until, every=args.every)
         mdp_name = str(res.attrs.get("mdp", ""))
-        db_path = Path(args.db) if args.db else _find_db(src, str(res.config.get("database", "")))
-        if db_path is not None:
-            db = database.read(db_path)
+        measure = _measure(mdp_name)
+        if args.db:
+            db = database.read(args.db)
+            if not _matches(db, res, measure):
+                raise QlabError(f"{args.db} is not the database these runs learned on (their forms' travel differs)")
+        else:
+            found = _find_db(src, str(res.config.get("database", "")))
+            db = database.read(found) if found is not None else None
+            if db is not None and not _matches(db, res, measure):
+                db = None  # same name, other contents: do not report its numbers
     else:
         raise QlabError(f"{src}: neither a results file nor a reward database (format {fmt!r})")
-    if args.db and db is None:
-        db = database.read(args.db)
     if args.run >= len(histories):
         raise QlabError(f"--run {args.run} is out of range: the source has {len(histories)} runs")
 
@@ -187,6 +193,20 @@ def run(args) -> int:
         return 0
     _print(src, mdp_name, unit, histories, names, stats, args, form, effective, figures)
     return 0
+
+
+def _matches(db, res, measure: str) -> bool:
+    """Whether every run's final form has, in ``db``, the travel per step the results file recorded."""
+    from analysis.forms import form_travels
+
+    try:
+        for rec in res.runs:
+            mean = sum(form_travels(db, rec.motion_form, measure)) / len(rec.motion_form)
+            if abs(mean - rec.mean) > 1e-9 * max(1.0, abs(rec.mean)):
+                return False
+    except QlabError:
+        return False
+    return True
 
 
 def _measure(mdp_name: str) -> str:
