@@ -392,7 +392,7 @@ def draw_form_strip(
     if views[0].view == "top":
         ax.text(
             -pitch / 2,
-            bottom - 0.2 * pitch,
+            bottom - 0.155 * pitch,
             f"{_UP} raised  {_DOWN} lowered (unmarked: level); x right, y up",
             ha="left",
             va="bottom",
