@@ -29,6 +29,7 @@ Data functions (plain dicts and frozen dataclasses, finite numbers, JSON-able):
   replay terrain's database), cumulative_mm [replay_steps + 1], y_mm, completed_steps,
   failure}), ``verdicts`` (terrain -> {own_form_best, best_form_terrain, own_mm_per_step,
   best_mm_per_step, margin_mm_per_step}), ``all_own_best`` and ``replay_seconds``.
+- ``judge(table, terrains) -> dict``: the verdicts from a table (used by ``slopes_study``).
 - ``slopes_table_rows(study) -> list[dict]``: the 3 x 3 table as rows for printing or HTML.
 
 Plot function (takes axes, never shows):
@@ -57,6 +58,7 @@ __all__ = [
     "LearnedForm",
     "learn_form",
     "slopes_study",
+    "judge",
     "slopes_table_rows",
     "plot_slopes",
     "format_form",
@@ -271,19 +273,7 @@ def slopes_study(
             }
     replay_seconds = time.perf_counter() - t0
 
-    verdicts = {}
-    for rt in terrains:
-        speeds = {ft: table[ft][rt]["mm_per_step"] for ft in terrains}
-        best = max(terrains, key=lambda ft: (speeds[ft], ft == rt))  # a tie goes to the own form
-        own = speeds[rt]
-        others = [speeds[ft] for ft in terrains if ft != rt]
-        verdicts[rt] = {
-            "own_form_best": bool(own >= max(others) - TIE_MM),
-            "best_form_terrain": best,
-            "own_mm_per_step": own,
-            "best_mm_per_step": speeds[best],
-            "margin_mm_per_step": own - max(others),  # > 0: the own form wins by this much
-        }
+    verdicts = judge(table, terrains)
     first = learned[terrains[0]]
     return {
         "robot": robot,
@@ -304,6 +294,33 @@ def slopes_study(
         "all_own_best": all(v["own_form_best"] for v in verdicts.values()),
         "replay_seconds": replay_seconds,
     }
+
+
+def judge(table: dict, terrains: Sequence[str]) -> dict:
+    """Per replay terrain: is the form learned there the best there? (ties count as best).
+
+    Args:
+        table: form terrain -> replay terrain -> {"mm_per_step": float, ...}.
+        terrains: the terrains (each is both a form's origin and a replay terrain).
+
+    Returns:
+        terrain -> {own_form_best, best_form_terrain, own_mm_per_step, best_mm_per_step,
+        margin_mm_per_step (own minus the best other form; > 0: the own form wins by this)}.
+    """
+    verdicts = {}
+    for rt in terrains:
+        speeds = {ft: float(table[ft][rt]["mm_per_step"]) for ft in terrains}
+        best = max(terrains, key=lambda ft: (speeds[ft], ft == rt))  # a tie goes to the own form
+        own = speeds[rt]
+        best_other = max(speeds[ft] for ft in terrains if ft != rt)
+        verdicts[rt] = {
+            "own_form_best": bool(own >= best_other - TIE_MM),
+            "best_form_terrain": best,
+            "own_mm_per_step": own,
+            "best_mm_per_step": speeds[best],
+            "margin_mm_per_step": own - best_other,
+        }
+    return verdicts
 
 
 def slopes_table_rows(study: dict) -> list[dict]:
