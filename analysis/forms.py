@@ -23,6 +23,12 @@ Data functions (plain frozen dataclasses with ``to_dict()``: finite numbers, JSO
 - ``effective_actions(db, form, measure="dx") -> EffectiveActions``: each transition's mean
   travel and its share of the cycle's travel; the effective action is the largest share.
 - ``history_summary(histories, names=None) -> dict``: everything above as one JSON-able dict.
+- ``learn_histories(db_path, runs=3, seed=0, *, steps=None, until=None, every=None)
+  -> (db, mdp, list[RunForms])``: learn with the paper's parameters (as ``qlab learn``) and
+  take the histories, in memory.
+- ``forms_study(db_path, runs=20, seed=0, *, steps=None, until=None, every=None, quick=False)
+  -> dict``: one call for the report: :func:`history_summary` of learned runs plus the
+  effective action of the final form most runs reach (``quick``: 3 runs).
 
 Plot functions (take an ``Axes``, never show): ``plot_timeline(history, names, ax)`` (one run,
 Fig. 8), ``plot_timeline_runs(histories, names, ax, top=8)`` (every run stacked),
@@ -33,7 +39,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +65,8 @@ __all__ = [
     "form_travels",
     "effective_actions",
     "history_summary",
+    "learn_histories",
+    "forms_study",
     "format_form",
     "plot_timeline",
     "plot_timeline_runs",
@@ -532,6 +541,105 @@ def history_summary(histories: Sequence[RunForms], names: dict | None = None) ->
         ],
         "changes": [sum(a != b for a, b in zip(h.forms, h.forms[1:], strict=False)) for h in histories],
         "timeline": [{"run": h.run, "steps": list(h.steps), "names": [names[f] for f in h.forms]} for h in histories],
+    }
+
+
+def learn_histories(
+    db_path,
+    runs: int = 3,
+    seed: int = 0,
+    *,
+    steps: int | None = None,
+    until: int | None = None,
+    every: int | None = None,
+):
+    """Learn runs on a database with the paper's parameters and take their form histories.
+
+    Run i uses child i of ``seed`` with :func:`lab.learners.paper_defaults` for the database's
+    robot (random action policy; caterpillar alpha 0.9, gamma 0.8, 10000 steps), evaluated
+    every :data:`PAPER_EVERY` steps: the same runs as ``qlab learn DB --runs N --seed S``.
+
+    Args:
+        db_path: reward database path (or a loaded :class:`lab.database.RewardDatabase`).
+        runs: number of runs.
+        seed: root seed.
+        steps: learning steps per run (default: the paper's).
+        until: as for :func:`form_history`.
+        every: as for :func:`form_history`.
+
+    Returns:
+        (database, :class:`lab.mdp.TabularMDP`, list of :class:`RunForms`).
+    """
+    from lab.learners import LearnerConfig, learn, paper_defaults
+    from lab.seeding import spawn
+
+    runs = _check_count("runs", runs, 1)
+    seed = _check_count("seed", seed, 0)
+    db = _db(db_path)
+    mdp = TabularMDP.from_database(db)
+    d = paper_defaults(db.robot)
+    steps = d["steps"] if steps is None else _check_count("steps", steps, 1)
+    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
+    learned = learn(mdp, cfg, spawn(seed, runs), steps=steps, eval_every=PAPER_EVERY)
+    evals = [evaluate(mdp, r) for r in learned]
+    histories = form_history(evals, until=until, every=every)
+    return db, mdp, [replace(h, seed=str(r.seed)) for h, r in zip(histories, learned, strict=True)]
+
+
+def forms_study(
+    db_path,
+    runs: int = 20,
+    seed: int = 0,
+    *,
+    steps: int | None = None,
+    until: int | None = None,
+    every: int | None = None,
+    quick: bool = False,
+) -> dict:
+    """Motion forms of learned runs, named, counted, and the learned form's effective action.
+
+    Seed 001, 4.2-4.3 in one call (see :func:`learn_histories` for the runs).
+
+    Args:
+        db_path: reward database path (or a loaded database).
+        runs: number of runs (``quick``: 3).
+        seed: root seed.
+        steps: learning steps per run (default: the paper's).
+        until: last learning step read (seed 001: 5000; default: all).
+        every: read every this many steps (default: every 100).
+        quick: 3 runs.
+
+    Returns:
+        :func:`history_summary`'s dict plus ``database``, ``robot``, ``terrain``, ``seed``,
+        ``steps`` (per run), ``first_step`` / ``last_step`` (evaluation steps read), ``form``
+        and ``form_name`` (the final form most runs reach; ties: the faster), ``effective``
+        (:meth:`EffectiveActions.to_dict` of that form, measure dx) and ``optimum`` (``form``,
+        ``mean``: the maximum mean cycle, Karp).
+    """
+    from lab.learners import paper_defaults
+    from lab.references import max_mean_cycle
+
+    runs = 3 if quick else runs
+    db, mdp, histories = learn_histories(db_path, runs, seed, steps=steps, until=until, every=every)
+    names = name_forms(histories)
+    summary = history_summary(histories, names)
+    stats = form_frequency(histories, names)
+    form = max(stats, key=lambda s: (s.final_runs, s.mean)).form
+    opt = max_mean_cycle(mdp, "physical")
+    name = Path(db_path).name if isinstance(db_path, str | os.PathLike) else f"{db.robot}-{db.terrain}.h5"
+    return {
+        "database": name,
+        "robot": str(db.robot),
+        "terrain": str(db.terrain),
+        "seed": int(seed),
+        "steps": int(paper_defaults(db.robot)["steps"] if steps is None else steps),
+        "first_step": min(h.steps[0] for h in histories),
+        "last_step": max(h.steps[-1] for h in histories),
+        **summary,
+        "form": list(form),
+        "form_name": names[form],
+        "effective": effective_actions(db, form).to_dict(),
+        "optimum": {"form": list(opt.states), "mean": float(opt.mean)},
     }
 
 

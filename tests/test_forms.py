@@ -347,3 +347,21 @@ def test_cli_bad_input_is_one_line(results_path, tmp_path):
     assert_one_line_error(run_cli("forms", results_path, "--run", "7", prog="analysis.cli"))
     assert_one_line_error(run_cli("forms", results_path, "--form", "2,x", prog="analysis.cli"))
     assert_one_line_error(run_cli("forms", tmp_path / "missing.h5", prog="analysis.cli"))
+
+
+def test_learn_histories_are_qlab_learns_runs(db_path, results_path):
+    _, mdp, histories = F.learn_histories(db_path, 3, 3, steps=3000)
+    assert [h.forms for h in histories] == [h.forms for h in F.form_history(results_path)]
+    assert mdp.name == "caterpillar-flat:rx"
+
+
+def test_forms_study_one_call(db_path):
+    out = F.forms_study(db_path, runs=4, seed=1, steps=3000, until=2000)
+    json.dumps(out)
+    assert out["runs"] == 4 and out["last_step"] == 2000 and out["first_step"] == 100
+    assert out["form_name"] == {tuple(n["form"]): n["name"] for n in out["names"]}[tuple(out["form"])]
+    finals = [tuple(f["form"]) for f in out["final_forms"]]
+    assert finals.count(tuple(out["form"])) == max(finals.count(f) for f in finals)
+    assert sum(t["share"] for t in out["effective"]["transitions"]) == pytest.approx(1.0)
+    assert out["effective"]["mean"] <= out["optimum"]["mean"] + 1e-9
+    assert F.forms_study(db_path, steps=1000, quick=True)["runs"] == 3

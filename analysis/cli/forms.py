@@ -88,22 +88,6 @@ def _parse_form(text: str) -> tuple[int, ...]:
     return form
 
 
-def _learn(db, args):
-    from analysis.forms import PAPER_EVERY
-    from lab.evaluation import evaluate
-    from lab.learners import LearnerConfig, learn, paper_defaults
-    from lab.mdp import TabularMDP
-    from lab.seeding import spawn
-
-    mdp = TabularMDP.from_database(db)
-    d = paper_defaults(db.robot)
-    steps = d["steps"] if args.steps is None else args.steps
-    n_runs = d["runs"] if args.runs is None else args.runs
-    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
-    runs = learn(mdp, cfg, spawn(args.seed, n_runs), steps=steps, eval_every=PAPER_EVERY)
-    return mdp, [evaluate(mdp, r) for r in runs]
-
-
 def _find_db(results_path: Path, name: str) -> Path | None:
     if not name:
         return None
@@ -133,9 +117,9 @@ def run(args) -> int:
     fmt = _file_format(src)
     db = None
     if fmt == database.FORMAT:
-        db = database.read(src)
-        mdp, evals = _learn(db, args)
-        histories = F.form_history(evals, until=args.until, every=args.every)
+        db, mdp, histories = F.learn_histories(
+            src, 3 if args.runs is None else args.runs, args.seed, steps=args.steps, until=args.until, every=args.every
+        )
         mdp_name = mdp.name
     elif fmt == RESULTS_FORMAT:
         res = read_results(src)
