@@ -135,7 +135,10 @@ class Strip:
 
 
 def default_view(robot) -> str:
-    """ "side" if every actuated joint turns about the body y axis (a planar crawler), else "top"."""
+    """The view that shows a robot's motion: "side" for a planar crawler, else "top".
+
+    "side" when every actuated joint turns about the body's y axis (the caterpillar).
+    """
     spec = _spec(robot)
     u = _urdf(str(spec.urdf_path))
     u.update_cfg({name: 0.0 for name in u.actuated_joint_names})
