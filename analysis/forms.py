@@ -30,9 +30,12 @@ Data functions (plain frozen dataclasses with ``to_dict()``: finite numbers, JSO
   -> dict``: one call for the report: :func:`history_summary` of learned runs plus the
   effective action of the final form most runs reach (``quick``: 3 runs).
 
-Plot functions (take an ``Axes``, never show): ``plot_timeline(history, names, ax)`` (one run,
-Fig. 8), ``plot_timeline_runs(histories, names, ax, top=8)`` (every run stacked),
-``plot_form_frequency(stats, ax, top=15)``.
+Plot functions (take an ``Axes``, never show):
+
+- ``plot_timeline(history, names, ax, max_rows=24)``: one run, Fig. 8 (``timeline_rows``
+  tells which forms get a row of their own).
+- ``plot_timeline_runs(histories, names, ax, top=8)``: every run stacked.
+- ``plot_form_frequency(stats, ax, top=15)``.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ __all__ = [
     "learn_histories",
     "forms_study",
     "format_form",
+    "timeline_rows",
     "plot_timeline",
     "plot_timeline_runs",
     "plot_form_frequency",
@@ -653,28 +657,55 @@ def _label(name: str, form: tuple[int, ...], mean: float, unit: str, width: int 
     return f"Type {name}: {ids} ({mean:.1f} {unit}/step)" if unit else f"Type {name}: {ids}"
 
 
-def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0") -> None:
+def timeline_rows(history: RunForms, names: dict, max_rows: int = 24) -> tuple[list[tuple[int, ...]], int]:
+    """The forms :func:`plot_timeline` gives a row of their own, and how many share the "other" row.
+
+    A run that visits more than ``max_rows`` forms keeps the ``max_rows - 1`` it held longest
+    (ties: naming order) plus its final form; the rest share one "other forms" row.
+
+    Returns:
+        (forms with a row, in naming order; number of forms in the "other" row).
+    """
+    if max_rows < 2:
+        raise QlabError(f"max_rows must be >= 2, got {max_rows}")
+    rank = {f: i for i, f in enumerate(names)}
+    present = sorted(set(history.forms), key=rank.__getitem__)
+    if len(present) <= max_rows:
+        return present, 0
+    count = {f: history.forms.count(f) for f in present}
+    final = history.final_form
+    by_time = sorted((f for f in present if f != final), key=lambda f: (-count[f], rank[f]))
+    kept = {final, *by_time[: max_rows - 1]}
+    return [f for f in present if f in kept], len(present) - len(kept)
+
+
+def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0", max_rows: int = 24) -> None:
     """Fig. 8 of seed 001: which motion form is greedy at each evaluation step of one run.
 
     The y axis lists the forms this run visited, in naming order (first appearance at the
     bottom), labelled with their posture ids and travel per step; the line steps between them.
+    Beyond ``max_rows`` forms, the briefly held ones share an "other forms" row at the bottom
+    (:func:`timeline_rows`).
 
     Args:
         history: one run's :class:`RunForms`.
         names: from :func:`name_forms` over the same (or more) histories.
         ax: matplotlib Axes to draw on.
         color: line colour.
+        max_rows: most rows on the y axis.
     """
-    rank = {f: i for i, f in enumerate(names)}
-    present = sorted(set(history.forms), key=rank.__getitem__)
-    row = {f: i for i, f in enumerate(present)}
+    shown, n_other = timeline_rows(history, names, max_rows)
+    base = 1 if n_other else 0
+    row = {f: base + i for i, f in enumerate(shown)}
     mean = dict(zip(history.forms, history.mean, strict=True))
-    y = [row[f] for f in history.forms]
+    y = [row.get(f, 0) for f in history.forms]
     ax.step(history.steps, y, where="post", color=color, lw=1.2)
     ax.plot(history.steps, y, "o", ms=2.5, color=color)
-    ax.set_yticks(range(len(present)))
-    ax.set_yticklabels([_label(names[f], f, mean[f], history.unit) for f in present], fontsize=7)
-    ax.set_ylim(-0.6, len(present) - 0.4)
+    labels = [f"{n_other} other forms"] if n_other else []
+    labels += [_label(names[f], f, mean[f], history.unit) for f in shown]
+    ax.set_yticks(range(len(labels)))
+    ax.set_yticklabels(labels, fontsize=7)
+    ax.set_ylim(-0.6, len(labels) - 0.4)
     ax.set_xlim(0, max(history.steps) * 1.01)
     ax.set_xlabel("learning step")
     ax.set_ylabel("greedy motion form")

@@ -35,6 +35,7 @@ Public API (robot: a name or :class:`lab.robots.RobotSpec`; lengths in mm):
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -395,16 +396,17 @@ def draw_form_strip(
     if views[0].view == "top":
         ax.text(
             -pitch / 2,
-            bottom - 0.155 * pitch,
+            bottom - 0.2 * pitch,
             f"{_UP} raised  {_DOWN} lowered (unmarked: level); x right, y up",
             ha="left",
-            va="bottom",
+            va="top",
             fontsize=6.5,
             color="#444444",
         )
     ax.set_aspect("equal")
     ax.set_xlim(-pitch / 2, (len(form) - 0.5) * pitch)
-    ax.set_ylim(bottom - 0.16 * pitch, top + 0.13 * pitch)
+    legend_room = 0.1 * pitch if views[0].view == "top" else 0.0
+    ax.set_ylim(bottom - 0.16 * pitch - legend_room, top + 0.13 * pitch)
     ax.set_axis_off()
     return Strip(postures=form, travels=travels, centers=tuple(centers), panels=len(form))
 
@@ -428,7 +430,8 @@ def form_strip_figure(
     fig, ax = new_figure(width, 2.0)
     draw_form_strip(spec, form, travels, ax, view=v, unit=unit)
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-    fig.set_size_inches(width, width * (y1 - y0) / (x1 - x0) + (0.45 if title else 0.2))
-    if title:
-        ax.set_title(title, fontsize=9)
+    lines = textwrap.wrap(title, width=max(20, int(width * 13))) if title else []
+    fig.set_size_inches(width, width * (y1 - y0) / (x1 - x0) + 0.2 + 0.2 * len(lines))
+    if lines:
+        ax.set_title("\n".join(lines), fontsize=9)
     return fig

@@ -365,3 +365,16 @@ def test_forms_study_one_call(db_path):
     assert sum(t["share"] for t in out["effective"]["transitions"]) == pytest.approx(1.0)
     assert out["effective"]["mean"] <= out["optimum"]["mean"] + 1e-9
     assert F.forms_study(db_path, steps=1000, quick=True)["runs"] == 3
+
+
+def test_timeline_rows_cap_keeps_the_final_form():
+    forms = [(k,) for k in range(10)] * 2 + [(3,)] * 5 + [(7,)] * 3 + [(9,)]
+    h = hist(0, range(100, 100 * (len(forms) + 1), 100), forms)
+    names = F.name_forms([h])
+    shown, other = F.timeline_rows(h, names, max_rows=3)
+    assert shown == [(3,), (7,), (9,)] and other == 7  # two longest held + the final one
+    assert F.timeline_rows(h, names, max_rows=50) == (sorted(set(forms), key=list(names).index), 0)
+    fig, ax = new_figure()
+    F.plot_timeline(h, names, ax, max_rows=3)
+    assert [t.get_text() for t in ax.get_yticklabels()][0] == "7 other forms"
+    assert len(ax.get_yticklabels()) == 4

@@ -218,7 +218,8 @@ def _figures(out: Path, histories, names, stats, run_index, db, form, effective)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     h = histories[run_index]
-    fig, ax = new_figure(8.0, 1.2 + 0.26 * len(set(h.forms)))
+    shown, n_other = F.timeline_rows(h, names)
+    fig, ax = new_figure(8.0, 1.2 + 0.26 * (len(shown) + (1 if n_other else 0)))
     F.plot_timeline(h, names, ax)
     paths.append(save_figure(fig, out / "forms-timeline.png"))
     fig, ax = new_figure(9.5, 1.3 + 0.35 * max(len(histories), 5))
