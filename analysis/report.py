@@ -300,29 +300,14 @@ def section_advancement(paths, out: Path, quick: bool, seed: int) -> Section:
     return s
 
 
-def _learn_evals(db_path, runs: int, seed: int, steps: int, eval_every: int = 100):
-    from lab.database import read
-    from lab.evaluation import evaluate
-    from lab.learners import LearnerConfig, learn, paper_defaults
-    from lab.mdp import TabularMDP
-    from lab.seeding import spawn
-
-    db = read(db_path)
-    mdp = TabularMDP.from_database(db, "rx")
-    d = paper_defaults(db.robot)
-    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
-    runs_ = learn(mdp, cfg, spawn(seed, runs), steps=steps, eval_every=eval_every)
-    return db, mdp, [evaluate(mdp, r) for r in runs_]
-
-
 def section_forms(paths, out: Path, quick: bool, seed: int) -> Section:
     """Seed 001, 4.2: motion forms appear and disappear during learning."""
     from analysis.forms import (
         effective_actions,
         form_frequency,
-        form_history,
         form_travels,
         history_summary,
+        learn_histories,
         name_forms,
         plot_form_frequency,
         plot_timeline_runs,
@@ -331,12 +316,11 @@ def section_forms(paths, out: Path, quick: bool, seed: int) -> Section:
     from analysis.style import new_figure, save_figure
 
     runs = 3
-    db, mdp, evals = _learn_evals(paths["flat"], runs, seed, steps=10_000)
-    hist = form_history(evals)
+    db, _, hist = learn_histories(paths["flat"], runs, seed, steps=10_000)
     names = name_forms(hist)
     stats = form_frequency(hist, names)
     summ = history_summary(hist, names)
-    final = tuple(evals[0].final_form)
+    final = max({h.final_form for h in hist}, key=lambda f: sum(h.final_form == f for h in hist))
     eff = effective_actions(db, final)
     s = Section("forms", "Motion forms during learning (seed 001, 4.2, Fig. 7-8)")
     name = _fig(out, "forms_timeline.png", lambda ax: plot_timeline_runs(hist, names, ax, top=8), width=9, height=4.6)

@@ -275,7 +275,8 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
         jname = jd.get("name")
         if jname not in movable:
             raise QlabError(
-                f"{where}: joint {jname!r} is not a movable joint of {urdf_path.name}; movable joints: {sorted(movable)}"
+                f"{where}: joint {jname!r} is not a movable joint of {urdf_path.name}; "
+                f"movable joints: {sorted(movable)}"
             )
         _, lo, hi = movable[jname]
         joints.append(JointSpec(jname, bool(jd.get("enabled", True)), float(jd.get("hold_deg", 0.0)), lo, hi))
