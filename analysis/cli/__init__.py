@@ -7,11 +7,10 @@ are :class:`lab.errors.QlabError` and become one line on stderr, exactly as for 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from lab import __version__
-from lab.cli import _Parser, guarded
+from lab.cli import _Parser, guarded, register_verbs
 
 VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
 
@@ -27,15 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
         "The main job: qlab-analyze reproduce --out report/",
     )
     parser.add_argument("--version", action="version", version=f"qlab-analyze {__version__}")
-    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
-    for name in VERB_MODULES:
-        try:
-            module = importlib.import_module(f"analysis.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"analysis.cli.{name}":
-                continue  # verb not built yet
-            raise
-        module.register(sub)
+    register_verbs(parser, "analysis.cli", VERB_MODULES)
     return parser
 
 

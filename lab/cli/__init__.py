@@ -34,16 +34,15 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'qlab VERB --help' for a verb's options and an example.",
     )
     parser.add_argument("--version", action="version", version=f"qlab {__version__}")
-    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
-    for name in VERB_MODULES:
-        try:
-            module = importlib.import_module(f"lab.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"lab.cli.{name}":
-                continue  # verb not built yet
-            raise
-        module.register(sub)
+    register_verbs(parser, "lab.cli", VERB_MODULES)
     return parser
+
+
+def register_verbs(parser: argparse.ArgumentParser, package: str, names: list[str]) -> None:
+    """Add a sub-command per verb module ``<package>.<name>`` (each defines ``register(sub)``)."""
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    for name in names:
+        importlib.import_module(f"{package}.{name}").register(sub)
 
 
 def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
