@@ -474,6 +474,24 @@ def section_slopes(paths, out: Path, quick: bool, seed: int) -> Section:
         )
         + "."
     )
+    devs = [
+        abs(c["mm_per_step"] - c["predicted_mm_per_step"]) / abs(c["predicted_mm_per_step"])
+        for row in tab.values()
+        for c in row.values()
+        if c["predicted_mm_per_step"]
+    ]
+    close = [t for t in terrains if abs(v[t]["margin_mm_per_step"]) < 0.05 * abs(v[t]["best_mm_per_step"])]
+    s.data["replay_vs_database_max_relative_difference"] = max(devs) if devs else 0.0
+    s.text += (
+        f"\n\nEach cell is one deterministic 20-step replay; replayed travel differs from the database's prediction "
+        f"for the same sequence by up to {100 * max(devs):.0f} %. "
+        + (
+            f"On {', '.join(close)} the top two forms are within 5 % of each other, less than that difference, so "
+            "the ranking there is not a robust finding."
+            if close
+            else "Every terrain's winner leads by more than 5 %."
+        )
+    )
     slip = tab["downhill"]["uphill"]["travel_mm"]
     s.claims += [
         Claim(
@@ -488,7 +506,8 @@ def section_slopes(paths, out: Path, quick: bool, seed: int) -> Section:
             "seed 001, 4.3",
             "the ascending form is best uphill",
             "best of 3 in Fig. 11a",
-            f"best: form learned on {v['uphill']['best_form_terrain']}",
+            f"best: form learned on {v['uphill']['best_form_terrain']} ({v['uphill']['best_mm_per_step']:.2f} mm/step; "
+            f"own form {v['uphill']['own_mm_per_step']:.2f})",
             "reproduced" if v["uphill"]["own_form_best"] else "not reproduced",
             "20-step replay in PyBullet; reproduced if no other form travels further uphill",
         ),
@@ -496,7 +515,8 @@ def section_slopes(paths, out: Path, quick: bool, seed: int) -> Section:
             "seed 001, 4.3",
             "the descending form is best downhill",
             "best of 3 in Fig. 11b",
-            f"best: form learned on {v['downhill']['best_form_terrain']}",
+            f"best: form learned on {v['downhill']['best_form_terrain']} "
+            f"({v['downhill']['best_mm_per_step']:.2f} mm/step; own form {v['downhill']['own_mm_per_step']:.2f})",
             "reproduced" if v["downhill"]["own_form_best"] else "not reproduced",
             "20-step replay in PyBullet; reproduced if no other form travels further downhill",
         ),
@@ -563,14 +583,33 @@ def section_planar(paths, out: Path, quick: bool, seed: int, cat_mm: float | Non
     )
     ratio = x["mm_per_step"] / cat_mm if cat_mm else float("nan")
     diff = abs(x["mm_per_step"] - y["mm_per_step"]) / max(abs(x["mm_per_step"]), 1e-9)
+    # the symmetry on the database itself: the +x form turned by 90 degrees, scored on mean dy
+    rot = st.get("rotated_x_form")
+    rot_mm = 0.0
+    if rot:
+        rot_mm = float(np.mean([db.mean["dy"][p, q] for p, q in zip(rot, [*rot[1:], rot[0]], strict=True)]))
+    y_db = float(y["predicted_mm_per_step"])
+    share = rot_mm / y_db if y_db else 0.0
+    a.data["rotated_x_form_dy_mm_per_step"] = rot_mm
+    a.data["rotated_x_form_share_of_y_form"] = share
+    if st["y_form_is_rotated_x_form"]:
+        sym_verdict, sym_ours = "reproduced", f"{_fmt(y['motion_form'])} = {_fmt(x['motion_form'])} turned by 90 deg"
+    else:
+        sym_verdict = "partly" if share >= 0.97 else "not reproduced"
+        sym_ours = (
+            f"learned {_fmt(x['motion_form'])} (x) and {_fmt(y['motion_form'])} (y) differ; the x form turned by "
+            f"90 deg ({_fmt(rot) if rot else '-'}) makes {rot_mm:.2f} mm/step in y, {100 * share:.1f} % of the "
+            "y form's"
+        )
     a.claims += [
         Claim(
             "seed 001, 5.1",
             "the +y form is the +x form turned by 90 degrees",
             "same form rotated",
-            f"{_fmt(x['motion_form'])} and {_fmt(y['motion_form'])}",
-            "reproduced" if st["y_form_is_rotated_x_form"] else "not reproduced",
-            "checked with the robot's rotate_90 posture map",
+            sym_ours,
+            sym_verdict,
+            "reproduced if the learned forms map onto each other by the robot's rotate_90 posture map; partly if "
+            "the turned x form reaches 97 % of the y form's travel in the database (near-optimal ties)",
         ),
         Claim(
             "seed 001, 5.1",

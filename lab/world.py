@@ -91,7 +91,7 @@ class WorldConfig:
     """Every physics and measurement setting of a world (part of a database's provenance)."""
 
     time_step: float = 1.0 / 240.0  # s, fixed simulation step
-    solver_iterations: int = 50  # Bullet's numSolverIterations
+    solver_iterations: int = 100  # Bullet's numSolverIterations (50 halves the cost, doubles the integrator error)
     deterministic_overlapping_pairs: bool = True
     gravity: float = 9.81  # m/s^2 magnitude; its direction comes from the terrain's slope
     joint_tolerance_deg: float = 1.0  # deg, joints count as arrived within this of the target
