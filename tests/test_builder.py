@@ -193,3 +193,28 @@ def test_executor_is_pluggable(user_robot_dir, tmp_path):
         (s,) = build([cfg], tmp_path / "t", executor=ex, progress=False)
     (ref,) = build([cfg], tmp_path / "p", workers=1, progress=False)
     assert np.array_equal(_means(s.path)["dx"], _means(ref.path)["dx"])
+
+
+def test_cli_build_with_scheduler_address(user_robot_dir, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        proc = run_cli(
+            "build",
+            user_robot_dir / "robot.toml",
+            "--repeats",
+            "1",
+            "--segment-length",
+            "20",
+            "--out",
+            tmp_path / "d",
+            "--scheduler",
+            cluster.scheduler_address,
+            "--quiet",
+        )
+    assert proc.returncode == 0, proc.stderr
+    (ref,) = build([_cfg(user_robot_dir, repeats=1)], tmp_path / "local", workers=1, progress=False)
+    assert np.array_equal(_means(tmp_path / "d" / "inchworm-flat.h5")["dx"], _means(ref.path)["dx"])
+
+
+def test_cli_build_unreachable_scheduler(tmp_path):
+    assert_one_line_error(run_cli("build", "caterpillar", "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path))
