@@ -57,7 +57,8 @@ def history(db_path: Path) -> dict:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scaling-repeats", type=int, default=8)
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the overhead measurement")
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds of the overhead measurement")
+    ap.add_argument("--no-scaling", action="store_true", help="skip the scaling measurement")
     ap.add_argument("--db", type=Path, action="append", default=[], help="database(s) for the history figure")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
@@ -80,9 +81,11 @@ def main():
         f"{', '.join(f'{r:.3f}' for r in ratios)} (bar <= 1.15)"
     )
     # 2. scaling
+    if args.no_scaling:
+        args.scaling_repeats = 0
     cfg_r = BuildConfig("caterpillar", "flat", repeats=args.scaling_repeats)
-    times = {}
-    for w in (1, 2):
+    times = {1: float("nan"), 2: float("nan")}
+    for w in (1, 2) if args.scaling_repeats else ():
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             build([cfg_r], Path(tmp), workers=w, progress=False)
