@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import QlabError
-from lab.evaluation import RunEvaluation, evaluate, greedy_actions, motion_form
+from lab.evaluation import RunEvaluation, evaluate, format_form, greedy_actions, motion_form
 from lab.learners import LearningRun
 from lab.mdp import TabularMDP
 from lab.results import Results, read_results
@@ -80,11 +80,6 @@ __all__ = [
 PAPER_EVERY = 100  # seed 001, 4.2: forms extracted every 100 learning steps
 PAPER_UNTIL = 5000  # ... until 5000 steps
 _MEASURE_UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
-
-
-def format_form(form: Sequence[int]) -> str:
-    """``(2, 14, 20)`` -> ``"2-14-20"`` (the project's way of writing a form)."""
-    return "-".join(str(int(s)) for s in form)
 
 
 # ----------------------------------------------------------------------------- data

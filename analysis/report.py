@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import QlabError
+from lab.evaluation import format_form as _fmt
 
 
 @dataclass
@@ -213,10 +214,6 @@ PAPER = {
     "form_len": 3,  # Type D: 2, 14, 20
     "alpha_best": 0.5,  # seed 002, Fig. 10
 }
-
-
-def _fmt(form) -> str:
-    return "-".join(str(int(s)) for s in form)
 
 
 def _fig(out: Path, name: str, plot, *, width=6.4, height=4.0, **kw) -> str:
@@ -593,7 +590,10 @@ def section_planar(paths, out: Path, quick: bool, seed: int, cat_mm: float | Non
     a.data["rotated_x_form_dy_mm_per_step"] = rot_mm
     a.data["rotated_x_form_share_of_y_form"] = share
     if st["y_form_is_rotated_x_form"]:
-        sym_verdict, sym_ours = "reproduced", f"{_fmt(y['motion_form'])} = {_fmt(x['motion_form'])} turned by 90 deg"
+        sym_verdict, sym_ours = (
+            "reproduced",
+            f"{_fmt(y['motion_form'])} = {_fmt(x['motion_form'])} turned by 90 deg",
+        )
     else:
         sym_verdict = "partly" if share >= 0.97 else "not reproduced"
         sym_ours = (

@@ -52,6 +52,7 @@ import numpy as np
 
 from analysis.style import LABELS, TERRAIN_COLORS
 from lab.errors import QlabError
+from lab.evaluation import format_form
 
 __all__ = [
     "FORM_TYPES",
@@ -68,11 +69,6 @@ __all__ = [
 FORM_TYPES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
 TERRAINS = ("flat", "uphill", "downhill")
 TIE_MM = 1e-9  # mm/step: replayed travels closer than this count as equal
-
-
-def format_form(form: Sequence[int]) -> str:
-    """``(2, 14, 20)`` -> ``"2-14-20"``."""
-    return "-".join(str(int(s)) for s in form)
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,11 @@ DEFAULT_THRESHOLD = 1e-2  # reward units per Q entry between evaluation points
 TRAVEL_STEPS = 20  # seed 001 Fig. 11: cumulative travel over 20 steps
 
 
+def format_form(form: Sequence[int]) -> str:
+    """``(2, 14, 20)`` -> ``"2-14-20"``: the project's way of writing a motion form."""
+    return "-".join(str(int(s)) for s in form)
+
+
 def greedy_actions(mdp: TabularMDP, q: np.ndarray) -> np.ndarray:
     """(S,) greedy action of every state, ties to the lowest id; -1 for terminal states."""
     q = np.asarray(q, dtype=np.float64)

@@ -111,13 +111,17 @@ def _load(path: str):
     return database.read(path)
 
 
-def _fmt_form(form) -> str:
-    return "-".join(str(s) for s in form)
-
-
 def run(args) -> int:
     """Learn, evaluate, compare with the exact optimum and print."""
-    from lab.evaluation import DEFAULT_THRESHOLD, consensus, evaluate, form_mean, greedy_actions, motion_form
+    from lab.evaluation import (
+        DEFAULT_THRESHOLD,
+        consensus,
+        evaluate,
+        form_mean,
+        format_form,
+        greedy_actions,
+        motion_form,
+    )
     from lab.learners import LearnerConfig, learn, paper_defaults
     from lab.mdp import TabularMDP
     from lab.references import max_mean_cycle, value_iteration
@@ -235,15 +239,17 @@ def run(args) -> int:
     for i, e in enumerate(evals, start=1):
         c = "not converged" if e.converged_step is None else f"converged at {e.converged_step}"
         print(
-            f"run {i:<6} motion form {_fmt_form(e.final_form):<16} {e.final_mean:8.3f} "
+            f"run {i:<6} motion form {format_form(e.final_form):<16} {e.final_mean:8.3f} "
             f"{unit}/step  {c}, form fixed from step {e.stable_step}"
         )
-    print(f"learned    motion form {_fmt_form(form)} ({agree}/{n_runs} runs)  {mean:.3f} {unit}/step")
+    print(f"learned    motion form {format_form(form)} ({agree}/{n_runs} runs)  {mean:.3f} {unit}/step")
     print(
-        f"optimum    motion form {_fmt_form(optimum.states)}  {optimum.mean:.3f} {unit}/step (maximum mean cycle, Karp)"
+        f"optimum    motion form {format_form(optimum.states)}  {optimum.mean:.3f} {unit}/step "
+        "(maximum mean cycle, Karp)"
     )
     print(
-        f"Q* greedy  motion form {_fmt_form(star_form)}  {star_mean:.3f} {unit}/step (value iteration, gamma {gamma:g})"
+        f"Q* greedy  motion form {format_form(star_form)}  {star_mean:.3f} {unit}/step "
+        f"(value iteration, gamma {gamma:g})"
     )
     cs = "not all runs converged" if converged is None else f"all runs by step {converged}"
     print(f"converged  {cs} (threshold {threshold:g} per entry, 20 points in a row)")
