@@ -435,11 +435,9 @@ def form_frequency(histories: Sequence[RunForms], names: dict | None = None) -> 
 
 
 def _db(db):
-    if isinstance(db, str | os.PathLike):
-        from lab import database
+    from lab.database import as_database
 
-        return database.read(db)
-    return db
+    return as_database(db)
 
 
 def _check_form(db, form) -> tuple[int, ...]:

@@ -157,11 +157,9 @@ def _effective(a: float, b: float, sx: float, sy: float) -> tuple[float, float]:
 
 
 def _read(db):
-    from lab import database
+    from lab.database import as_database
 
-    if isinstance(db, database.RewardDatabase):
-        return db
-    return database.read(db)
+    return as_database(db)
 
 
 def _check_xy(db) -> tuple[float, float]:

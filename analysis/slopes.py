@@ -123,11 +123,9 @@ class LearnedForm:
 
 
 def _read(db):
-    from lab import database
+    from lab.database import as_database
 
-    if isinstance(db, database.RewardDatabase):
-        return db
-    return database.read(db)
+    return as_database(db)
 
 
 def _positive_int(name: str, value, *, allow_none: bool = False) -> int | None:

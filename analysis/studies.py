@@ -76,10 +76,10 @@ def _count(name: str, value, minimum: int = 1) -> int:
 
 
 def _mdp(db_path):
-    from lab import database
+    from lab.database import as_database
     from lab.mdp import TabularMDP
 
-    db = database.read(db_path) if isinstance(db_path, str | os.PathLike) else db_path
+    db = as_database(db_path)
     return db, TabularMDP.from_database(db)
 
 

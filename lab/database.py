@@ -602,6 +602,11 @@ def _dataset(
         ) from None
 
 
+def as_database(db_or_path: RewardDatabase | str | os.PathLike) -> RewardDatabase:
+    """``db_or_path`` itself if it is a loaded database, else :func:`read` of it."""
+    return db_or_path if isinstance(db_or_path, RewardDatabase) else read(db_or_path)
+
+
 def read(path: str | os.PathLike) -> RewardDatabase:
     """Read and structurally validate a reward database.
 
