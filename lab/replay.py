@@ -35,9 +35,11 @@ Public API:
 
 - ``replay(db_or_robot, motion_form, *, terrain=None, steps=20, world_config=None,
   along_deg=0.0, render=None) -> ReplayResult``
-- ``RenderConfig(width=320, height=240, fps=4, trail=True)``: frames for a GIF, rendered with
-  PyBullet's TinyRenderer (no display needed), one frame per step with a fixed camera framing
-  the whole trajectory.
+- ``RenderConfig(width=320, height=240, fps=4, trail=True, realtime=False)``: frames for a GIF,
+  rendered with PyBullet's TinyRenderer (no display needed) with a fixed camera framing the whole
+  trajectory: one frame per step at rest, or with ``realtime`` frames 1/fps s of simulated time
+  apart during the motion too (recorded through ``World.execute(observer=...)``, read-only, so a
+  rendered replay measures exactly what an unrendered one does).
 - ``write_gif(frames, path, *, fps=4) -> Path``: an animated GIF (Pillow), written atomically.
 - ``predict(db, sequence, *, yaw0_deg=0.0) -> np.ndarray``: dead-reckoned (N+1, 3) trajectory.
 
@@ -74,8 +76,9 @@ class RenderConfig:
 
     width: int = 320  # px
     height: int = 240  # px
-    fps: float = 4.0  # frames per second of the GIF (one frame per step)
+    fps: float = 4.0  # frames per second of the GIF
     trail: bool = True  # draw a small marker at the centre after every step
+    realtime: bool = False  # frames during the motion, 1/fps s of simulated time apart (else one per step)
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -368,8 +371,21 @@ def replay(
         yaw = heading
         traj[0] = (0.0, 0.0, yaw)
         poses = [_pose(world)]
+        observer = None
+        if render is not None and render.realtime:
+            frame_steps = max(1, int(round(1.0 / (render.fps * cfg.time_step))))
+            clock = {"base": 0, "next": frame_steps}
+
+            def observer(steps_in_transition: int) -> None:
+                # read-only: records where the robot is; never touches the simulation
+                if clock["base"] + steps_in_transition >= clock["next"]:
+                    poses.append(_pose(world, at_rest=False))
+                    clock["next"] += frame_steps
+
         for k in range(1, steps + 1):
-            rec = world.execute(int(seq[k]))
+            rec = world.execute(int(seq[k]), observer=observer)
+            if observer is not None:
+                clock["base"] += rec.steps
             if rec.failed:
                 failure = ",".join(rec.flag_names)
                 break
@@ -407,16 +423,21 @@ def replay(
 
 
 # ----- rendering ---------------------------------------------------------------------------
-def _pose(world: World) -> tuple:
-    """Base pose and joint angles: enough to put the robot back for a frame."""
+def _pose(world: World, at_rest: bool = True) -> tuple:
+    """Base pose, joint angles and centre: enough to put the robot back for a frame.
+
+    ``at_rest`` marks the poses after a step (only those get a trail marker).
+    """
     c = world.client
     pos, quat = c.getBasePositionAndOrientation(world.body)
     joints = [s[0] for s in c.getJointStates(world.body, list(range(c.getNumJoints(world.body))))]
-    return pos, quat, joints, world.center_of_mass().copy()
+    return pos, quat, joints, world.center_of_mass().copy(), at_rest
 
 
 def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndarray]:
     """Render one frame per recorded pose with a fixed camera framing the whole trajectory.
+
+    Poses are recorded after every step, and during the motion when ``cfg.realtime``.
 
     Runs after the replay is measured: the robot is put back into each recorded pose (no
     physics step), so rendering never changes what was measured. The camera's up vector is the
@@ -453,11 +474,11 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
         marker = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.004, rgbaColor=[0.95, 0.85, 0.1, 1])
         start = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.007, rgbaColor=[0.1, 0.7, 0.2, 1])
     frames = []
-    for i, (pos, quat, joints, com) in enumerate(poses):
+    for i, (pos, quat, joints, com, at_rest) in enumerate(poses):
         c.resetBasePositionAndOrientation(world.body, pos, quat)
         for j in range(n_joints):
             c.resetJointState(world.body, j, joints[j], 0.0)
-        if cfg.trail:
+        if cfg.trail and at_rest:
             shape = start if i == 0 else marker
             c.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[com[0], com[1], 0.004])
         img = c.getCameraImage(

@@ -353,8 +353,11 @@ class World:
         c.resetBasePositionAndOrientation(self.body, [pos[0], pos[1], pos[2] - lowest + self.config.drop_height], quat)
 
     # ----- stepping --------------------------------------------------------------------------
-    def _run(self, targets: np.ndarray, cap_s: float) -> tuple[int, float, int]:
-        """Step until at rest near ``targets`` or the cap; return (steps, max tilt, flags)."""
+    def _run(self, targets: np.ndarray, cap_s: float, observer=None) -> tuple[int, float, int]:
+        """Step until at rest near ``targets`` or the cap; return (steps, max tilt, flags).
+
+        ``observer(steps)``, if given, is called at every rest check (read-only use: rendering).
+        """
         cfg, body = self.config, self.body
         cid = self._client._client  # raw pybullet calls: this loop is the builder's hot path
         step = functools.partial(pybullet.stepSimulation, physicsClientId=cid)
@@ -385,6 +388,8 @@ class World:
             if not isfinite(sum(pos) + sum(quat) + sum(lin) + sum(ang)) or abs(pos[2]) > 10 or abs(lin[2]) > 50:
                 flags |= FLAG_BLOWUP
                 break
+            if observer is not None:
+                observer(steps)
             tilt = _tilt_deg(quat)
             if tilt > max_tilt:
                 max_tilt = tilt
@@ -438,8 +443,14 @@ class World:
         steps, tilt, flags = self._run(self._targets(self.posture), self.config.settle_cap)
         return TransitionResult(self.posture, self.posture, 0.0, 0.0, 0.0, tilt, steps, flags)
 
-    def execute(self, target: int) -> TransitionResult:
-        """Command posture ``target`` from the current settled posture and measure the transition."""
+    def execute(self, target: int, *, observer=None) -> TransitionResult:
+        """Command posture ``target`` from the current settled posture and measure the transition.
+
+        Args:
+            target: posture id to command.
+            observer: optional ``observer(steps)`` called every ``check_every`` steps during the
+                transition; it must only read the state (replay uses it to record frames).
+        """
         if self.posture is None:
             raise QlabError("execute needs a settled robot: call settle() first")
         tid = self.robot.check_posture(target)
@@ -449,7 +460,7 @@ class World:
         com0 = self.center_of_mass()
         targets = self._targets(tid)
         self._command(targets)
-        steps, tilt, flags = self._run(targets, self.config.transition_cap)
+        steps, tilt, flags = self._run(targets, self.config.transition_cap, observer)
         start = self.posture
         self.posture = tid
         if flags & FAILED_FLAGS:

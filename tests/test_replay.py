@@ -134,9 +134,8 @@ def test_cli_gif_is_a_readable_animation(tmp_path):
     from PIL import Image
 
     gif = tmp_path / "replay.gif"
-    proc = run_cli(
-        "replay", CATERPILLAR_FLAT, "--motion-form", "2,23", "--steps", "2", "--gif", gif, "--gif-size", "64x48"
-    )
+    args = ["replay", CATERPILLAR_FLAT, "--motion-form", "2,23", "--steps", "2", "--gif", gif, "--gif-size", "64x48"]
+    proc = run_cli(*args, "--per-step")
     assert proc.returncode == 0, proc.stderr
     with Image.open(gif) as im:
         assert im.format == "GIF" and im.size == (64, 48)
@@ -145,6 +144,10 @@ def test_cli_gif_is_a_readable_animation(tmp_path):
         pixels = np.asarray(im.convert("RGB"))
     assert pixels.std() > 1.0  # not a blank frame
     assert not list(tmp_path.glob(".*tmp*"))
+    proc = run_cli(*args)  # default: the motion in real time, 20 frames per simulated second
+    assert proc.returncode == 0, proc.stderr
+    with Image.open(gif) as im:
+        assert im.n_frames > 6
 
 
 @pytest.mark.parametrize(
@@ -165,3 +168,14 @@ def test_cli_errors_are_one_line(args, tmp_path):
 
 def test_cli_missing_database_is_one_line(tmp_path):
     assert_one_line_error(run_cli("replay", tmp_path / "none.h5", "--motion-form", "2"))
+
+
+def test_realtime_render_records_motion_without_changing_it():
+    plain = replay(CATERPILLAR_FLAT, (2, 23, 5), steps=3)
+    shown = replay(
+        CATERPILLAR_FLAT, (2, 23, 5), steps=3, render=RenderConfig(width=48, height=32, fps=20.0, realtime=True)
+    )
+    assert np.array_equal(plain.trajectory, shown.trajectory)
+    per_step = replay(CATERPILLAR_FLAT, (2, 23, 5), steps=3, render=RenderConfig(width=48, height=32))
+    assert len(per_step.frames) == 4  # the settled start and one frame per step
+    assert len(shown.frames) > 2 * len(per_step.frames)  # frames during the motion too

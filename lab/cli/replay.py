@@ -13,7 +13,7 @@ EXAMPLE = """\
 examples:
   qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15
   qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15 --terrain uphill --json
-  qlab replay databases/starfish-flat.h5 --motion-form 16,29 --steps 20 --gif starfish.gif
+  qlab replay databases/starfish-flat.h5 --motion-form 7,28,16,45 --steps 20 --gif starfish.gif
 
 The robot is settled in the form's first posture on the database's terrain (or --terrain) and
 the form's postures are commanded cyclically for --steps transitions, with the database's world
@@ -24,7 +24,8 @@ dx, dy, dyaw of the same transitions (on the database's own terrain).
 --json keys: mm_per_step, predicted_mm_per_step, relative_error, travel_mm {x, y},
 predicted_travel_mm {x, y}, mm_per_step_xy {x, y}, direction_deg, trajectory [{x, y, yaw}]
 (mm, mm, deg; row 0 is the settled start), predicted_trajectory, transitions, postures, ...
---gif renders one frame per step with PyBullet's TinyRenderer (no display needed).
+--gif renders the motion in real time (or one frame per step with --per-step) with PyBullet's
+TinyRenderer (no display needed).
 """
 
 
@@ -47,7 +48,12 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--gif", metavar="FILE", help="write an animated GIF of the replay")
     p.add_argument("--gif-size", default="320x240", metavar="WxH", help="GIF frame size in px (default 320x240)")
-    p.add_argument("--fps", type=float, default=4.0, help="GIF frames (steps) per second (default 4)")
+    p.add_argument(
+        "--fps", type=float, default=None, help="GIF frames per second (default: 20 in real time, 4 with --per-step)"
+    )
+    p.add_argument(
+        "--per-step", action="store_true", help="one GIF frame per step at rest instead of the motion in real time"
+    )
     p.set_defaults(func=run)
 
 
@@ -71,7 +77,8 @@ def run(args) -> int:
     render = None
     if args.gif:
         w, h = _size(args.gif_size)
-        render = RenderConfig(width=w, height=h, fps=args.fps)
+        fps = args.fps if args.fps is not None else (4.0 if args.per_step else 20.0)
+        render = RenderConfig(width=w, height=h, fps=fps, realtime=not args.per_step)
         if Path(args.gif).is_dir():
             raise QlabError(f"--gif {args.gif} is a directory")
     db = database.read(args.db)
