@@ -92,8 +92,9 @@ def finite_json(obj):
 def _img_tag(path: Path, caption: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
     name = html.escape(path.name)
+    mime = "image/gif" if path.suffix == ".gif" else "image/png"
     return (
-        f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+        f'<figure><img alt="{html.escape(caption)}" src="data:{mime};base64,{data}">'
         f'<figcaption>{html.escape(caption)} <a href="{name}">{name}</a></figcaption></figure>'
     )
 
@@ -225,6 +226,15 @@ def _fig(out: Path, name: str, plot, *, width=6.4, height=4.0, **kw) -> str:
     return name
 
 
+def _gif(out: Path, name: str, db_path: Path, form, steps: int = 10) -> str:
+    """Replay ``form`` in PyBullet and write the motion as an animated GIF (real time)."""
+    from lab.replay import RenderConfig, replay, write_gif
+
+    res = replay(db_path, form, steps=steps, render=RenderConfig(width=360, height=240, fps=15.0, realtime=True))
+    write_gif(res.frames, out / name, fps=15.0)
+    return name
+
+
 def section_advancement(paths, out: Path, quick: bool, seed: int) -> Section:
     """Seed 001, 4.1: the caterpillar learns to advance on flat carpet."""
     from analysis.studies import learning_curves, plot_learning_curves
@@ -245,6 +255,9 @@ def section_advancement(paths, out: Path, quick: bool, seed: int) -> Section:
             "3 runs; dashed: the exact optimum (maximum mean cycle).",
         )
     )
+    if not quick:
+        name = _gif(out, "advancement_motion.gif", paths["flat"], best)
+        s.figures.append((name, f"The learned form {_fmt(best)} executed in PyBullet for 10 steps (real time)."))
     s.text = (
         f"Off-line Q-learning on caterpillar-flat.h5 (alpha {cur['alpha']:g}, gamma {cur['gamma']:g}, random action "
         f"policy, {len(cur['runs'])} runs). The runs end in {_fmt(best)} at {mm:.2f} mm/step; the best periodic "
@@ -548,6 +561,9 @@ def section_planar(paths, out: Path, quick: bool, seed: int, cat_mm: float | Non
         draw_form_strip(db.robot, c["motion_form"], form_travels(db, c["motion_form"], "dx" if c is x else "dy"), ax)
         ax.set_title(f"{c['name']} form {_fmt(c['motion_form'])}", fontsize=10, loc="left")
     save_figure(fig, out / "starfish_forms.png")
+    if not quick:
+        name = _gif(out, "starfish_motion.gif", paths["starfish"], x["motion_form"])
+        a.figures.append((name, f"The +x form {_fmt(x['motion_form'])} executed in PyBullet for 10 steps (real time)."))
     a.figures.append(
         (
             "starfish_forms.png",

@@ -35,13 +35,13 @@ def _numbers(obj):
 def test_report_files_and_links(report):
     out, proc = report
     html = (out / "index.html").read_text()
-    links = re.findall(r'href="([^"]+\.png)"', html)
+    links = re.findall(r'href="([^"]+\.(?:png|gif))"', html)
     assert len(links) >= 10
     for name in links:
         png = out / name
         assert png.is_file() and png.stat().st_size > 2000, name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert html.count("data:image/png;base64,") == len(links)  # self-contained
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" or png.read_bytes()[:6] == b"GIF89a"
+    assert len(re.findall(r"data:image/(?:png|gif);base64,", html)) == len(links)  # self-contained
     assert "index.html" in proc.stdout
 
 

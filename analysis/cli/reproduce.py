@@ -7,7 +7,7 @@ from pathlib import Path
 
 EXAMPLE = """\
 examples:
-  qlab-analyze reproduce --out report/          # about 15 s; open report/index.html
+  qlab-analyze reproduce --out report/          # about 20 s; open report/index.html
   qlab-analyze reproduce --quick --out quick/    # fewer runs and headings
   qlab-analyze reproduce --db-dir my_databases/ # databases built with qlab build --preset paper
 """
