@@ -23,17 +23,7 @@ def starfish_sized(seed: int = 0) -> TabularMDP:
     n = 81
     rng = np.random.default_rng(seed)
     r = rng.uniform(-1.0, 1.0, (n, n))
-    return TabularMDP(
-        next_state=np.broadcast_to(np.arange(n), (n, n)),
-        reward=r,
-        failure=np.zeros((n, n), bool),
-        terminal=np.zeros(n, bool),
-        start_states=np.array([40]),
-        valid=np.ones((n, n), bool),
-        physical=r * 9.0,
-        unit="mm",
-        name="starfish-sized random",
-    )
+    return TabularMDP.target_posture(r, start=40, physical=r * 9.0, unit="mm", name="starfish-sized random")
 
 
 def main() -> None:

@@ -219,17 +219,35 @@ class TabularMDP:
                 raise QlabError(f"failure_threshold must lie in (0, 1], got {failure_threshold!r}")
             failed = np.asarray(db.samples.get("failed", np.zeros((1, n, n), bool)), dtype=bool)
             failure = failed.mean(axis=0) >= f
-        return cls(
-            next_state=np.broadcast_to(np.arange(n, dtype=np.int64), (n, n)),
-            reward=r,
+        return cls.target_posture(
+            r,
+            start=start,
             failure=failure,
-            terminal=np.zeros(n, dtype=bool),
-            start_states=np.array([start], dtype=np.int64),
-            valid=np.ones((n, n), dtype=bool),
             physical=physical,
             unit=unit,
             name=f"{db.robot}-{db.terrain}:{reward}",
             robot=str(db.robot),
             reward_name=reward,
             scale=scale,
+        )
+
+    @classmethod
+    def target_posture(cls, reward, *, start: int, failure=None, physical=None, **meta) -> TabularMDP:
+        """The robot problem from an (S, S) reward matrix: action = target posture, T[s, a] = a.
+
+        Every action is valid, nothing terminates, one start posture; ``failure`` defaults to
+        none and ``physical`` to the reward itself. ``meta`` are the remaining fields (unit,
+        name, robot, reward_name, scale).
+        """
+        r = np.asarray(reward, dtype=np.float64)
+        n = r.shape[0]
+        return cls(
+            next_state=np.broadcast_to(np.arange(n, dtype=np.int64), (n, n)),
+            reward=r,
+            failure=np.zeros((n, n), dtype=bool) if failure is None else failure,
+            terminal=np.zeros(n, dtype=bool),
+            start_states=np.array([start], dtype=np.int64),
+            valid=np.ones((n, n), dtype=bool),
+            physical=r if physical is None else physical,
+            **meta,
         )

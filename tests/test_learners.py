@@ -57,16 +57,7 @@ def random_mdp(n_s=6, n_a=3, seed=0):
 def robot_mdp(n=25, seed=1):
     rng = np.random.default_rng(seed)
     r = rng.uniform(-1, 1, (n, n))
-    return TabularMDP(
-        next_state=np.broadcast_to(np.arange(n), (n, n)),
-        reward=r,
-        failure=np.zeros((n, n), bool),
-        terminal=np.zeros(n, bool),
-        start_states=np.array([n // 2]),
-        valid=np.ones((n, n), bool),
-        physical=r * 5.0,
-        unit="mm",
-    )
+    return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")
 
 
 def test_golden_q_table():
