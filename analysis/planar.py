@@ -8,7 +8,7 @@ its eq. (4):
 
 with w = +0.5 and -0.5 (s = +1) aimed at 45 and 225 degrees. Here the same is done off-line on
 the shipped database and every learned form is replayed in PyBullet for 20 steps
-(:func:`lab.replay.replay`); the direction reached is ``atan2(y, x)`` of the 20-step net
+(:func:`lab.sim.replay.replay`); the direction reached is ``atan2(y, x)`` of the 20-step net
 displacement of the centre. The general **heading form** ``cos(theta) * rx + sin(theta) * ry``
 aims at any heading; eq. (4) is the special case theta = atan2(s sgn(w) (1 - |w|), w) up to a
 positive factor. w = 0 is rejected: sgn(0) = 0 makes eq. (4) all zero (pure y is the heading
@@ -157,7 +157,7 @@ def _effective(a: float, b: float, sx: float, sy: float) -> tuple[float, float]:
 
 
 def _read(db):
-    from lab.database import as_database
+    from lab.formats.reward_db import as_database
 
     return as_database(db)
 
@@ -170,7 +170,7 @@ def _check_xy(db) -> tuple[float, float]:
 
 
 def _extra(db, a: float, b: float, source: str, label: str):
-    from lab.database import ExtraReward
+    from lab.formats.reward_db import ExtraReward
 
     sx, sy = _check_xy(db)
     values = a * np.asarray(db.reward["rx"], dtype=np.float64) + b * np.asarray(db.reward["ry"], dtype=np.float64)
@@ -189,10 +189,10 @@ def _extra(db, a: float, b: float, source: str, label: str):
 
 
 def combine(db, w: float, sign: int = 1):
-    """The weighting rule (seed 001 eq. (4)) as an :class:`lab.database.ExtraReward`.
+    """The weighting rule (seed 001 eq. (4)) as an :class:`lab.formats.reward_db.ExtraReward`.
 
     Args:
-        db: a :class:`lab.database.RewardDatabase` (or its path) with ``rx`` and ``ry``.
+        db: a :class:`lab.formats.reward_db.RewardDatabase` (or its path) with ``rx`` and ``ry``.
         w: weight in [-1, 1], not 0.
         sign: s, +1 or -1.
 
@@ -208,7 +208,7 @@ def combine(db, w: float, sign: int = 1):
 
 
 def heading_reward(db, theta_deg: float):
-    """The heading form ``cos(theta)*rx + sin(theta)*ry`` as an :class:`lab.database.ExtraReward`."""
+    """The heading form ``cos(theta)*rx + sin(theta)*ry`` as an :class:`lab.formats.reward_db.ExtraReward`."""
     db = _read(db)
     if isinstance(theta_deg, bool) or not isinstance(theta_deg, int | float | np.integer | np.floating):
         raise QlabError(f"heading must be a number of degrees, got {theta_deg!r}")
@@ -253,17 +253,17 @@ def write_database(
     """Write a new database: the same samples (hence the same statistics) plus ``rewards``.
 
     Args:
-        db: the input :class:`lab.database.RewardDatabase` or its path (never modified).
+        db: the input :class:`lab.formats.reward_db.RewardDatabase` or its path (never modified).
         out: the new file.
-        rewards: name -> :class:`lab.database.ExtraReward`; names must be new.
+        rewards: name -> :class:`lab.formats.reward_db.ExtraReward`; names must be new.
         force: replace an existing ``out`` (never the input itself).
         provenance: JSON-able description of how the rewards were made, stored as the root attr
             ``derived`` together with the input's name, build time and seed.
 
     Returns:
-        The path written (atomically, by :func:`lab.database.write`).
+        The path written (atomically, by :func:`lab.formats.reward_db.write`).
     """
-    from lab import database
+    from lab.formats import reward_db
 
     db = _read(db)
     out = Path(out)
@@ -278,13 +278,13 @@ def write_database(
             raise QlabError(f"the database already has a reward {name!r}; choose another name")
     kept = {}
     for name, values in db.reward.items():
-        if name in database.REWARDS:
+        if name in reward_db.REWARDS:
             continue
         info = db.reward_info.get(name, {})
-        kept[name] = database.ExtraReward(
+        kept[name] = reward_db.ExtraReward(
             values, db.scale[name], db.reward_unit[name], info.get("source", ""), info.get("description", "")
         )
-    reserved = set(database.REQUIRED_ATTRS) | {"hdf5_version"}
+    reserved = set(reward_db.REQUIRED_ATTRS) | {"hdf5_version"}
     attrs = {k: v for k, v in db.attrs.items() if k not in reserved}
     previous = attrs.pop("derived", None)
     derived = {
@@ -298,7 +298,7 @@ def write_database(
         derived["previous"] = previous
     attrs["derived"] = derived
     try:
-        return database.write(
+        return reward_db.write(
             out,
             robot=db.robot,
             terrain=db.terrain,
@@ -346,7 +346,7 @@ class _Replayer:
         self.db, self.steps, self.cache, self.seconds = db, steps, {}, 0.0
 
     def __call__(self, form: tuple[int, ...], along_deg: float):
-        from lab.replay import replay
+        from lab.sim.replay import replay
 
         key = (form, float(along_deg))
         if key not in self.cache:
@@ -408,7 +408,7 @@ def planar_study(
     """The starfish's +x and +y forms and the weighting rule's forms, learned and replayed.
 
     Args:
-        db_path: the starfish database (path or :class:`lab.database.RewardDatabase`).
+        db_path: the starfish database (path or :class:`lab.formats.reward_db.RewardDatabase`).
         runs: learning runs per reward (the consensus form is replayed).
         seed: root seed (the same for every reward).
         steps: learning steps per run (default: the paper preset for the robot).
@@ -475,7 +475,7 @@ def heading_sweep(
     """Aim the heading form every ``step_deg`` degrees, learn, replay, and measure the direction.
 
     Args:
-        db_path: the starfish database (path or :class:`lab.database.RewardDatabase`).
+        db_path: the starfish database (path or :class:`lab.formats.reward_db.RewardDatabase`).
         step_deg: spacing of the aimed headings (0, step, ... < 360), degrees.
         runs: learning runs per heading.
         seed: root seed.

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import QlabError
-from lab.evaluation import format_form as _fmt
+from lab.offline.evaluation import format_form as _fmt
 
 
 @dataclass
@@ -228,7 +228,7 @@ def _fig(out: Path, name: str, plot, *, width=6.4, height=4.0, **kw) -> str:
 
 def _gif(out: Path, name: str, db_path: Path, form, steps: int = 10) -> str:
     """Replay ``form`` in PyBullet and write the motion as an animated GIF (real time)."""
-    from lab.replay import RenderConfig, replay, write_gif
+    from lab.sim.replay import RenderConfig, replay, write_gif
 
     res = replay(db_path, form, steps=steps, render=RenderConfig(width=360, height=240, fps=15.0, realtime=True))
     write_gif(res.frames, out / name, fps=15.0)
@@ -451,7 +451,7 @@ def section_slopes(paths, out: Path, quick: bool, seed: int) -> Section:
     )
     fig, axes = new_figure(10, 2.3 * len(terrains), nrows=len(terrains))
     from analysis.forms import form_travels
-    from lab.database import read
+    from lab.formats.reward_db import read
 
     for ax, t in zip(np.atleast_1d(axes), terrains, strict=True):
         f = st["forms"][t]
@@ -548,7 +548,7 @@ def section_planar(paths, out: Path, quick: bool, seed: int, cat_mm: float | Non
     from analysis.pictures import draw_form_strip
     from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
     from analysis.style import new_figure, save_figure
-    from lab.database import read
+    from lab.formats.reward_db import read
 
     st = planar_study(paths["starfish"], runs=2 if quick else 3, seed=seed)
     cases = {c["name"]: c for c in st["cases"]}
@@ -831,7 +831,7 @@ def reproduce(
     t0 = time.perf_counter()
     db_dir = Path(db_dir) if db_dir is not None else default_db_dir()
     paths = check_db_dir(db_dir)
-    from lab.database import verify
+    from lab.formats.reward_db import verify
 
     for p in paths.values():
         rep = verify(p)

@@ -8,7 +8,7 @@ uphill (the descending form even slipped back), the descending form best downhil
 
 Here every form is learned off-line from the shipped database of its terrain (the consensus
 form of the runs, as ``qlab learn`` reports it) and replayed in PyBullet on every terrain with
-:func:`lab.replay.replay` (20 steps from a settled start in the form's first posture, each
+:func:`lab.sim.replay.replay` (20 steps from a settled start in the form's first posture, each
 terrain's database's world settings, no rig noise). Travel is the net displacement of the
 centre along +x, i.e. along the slope: up it on "uphill", down it on "downhill". A terrain's own
 form "is the best there" when no other form's replayed travel on that terrain is larger (ties,
@@ -18,7 +18,7 @@ Data functions (plain dicts and frozen dataclasses, finite numbers, JSON-able):
 
 - ``learn_form(db, reward="rx", *, alpha=None, gamma=None, steps=None, runs=3, seed=0)
   -> LearnedForm``: the consensus motion form of ``runs`` Q-learning runs (random action
-  policy; None means the paper's value for the database's robot, ``lab.learners.paper_defaults``)
+  policy; None means the paper's value for the database's robot, ``lab.offline.learners.paper_defaults``)
   with the database's predicted travel per step and the exact optimum (maximum mean cycle).
   Run i uses child i of ``seed`` (``lab.seeding.spawn``), exactly as ``qlab learn --seed``.
 - ``slopes_study(db_dir, *, runs=3, seed=0, steps=None, replay_steps=20, robot="caterpillar",
@@ -52,7 +52,7 @@ import numpy as np
 
 from analysis.style import LABELS, TERRAIN_COLORS
 from lab.errors import QlabError
-from lab.evaluation import format_form
+from lab.offline.evaluation import format_form
 
 __all__ = [
     "FORM_TYPES",
@@ -123,7 +123,7 @@ class LearnedForm:
 
 
 def _read(db):
-    from lab.database import as_database
+    from lab.formats.reward_db import as_database
 
     return as_database(db)
 
@@ -149,7 +149,7 @@ def learn_form(
     """Learn ``runs`` times off-line (random action policy) and return the consensus form.
 
     Args:
-        db: a :class:`lab.database.RewardDatabase` or its path.
+        db: a :class:`lab.formats.reward_db.RewardDatabase` or its path.
         reward: the reward to learn on.
         alpha: learning rate (default: the paper's for the robot, 0.9).
         gamma: discount rate (default: the paper's, 0.8 caterpillar / 0.9 starfish).
@@ -160,10 +160,10 @@ def learn_form(
     Returns:
         A :class:`LearnedForm`.
     """
-    from lab.evaluation import consensus, evaluate
-    from lab.learners import LearnerConfig, learn, paper_defaults
-    from lab.mdp import TabularMDP
-    from lab.references import max_mean_cycle
+    from lab.offline.evaluation import consensus, evaluate
+    from lab.offline.exact import max_mean_cycle
+    from lab.offline.learners import LearnerConfig, learn, paper_defaults
+    from lab.offline.mdp import TabularMDP
     from lab.seeding import spawn
 
     db = _read(db)
@@ -232,8 +232,8 @@ def slopes_study(
     Returns:
         The study as a JSON-able dict (see the module docstring for its keys).
     """
-    from lab import database
-    from lab.replay import replay
+    from lab.formats import reward_db
+    from lab.sim.replay import replay
 
     db_dir = Path(db_dir)
     if not db_dir.is_dir():
@@ -242,7 +242,7 @@ def slopes_study(
     if len(terrains) < 2 or len(set(terrains)) != len(terrains):
         raise QlabError(f"need at least two distinct terrains, got {terrains!r}")
     replay_steps = _positive_int("replay_steps", replay_steps)
-    dbs = {t: database.read(_db_path(db_dir, robot, t)) for t in terrains}
+    dbs = {t: reward_db.read(_db_path(db_dir, robot, t)) for t in terrains}
     for t, db in dbs.items():
         if db.terrain != t or db.robot != robot:
             raise QlabError(f"{db.path.name} holds {db.robot} on {db.terrain}, expected {robot} on {t}")

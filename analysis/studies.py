@@ -7,13 +7,13 @@ finite numbers (no None, no NaN) and a plot function taking an ``Axes``:
   epsilon=0.1, steps=None, eval_every=100, threshold=STUDY_THRESHOLD, quick=False) -> dict``
   and ``plot_alpha_box(study, ax)``. Seed 002, 3.1 and Fig. 10: learning steps until the
   perturbation of the accumulated Q table stays under a threshold 20 evaluation points in a
-  row (:func:`lab.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
+  row (:func:`lab.offline.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
   runs each (the same 20 seeds for every rate). Also the step from which the motion form
-  never changes again (:func:`lab.evaluation.stable_step`), a threshold-free second measure.
+  never changes again (:func:`lab.offline.evaluation.stable_step`), a threshold-free second measure.
 - ``two_mode_study(trials=(300, 1000, 3000), iterations=20, seed=0, *, quick=False) -> dict``
   and ``plot_two_mode(study, ax)``. Seed 000, 2.2 and Fig. 3: convergence ratio Q / Q* of
   Q-learning and two-mode Q-learning on the 17 x 17 grid world
-  (:func:`lab.gridworld.compare_learners`, whose parameters it records).
+  (:func:`lab.offline.gridworld.compare_learners`, whose parameters it records).
 - ``learning_curves(db_path, runs=3, seed=0, *, steps=None, eval_every=100, quick=False)
   -> dict`` and ``plot_learning_curves(curves, ax)``. Seed 001 Fig. 6 / 14: travel per step of
   the greedy motion form against the learning step, with the exact optimum.
@@ -32,7 +32,7 @@ Choices, stated once:
 - A run that never meets the criterion within the budget counts as the budget (a lower bound)
   in the statistics and is counted in ``censored``.
 - Grid world parameters (alpha 0.1, gamma 0.9, tau 10, at most 1000 steps a trial) are those of
-  :data:`lab.gridworld.COMPARE_DEFAULTS`; seed 000 does not give them for the grid.
+  :data:`lab.offline.gridworld.COMPARE_DEFAULTS`; seed 000 does not give them for the grid.
 
 Sizes: ``quick=True`` cuts the alpha study to 5 runs, the two-mode study to 5 iterations and
 the curves to 2 runs (each study then runs in well under a second after compilation).
@@ -76,16 +76,16 @@ def _count(name: str, value, minimum: int = 1) -> int:
 
 
 def _mdp(db_path):
-    from lab.database import as_database
-    from lab.mdp import TabularMDP
+    from lab.formats.reward_db import as_database
+    from lab.offline.mdp import TabularMDP
 
     db = as_database(db_path)
     return db, TabularMDP.from_database(db)
 
 
 def _q_star_form(mdp, gamma: float) -> tuple[tuple[int, ...], float]:
-    from lab.evaluation import form_mean, greedy_actions, motion_form
-    from lab.references import value_iteration
+    from lab.offline.evaluation import form_mean, greedy_actions, motion_form
+    from lab.offline.exact import value_iteration
 
     g = greedy_actions(mdp, value_iteration(mdp, gamma))
     return motion_form(mdp, g), form_mean(mdp, g)
@@ -130,7 +130,7 @@ def alpha_study(
     """Steps to converge for each learning rate (seed 002, 3.1 and Fig. 10).
 
     Args:
-        db_path: reward database path (or a loaded :class:`lab.database.RewardDatabase`).
+        db_path: reward database path (or a loaded :class:`lab.formats.reward_db.RewardDatabase`).
         alphas: learning rates, each in (0, 1].
         runs: runs per rate; run i uses child i of ``seed`` for every rate.
         seed: root seed (:func:`lab.seeding.spawn`).
@@ -151,8 +151,8 @@ def alpha_study(
         "q_star_runs" (runs ending in Q*'s greedy form)}]}``; steps in learning steps, means in
         the database's unit per step.
     """
-    from lab.evaluation import CONVERGENCE_WINDOW, DEFAULT_THRESHOLD, evaluate
-    from lab.learners import LearnerConfig, learn
+    from lab.offline.evaluation import CONVERGENCE_WINDOW, DEFAULT_THRESHOLD, evaluate
+    from lab.offline.learners import LearnerConfig, learn
     from lab.seeding import spawn
 
     runs = QUICK_RUNS if quick else _count("runs", runs)
@@ -273,12 +273,12 @@ def two_mode_study(trials: Sequence[int] = TRIALS, iterations: int = 20, seed: i
         quick: 5 iterations instead of ``iterations``.
 
     Returns:
-        :func:`lab.gridworld.compare_learners`'s dict (``trials``, ``iterations``, ``seed``,
+        :func:`lab.offline.gridworld.compare_learners`'s dict (``trials``, ``iterations``, ``seed``,
         ``params``, ``q`` and ``two_mode`` with ``mean`` / ``std`` ratio and mean ``steps`` per
         trial count) plus ``difference`` (two-mode minus Q mean ratio per trial count) and
         ``two_mode_better`` (count of trial counts where two-mode's mean ratio is higher).
     """
-    from lab.gridworld import compare_learners
+    from lab.offline.gridworld import compare_learners
 
     iterations = QUICK_ITERATIONS if quick else _count("iterations", iterations)
     seed = _count("seed", seed, 0)
@@ -335,7 +335,7 @@ def learning_curves(
 ) -> dict:
     """Travel per step of the greedy form during learning (seed 001 Fig. 6 / 14).
 
-    The paper's parameters for the database's robot (:func:`lab.learners.paper_defaults`,
+    The paper's parameters for the database's robot (:func:`lab.offline.learners.paper_defaults`,
     random action policy); run i uses child i of ``seed``, as ``qlab learn`` does.
 
     Args:
@@ -352,9 +352,9 @@ def learning_curves(
         "final_mean", "converged_step" (-1: never)}], "optimum": {"form", "mean"} (maximum
         mean cycle, Karp), "q_star": {"form", "mean"} (greedy form of Q* at gamma)}``.
     """
-    from lab.evaluation import evaluate
-    from lab.learners import LearnerConfig, learn, paper_defaults
-    from lab.references import max_mean_cycle
+    from lab.offline.evaluation import evaluate
+    from lab.offline.exact import max_mean_cycle
+    from lab.offline.learners import LearnerConfig, learn, paper_defaults
     from lab.seeding import spawn
 
     runs = QUICK_CURVE_RUNS if quick else _count("runs", runs)

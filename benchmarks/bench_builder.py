@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import database
-from lab.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
-from lab.world import World
+from lab.build.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
+from lab.formats import reward_db
+from lab.sim.world import World
 
 
 def raw_baseline(config: BuildConfig, steps_per_transition: np.ndarray, settle_steps: int) -> float:
@@ -45,7 +45,7 @@ def raw_baseline(config: BuildConfig, steps_per_transition: np.ndarray, settle_s
 
 
 def history(db_path: Path) -> dict:
-    db = database.read(db_path)
+    db = reward_db.read(db_path)
     out = {}
     for name, measure in (("rx", "dx"), ("ry", "dy"), ("ryaw", "dyaw")):
         rel = db.std[measure] / db.scale[name]

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import database
-from lab.builder import BuildConfig, NoiseConfig, RebasePolicy, build
+from lab.build.builder import BuildConfig, NoiseConfig, RebasePolicy, build
+from lab.formats import reward_db
 
 VARIANTS = {
     "default (noise on)": {},
@@ -47,7 +47,7 @@ def main():
             t0 = time.perf_counter()
             (s,) = build([cfg], Path(tmp), workers=args.workers, progress=False)
             dt = time.perf_counter() - t0
-            db = database.read(s.path)
+            db = reward_db.read(s.path)
         rel = db.std["dx"] / db.scale["rx"]
         rel = rel[np.isfinite(rel)]
         print(

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from lab.learners import LearnerConfig, learn, q_learning_python
-from lab.mdp import TabularMDP
+from lab.offline.learners import LearnerConfig, learn, q_learning_python
+from lab.offline.mdp import TabularMDP
 
 
 def starfish_sized(seed: int = 0) -> TabularMDP:

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import database
-from lab.envs import DatabaseEnv, OnlineEnv, q_learning_env
-from lab.evaluation import form_mean, greedy_actions, motion_form
-from lab.learners import LearnerConfig, learn, paper_defaults
+from lab.formats import reward_db
+from lab.offline.envs import DatabaseEnv, q_learning_env
+from lab.offline.evaluation import form_mean, greedy_actions, motion_form
+from lab.offline.learners import LearnerConfig, learn, paper_defaults
+from lab.sim.envs import OnlineEnv
 
 
 def main() -> None:
@@ -34,7 +35,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    db = database.read(args.db)
+    db = reward_db.read(args.db)
     d = paper_defaults(db.robot)
     cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
     denv = DatabaseEnv(db, "rx")

@@ -19,7 +19,7 @@ import numpy as np
 
 from lab.robots import load_robot
 from lab.seeding import make_rng
-from lab.world import World, WorldConfig
+from lab.sim.world import World, WorldConfig
 
 
 def measure(robot, terrain, config, pairs):

@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from lab import database
-from lab.builder import BuildConfig, Checkpoint, build, make_plan, repeat_tour, run_unit
+from lab.build.builder import BuildConfig, Checkpoint, build, make_plan, repeat_tour, run_unit
+from lab.build.tours import random_euler_tour, tour_pairs
 from lab.errors import QlabError
-from lab.tours import random_euler_tour, tour_pairs
+from lab.formats import reward_db
 
 from .conftest import assert_one_line_error, run_cli
 
@@ -46,7 +46,7 @@ def _cfg(robot_dir, **kw):
 
 
 def _means(path):
-    db = database.read(path)
+    db = reward_db.read(path)
     return {k: db.mean[k] for k in ("dx", "dy", "dyaw")} | {"count": db.count}
 
 
@@ -57,7 +57,7 @@ def test_same_seed_one_and_two_workers_identical(user_robot_dir, tmp_path):
     m1, m2 = _means(s1.path), _means(s2.path)
     for k in m1:
         assert np.array_equal(m1[k], m2[k], equal_nan=True), k
-    assert database.verify(s1.path).ok
+    assert reward_db.verify(s1.path).ok
     # and a different seed gives different numbers (the test can fail)
     (s3,) = build([_cfg(user_robot_dir, seed=5)], tmp_path / "w3", workers=1, progress=False)
     assert not np.array_equal(_means(s3.path)["dx"], m1["dx"])
@@ -105,7 +105,7 @@ def test_foreign_checkpoint_is_refused_unless_restart(user_robot_dir, tmp_path):
     with pytest.raises(QlabError, match="--restart"):
         build([cfg], out, workers=1, progress=False)
     (s,) = build([cfg], out, workers=1, progress=False, restart=True)
-    assert database.verify(s.path).ok and plan.n_units > 1
+    assert reward_db.verify(s.path).ok and plan.n_units > 1
 
 
 def test_up_to_date_database_is_not_rebuilt(user_robot_dir, tmp_path):

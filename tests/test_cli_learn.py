@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import lab.cli
-from lab.results import read_results
+from lab.formats.results import read_results
 from tests.conftest import assert_one_line_error, run_cli
 from tests.test_mdp import write_synthetic
 

@@ -1,4 +1,4 @@
-"""Tests for lab.database (the reward-database file format) and `qlab show` / `qlab verify`."""
+"""Tests for lab.formats.reward_db (the reward-database file format) and `qlab show` / `qlab verify`."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
-from lab import database
 from lab.errors import QlabError
+from lab.formats import reward_db
 
 S, R, J = 25, 2, 2  # tiny caterpillar-sized database
 SHA = hashlib.sha256(b"tiny urdf").hexdigest()
@@ -37,10 +37,10 @@ def make_samples(seed: int = 7, *, n_failed: int = 5, n_missing: int = 0) -> dic
         i, j = divmod(int(idx), S)
         if k < n_failed:  # repeat 0 fails, repeat 1 survives
             samples["failed"][0, i, j] = True
-            for m in database.MEASURES:
+            for m in reward_db.MEASURES:
                 samples[m][0, i, j] = np.nan
         else:  # not executed at all
-            for m in database.MEASURES:
+            for m in reward_db.MEASURES:
                 samples[m][:, i, j] = np.nan
             samples["steps"][:, i, j] = 0
     return samples
@@ -63,7 +63,7 @@ def write_db(path: Path, samples: dict | None = None, **kw) -> Path:
         created_utc=CREATED,
     )
     args.update(kw)
-    return database.write(path, **args)
+    return reward_db.write(path, **args)
 
 
 @pytest.fixture
@@ -96,7 +96,7 @@ def test_statistics_by_hand():
     )
     failed = np.isnan(dx)
     samples = {"dx": dx, "dy": -2 * dx, "dyaw": 0.5 * dx}
-    st = database.compute_statistics(samples, failed)
+    st = reward_db.compute_statistics(samples, failed)
     np.testing.assert_array_equal(st["count"], [[3, 1], [0, 2]])
     assert st["count"].dtype == np.int32
     np.testing.assert_array_equal(st["mean"]["dx"], [[3.0, 4.0], [nan, 3.0]])
@@ -111,7 +111,7 @@ def test_statistics_by_hand():
 
 def test_statistics_all_zero_scale_one():
     zeros = np.zeros((2, 3, 3))
-    st = database.compute_statistics({"dx": zeros, "dy": zeros, "dyaw": zeros}, None)
+    st = reward_db.compute_statistics({"dx": zeros, "dy": zeros, "dyaw": zeros}, None)
     assert st["scale"]["rx"] == 1.0
     np.testing.assert_array_equal(st["reward"]["rx"], 0.0)
     np.testing.assert_array_equal(st["std"]["dx"], 0.0)
@@ -119,9 +119,9 @@ def test_statistics_all_zero_scale_one():
 
 def test_statistics_deterministic_and_layout_independent():
     s = make_samples(n_missing=4)
-    a = database.compute_statistics(s, s["failed"])
+    a = reward_db.compute_statistics(s, s["failed"])
     fortran = {k: np.asfortranarray(v) for k, v in s.items()}
-    b = database.compute_statistics(fortran, s["failed"])
+    b = reward_db.compute_statistics(fortran, s["failed"])
     for group in ("mean", "std", "reward"):
         for k in a[group]:
             assert a[group][k].tobytes() == b[group][k].tobytes()
@@ -133,11 +133,11 @@ def test_statistics_rejects_inconsistent_samples():
     bad = dict(s, dy=s["dy"].copy())
     bad["dy"][1, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN at other places"):
-        database.compute_statistics(bad, None)
+        reward_db.compute_statistics(bad, None)
     failed = s["failed"].copy()
     failed[1, 0, 0] = True  # a failed sample that holds a number
     with pytest.raises(ValueError, match="failed samples must be NaN"):
-        database.compute_statistics(s, failed)
+        reward_db.compute_statistics(s, failed)
 
 
 # ----------------------------------------------------------------------------- write / read
@@ -145,21 +145,21 @@ def test_statistics_rejects_inconsistent_samples():
 
 def test_round_trip(db_path: Path):
     s = make_samples()
-    db = database.read(db_path)
+    db = reward_db.read(db_path)
     assert (db.robot, db.terrain, db.n_states, db.n_repeats) == ("caterpillar", "flat", S, R)
     np.testing.assert_array_equal(db.postures, postures())
-    for k in database.MEASURES:
+    for k in reward_db.MEASURES:
         np.testing.assert_array_equal(db.samples[k], s[k])
         assert db.samples[k].dtype == np.float64
     np.testing.assert_array_equal(db.samples["steps"], s["steps"])
     assert db.samples["steps"].dtype == np.int32
     np.testing.assert_array_equal(db.samples["failed"], s["failed"])
     assert db.samples["failed"].dtype == bool
-    st = database.compute_statistics(s, s["failed"])
-    for k in database.MEAN_MEASURES:
+    st = reward_db.compute_statistics(s, s["failed"])
+    for k in reward_db.MEAN_MEASURES:
         assert db.mean[k].tobytes() == st["mean"][k].tobytes()
         assert db.std[k].tobytes() == st["std"][k].tobytes()
-    for k in database.REWARDS:
+    for k in reward_db.REWARDS:
         assert db.reward[k].tobytes() == st["reward"][k].tobytes()
     assert db.scale == st["scale"]
     assert db.reward_unit == {"rx": "mm", "ry": "mm", "ryaw": "deg"}
@@ -169,7 +169,7 @@ def test_round_trip(db_path: Path):
     assert db.attrs["seed"] == 3 and db.attrs["complete"] is True and db.complete
     assert db.attrs["urdf_sha256"] == SHA
     assert db.attrs["created_utc"] == CREATED
-    assert db.attrs["format_version"] == database.FORMAT_VERSION
+    assert db.attrs["format_version"] == reward_db.FORMAT_VERSION
     assert db.attrs["pybullet_version"]
     with h5py.File(db_path) as f:
         for name in ("samples/dx", "mean/dx", "count", "reward/rx", "postures"):
@@ -178,8 +178,8 @@ def test_round_trip(db_path: Path):
 
 def test_database_module_never_imports_pybullet(db_path: Path, tmp_path: Path):
     code = (
-        "import sys; from lab import database; database.write; "
-        f"database.verify({str(db_path)!r}); assert 'pybullet' not in sys.modules"
+        "import sys; from lab.formats import reward_db; reward_db.write; "
+        f"reward_db.verify({str(db_path)!r}); assert 'pybullet' not in sys.modules"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
@@ -193,16 +193,16 @@ def test_write_is_byte_reproducible(tmp_path: Path):
 
 def test_extra_rewards_and_attrs_round_trip(tmp_path: Path):
     s = make_samples()
-    st = database.compute_statistics(s, s["failed"])
+    st = reward_db.compute_statistics(s, s["failed"])
     combined = 0.5 * st["reward"]["rx"] + 0.5 * st["reward"]["ry"]
-    extra = database.ExtraReward(combined, 7.5, "mm", "0.5*rx + 0.5*ry", "diagonal, w=0.5")
+    extra = reward_db.ExtraReward(combined, 7.5, "mm", "0.5*rx + 0.5*ry", "diagonal, w=0.5")
     path = write_db(
         tmp_path / "x.h5",
         s,
         extra_rewards={"combined": extra},
         extra_attrs={"build_note": "tiny", "weights": [0.5, 1]},
     )
-    db = database.read(path)
+    db = reward_db.read(path)
     np.testing.assert_array_equal(db.reward["combined"], combined)
     assert db.scale["combined"] == 7.5 and db.reward_unit["combined"] == "mm"
     assert db.reward_info["combined"] == {
@@ -210,7 +210,7 @@ def test_extra_rewards_and_attrs_round_trip(tmp_path: Path):
         "description": "diagonal, w=0.5",
     }
     assert db.attrs["build_note"] == "tiny"
-    assert database.verify(path).ok
+    assert reward_db.verify(path).ok
     with pytest.raises(ValueError, match="schema attr"):
         write_db(tmp_path / "y.h5", s, extra_attrs={"seed": 1})
     with pytest.raises(ValueError, match=r"\[-1, 1\]"):
@@ -240,14 +240,14 @@ def test_write_rejects_bad_input(tmp_path: Path):
 
 def test_incomplete_database(tmp_path: Path):
     path = write_db(tmp_path / "partial.h5", make_samples(n_missing=3), complete=False)
-    db = database.read(path)
+    db = reward_db.read(path)
     assert not db.complete
     assert int((db.count == 0).sum()) == 3
     assert np.isnan(db.mean["dx"][db.count == 0]).all()
     assert np.isnan(db.reward["rx"][db.count == 0]).all()
-    report = database.verify(path)
+    report = reward_db.verify(path)
     assert report.ok, report.problems
-    s = database.summary(db)
+    s = reward_db.summary(db)
     assert s["completeness"]["measured"] == S * S - 3
     assert s["completeness"]["complete"] is False
 
@@ -323,13 +323,13 @@ def test_read_refuses_damaged(db_path: Path, tmp_path: Path, kind: str):
     make, fragment = DAMAGE[kind]
     bad = make(db_path, tmp_path / f"{kind}.h5")
     with pytest.raises(QlabError, match=fragment) as exc:
-        database.read(bad)
+        reward_db.read(bad)
     assert "\n" not in str(exc.value)
     if kind == "missing":
         with pytest.raises(QlabError, match="no such file"):
-            database.verify(bad)
+            reward_db.verify(bad)
     else:
-        report = database.verify(bad)
+        report = reward_db.verify(bad)
         assert not report.ok and len(report.problems) == 1
         assert fragment in report.problems[0]
 
@@ -340,11 +340,11 @@ def test_read_refuses_wrong_format_and_shapes(db_path: Path, tmp_path: Path):
     with h5py.File(wrong, "r+") as f:
         f.attrs["format"] = "something-else"
     with pytest.raises(QlabError, match="format is 'something-else'"):
-        database.read(wrong)
+        reward_db.read(wrong)
     with h5py.File(wrong, "r+") as f:
         del f.attrs["format"]
     with pytest.raises(QlabError, match="no 'format' attr"):
-        database.read(wrong)
+        reward_db.read(wrong)
 
     shaped = tmp_path / "shaped.h5"
     shaped.write_bytes(db_path.read_bytes())
@@ -353,23 +353,23 @@ def test_read_refuses_wrong_format_and_shapes(db_path: Path, tmp_path: Path):
     with pytest.raises(
         QlabError, match=r"samples/dx' has shape \(2, 25, 25\), expected \(3, 25, 25\)"
     ):
-        database.read(shaped)
+        reward_db.read(shaped)
 
     gone = tmp_path / "gone.h5"
     gone.write_bytes(db_path.read_bytes())
     with h5py.File(gone, "r+") as f:
         del f["std/dyaw"]
     with pytest.raises(QlabError, match="missing dataset 'std/dyaw'"):
-        database.read(gone)
+        reward_db.read(gone)
     with pytest.raises(QlabError, match="not a file"):
-        database.read(tmp_path)
+        reward_db.read(tmp_path)
 
 
 # ----------------------------------------------------------------------------- verify
 
 
 def test_verify_good_file(db_path: Path):
-    report = database.verify(db_path)
+    report = reward_db.verify(db_path)
     assert report.ok, report.problems
     assert report.problems == []
     assert any("fletcher32" in c for c in report.checks)
@@ -408,7 +408,7 @@ def test_verify_catches_inconsistent_numbers(db_path: Path, tmp_path: Path):
     }
     for name, (edit, fragment) in cases.items():
         bad = tamper(db_path, tmp_path / f"{name.replace('/', '_')}.h5", name, edit)
-        report = database.verify(bad)
+        report = reward_db.verify(bad)
         assert not report.ok, name
         assert any(fragment in p for p in report.problems), (name, report.problems)
 
@@ -417,8 +417,8 @@ def test_verify_catches_inconsistent_numbers(db_path: Path, tmp_path: Path):
 
 
 def test_summary(db_path: Path):
-    db = database.read(db_path)
-    s = database.summary(db)
+    db = reward_db.read(db_path)
+    s = reward_db.summary(db)
     json.dumps(s, allow_nan=False)  # plain, strict JSON
     assert (s["robot"], s["terrain"], s["n_states"], s["n_repeats"]) == (
         "caterpillar",

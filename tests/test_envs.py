@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from lab import database
-from lab.envs import DatabaseEnv, TabularEnv, q_learning_env, register_envs
 from lab.errors import QlabError
-from lab.gridworld import gridworld
-from lab.learners import LearnerConfig, learn
+from lab.formats import reward_db
+from lab.offline.envs import DatabaseEnv, TabularEnv, q_learning_env, register_envs
+from lab.offline.gridworld import gridworld
+from lab.offline.learners import LearnerConfig, learn
 from tests.test_mdp import write_synthetic
 
 
 @pytest.fixture(scope="module")
 def db(tmp_path_factory):
-    return database.read(write_synthetic(tmp_path_factory.mktemp("env") / "cat.h5"))
+    return reward_db.read(write_synthetic(tmp_path_factory.mktemp("env") / "cat.h5"))
 
 
 def test_database_env_passes_gymnasium_checker(db):
@@ -78,7 +78,7 @@ def test_register():
 @pytest.mark.slow
 def test_online_env_measures_transitions(db):
     pytest.importorskip("pybullet")
-    from lab.envs import OnlineEnv
+    from lab.sim.envs import OnlineEnv
 
     env = OnlineEnv("caterpillar", "flat", db=db, rebase_every=2)
     try:

@@ -10,13 +10,13 @@ import pytest
 import analysis.cli
 from analysis import forms as F
 from analysis.style import new_figure, save_figure
-from lab import database
 from lab.errors import QlabError
-from lab.evaluation import evaluate, form_mean, greedy_actions
-from lab.learners import LearnerConfig, learn
-from lab.mdp import TabularMDP
-from lab.references import max_mean_cycle
-from lab.results import write_results
+from lab.formats import reward_db
+from lab.formats.results import write_results
+from lab.offline.evaluation import evaluate, form_mean, greedy_actions
+from lab.offline.exact import max_mean_cycle
+from lab.offline.learners import LearnerConfig, learn
+from lab.offline.mdp import TabularMDP
 from lab.seeding import spawn
 from tests.conftest import assert_one_line_error, run_cli
 from tests.test_mdp import write_synthetic
@@ -54,7 +54,7 @@ def db_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def learned(db_path):
-    db = database.read(db_path)
+    db = reward_db.read(db_path)
     mdp = TabularMDP.from_database(db)
     runs = learn(mdp, LearnerConfig(alpha=0.9, gamma=0.8), spawn(3, 3), steps=3000, eval_every=100)
     return db, mdp, runs, [evaluate(mdp, r) for r in runs]
@@ -231,7 +231,7 @@ def test_effective_actions(learned):
 
 
 def test_effective_action_of_the_planted_optimum(db_path):
-    db = database.read(db_path)
+    db = reward_db.read(db_path)
     best = max_mean_cycle(TabularMDP.from_database(db))
     eff = F.effective_actions(db_path, best.states)
     assert eff.mean == pytest.approx(best.mean)
@@ -255,7 +255,7 @@ def test_effective_action_zero_travel_is_refused(tmp_path):
     postures, samples = synthetic_samples()
     for key in ("dx", "dy", "dyaw"):
         samples[key][:, 12, 12] = 0.0
-    path = database.write(
+    path = reward_db.write(
         tmp_path / "zero.h5",
         robot="caterpillar",
         terrain="flat",

@@ -9,7 +9,7 @@ import pytest
 
 import lab.cli
 from lab.errors import QlabError
-from lab.gridworld import FAIL_REWARD, LAYOUT, SUCCESS_REWARD, gridworld, parse_layout
+from lab.offline.gridworld import FAIL_REWARD, LAYOUT, SUCCESS_REWARD, gridworld, parse_layout
 
 
 def test_layout_counts():

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from lab.errors import QlabError
-from lab.evaluation import greedy_actions
-from lab.gridworld import gridworld
-from lab.learners import LearnerConfig, learn, learn_grid, q_learning_python
-from lab.mdp import TabularMDP
-from lab.references import value_iteration
+from lab.offline.evaluation import greedy_actions
+from lab.offline.exact import value_iteration
+from lab.offline.gridworld import gridworld
+from lab.offline.learners import LearnerConfig, learn, learn_grid, q_learning_python
+from lab.offline.mdp import TabularMDP
 from lab.seeding import spawn
 
 # Golden Q table: the 3-state MDP below, alpha 0.5, gamma 0.8, random policy, 40 steps, seed 7.
@@ -180,7 +180,7 @@ def test_two_mode_without_failures_is_boltzmann_q_learning():
     .....
     ....S
     """
-    from lab.gridworld import gridworld as make
+    from lab.offline.gridworld import gridworld as make
 
     mdp = make(layout)
     assert not mdp.failure.any()

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from lab import database
 from lab.errors import QlabError
-from lab.mdp import TabularMDP
+from lab.formats import reward_db
+from lab.offline.mdp import TabularMDP
 
 GRID = (-52.0, -26.0, 0.0, 26.0, 52.0)
 
@@ -32,9 +32,9 @@ def synthetic_samples(n_grid=5, n_joints=2, repeats=2, seed=0, planted=(2, 14, 2
 
 
 def write_synthetic(path, robot="caterpillar", **kwargs):
-    """Write a small synthetic database with lab.database.write and return its path."""
+    """Write a small synthetic database with lab.formats.reward_db.write and return its path."""
     postures, samples = synthetic_samples(**kwargs)
-    return database.write(
+    return reward_db.write(
         path,
         robot=robot,
         terrain="flat",
@@ -48,7 +48,7 @@ def write_synthetic(path, robot="caterpillar", **kwargs):
 
 @pytest.fixture(scope="module")
 def cat_db(tmp_path_factory):
-    return database.read(write_synthetic(tmp_path_factory.mktemp("db") / "cat.h5"))
+    return reward_db.read(write_synthetic(tmp_path_factory.mktemp("db") / "cat.h5"))
 
 
 def tiny(**over):
@@ -101,7 +101,7 @@ def test_failure_threshold(tmp_path):
     for k in ("dx", "dy", "dyaw", "tilt"):
         samples[k][failed] = np.nan
     samples["failed"] = failed
-    path = database.write(
+    path = reward_db.write(
         tmp_path / "f.h5",
         robot="caterpillar",
         terrain="flat",
@@ -111,7 +111,7 @@ def test_failure_threshold(tmp_path):
         seed=0,
         urdf_sha256="0" * 64,
     )
-    db = database.read(path)
+    db = reward_db.read(path)
     assert not TabularMDP.from_database(db).failure.any()
     mdp = TabularMDP.from_database(db, failure_threshold=0.5)
     assert mdp.failure.sum() == 1 and mdp.failure[3, 4]
@@ -158,8 +158,8 @@ def test_nan_allowed_on_invalid_action():
 def test_offline_simulator_never_imports_pybullet():
     code = (
         "import sys\n"
-        "import lab.mdp, lab.learners, lab.evaluation, lab.references, lab.gridworld\n"
-        "import lab.envs, lab.results, lab.cli.learn, lab.cli.gridworld\n"
+        "import lab.offline.mdp, lab.offline.learners, lab.offline.evaluation, lab.offline.exact, lab.offline.gridworld\n"
+        "import lab.offline.envs, lab.formats.results, lab.cli.learn, lab.cli.gridworld\n"
         "assert 'pybullet' not in sys.modules, 'pybullet imported'\n"
         "print('ok')\n"
     )

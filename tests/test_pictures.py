@@ -71,7 +71,7 @@ def test_body_frame_option():
 @pytest.mark.slow
 def test_resting_pitch_matches_pybullet():
     """The quasi-static set-down agrees with PyBullet's settled robot (tilt within 0.3 deg)."""
-    from lab.world import World
+    from lab.sim.world import World
 
     with World("caterpillar") as world:
         for pid in (2, 4, 5, 20, 23):

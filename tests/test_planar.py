@@ -23,8 +23,8 @@ from analysis.planar import (
     write_database,
 )
 from analysis.style import new_figure, save_figure
-from lab import database
 from lab.errors import QlabError
+from lab.formats import reward_db
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 STARFISH = REPO / "databases" / "starfish-flat.h5"
@@ -32,7 +32,7 @@ STARFISH = REPO / "databases" / "starfish-flat.h5"
 
 @pytest.fixture(scope="module")
 def db():
-    return database.read(STARFISH)
+    return reward_db.read(STARFISH)
 
 
 def _sha(path) -> str:
@@ -112,12 +112,12 @@ def test_heading_form(db):
 
 
 def test_written_database_verifies_and_learns(db, tmp_path):
-    from lab.mdp import TabularMDP
+    from lab.offline.mdp import TabularMDP
 
     out = write_database(db, tmp_path / "c.h5", {"combined": combine(db, 0.5, 1)}, provenance={"w": 0.5})
-    report = database.verify(out)
+    report = reward_db.verify(out)
     assert report.ok, report.problems
-    new = database.read(out)
+    new = reward_db.read(out)
     assert np.array_equal(new.reward["combined"], combine(db, 0.5, 1).values)
     assert np.array_equal(new.samples["dx"], db.samples["dx"], equal_nan=True)
     assert np.array_equal(new.mean["dy"], db.mean["dy"], equal_nan=True)
@@ -138,7 +138,7 @@ def test_cli_combine_writes_a_database_qlab_learn_accepts(tmp_path):
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
     assert info["verified"] and info["aimed_deg"] == 45.0
-    assert database.verify(out).ok
+    assert reward_db.verify(out).ok
     proc = run_cli("learn", out, "--reward", "combined", "--runs", "1", "--steps", "20000", "--json")
     assert proc.returncode == 0, proc.stderr
     learned = json.loads(proc.stdout)
@@ -147,7 +147,7 @@ def test_cli_combine_writes_a_database_qlab_learn_accepts(tmp_path):
     assert_one_line_error(run_cli("combine", STARFISH, "--w", "0.5", "--out", out, prog="analysis.cli"))
     proc = run_cli("combine", STARFISH, "--w", "-0.5", "--sign", "-", "--out", out, "--force", prog="analysis.cli")
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(database.read(out).attrs["derived"])["rule"]["aimed_deg"] == 135.0
+    assert json.loads(reward_db.read(out).attrs["derived"])["rule"]["aimed_deg"] == 135.0
     assert _sha(STARFISH) == before
 
 

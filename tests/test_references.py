@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lab import database
 from lab.errors import QlabError
-from lab.evaluation import form_mean, greedy_actions, motion_form
-from lab.gridworld import LAYOUT, gridworld, parse_layout
-from lab.mdp import TabularMDP
-from lab.references import convergence_ratio, karp, max_mean_cycle, value_iteration
+from lab.formats import reward_db
+from lab.offline.evaluation import form_mean, greedy_actions, motion_form
+from lab.offline.exact import convergence_ratio, karp, max_mean_cycle, value_iteration
+from lab.offline.gridworld import LAYOUT, gridworld, parse_layout
+from lab.offline.mdp import TabularMDP
 from tests.test_learners import random_mdp, robot_mdp
 from tests.test_mdp import write_synthetic
 
@@ -142,7 +142,7 @@ def test_gridworld_q_star_is_discounted_shortest_path():
 
 
 def test_greedy_cycle_of_q_star_is_karp_optimum_when_gamma_near_one(tmp_path):
-    db = database.read(write_synthetic(tmp_path / "c.h5", seed=4))
+    db = reward_db.read(write_synthetic(tmp_path / "c.h5", seed=4))
     mdp = TabularMDP.from_database(db, "rx")
     opt = max_mean_cycle(mdp, "physical")
     assert opt.states == (2, 14, 20)  # the planted cycle

@@ -1,4 +1,4 @@
-"""Replay of motion forms in PyBullet (lab.replay, qlab replay)."""
+"""Replay of motion forms in PyBullet (lab.sim.replay, qlab replay)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from lab import database
 from lab.errors import QlabError
-from lab.replay import RenderConfig, predict, replay, write_gif
+from lab.formats import reward_db
+from lab.sim.replay import RenderConfig, predict, replay, write_gif
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 CATERPILLAR_FLAT = REPO / "databases" / "caterpillar-flat.h5"
@@ -19,15 +19,15 @@ CATERPILLAR_FLAT = REPO / "databases" / "caterpillar-flat.h5"
 
 @pytest.fixture(scope="module")
 def flat_db():
-    return database.read(CATERPILLAR_FLAT)
+    return reward_db.read(CATERPILLAR_FLAT)
 
 
 @pytest.fixture(scope="module")
 def learned_form(flat_db):
     """The consensus form of three paper-parameter runs, as qlab learn computes it."""
-    from lab.evaluation import consensus, evaluate
-    from lab.learners import LearnerConfig, learn
-    from lab.mdp import TabularMDP
+    from lab.offline.evaluation import consensus, evaluate
+    from lab.offline.learners import LearnerConfig, learn
+    from lab.offline.mdp import TabularMDP
     from lab.seeding import spawn
 
     mdp = TabularMDP.from_database(flat_db, "rx")
@@ -77,7 +77,7 @@ def test_replay_is_deterministic_and_measures_along_any_direction(flat_db):
     b = replay(flat_db, (2, 23, 5, 4, 15), steps=3, along_deg=90.0)
     assert np.array_equal(a.trajectory, b.trajectory)
     assert b.mm_per_step == pytest.approx(b.trajectory[-1, 1] / 3)
-    assert a.world_config == database.read(CATERPILLAR_FLAT).attrs["config"]["world"]
+    assert a.world_config == reward_db.read(CATERPILLAR_FLAT).attrs["config"]["world"]
 
 
 def test_predict_dead_reckons_turns():

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lab import database
-from lab.builder import BuildConfig, make_plan, run_unit
+from lab.build.builder import BuildConfig, make_plan, run_unit
+from lab.formats import reward_db
 from lab.robots import load_robot
 
 from .conftest import REPO, run_cli
@@ -23,14 +23,14 @@ def test_paper_preset_is_shipped():
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_shipped_database_verifies(path: Path):
-    report = database.verify(path)
+    report = reward_db.verify(path)
     assert report.ok, report.problems
     assert run_cli("verify", path).returncode == 0
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_shipped_database_matches_current_robot(path: Path):
-    db = database.read(path)
+    db = reward_db.read(path)
     robot = load_robot(db.robot)
     assert db.attrs["urdf_sha256"] == robot.urdf_sha256, (
         f"{path.name} was built from another version of the {db.robot} URDF/robot.toml: "
@@ -44,7 +44,7 @@ def test_shipped_database_matches_current_robot(path: Path):
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_reexecuting_transitions_reproduces_samples(path: Path):
     """20 transitions re-executed from the file's own config give its samples back."""
-    db = database.read(path)
+    db = reward_db.read(path)
     config = BuildConfig.from_dict(db.attrs["config"])
     plan = make_plan(config)
     rng = np.random.default_rng(0)

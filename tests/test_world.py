@@ -13,7 +13,7 @@ import pytest
 
 from lab.errors import QlabError
 from lab.robots import builtin_robots, load_robot
-from lab.world import World, WorldConfig
+from lab.sim.world import World, WorldConfig
 
 from .conftest import assert_one_line_error, run_cli
 
@@ -26,7 +26,7 @@ def test_loads_and_steps_one_second_quietly(name):
     # is captured: the test fails on any output at all.
     code = (
         "import math, sys\n"
-        "from lab.world import World\n"
+        "from lab.sim.world import World\n"
         f"w = World({name!r}, 'flat')\n"
         "w.settle(w.robot.home)\n"
         "c = w.client\n"

@@ -50,7 +50,7 @@ def register(sub) -> None:
 def run(args) -> int:
     """Run the verb."""
     from analysis.planar import aimed_direction, check_sign, check_weight, combine, heading_reward, write_database
-    from lab import database
+    from lab.formats import reward_db
 
     if args.w is not None:
         w, s = check_weight(args.w), check_sign(args.sign)  # validate before touching any file
@@ -59,12 +59,12 @@ def run(args) -> int:
         if not math.isfinite(args.heading):
             raise QlabError(f"--heading must be a finite number of degrees, got {args.heading}")
         rule = {"rule": "heading", "theta_deg": args.heading, "aimed_deg": args.heading % 360.0}
-    if not args.name.replace("_", "").isalnum() or args.name in database.REWARDS:
+    if not args.name.replace("_", "").isalnum() or args.name in reward_db.REWARDS:
         raise QlabError(f"--name must be a new reward name of letters, digits and _, got {args.name!r}")
-    db = database.read(args.db)
+    db = reward_db.read(args.db)
     extra = combine(db, rule["w"], rule["sign"]) if args.w is not None else heading_reward(db, args.heading)
     path = write_database(db, args.out, {args.name: extra}, force=args.force, provenance={"rule": rule})
-    report = database.verify(path)
+    report = reward_db.verify(path)
     if not report.ok:
         raise QlabError(f"{path} was written but does not verify: {report.problems[0]}")
     if args.json:

@@ -101,9 +101,9 @@ def _find_db(results_path: Path, name: str) -> Path | None:
 def run(args) -> int:
     """Read or learn the runs, analyse their motion forms, print and save."""
     from analysis import forms as F
-    from lab import database
-    from lab.results import FORMAT as RESULTS_FORMAT
-    from lab.results import read_results
+    from lab.formats import reward_db
+    from lab.formats.results import FORMAT as RESULTS_FORMAT
+    from lab.formats.results import read_results
 
     for name in ("until", "every", "runs", "steps", "top"):
         v = getattr(args, name)
@@ -116,7 +116,7 @@ def run(args) -> int:
     src = Path(args.source)
     fmt = _file_format(src)
     db = None
-    if fmt == database.FORMAT:
+    if fmt == reward_db.FORMAT:
         db, mdp, histories = F.learn_histories(
             src, 3 if args.runs is None else args.runs, args.seed, steps=args.steps, until=args.until, every=args.every
         )
@@ -127,12 +127,12 @@ def run(args) -> int:
         mdp_name = str(res.attrs.get("mdp", ""))
         measure = _measure(mdp_name)
         if args.db:
-            db = database.read(args.db)
+            db = reward_db.read(args.db)
             if not _matches(db, res, measure):
                 raise QlabError(f"{args.db} is not the database these runs learned on (their forms' travel differs)")
         else:
             found = _find_db(src, str(res.config.get("database", "")))
-            db = database.read(found) if found is not None else None
+            db = reward_db.read(found) if found is not None else None
             if db is not None and not _matches(db, res, measure):
                 db = None  # same name, other contents: do not report its numbers
     else:

@@ -49,12 +49,12 @@ def run(args) -> int:
     from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
     from analysis.slopes import format_form
     from analysis.style import new_figure, save_figure
-    from lab import database
     from lab.errors import QlabError
+    from lab.formats import reward_db
 
     if args.polar and args.no_sweep:
         raise QlabError("--polar needs the sweep: drop --no-sweep")
-    db = database.read(args.db)
+    db = reward_db.read(args.db)
     kw = {"runs": args.runs, "seed": args.seed, "steps": args.steps, "replay_steps": args.replay_steps}
     planar = planar_study(db, **kw)
     sweep = None if args.no_sweep else heading_sweep(db, step_deg=args.step, **kw)

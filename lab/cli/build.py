@@ -65,7 +65,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.builder import BuildConfig, NoiseConfig, build
+    from lab.build.builder import BuildConfig, NoiseConfig, build
 
     if args.preset:
         if args.robot:

@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from lab import database
 from lab.errors import QlabError
+from lab.formats import reward_db
 
 SHOW_EXAMPLE = """\
 example:
@@ -62,7 +62,7 @@ def _fmt(x: float | None, digits: int = 3) -> str:
 
 
 def format_summary(s: dict) -> list[str]:
-    """Human-readable lines for a :func:`lab.database.summary` dict."""
+    """Human-readable lines for a :func:`lab.formats.reward_db.summary` dict."""
     rows: list[tuple[str, str]] = []
     c = s["completeness"]
     rows.append(("database", str(s["path"])))
@@ -104,7 +104,7 @@ def format_summary(s: dict) -> list[str]:
 
 def run_show(args: argparse.Namespace) -> int:
     """Print the summary of ``args.db``."""
-    s = database.summary(database.read(args.db))
+    s = reward_db.summary(reward_db.read(args.db))
     if args.json:
         print(json.dumps(s, indent=2))
     else:
@@ -114,7 +114,7 @@ def run_show(args: argparse.Namespace) -> int:
 
 def run_verify(args: argparse.Namespace) -> int:
     """Verify ``args.db``; the report goes to stdout, a one-line verdict to stderr on failure."""
-    report = database.verify(args.db)
+    report = reward_db.verify(args.db)
     if args.json:
         print(
             json.dumps(

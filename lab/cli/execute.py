@@ -54,8 +54,8 @@ def register(sub) -> None:
 def run(args) -> int:
     """Run the verb."""
     from lab.robots import load_robot
+    from lab.sim.world import World
     from lab.terrains import load_terrain
-    from lab.world import World
 
     robot = load_robot(args.robot)
     terrain = load_terrain(args.terrain)

@@ -34,7 +34,7 @@ def _trials(text: str) -> list[int]:
 
 def register(subparsers) -> None:
     """Add the ``gridworld`` verb."""
-    from lab.gridworld import COMPARE_DEFAULTS
+    from lab.offline.gridworld import COMPARE_DEFAULTS
 
     p = subparsers.add_parser(
         "gridworld",
@@ -59,7 +59,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Run the comparison and print it."""
-    from lab.gridworld import compare_learners
+    from lab.offline.gridworld import compare_learners
 
     trials = _trials(args.trials)
     if args.iterations < 1:

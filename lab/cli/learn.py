@@ -102,18 +102,19 @@ def _check_numbers(args) -> None:
 
 
 def _load(path: str):
-    from lab import database
+    from lab.formats import reward_db
 
-    report = database.verify(path)
+    report = reward_db.verify(path)
     if not report.ok:
         more = f" (+{len(report.problems) - 1} more)" if len(report.problems) > 1 else ""
         raise QlabError(f"{path} failed verification: {report.problems[0]}{more}")
-    return database.read(path)
+    return reward_db.read(path)
 
 
 def run(args) -> int:
     """Learn, evaluate, compare with the exact optimum and print."""
-    from lab.evaluation import (
+    from lab.formats.results import write_results
+    from lab.offline.evaluation import (
         DEFAULT_THRESHOLD,
         consensus,
         evaluate,
@@ -122,10 +123,9 @@ def run(args) -> int:
         greedy_actions,
         motion_form,
     )
-    from lab.learners import LearnerConfig, learn, paper_defaults
-    from lab.mdp import TabularMDP
-    from lab.references import max_mean_cycle, value_iteration
-    from lab.results import write_results
+    from lab.offline.exact import max_mean_cycle, value_iteration
+    from lab.offline.learners import LearnerConfig, learn, paper_defaults
+    from lab.offline.mdp import TabularMDP
     from lab.seeding import spawn
 
     _check_numbers(args)

@@ -67,9 +67,9 @@ def _size(text: str) -> tuple[int, int]:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab import database
     from lab.cli.execute import parse_ids
-    from lab.replay import RenderConfig, replay, write_gif
+    from lab.formats import reward_db
+    from lab.sim.replay import RenderConfig, replay, write_gif
 
     form = parse_ids(args.motion_form, "motion-form")
     if not math.isfinite(args.along):
@@ -81,7 +81,7 @@ def run(args) -> int:
         render = RenderConfig(width=w, height=h, fps=fps, realtime=not args.per_step)
         if Path(args.gif).is_dir():
             raise QlabError(f"--gif {args.gif} is a directory")
-    db = database.read(args.db)
+    db = reward_db.read(args.db)
     res = replay(db, form, terrain=args.terrain, steps=args.steps, along_deg=args.along, render=render)
     if args.gif:
         write_gif(res.frames, args.gif, fps=render.fps)

@@ -44,8 +44,8 @@ Public API:
 - ``predict(db, sequence, *, yaw0_deg=0.0) -> np.ndarray``: dead-reckoned (N+1, 3) trajectory.
 
 Example:
-    >>> from lab import database
-    >>> res = replay(database.read("databases/caterpillar-flat.h5"), (2, 23, 5, 4, 15))
+    >>> from lab.formats import reward_db
+    >>> res = replay(reward_db.read("databases/caterpillar-flat.h5"), (2, 23, 5, 4, 15))
     >>> round(res.mm_per_step, 1), round(res.predicted_mm_per_step, 1)
 """
 
@@ -62,8 +62,8 @@ import numpy as np
 
 from lab.errors import QlabError
 from lab.robots import RobotSpec, load_robot
+from lab.sim.world import World, WorldConfig
 from lab.terrains import Terrain, load_terrain
-from lab.world import World, WorldConfig
 
 __all__ = ["MAX_STEPS", "RenderConfig", "ReplayResult", "predict", "replay", "write_gif"]
 
@@ -267,7 +267,7 @@ def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray
     """Dead-reckon the database's mean transitions along a posture sequence.
 
     Args:
-        db: a :class:`lab.database.RewardDatabase`.
+        db: a :class:`lab.formats.reward_db.RewardDatabase`.
         sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
         yaw0_deg: heading at the start (deg, counter-clockwise from +x).
 
@@ -295,13 +295,13 @@ def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray
 
 def _resolve(db_or_robot, terrain, world_config):
     """(robot spec, terrain, world config, database or None)."""
-    from lab import database
+    from lab.formats import reward_db
 
     db = None
-    if isinstance(db_or_robot, database.RewardDatabase):
+    if isinstance(db_or_robot, reward_db.RewardDatabase):
         db = db_or_robot
     elif isinstance(db_or_robot, str | os.PathLike) and Path(db_or_robot).suffix in (".h5", ".hdf5"):
-        db = database.read(db_or_robot)
+        db = reward_db.read(db_or_robot)
     if db is None:
         if not isinstance(db_or_robot, RobotSpec | str | os.PathLike):
             raise QlabError(f"replay needs a reward database or a robot, got {type(db_or_robot).__name__}")
@@ -333,7 +333,7 @@ def replay(
     """Execute a motion form cyclically in PyBullet from a settled start in its first posture.
 
     Args:
-        db_or_robot: a :class:`lab.database.RewardDatabase` or the path of one (its robot, its
+        db_or_robot: a :class:`lab.formats.reward_db.RewardDatabase` or the path of one (its robot, its
             terrain and its world settings are used, and its means give the prediction), or a
             robot (name, robot.toml path or :class:`RobotSpec`; no prediction).
         motion_form: posture ids of the cycle, in order; the first is the start posture.

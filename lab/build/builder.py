@@ -1,6 +1,6 @@
 """Reward-database builder (seed 001, section 3.3): execute every transition several times.
 
-A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`lab.tours`), each cut
+A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`lab.build.tours`), each cut
 into fixed-length **segments**; a (repeat, segment) pair is a **work unit**. A unit starts
 with a settle-in at its first posture (robot at the origin, heading +x) and then executes its
 transitions in tour order, rebasing the robot by a fixed policy. A unit's result depends only on
@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from lab import __version__
-from lab import database as dbfile
+from lab.formats import reward_db as dbfile
 from lab.errors import QlabError
 from lab.robots import RobotSpec, load_robot
 from lab.terrains import load_terrain
-from lab.tours import random_euler_tour
+from lab.build.tours import random_euler_tour
 
 CHECKPOINT_VERSION = 1
 
@@ -89,8 +89,8 @@ class BuildConfig:
             raise QlabError(f"segment_length must be a positive integer, got {self.segment_length!r}")
 
     def world_config(self):
-        """The :class:`lab.world.WorldConfig` of this build."""
-        from lab.world import WorldConfig
+        """The :class:`lab.sim.world.WorldConfig` of this build."""
+        from lab.sim.world import WorldConfig
 
         try:
             return WorldConfig(**self.world)
@@ -176,7 +176,7 @@ def repeat_tour(plan: Plan, repeat: int) -> np.ndarray:
 
 def repeat_perturbation(plan: Plan, repeat: int):
     """The rig perturbation of a repeat (none with noise disabled)."""
-    from lab.world import Perturbation
+    from lab.sim.world import Perturbation
 
     noise = plan.config.noise
     if not noise.enabled:
@@ -198,7 +198,7 @@ def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
         unit: unit index.
         limit: execute only the first ``limit`` transitions (to re-check samples).
     """
-    from lab.world import World
+    from lab.sim.world import World
 
     t0 = time.perf_counter()
     config = BuildConfig.from_dict(config_dict)
@@ -371,7 +371,7 @@ def assemble(plan: Plan, results: dict[int, dict]) -> dict[str, np.ndarray]:
     samples["failed"] = np.zeros((R, S, S), dtype=bool)
     flags = np.zeros((R, S, S), dtype=np.int32)
     seen = np.zeros((R, S, S), dtype=np.int32)
-    from lab.world import FAILED_FLAGS
+    from lab.sim.world import FAILED_FLAGS
 
     for unit in sorted(results):
         res = results[unit]
@@ -527,7 +527,7 @@ def _mp_context():
     # forkserver/spawn: workers never inherit a parent's PyBullet or thread state
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["numpy", "lab.builder", "lab.world"])
+        ctx.set_forkserver_preload(["numpy", "lab.build.builder", "lab.sim.world"])
         return ctx
     return mp.get_context("spawn")
 
@@ -571,7 +571,7 @@ def _up_to_date(target: Path, fingerprint: str) -> bool:
 
 
 def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
-    from lab.world import FLAG_TIMEOUT
+    from lab.sim.world import FLAG_TIMEOUT
 
     plan, config = job.plan, job.config
     samples = assemble(plan, job.results)

@@ -1,15 +1,14 @@
-"""Gymnasium environments over the robot lab: off-line (reward database) and on-line (PyBullet).
+"""Gymnasium environments over reward databases (off-line; the on-line twin is :mod:`lab.sim.envs`).
 
 Both environments share one interface, so any tabular or SB3-style agent can use either:
 the observation is the current posture id, the action is the target posture id, the reward is
 the normalised travel of the transition. :class:`DatabaseEnv` looks the reward up in a reward
-database (seed 001, 3.3: no robot needed); :class:`OnlineEnv` measures it by executing the
+database (seed 001, 3.3: no robot needed); :class:`lab.sim.envs.OnlineEnv` measures it by executing the
 transition in the PyBullet world (the "conventional method with a robotic simulator" the paper
 argues against), which is what the on-line baseline (:func:`q_learning_env`) and
 ``benchmarks/bench_online_vs_offline.py`` compare against.
 
-This module never imports PyBullet itself: :class:`OnlineEnv` imports :mod:`lab.world` when
-it is constructed.
+This module never imports PyBullet: :class:`lab.sim.envs.OnlineEnv` lives in :mod:`lab.sim.envs`.
 """
 
 from __future__ import annotations
@@ -21,16 +20,16 @@ import numpy as np
 from gymnasium import spaces
 
 from lab.errors import QlabError
-from lab.learners import LearnerConfig, _PyXoshiro, seed_state
-from lab.mdp import DEFAULT_REWARD, TabularMDP
+from lab.offline.learners import LearnerConfig, _PyXoshiro, seed_state
+from lab.offline.mdp import DEFAULT_REWARD, TabularMDP
 
-__all__ = ["TabularEnv", "DatabaseEnv", "OnlineEnv", "q_learning_env", "register_envs"]
+__all__ = ["TabularEnv", "DatabaseEnv", "q_learning_env", "register_envs"]
 
 _MEASURE = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}
 
 
 class TabularEnv(gym.Env):
-    """A Gymnasium view of a :class:`lab.mdp.TabularMDP` (robot database or grid world).
+    """A Gymnasium view of a :class:`lab.offline.mdp.TabularMDP` (robot database or grid world).
 
     ## Action Space
     ``Discrete(A)``: for a robot database the action is the target posture id (A = S). An
@@ -126,7 +125,7 @@ class DatabaseEnv(TabularEnv):
     Never terminates (the robot keeps crawling); truncated after ``max_episode_steps``.
 
     Args:
-        db: a :class:`lab.database.RewardDatabase`, or a path to one.
+        db: a :class:`lab.formats.reward_db.RewardDatabase`, or a path to one.
         reward: reward name ("rx", "ry", "ryaw" or an extra one).
         start: start posture id.
         max_episode_steps: truncation length (None: never).
@@ -141,130 +140,11 @@ class DatabaseEnv(TabularEnv):
         max_episode_steps: int | None = None,
     ):
         if not hasattr(db, "reward"):
-            from lab import database
+            from lab.formats import reward_db
 
-            db = database.read(db)
+            db = reward_db.read(db)
         self.db = db
         super().__init__(TabularMDP.from_database(db, reward, start=start), max_episode_steps=max_episode_steps)
-
-
-# ============================================================================ on-line (PyBullet)
-
-
-class OnlineEnv(gym.Env):
-    """The on-line environment: every step executes the transition in the PyBullet world.
-
-    ## Action Space
-    ``Discrete(S)``: the target posture id, as in :class:`DatabaseEnv`.
-
-    ## Observation Space
-    ``Discrete(S)``: the current posture id.
-
-    ## Rewards
-    The measured travel of the transition (``rec.dx`` for "rx", ``rec.dy`` for "ry",
-    ``rec.dyaw`` for "ryaw") divided by ``scale`` (by default the scale of ``db``'s reward, so
-    rewards are comparable with :class:`DatabaseEnv`), or in raw mm / degrees with
-    ``raw=True``. ``info["physical"]`` always holds the raw value; a failed transition (blow-up
-    or flip) gives reward 0 and ends the episode.
-
-    ## Starting State
-    The straight / level posture, settled at the origin.
-
-    ## Episode End
-    Terminated on a failed transition; truncated after ``max_episode_steps``. The robot is put
-    back at the origin (``world.rebase()``) every ``rebase_every`` steps so it never leaves
-    the plane; the posture is kept.
-
-    Args:
-        robot: robot name or :class:`lab.robots.RobotSpec`.
-        terrain: terrain name.
-        reward: "rx", "ry" or "ryaw".
-        db: a database whose reward scale normalises the measurements (or pass ``scale``).
-        scale: physical units per reward 1.0 (overrides ``db``).
-        raw: reward in raw physical units.
-        start: start posture id (default: the one closest to all joints at 0).
-        world_config: a :class:`lab.world.WorldConfig`.
-        rebase_every: steps between rebases (0: never).
-        max_episode_steps: truncation length (None: never).
-    """
-
-    metadata = {"render_modes": []}
-
-    def __init__(
-        self,
-        robot="caterpillar",
-        terrain: str = "flat",
-        *,
-        reward: str = DEFAULT_REWARD,
-        db=None,
-        scale: float | None = None,
-        raw: bool = False,
-        start: int | None = None,
-        world_config=None,
-        rebase_every: int = 20,
-        max_episode_steps: int | None = None,
-    ):
-        from lab.robots import load_robot
-        from lab.world import World, WorldConfig
-
-        if reward not in _MEASURE:
-            raise QlabError(f"unknown reward {reward!r}; on-line rewards: {', '.join(_MEASURE)}")
-        if scale is None and not raw:
-            if db is None:
-                raise QlabError("OnlineEnv needs db or scale to normalise rewards (or raw=True)")
-            scale = float(db.scale[reward])
-        if not raw and not (np.isfinite(scale) and scale > 0):
-            raise QlabError(f"scale must be a positive number, got {scale!r}")
-        self.robot = load_robot(robot) if isinstance(robot, str) else robot
-        self.reward_name = reward
-        self.measure = _MEASURE[reward]
-        self.scale = 1.0 if raw else float(scale)
-        self.raw = raw
-        table = self.robot.posture_table
-        postures = np.asarray(table() if callable(table) else table, dtype=np.float64)
-        n = postures.shape[0]
-        self.start = int(np.argmin(np.abs(postures).sum(axis=1))) if start is None else int(start)
-        if not 0 <= self.start < n:
-            raise QlabError(f"start posture {self.start} not in [0, {n})")
-        self.rebase_every = int(rebase_every)
-        self.max_episode_steps = max_episode_steps
-        self.world = World(self.robot, terrain=terrain, config=world_config or WorldConfig())
-        self.observation_space = spaces.Discrete(n)
-        self.action_space = spaces.Discrete(n)
-        self._state = self.start
-        self._t = 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Settle the robot in the start posture at the origin."""
-        super().reset(seed=seed)
-        s = int(options["state"]) if options and "state" in options else self.start
-        self.world.settle(s)
-        self._state = s
-        self._t = 0
-        return s, {}
-
-    def step(self, action):
-        """Execute the transition to posture ``action`` and measure it."""
-        a = int(action)
-        if not self.action_space.contains(a):
-            raise QlabError(f"action {action!r} is outside Discrete({self.action_space.n})")
-        rec = self.world.execute(a)
-        self._t += 1
-        physical = float(getattr(rec, self.measure))
-        failed = bool(rec.failed)
-        reward = 0.0 if failed else physical / self.scale
-        self._state = a
-        if self.rebase_every and self._t % self.rebase_every == 0 and not failed:
-            self.world.rebase()
-        truncated = self.max_episode_steps is not None and self._t >= self.max_episode_steps
-        return a, reward, failed, bool(truncated), {"physical": physical, "failed": failed}
-
-    def close(self):
-        """Release the PyBullet client."""
-        world = getattr(self, "world", None)
-        if world is not None:
-            world.close()
-            self.world = None
 
 
 # ============================================================================ agents
@@ -280,9 +160,9 @@ def q_learning_env(
     """Random-policy Q-learning (seed 001 eq. (1)) against any Discrete/Discrete environment.
 
     The on-line baseline: the same algorithm and random stream as the compiled off-line loop
-    (:func:`lab.learners.learn`), but every reward comes from ``env.step``, so with a
+    (:func:`lab.offline.learners.learn`), but every reward comes from ``env.step``, so with a
     :class:`DatabaseEnv` it reproduces the off-line result exactly and with an
-    :class:`OnlineEnv` it pays for a simulated transition per step.
+    :class:`lab.sim.envs.OnlineEnv` it pays for a simulated transition per step.
 
     Returns:
         (final Q table, wall seconds).
@@ -309,8 +189,8 @@ def q_learning_env(
 def register_envs() -> None:
     """Register ``qlab/Database-v0`` and ``qlab/Online-v0`` with Gymnasium (idempotent)."""
     for env_id, entry in (
-        ("qlab/Database-v0", "lab.envs:DatabaseEnv"),
-        ("qlab/Online-v0", "lab.envs:OnlineEnv"),
+        ("qlab/Database-v0", "lab.offline.envs:DatabaseEnv"),
+        ("qlab/Online-v0", "lab.sim.envs:OnlineEnv"),
     ):
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry)

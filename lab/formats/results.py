@@ -91,11 +91,11 @@ def write_results(
 
     Args:
         path: target file (conventionally ``*.h5``).
-        mdp: the :class:`lab.mdp.TabularMDP` the runs learned.
-        runs: :class:`lab.learners.LearningRun` list.
-        evaluations: matching :class:`lab.evaluation.RunEvaluation` list.
+        mdp: the :class:`lab.offline.mdp.TabularMDP` the runs learned.
+        runs: :class:`lab.offline.learners.LearningRun` list.
+        evaluations: matching :class:`lab.offline.evaluation.RunEvaluation` list.
         config: JSON-serialisable settings of the invocation.
-        optimum: a :class:`lab.references.Cycle` (the exact optimum) or None.
+        optimum: a :class:`lab.offline.exact.Cycle` (the exact optimum) or None.
     """
     path = Path(path)
     if len(runs) != len(evaluations):

@@ -1,4 +1,4 @@
-"""The grid world of seed 000 (section 2.2) as a :class:`lab.mdp.TabularMDP`.
+"""The grid world of seed 000 (section 2.2) as a :class:`lab.offline.mdp.TabularMDP`.
 
 Seed 000 shows its 17 x 17 grid world only in a figure that the text lost, so this module fixes
 one layout (:data:`LAYOUT`) and keeps it: the success state in the centre, the four start
@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from lab.errors import QlabError
-from lab.mdp import TabularMDP
+from lab.offline.mdp import TabularMDP
 
 __all__ = ["LAYOUT", "ACTIONS", "SUCCESS_REWARD", "FAIL_REWARD", "parse_layout", "gridworld"]
 
@@ -155,8 +155,8 @@ def compare_learners(
         ``{"trials": [...], "iterations": n, "params": {...}, "q": {"mean": [...], "std":
         [...]}, "two_mode": {...}}`` with one entry per trial count.
     """
-    from lab.learners import LearnerConfig, learn
-    from lab.references import convergence_ratio, value_iteration
+    from lab.offline.exact import convergence_ratio, value_iteration
+    from lab.offline.learners import LearnerConfig, learn
     from lab.seeding import spawn
 
     trial_list = [int(t) for t in trials]

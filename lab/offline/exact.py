@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 from lab.errors import QlabError
-from lab.mdp import TabularMDP
+from lab.offline.mdp import TabularMDP
 
 __all__ = ["Cycle", "value_iteration", "max_mean_cycle", "karp", "convergence_ratio"]
 

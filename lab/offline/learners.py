@@ -1,6 +1,6 @@
 """Tabular learners for the off-line simulator: Q-learning and two-mode Q-learning.
 
-Every learner runs on a :class:`lab.mdp.TabularMDP` in a numba loop (compiled once and cached
+Every learner runs on a :class:`lab.offline.mdp.TabularMDP` in a numba loop (compiled once and cached
 on disk). Many independent runs (a list of seeds, or a grid of alpha / gamma values) are
 computed by one call of :func:`learn` / :func:`learn_grid`; each run draws its random numbers
 from its own stream derived from its own seed through :mod:`lab.seeding`, so a run's result
@@ -30,7 +30,7 @@ import numba
 import numpy as np
 
 from lab.errors import QlabError
-from lab.mdp import TabularMDP
+from lab.offline.mdp import TabularMDP
 from lab.seeding import seed_sequence
 
 __all__ = [

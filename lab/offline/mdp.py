@@ -3,7 +3,7 @@
 A :class:`TabularMDP` is deterministic: taking action ``a`` in state ``s`` leads to
 ``next_state[s, a]`` with reward ``reward[s, a]``. It is built from a reward database
 (:meth:`TabularMDP.from_database`: the action is the target posture, so ``T[s, a] = a``) or
-from the grid world of seed 000 (:mod:`lab.gridworld`).
+from the grid world of seed 000 (:mod:`lab.offline.gridworld`).
 
 Step semantics shared by the learners, the exact references and the environments:
 
@@ -173,7 +173,7 @@ class TabularMDP:
         reward such as the weighting rule's "combined". The robot never terminates.
 
         Args:
-            db: a :class:`lab.database.RewardDatabase`.
+            db: a :class:`lab.formats.reward_db.RewardDatabase`.
             reward: reward name: "rx", "ry", "ryaw" or any extra reward of the database.
             start: start posture id; default the posture closest to all joints at 0 degrees
                 (the straight caterpillar, id 12; the level starfish, id 40).
@@ -197,7 +197,7 @@ class TabularMDP:
             raise QlabError(
                 f"reward {reward!r} is undefined for {bad} transition(s) (never measured); finish building the database"
             )
-        from lab.database import REWARDS  # no PyBullet: the format module is h5py only
+        from lab.formats.reward_db import REWARDS  # no PyBullet: the format module is h5py only
 
         scale = float(db.scale[reward])
         if reward in REWARDS:

@@ -27,8 +27,8 @@ import numba
 import numpy as np
 
 from lab.errors import QlabError
-from lab.learners import LearningRun
-from lab.mdp import TabularMDP
+from lab.offline.learners import LearningRun
+from lab.offline.mdp import TabularMDP
 
 __all__ = [
     "CONVERGENCE_WINDOW",
