@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from lab import paper
 from lab.errors import QlabError
 from lab.offline.learners import LearningRun
 from lab.offline.mdp import TabularMDP
@@ -45,7 +46,7 @@ __all__ = [
     "consensus",
 ]
 
-CONVERGENCE_WINDOW = 20  # consecutive points under the threshold (seed 002, 3.1)
+CONVERGENCE_WINDOW = paper.CONVERGENCE_WINDOW  # consecutive points under the threshold ([Lamp robot] 3.1)
 DEFAULT_THRESHOLD = 1e-2  # reward units per Q entry between evaluation points
 TRAVEL_STEPS = 20  # seed 001 Fig. 11: cumulative travel over 20 steps
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from lab.errors import QlabError
 from lab.offline.mdp import TabularMDP
+from lab.paper import learning_defaults
 from lab.seeding import seed_sequence
 
 __all__ = [
@@ -44,7 +45,6 @@ __all__ = [
     "q_learning_python",
     "failure_q",
     "paper_defaults",
-    "PAPER_DEFAULTS",
 ]
 
 LEARNERS = ("q", "two-mode")
@@ -703,13 +703,6 @@ def q_learning_python(
 # Paper defaults per robot (SPEC.md section 7; seed 001 sections 4.1 and 5.1). Seed 001 gives
 # no step count for the starfish: 100000 keeps the caterpillar's ~16 visits per transition
 # (10000 steps / 625 transitions) for its 6561 transitions.
-PAPER_DEFAULTS = {
-    "caterpillar": {"alpha": 0.9, "gamma": 0.8, "steps": 10000, "runs": 3},
-    "starfish": {"alpha": 0.9, "gamma": 0.9, "steps": 100000, "runs": 3},
-}
-GENERIC_DEFAULTS = {"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3}
-
-
 def paper_defaults(robot: str) -> dict:
-    """alpha, gamma, steps and runs of the paper for ``robot`` (generic values otherwise)."""
-    return dict(PAPER_DEFAULTS.get(robot, GENERIC_DEFAULTS))
+    """alpha, gamma, steps and runs of the paper for ``robot`` (see :mod:`lab.paper`)."""
+    return learning_defaults(robot)

@@ -1,0 +1,105 @@
+"""The papers qlab reproduces, and their parameters: the one place defaults come from.
+
+Cite a paper in user-facing text by its :attr:`Paper.tag` (e.g. ``[Hara]``) or its full
+:attr:`Paper.citation`; never by a file name. Every default that a paper fixes (learning rates,
+discounts, step counts, trial counts, bins) is defined here with the section it comes from, and
+the learners, tasks, CLI and report read it from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+
+__all__ = ["Paper", "PAPERS", "HARA", "PARK", "LAMP", "cite", "learning_defaults", "LEARNING"]
+
+
+@dataclass(frozen=True)
+class Paper:
+    """One source paper.
+
+    Attributes:
+        key: short identifier used in code ("hara", "park", "lamp").
+        tag: short citation for running text, e.g. "[Park 2004]".
+        citation: the full reference, as far as the paper's text gives it.
+        topic: what qlab takes from it.
+    """
+
+    key: str
+    tag: str
+    citation: str
+    topic: str
+
+
+PARK = Paper(
+    key="park",
+    tag="[Park 2004]",
+    citation=(
+        "Kui-Hong Park, Jun Jo and Jong-Hwan Kim, \"Stabilization of Biped Robot based on Two mode "
+        "Q-learning\", 2nd International Conference on Autonomous Robots and Agents (ICARA), "
+        "Palmerston North, New Zealand, December 2004."
+    ),
+    topic="two-mode Q-learning with failure Q values; the grid world; the HSR-IV biped's balance",
+)
+HARA = Paper(
+    key="hara",
+    tag="[Hara]",
+    citation=(
+        "Hara et al., book chapter on Q-learning of a caterpillar-shaped and a starfish-shaped robot "
+        "with an off-line reward-database simulator (sections \"Analysis of robotic advancement "
+        "motions generated in Q-learning\" and \"Acquisition of robotic planar motion by "
+        "Q-learning\"); the text gives no title line."
+    ),
+    topic="the reward-database method; caterpillar and starfish robots; motion forms; slopes; weighting rule",
+)
+LAMP = Paper(
+    key="lamp",
+    tag="[Lamp robot]",
+    citation=(
+        "\"Multi Behavior Learning of Lamp Robot based on Q-learning\", Korean journal paper with an "
+        "English abstract; the authors are not given in the text."
+    ),
+    topic="behaviours learned by Q-learning and coordinated by subsumption; the convergence criterion; "
+    "the learning-rate sweep",
+)
+
+PAPERS = MappingProxyType({p.key: p for p in (HARA, PARK, LAMP)})
+
+
+def cite(key: str) -> str:
+    """The short tag of paper ``key`` ("hara", "park" or "lamp")."""
+    return PAPERS[key].tag
+
+
+# Off-line Q-learning on reward databases, [Hara] 4.1 (caterpillar: 25 actions, random action
+# policy, alpha 0.9, gamma 0.8, 3 runs, converged around 5000 steps) and 5.1 (starfish: 81
+# actions, alpha 0.9, gamma 0.9). Step counts are qlab's: enough for the runs to end on the exact
+# optimum of the problem they learn (see the docs' learning page for the measurement).
+LEARNING = MappingProxyType(
+    {
+        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 10000, "runs": 3}),
+        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 100000, "runs": 3}),
+    }
+)
+GENERIC_LEARNING = MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3})
+
+
+def learning_defaults(robot: str) -> dict:
+    """alpha, gamma, steps and runs of [Hara] for ``robot`` (generic values for other robots)."""
+    return dict(LEARNING.get(robot, GENERIC_LEARNING))
+
+
+# The convergence criterion of [Lamp robot] 3.1: the perturbation of the accumulated Q table
+# between evaluation points stays under a threshold this many times in a row.
+CONVERGENCE_WINDOW = 20
+
+# Reported paper values used by the reproduce report (the paper's words, not ours).
+HARA_RESULTS = MappingProxyType(
+    {
+        "caterpillar_mm_per_step": 4.3,  # [Hara] 4.1
+        "caterpillar_converged_steps": 5000,  # [Hara] 4.1
+        "starfish_mm_per_step": 9.0,  # [Hara] 5.1
+        "starfish_over_caterpillar": 2.1,  # [Hara] 5.1: "twice"; 9.0 / 4.3
+        "type_d_form": (2, 14, 20),  # [Hara] 4.2, posture ids as the paper numbers them
+    }
+)

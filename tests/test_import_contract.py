@@ -1,0 +1,103 @@
+"""The wings of ``lab`` by what they may import, checked on the source (an AST walk).
+
+- ``lab.offline`` and ``lab.formats`` never import pybullet, ``lab.sim``, ``lab.tasks`` or
+  ``lab.build`` (the off-line side runs without a simulator);
+- only ``lab.sim`` and ``lab.tasks`` import pybullet;
+- ``lab`` never imports ``analysis``; nothing imports ``benchmarks``.
+
+Every import counts, including ones inside functions: a lazy import is still a dependency.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("lab", "analysis")
+
+
+def imported_modules(path: Path, root: Path = ROOT) -> list[str]:
+    """Every module an import statement in ``path`` names (absolute and resolved relative)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            out.append(mod)
+            out += [f"{mod}.{alias.name}" for alias in node.names]
+    return out
+
+
+def _module(path: Path, root: Path = ROOT) -> str:
+    return ".".join(path.relative_to(root).with_suffix("").parts)
+
+
+def _sources():
+    for pkg in PACKAGES:
+        yield from sorted((ROOT / pkg).rglob("*.py"))
+
+
+def _starts(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+RULES = [
+    # (modules the rule applies to, forbidden import prefixes)
+    (("lab.offline", "lab.formats"), ("pybullet", "pybullet_utils", "lab.sim", "lab.tasks", "lab.build", "analysis")),
+    (("lab",), ("analysis", "benchmarks")),
+    (("analysis",), ("benchmarks",)),
+]
+PYBULLET_ALLOWED = ("lab.sim", "lab.tasks")
+
+
+def violations(sources, root: Path = ROOT) -> list[str]:
+    """Every import in ``sources`` that breaks a rule, as 'module imports name'."""
+    bad = []
+    for path in sources:
+        mod = _module(path, root)
+        names = imported_modules(path, root)
+        for scopes, forbidden in RULES:
+            if any(_starts(mod, s) for s in scopes):
+                bad += [f"{mod} imports {n}" for n in names if any(_starts(n, f) for f in forbidden)]
+        if not any(_starts(mod, s) for s in PYBULLET_ALLOWED):
+            bad += [f"{mod} imports {n}" for n in names if _starts(n, "pybullet") or _starts(n, "pybullet_utils")]
+    return sorted(set(bad))
+
+
+def test_wings_keep_their_import_rights():
+    assert violations(_sources()) == []
+
+
+@pytest.mark.parametrize(
+    ("where", "line"),
+    [
+        ("lab/offline/mdp.py", "import pybullet"),
+        ("lab/formats/reward_db.py", "from lab.sim.world import World"),
+        ("lab/offline/learners.py", "def f():\n    import pybullet_utils.bullet_client\n"),
+        ("lab/robots.py", "import analysis.forms"),
+        ("analysis/forms.py", "import benchmarks.bench_learning"),
+    ],
+)
+def test_contract_catches_a_forbidden_import(tmp_path, where, line):
+    """Add a forbidden import to a copy of one module: the checker must report it."""
+    src = ROOT / where
+    copy = tmp_path / where
+    copy.parent.mkdir(parents=True, exist_ok=True)
+    copy.write_text(src.read_text() + "\n" + line + "\n")
+    assert violations([src]) == []
+    assert violations([copy], root=tmp_path), f"{line!r} in {where} went unnoticed"
+
+
+def test_nothing_imports_benchmarks_from_tests():
+    hits = [p.name for p in (ROOT / "tests").rglob("*.py") if any(_starts(n, "benchmarks") for n in imported_modules(p))]
+    assert hits == []
