@@ -20,63 +20,16 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
-import os
-import sys
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
 from lab.errors import QlabError
 from lab.robots import RobotSpec, load_robot
+from lab.sim.client import _quiet_stdout, bullet_client, pybullet  # noqa: F401  (one client factory)
 from lab.terrains import Terrain, load_terrain
-
-
-def _libc_fflush() -> None:
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError):
-        pass
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Silence C-level writes to fd 1 and 2 while PyBullet loads and connects.
-
-    PyBullet prints its build time and ``argv[0]=`` on connect; ``qlab ... --json`` must print
-    nothing but JSON on stdout, and errors must be one line on stderr.
-    """
-    try:
-        for stream in (sys.stdout, sys.stderr):
-            stream.flush()
-        saved = (os.dup(1), os.dup(2))
-    except (OSError, ValueError, AttributeError):
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            os.dup2(devnull.fileno(), 2)
-            yield
-    finally:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(OSError, ValueError, AttributeError):
-                stream.flush()
-        _libc_fflush()
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        os.close(saved[0])
-        os.close(saved[1])
-
-
-with _quiet_stdout():
-    import pybullet
-    from pybullet_utils import bullet_client
-
 
 # Result flags (bit mask). FAILED flags mean the record holds no trustworthy numbers.
 FLAG_TIMEOUT = 1  # the time cap was reached before the joints and body were at rest
@@ -200,7 +153,7 @@ class World:
         self.config = config or WorldConfig()
         self.perturbation = perturbation or Perturbation()
         with _quiet_stdout():
-            self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+            self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)  # see new_client
         self.posture: int | None = None
         self.total_steps = 0  # every stepSimulation call this world made
         try:
