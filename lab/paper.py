@@ -103,3 +103,42 @@ HARA_RESULTS = MappingProxyType(
         "type_d_form": (2, 14, 20),  # [Hara] 4.2, posture ids as the paper numbers them
     }
 )
+
+
+# The HSR-IV biped's balance experiment, [Park 2004] section 3 (3.1 robot, 3.2 implementation,
+# Fig. 6 state bins, 3.3 results and Table 1). Angles in degrees, ZMP in mm, times in seconds.
+# Fig. 6 is garbled in the text; the edges below are the reading qlab adopts (see the biped docs).
+PARK_BIPED = MappingProxyType(
+    {
+        "servos": 12,  # 3.1: 12 RC servo motors, no upper body
+        "pads_per_sole": 4,  # 3.1: eight FSRs in the soles; eq. (6) sums four corner forces
+        "control_period_s": 0.020,  # 3.1: the slave micro-controller drives the servos every 20 ms
+        "trial_ticks": 200,  # 3.2: a trial lasts four seconds = 200 control ticks
+        "reset_s": 4.0,  # 3.2: four seconds between trials to move back to the initial posture
+        "ankle_roll_edges_deg": (-10.0, -6.0, -3.0, -1.0, 1.0, 3.0, 6.0, 10.0),  # Fig. 6, 9 bins
+        "ankle_velocity_values_deg": (-0.5, 0.0, 0.5),  # Fig. 6, 3 bins (per 20 ms)
+        "zmp_y_edges_mm": (-70.0, -45.0, -25.0, -12.0, -4.0, 4.0, 12.0, 25.0, 45.0, 70.0),  # Fig. 6, 11 bins
+        "n_states": 297,  # 3.2: 9 x 3 x 11
+        "actions_deg_per_tick": (0.5, 0.0, -0.5),  # 3.2: ankle roll velocity during 20 ms
+        "reward_resist": 100.0,  # 3.2: an action opposite to the external force
+        "reward_failure": -100.0,  # 3.2: the angle or ZMP constraint exceeded
+        "reward_instant_numerator": 50.0,  # 3.2: r = 50 / (10 + |ZMP_y|)
+        "reward_instant_offset_mm": 10.0,
+        "learning_trials": 800,  # 3.2 / 3.3
+        "test_trials": 80,  # 3.3
+        "alpha": 0.1,  # 3.2
+        "gamma": 0.9,  # 3.2
+        "p_min": 0.1,  # 3.2: pNmin
+        "eta": 0.9,  # 3.2
+        "c": 4,  # 3.2: step length l(c) = c
+        "p_cap": 0.99,  # 2.2: 1 - epsilon (the biped section gives none; the grid world's value)
+        "robot_hours": 1.5,  # 3.3: "one and half hours to complete 800 trials"
+    }
+)
+# Table 1 of [Park 2004]: successes and trials longer than 100 ticks in 80 test trials.
+PARK_BIPED_RESULTS = MappingProxyType(
+    {
+        "q": MappingProxyType({"successes": 19, "longer_than_100": 30}),
+        "two-mode": MappingProxyType({"successes": 33, "longer_than_100": 49}),
+    }
+)
