@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +15,7 @@ import numpy as np
 import pytest
 
 from lab.errors import QlabError
-from lab.formats import reward_db
+from lab.formats import h5io, reward_db
 
 S, R, J = 25, 2, 2  # tiny caterpillar-sized database
 SHA = hashlib.sha256(b"tiny urdf").hexdigest()
@@ -311,8 +313,8 @@ def missing(src: Path, dst: Path) -> Path:
 DAMAGE = {
     "truncated": (truncate, "truncated"),
     "flipped": (flip_byte, "mean/dx"),
-    "newer": (lambda s, d: with_version(s, d, 2), "newer"),
-    "older": (lambda s, d: with_version(s, d, 0), "supported versions: 1"),
+    "newer": (lambda s, d: with_version(s, d, reward_db.FORMAT_VERSION + 1), "newer"),
+    "older": (lambda s, d: with_version(s, d, 0), "supported versions: 1, 2"),
     "not_hdf5": (not_hdf5, "not an HDF5 file"),
     "missing": (missing, "no such file"),
 }
@@ -350,15 +352,21 @@ def test_read_refuses_wrong_format_and_shapes(db_path: Path, tmp_path: Path):
     shaped.write_bytes(db_path.read_bytes())
     with h5py.File(shaped, "r+") as f:
         f.attrs["n_repeats"] = np.int64(3)
-    with pytest.raises(
-        QlabError, match=r"samples/dx' has shape \(2, 25, 25\), expected \(3, 25, 25\)"
-    ):
+    with pytest.raises(QlabError, match="attributes or layout were changed"):
+        reward_db.read(shaped)
+    with h5py.File(shaped, "r+") as f:  # a consistent fingerprint: the shape check still holds
+        h5io.write_digest(f)
+    with pytest.raises(QlabError, match=r"samples/dx' has shape \(2, 25, 25\), expected \(3, 25, 25\)"):
         reward_db.read(shaped)
 
     gone = tmp_path / "gone.h5"
     gone.write_bytes(db_path.read_bytes())
     with h5py.File(gone, "r+") as f:
         del f["std/dyaw"]
+    with pytest.raises(QlabError, match="attributes or layout were changed"):
+        reward_db.read(gone)
+    with h5py.File(gone, "r+") as f:
+        h5io.write_digest(f)
     with pytest.raises(QlabError, match="missing dataset 'std/dyaw'"):
         reward_db.read(gone)
     with pytest.raises(QlabError, match="not a file"):
@@ -476,3 +484,116 @@ def test_cli_damaged_one_line_error(db_path: Path, tmp_path: Path, verb: str, ki
     assert len(lines) == 1, out.stderr
     assert lines[0].startswith("qlab: error: ") and fragment in lines[0]
     assert "Traceback" not in out.stderr + out.stdout
+
+
+# ----------------------------------------------------------------------------- attributes, versions, readers
+
+
+@pytest.mark.parametrize(
+    "attr,value",
+    [("seed", np.int64(4)), ("robot", "starfish"), ("terrain", "uphill"), ("complete", np.bool_(False))],
+)
+def test_edited_root_attr_is_refused(db_path: Path, tmp_path: Path, attr: str, value):
+    bad = tmp_path / "edited.h5"
+    bad.write_bytes(db_path.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        f.attrs[attr] = value
+    with pytest.raises(QlabError, match="attributes or layout were changed") as exc:
+        reward_db.read(bad)
+    assert "\n" not in str(exc.value)
+    report = reward_db.verify(bad)
+    assert not report.ok and "attrs_sha256" in report.problems[0]
+
+
+def test_edited_reward_scale_attr_is_refused(tmp_path: Path):
+    extra = {"values": np.zeros((S, S)), "scale": 2.0, "unit": "mm", "source": "zero"}
+    path = write_db(tmp_path / "x.h5", extra_rewards={"zero": extra})
+    with h5py.File(path, "r+") as f:
+        f["reward/zero"].attrs["scale"] = 20.0  # verify's arithmetic cannot see this one
+    with pytest.raises(QlabError, match="attributes or layout were changed"):
+        reward_db.read(path)
+
+
+def test_read_verifies_numbers_by_default(db_path: Path, tmp_path: Path):
+    bad = tamper(db_path, tmp_path / "bumped.h5", "mean/dx", lambda a: a.__setitem__((3, 4), a[3, 4] + 1.0))
+    with pytest.raises(QlabError, match="not sound: mean/dx differs") as exc:
+        reward_db.read(bad)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(QlabError, match="not sound"):
+        reward_db.as_database(bad)
+    assert reward_db.read(bad, verify=False).mean["dx"][3, 4] != reward_db.read(db_path).mean["dx"][3, 4]
+
+
+def test_version_1_file_is_still_read(db_path: Path, tmp_path: Path):
+    old = tmp_path / "v1.h5"
+    old.write_bytes(db_path.read_bytes())
+    with h5py.File(old, "r+") as f:
+        del f.attrs[h5io.DIGEST_ATTR]
+        f.attrs["format_version"] = np.int64(1)
+    db = reward_db.read(old)
+    assert db.attrs["format_version"] == 1
+    report = reward_db.verify(old)
+    assert report.ok and any("no fingerprint" in c for c in report.checks)
+    # a version-2 file relabelled 1 keeps its fingerprint, which is still checked
+    relabelled = with_version(db_path, tmp_path / "relabelled.h5", 1)
+    with pytest.raises(QlabError, match="attributes or layout were changed"):
+        reward_db.read(relabelled)
+
+
+def test_robot_files_round_trip_and_are_checked(tmp_path: Path):
+    files = {"robot.toml": b'name = "x"\nurdf = "x.urdf"\n', "x.urdf": b"<robot name='x'/>"}
+    path = write_db(tmp_path / "self.h5", robot_files=files, terrain_spec={"name": "flat", "slope_deg": 0.0})
+    db = reward_db.read(path)
+    assert db.robot_files == files and db.attrs["terrain_spec"]["slope_deg"] == 0.0
+    flipped = flip_byte(path, tmp_path / "flipped.h5", "robot_files/x.urdf")
+    with pytest.raises(QlabError, match="robot_files/x.urdf' is corrupt"):
+        reward_db.read(flipped)
+    with pytest.raises(ValueError, match="plain file name"):
+        write_db(tmp_path / "bad.h5", robot_files={"../robot.toml": b"x"})
+
+
+def test_derived_database_keeps_everything(tmp_path: Path):
+    files = {"robot.toml": b"name = 'x'", "x.urdf": b"<robot/>"}
+    src = write_db(tmp_path / "src.h5", robot_files=files, terrain_spec={"name": "flat"}, extra_attrs={"timeouts": 3})
+    db = reward_db.read(src)
+    extra = reward_db.ExtraReward(np.clip(db.reward["rx"], -1, 1), db.scale["rx"], "mm", "copy of rx")
+    out = reward_db.write_derived(db, tmp_path / "new.h5", {"copy": extra}, provenance={"rule": "copy"})
+    new = reward_db.read(out)
+    assert reward_db.verify(out).ok
+    assert new.robot_files == files and new.attrs["terrain_spec"] == {"name": "flat"} and new.attrs["timeouts"] == 3
+    assert json.loads(new.attrs["derived"])["rule"] == "copy" and "copy" in new.reward
+    assert np.array_equal(new.samples["dx"], db.samples["dx"], equal_nan=True)
+    with pytest.raises(QlabError, match="is the input database"):
+        reward_db.write_derived(db, src, {"copy2": extra}, force=True)
+    with pytest.raises(QlabError, match="exists; pass --force"):
+        reward_db.write_derived(db, out, {"copy2": extra})
+
+
+@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS])
+def test_full_or_read_only_disk_is_one_line_and_loses_nothing(db_path: Path, monkeypatch, err: int):
+    before = db_path.read_bytes()
+    real_write = os.write
+
+    def failing_write(fd, data):
+        raise OSError(err, os.strerror(err))
+
+    monkeypatch.setattr(h5io.os, "write", failing_write)
+    with pytest.raises(QlabError, match="cannot write .*(no space left|read-only)") as exc:
+        write_db(db_path, make_samples(seed=11))
+    assert "\n" not in str(exc.value)
+    monkeypatch.setattr(h5io.os, "write", real_write)
+    assert db_path.read_bytes() == before
+    assert sorted(p.name for p in db_path.parent.iterdir()) == [db_path.name]
+
+
+def test_stale_temp_cleanup_matches_what_the_writer_makes(tmp_path: Path):
+    target = tmp_path / "db.h5"
+    mine = h5io.temp_path(target)
+    assert mine.name.startswith(".db.h5.tmp-")
+    dead = target.with_name(f".{target.name}.tmp-999999999.h5")  # no such process
+    dead.write_bytes(b"half")
+    mine.write_bytes(b"in progress")  # this process is alive: left alone
+    other = tmp_path / ".other.h5.tmp-999999999.h5"
+    other.write_bytes(b"x")
+    assert h5io.clean_stale_temps(target) == [dead]
+    assert mine.exists() and other.exists() and not dead.exists()

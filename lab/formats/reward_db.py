@@ -31,11 +31,17 @@ Decisions beyond SPEC.md section 6 (schema additions are marked "added"):
   ``h5py_version``, ``hdf5_version``; ``config`` is a JSON string with sorted keys.
 - Every dataset is chunked, shuffled, gzip-compressed and fletcher32-checksummed; the writer
   never records object timestamps, so the same inputs (and ``created_utc``) give the same bytes.
+- Format version 2 (added): the root attr ``attrs_sha256`` fingerprints every attribute and the
+  dataset layout (:mod:`lab.formats.h5io`), so an edited seed, robot or terrain name no longer
+  passes; ``robot_files/<name>`` (uint8, optional) hold the robot's description files as built
+  (``robot.toml`` and its URDF, byte for byte, so ``urdf_sha256`` can be recomputed from them)
+  and the root attr ``terrain_spec`` (JSON, optional) the terrain's parameters: the database is
+  self-contained. Version 1 files (no fingerprint, no robot files) are still read.
+- :func:`read` verifies by default: what :func:`verify` rejects, no reader gets.
 """
 
 from __future__ import annotations
 
-import contextlib
 import importlib.metadata
 import json
 import math
@@ -50,10 +56,15 @@ import h5py
 import numpy as np
 
 from lab.errors import QlabError
+from lab.formats import h5io
 
 FORMAT = "qlab-reward-db"
-FORMAT_VERSION = 1
-SUPPORTED_FORMAT_VERSIONS = (1,)  # versions read() accepts
+FORMAT_VERSION = 2
+SUPPORTED_FORMAT_VERSIONS = (1, 2)  # versions read() accepts
+LABEL = "qlab reward database"  # what messages call a file of this format
+ROBOT_FILES = "robot_files"  # group of the robot's description files (format version 2)
+ROBOT_DESCRIPTION = "robot.toml"  # the file of robot_files that names the others
+MAX_SEED = 2**63 - 1  # seeds are stored as int64
 MEASURES = ("dx", "dy", "dyaw", "tilt")  # float64 sample datasets, (R, S, S)
 MEAN_MEASURES = ("dx", "dy", "dyaw")  # averaged measures
 REWARDS = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}  # reward name -> measure it normalises
@@ -75,7 +86,7 @@ REQUIRED_ATTRS = (
     "created_utc",
     *VERSION_ATTRS,
 )
-_RESERVED_ATTRS = (*REQUIRED_ATTRS, "hdf5_version")
+_RESERVED_ATTRS = (*REQUIRED_ATTRS, "hdf5_version", h5io.DIGEST_ATTR, "terrain_spec")
 
 # Tolerance when comparing stored statistics with ones recomputed from the samples.
 STAT_TOLERANCE = 1e-12
@@ -87,6 +98,7 @@ _REWARD_DESCRIPTIONS = {
 }
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 _NAME = re.compile(r"^[A-Za-z0-9_]+$")
+_FILE_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 @dataclass(frozen=True)
@@ -107,9 +119,8 @@ class RewardDatabase:
     reward_unit: dict[str, str]  # reward name -> "mm" / "deg"
     attrs: dict = field(default_factory=dict)  # root attrs; attrs["config"] parsed from JSON
     path: Path | None = None
-    reward_info: dict[str, dict[str, str]] = field(
-        default_factory=dict
-    )  # name -> source, description
+    reward_info: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> source, description
+    robot_files: dict[str, bytes] = field(default_factory=dict, repr=False)  # file name -> bytes as built
 
     @property
     def n_states(self) -> int:
@@ -278,16 +289,7 @@ def _utc_now() -> str:
 
 def _create(group: h5py.Group, name: str, data: np.ndarray, chunks: tuple[int, ...]) -> None:
     """Create one checksummed, compressed dataset (no timestamps: byte-reproducible)."""
-    group.create_dataset(
-        name,
-        data=data,
-        chunks=chunks,
-        compression="gzip",
-        compression_opts=6,
-        shuffle=True,
-        fletcher32=True,
-        track_times=False,
-    )
+    h5io.create_dataset(group, name, data, chunks)
 
 
 def _check_extra(name: str, extra: ExtraReward | Mapping, n_states: int) -> ExtraReward:
@@ -297,14 +299,10 @@ def _check_extra(name: str, extra: ExtraReward | Mapping, n_states: int) -> Extr
         except TypeError as exc:
             raise ValueError(f"extra reward {name!r}: {exc}") from None
     if name in REWARDS or not _NAME.match(name):
-        raise ValueError(
-            f"extra reward name {name!r} must be new (not rx/ry/ryaw) and [A-Za-z0-9_]"
-        )
+        raise ValueError(f"extra reward name {name!r} must be new (not rx/ry/ryaw) and [A-Za-z0-9_]")
     values = np.asarray(extra.values, dtype=np.float64)
     if values.shape != (n_states, n_states):
-        raise ValueError(
-            f"extra reward {name!r} must be ({n_states}, {n_states}), got {values.shape}"
-        )
+        raise ValueError(f"extra reward {name!r} must be ({n_states}, {n_states}), got {values.shape}")
     finite = values[~np.isnan(values)]
     if not np.isfinite(finite).all() or (np.abs(finite) > 1.0).any():
         raise ValueError(f"extra reward {name!r} must lie in [-1, 1] (NaN allowed)")
@@ -323,6 +321,21 @@ def _attr_value(value):
     raise ValueError(f"extra attr of type {type(value).__name__} cannot be stored")
 
 
+def _check_robot_files(robot_files: Mapping[str, bytes] | None) -> dict[str, bytes]:
+    out = {}
+    for name, data in (robot_files or {}).items():
+        if not isinstance(name, str) or not _FILE_NAME.match(name) or name in (".", ".."):
+            raise ValueError(f"robot file name {name!r} must be a plain file name")
+        if isinstance(data, str):
+            data = data.encode()
+        if not isinstance(data, bytes | bytearray) or not data:
+            raise ValueError(f"robot file {name!r} must be non-empty bytes")
+        out[name] = bytes(data)
+    if out and ROBOT_DESCRIPTION not in out:
+        raise ValueError(f"robot files must include {ROBOT_DESCRIPTION!r}")
+    return out
+
+
 def write(
     path: str | os.PathLike,
     *,
@@ -337,14 +350,16 @@ def write(
     extra_rewards: Mapping[str, ExtraReward | Mapping] | None = None,
     extra_attrs: Mapping | None = None,
     created_utc: str | None = None,
+    robot_files: Mapping[str, bytes] | None = None,
+    terrain_spec: Mapping | None = None,
 ) -> Path:
-    """Write a reward database atomically and return its path.
+    """Write a reward database atomically and durably and return its path.
 
     Statistics and rewards are computed here from the samples (:func:`compute_statistics`), so
-    a file can never hold means that disagree with its samples. The file is written to a
-    temporary ``.<name>.tmp-<pid>.h5`` next to ``path``, fsynced, then renamed onto ``path``:
-    a crash leaves either the old file or the new one, never a half-written one; on any error
-    the temporary file is removed and an existing ``path`` is left untouched.
+    a file can never hold means that disagree with its samples. The file is published through
+    :func:`lab.formats.h5io.atomic_write` (temp file in the target's folder, fsync, rename,
+    fsync of the folder): a crash leaves either the old file or the new one, never a
+    half-written one; on any error an existing ``path`` is left untouched.
 
     Args:
         path: target file, conventionally ``databases/<robot>-<terrain>.h5``.
@@ -355,7 +370,7 @@ def write(
             where not executed or failed), ``steps`` ((R, S, S) int, simulation steps) and
             optionally ``failed`` ((R, S, S) bool; default none failed).
         config: everything needed to rebuild; stored as JSON (must be JSON-serialisable).
-        seed: root seed of the build (int >= 0).
+        seed: root seed of the build (int in 0..2**63-1).
         urdf_sha256: SHA-256 hex digest of the robot's URDF.
         complete: True once every transition was measured; then ``count >= 1`` must hold
             everywhere.
@@ -364,13 +379,19 @@ def write(
         extra_attrs: more root attrs (str / number / bool; dicts and lists are stored as
             JSON); may not replace the schema's attrs.
         created_utc: ISO 8601 creation time; default now. Fix it to get reproducible bytes.
+        robot_files: the robot's description files as built (file name -> bytes; must
+            include ``robot.toml``), stored under ``robot_files/`` so the database is
+            self-contained (replay rebuilds the robot from them).
+        terrain_spec: the terrain's parameters (JSON-able dict), stored as the root attr
+            ``terrain_spec``.
 
     Returns:
         The path written.
 
     Raises:
         ValueError: inconsistent or invalid inputs (nothing is written).
-        OSError: the file system failed (nothing is left behind).
+        QlabError: the file system refused (full, read-only, missing folder); nothing is left
+            behind.
     """
     path = Path(path)
     postures = np.ascontiguousarray(postures, dtype=np.float64)
@@ -391,18 +412,14 @@ def write(
         raise ValueError("samples['tilt'] is NaN at other places than samples['dx']")
     steps_in = np.asarray(samples["steps"])
     if steps_in.shape != shape or not np.issubdtype(steps_in.dtype, np.integer):
-        raise ValueError(
-            f"samples['steps'] must be integer {shape}, got {steps_in.dtype} {steps_in.shape}"
-        )
+        raise ValueError(f"samples['steps'] must be integer {shape}, got {steps_in.dtype} {steps_in.shape}")
     if (steps_in < 0).any() or (steps_in > np.iinfo(np.int32).max).any():
         raise ValueError("samples['steps'] must lie in [0, 2**31)")
     steps = np.ascontiguousarray(steps_in, dtype=np.int32)
     failed = samples.get("failed")
     failed = np.zeros(shape, dtype=bool) if failed is None else np.asarray(failed)
     if failed.shape != shape or failed.dtype.kind not in "bui":
-        raise ValueError(
-            f"samples['failed'] must be bool {shape}, got {failed.dtype} {failed.shape}"
-        )
+        raise ValueError(f"samples['failed'] must be bool {shape}, got {failed.dtype} {failed.shape}")
     if not np.isin(failed, (0, 1)).all():
         raise ValueError("samples['failed'] must hold only 0/1 (False/True)")
     failed = failed.astype(bool)
@@ -414,8 +431,8 @@ def write(
         raise ValueError("complete=True but some samples are NaN without being flagged failed")
     if not isinstance(urdf_sha256, str) or not _SHA256.match(urdf_sha256):
         raise ValueError("urdf_sha256 must be a 64-digit lowercase hex SHA-256 digest")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"seed must be an integer in 0..2**63-1, got {seed!r}")
     for label, value in (("robot", robot), ("terrain", terrain)):
         if not isinstance(value, str) or not value:
             raise ValueError(f"{label} must be a non-empty string")
@@ -425,14 +442,18 @@ def write(
         config_json = json.dumps(config, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"config is not JSON-serialisable: {exc}") from None
-    extras = {
-        name: _check_extra(name, extra, n_states) for name, extra in (extra_rewards or {}).items()
-    }
+    extras = {name: _check_extra(name, extra, n_states) for name, extra in (extra_rewards or {}).items()}
     more_attrs = {}
     for key, value in (extra_attrs or {}).items():
         if key in _RESERVED_ATTRS:
             raise ValueError(f"extra attr {key!r} would replace a schema attr")
         more_attrs[str(key)] = _attr_value(value)
+    files = _check_robot_files(robot_files)
+    if terrain_spec is not None:
+        try:
+            more_attrs["terrain_spec"] = json.dumps(dict(terrain_spec), sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"terrain_spec is not JSON-serialisable: {exc}") from None
 
     attrs = {
         "format": FORMAT,
@@ -451,194 +472,202 @@ def write(
     cube_chunks = (1, n_states, n_states)  # one chunk per repeat
     square = (n_states, n_states)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.h5")
-    try:
-        with h5py.File(tmp, "w") as f:
-            for key, value in attrs.items():
-                f.attrs[key] = value
-            for key, value in more_attrs.items():
-                f.attrs[key] = value
-            _create(f, "postures", postures, postures.shape)
-            g = f.create_group("samples")
-            for k in MEASURES:
-                _create(g, k, arrays[k], cube_chunks)
-            _create(g, "steps", steps, cube_chunks)
-            _create(g, "failed", failed.astype(np.uint8), cube_chunks)
-            for group_name in ("mean", "std"):
-                g = f.create_group(group_name)
-                for k in MEAN_MEASURES:
-                    _create(g, k, stats[group_name][k], square)
-            _create(f, "count", stats["count"], square)
-            g = f.create_group("reward")
-            for rname, measure in REWARDS.items():
-                _create(g, rname, stats["reward"][rname], square)
-                d = g[rname]
-                d.attrs["scale"] = np.float64(stats["scale"][rname])
-                d.attrs["unit"] = stats["reward_unit"][rname]
-                d.attrs["source"] = f"mean/{measure}"
-                d.attrs["description"] = _REWARD_DESCRIPTIONS[rname]
-            for name, extra in extras.items():
-                _create(g, name, extra.values, square)
-                d = g[name]
-                d.attrs["scale"] = np.float64(extra.scale)
-                d.attrs["unit"] = extra.unit
-                d.attrs["source"] = extra.source
-                d.attrs["description"] = extra.description
-            f.flush()
-        fd = os.open(tmp, os.O_RDONLY)
+    def compose(f: h5py.File) -> None:
+        for key, value in attrs.items():
+            f.attrs[key] = value
+        for key, value in more_attrs.items():
+            f.attrs[key] = value
+        _create(f, "postures", postures, postures.shape)
+        g = f.create_group("samples")
+        for k in MEASURES:
+            _create(g, k, arrays[k], cube_chunks)
+        _create(g, "steps", steps, cube_chunks)
+        _create(g, "failed", failed.astype(np.uint8), cube_chunks)
+        for group_name in ("mean", "std"):
+            g = f.create_group(group_name)
+            for k in MEAN_MEASURES:
+                _create(g, k, stats[group_name][k], square)
+        _create(f, "count", stats["count"], square)
+        g = f.create_group("reward")
+        for rname, measure in REWARDS.items():
+            _create(g, rname, stats["reward"][rname], square)
+            d = g[rname]
+            d.attrs["scale"] = np.float64(stats["scale"][rname])
+            d.attrs["unit"] = stats["reward_unit"][rname]
+            d.attrs["source"] = f"mean/{measure}"
+            d.attrs["description"] = _REWARD_DESCRIPTIONS[rname]
+        for name, extra in extras.items():
+            _create(g, name, extra.values, square)
+            d = g[name]
+            d.attrs["scale"] = np.float64(extra.scale)
+            d.attrs["unit"] = extra.unit
+            d.attrs["source"] = extra.source
+            d.attrs["description"] = extra.description
+        if files:
+            g = f.create_group(ROBOT_FILES)
+            for name, data in sorted(files.items()):
+                h5io.create_dataset(g, name, np.frombuffer(data, dtype=np.uint8), (len(data),))
+
+    if not path.parent.is_dir():
         try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-    return path
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise QlabError(f"cannot write {path}: {h5io.os_error_text(exc)}") from None
+    return h5io.atomic_write(path, compose)
 
 
-def _fsync_dir(directory: Path) -> None:
-    """Make the rename durable (best effort: not every platform can open a directory)."""
+def write_derived(
+    db: RewardDatabase,
+    out: str | os.PathLike,
+    rewards: Mapping[str, ExtraReward | Mapping],
+    *,
+    provenance: Mapping | None = None,
+    force: bool = False,
+    tool: str = "qlab",
+) -> Path:
+    """Write a derived database: ``db``'s samples (hence statistics) plus more rewards.
+
+    The one place that copies a database: the schema's attrs are recomputed by :func:`write`,
+    the other root attrs, the robot files and the terrain are carried over, and the root attr
+    ``derived`` records where the new rewards came from (chained onto an earlier ``derived``).
+
+    Args:
+        db: the input database (from :func:`read`, hence verified).
+        out: the new file; never ``db``'s own file.
+        rewards: name -> :class:`ExtraReward`; names must be new.
+        provenance: JSON-able description of how the rewards were made.
+        force: replace an existing ``out``.
+        tool: what made the rewards (stored in ``derived``).
+
+    Returns:
+        The path written.
+
+    Raises:
+        QlabError: ``out`` is the input, exists without ``force``, is a folder, a reward name is
+            taken, or the new content or the file system is refused.
+    """
+    out = Path(out)
+    if db.path is not None and _same_file(out, Path(db.path)):
+        raise QlabError(f"{out} is the input database; write the derived database to a new file")
+    if out.is_dir():
+        raise QlabError(f"{out} is a folder")
+    if out.exists() and not force:
+        raise QlabError(f"{out} exists; pass --force to replace it")
+    rewards = {n: r if isinstance(r, ExtraReward) else ExtraReward(**dict(r)) for n, r in rewards.items()}
+    for name in rewards:
+        if name in db.reward:
+            raise QlabError(f"the database already has a reward {name!r}; choose another name")
+    kept = {}
+    for name, values in db.reward.items():
+        if name in REWARDS:
+            continue
+        info = db.reward_info.get(name, {})
+        kept[name] = ExtraReward(
+            values, db.scale[name], db.reward_unit[name], info.get("source", ""), info.get("description", "")
+        )
+    attrs = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
+    previous = attrs.pop("derived", None)
+    terrain_spec = db.attrs.get("terrain_spec")
+    derived = {
+        "from_database": Path(db.path).name if db.path is not None else "",
+        "from_created_utc": db.attrs.get("created_utc", ""),
+        "tool": tool,
+        "rewards": {
+            name: {"source": str(r.source), "scale": float(r.scale), "unit": str(r.unit)} for name, r in rewards.items()
+        },
+        **dict(provenance or {}),
+    }
+    if previous is not None:
+        derived["previous"] = previous
+    attrs["derived"] = derived
     try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
+        return write(
+            out,
+            robot=db.robot,
+            terrain=db.terrain,
+            postures=db.postures,
+            samples=db.samples,
+            config=db.attrs["config"],
+            seed=int(db.attrs["seed"]),
+            urdf_sha256=str(db.attrs["urdf_sha256"]),
+            complete=db.complete,
+            extra_rewards={**kept, **rewards},
+            extra_attrs=attrs,
+            robot_files=db.robot_files or None,
+            terrain_spec=terrain_spec if isinstance(terrain_spec, dict) else None,
+        )
+    except (ValueError, TypeError) as exc:
+        raise QlabError(f"cannot write {out}: {h5io.one_line(exc)}") from None
+
+
+def _same_file(a: Path, b: Path) -> bool:
     try:
-        os.fsync(fd)
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
     except OSError:
         pass
-    finally:
-        os.close(fd)
+    return a.resolve() == b.resolve()
 
 
 # --------------------------------------------------------------------------- read
 
 
 def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+    return h5io.one_line(exc)
 
 
-def _plain(value):
-    """HDF5 attr value -> plain Python (str, int, float, bool, list)."""
-    if isinstance(value, bytes):
-        return value.decode("utf-8", "replace")
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value
-
-
-def _check_path(path: Path) -> None:
-    if not path.exists():
-        raise QlabError(f"{path}: no such file")
-    if not path.is_file():
-        raise QlabError(f"{path}: not a file")
-
-
-def _open(path: Path) -> h5py.File:
-    _check_path(path)
-    try:
-        is_hdf5 = h5py.is_hdf5(path)
-    except OSError as exc:
-        raise QlabError(f"{path}: cannot be read: {_one_line(exc)}") from None
-    if not is_hdf5:
-        raise QlabError(f"{path}: not an HDF5 file (expected a {FORMAT} database)")
-    try:
-        return h5py.File(path, "r")
-    except OSError as exc:
-        raise QlabError(f"{path}: damaged or truncated HDF5 file: {_one_line(exc)}") from None
-
-
-def _check_format(path: Path, attrs: Mapping) -> None:
-    fmt = _plain(attrs.get("format"))
-    if fmt is None:
-        raise QlabError(f"{path}: no 'format' attr; not a {FORMAT} database")
-    if fmt != FORMAT:
-        raise QlabError(f"{path}: format is {fmt!r}, expected {FORMAT!r}")
-    version = _plain(attrs.get("format_version"))
-    supported = ", ".join(str(v) for v in SUPPORTED_FORMAT_VERSIONS)
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise QlabError(f"{path}: format_version {version!r} is not an integer")
-    if version not in SUPPORTED_FORMAT_VERSIONS:
-        if version > max(SUPPORTED_FORMAT_VERSIONS):
-            hint = "newer than this qlab supports; upgrade qlab"
-        else:
-            hint = "older than this qlab supports; rebuild the database"
-        raise QlabError(
-            f"{path}: format_version {version} is {hint} (supported versions: {supported})"
-        )
-
-
-def _dataset(
-    f: h5py.File, path: Path, name: str, shape: tuple[int, ...], dtypes: tuple
-) -> np.ndarray:
-    """Read one dataset in full, checking shape, dtype and the fletcher32 checksum."""
-    obj = f.get(name)
-    if obj is None:
-        raise QlabError(f"{path}: missing dataset '{name}'")
-    if not isinstance(obj, h5py.Dataset):
-        raise QlabError(f"{path}: '{name}' is not a dataset")
-    if obj.shape != shape:
-        raise QlabError(f"{path}: dataset '{name}' has shape {obj.shape}, expected {shape}")
-    if obj.dtype not in dtypes:
-        expected = " or ".join(str(np.dtype(d)) for d in dtypes)
-        raise QlabError(f"{path}: dataset '{name}' has dtype {obj.dtype}, expected {expected}")
-    if not obj.fletcher32:
-        raise QlabError(f"{path}: dataset '{name}' carries no fletcher32 checksum")
-    try:
-        return obj[()]
-    except OSError as exc:
-        raise QlabError(
-            f"{path}: dataset '{name}' is corrupt (checksum or decompression failed): "
-            f"{_one_line(exc)}"
-        ) from None
+_plain = h5io.plain
 
 
 def as_database(db_or_path: RewardDatabase | str | os.PathLike) -> RewardDatabase:
-    """``db_or_path`` itself if it is a loaded database, else :func:`read` of it."""
+    """``db_or_path`` itself if it is a loaded database, else the verified :func:`read` of it."""
     return db_or_path if isinstance(db_or_path, RewardDatabase) else read(db_or_path)
 
 
-def read(path: str | os.PathLike) -> RewardDatabase:
-    """Read and structurally validate a reward database.
+def read(path: str | os.PathLike, *, verify: bool = True) -> RewardDatabase:
+    """Read a reward database, refusing anything :func:`verify` would reject.
 
-    Every dataset is read in full, so a fletcher32 checksum mismatch anywhere is detected.
-    Consistency of statistics with samples is :func:`verify`'s job.
+    Every dataset is read in full (fletcher32 checksums), the format version and the
+    attributes fingerprint are checked, and (``verify=True``, the default) the statistics are
+    recomputed from the samples, so no reader ever works on a file that does not verify. This
+    costs about as much as reading the file (tens of ms for the shipped databases).
 
     Args:
         path: a file written by :func:`write`.
+        verify: also check that the numbers add up (what :func:`verify` reports). Only
+            :func:`verify` itself turns this off, to list every problem.
 
     Returns:
-        The database; ``attrs["config"]`` is the parsed config dict.
+        The database; ``attrs["config"]`` (and ``attrs["terrain_spec"]`` when stored) parsed.
 
     Raises:
-        QlabError: with a one-line message, for a missing path, a non-file, a non-HDF5 or
-            truncated file, a wrong ``format`` / unsupported ``format_version``, missing
-            attrs or datasets, wrong shapes or dtypes, and checksum failures.
+        QlabError: with a one-line message naming the path, for a missing path, a non-file, a
+            non-HDF5 or truncated file, another format or an unsupported ``format_version``,
+            changed attributes, missing attrs or datasets, wrong shapes or dtypes, checksum
+            failures, and (``verify``) numbers that do not add up.
     """
     path = Path(path)
-    f = _open(path)
+    f, version = h5io.open_checked(path, FORMAT, SUPPORTED_FORMAT_VERSIONS, LABEL)
     try:
         with f:
-            return _read_open(f, path)
+            if version >= 2 or h5io.DIGEST_ATTR in f.attrs:  # a v2 file relabelled v1 keeps its digest
+                h5io.check_digest(f, path, LABEL)
+            db = _read_open(f, path)
     except QlabError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         # Damaged metadata surfaces from h5py as assorted exceptions; none is the user's bug.
         raise QlabError(f"{path}: damaged reward database: {_one_line(exc)}") from None
+    if verify:
+        problems = _check_consistency(db, [])
+        if problems:
+            more = f" (and {len(problems) - 1} more; see qlab verify)" if len(problems) > 1 else ""
+            raise QlabError(f"{path}: not sound: {problems[0]}{more}")
+    return db
 
 
 def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
     raw_attrs = dict(f.attrs)
-    _check_format(path, raw_attrs)
     missing = [a for a in REQUIRED_ATTRS if a not in raw_attrs]
     if missing:
         raise QlabError(f"{path}: missing root attr(s) {', '.join(missing)}")
@@ -648,12 +677,15 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
             raise QlabError(f"{path}: root attr {key!r} must be a non-negative integer")
     if not isinstance(attrs["complete"], bool):
         raise QlabError(f"{path}: root attr 'complete' must be a bool")
-    try:
-        attrs["config"] = json.loads(attrs["config"])
-    except (TypeError, ValueError) as exc:
-        raise QlabError(f"{path}: root attr 'config' is not valid JSON: {_one_line(exc)}") from None
-    if not isinstance(attrs["config"], dict):
-        raise QlabError(f"{path}: root attr 'config' must be a JSON object")
+    for key in ("config", "terrain_spec"):
+        if key not in attrs:
+            continue
+        try:
+            attrs[key] = json.loads(attrs[key])
+        except (TypeError, ValueError) as exc:
+            raise QlabError(f"{path}: root attr {key!r} is not valid JSON: {_one_line(exc)}") from None
+        if not isinstance(attrs[key], dict):
+            raise QlabError(f"{path}: root attr {key!r} must be a JSON object")
     n, r = attrs["n_states"], attrs["n_repeats"]
     if n < 1 or r < 1:
         raise QlabError(f"{path}: n_states and n_repeats must be >= 1, got {n} and {r}")
@@ -692,6 +724,16 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
             "source": str(_plain(d_attrs["source"])),
             "description": str(_plain(d_attrs.get("description", ""))),
         }
+    robot_files = {}
+    files = f.get(ROBOT_FILES)
+    if files is not None:
+        if not isinstance(files, h5py.Group):
+            raise QlabError(f"{path}: '{ROBOT_FILES}' is not a group")
+        for name in sorted(files):
+            data = _dataset(f, path, f"{ROBOT_FILES}/{name}", None, (np.dtype(np.uint8),))
+            robot_files[name] = data.tobytes()
+        if ROBOT_DESCRIPTION not in robot_files:
+            raise QlabError(f"{path}: '{ROBOT_FILES}' lacks {ROBOT_DESCRIPTION}")
     return RewardDatabase(
         robot=str(attrs["robot"]),
         terrain=str(attrs["terrain"]),
@@ -706,37 +748,38 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
         attrs=attrs,
         path=path,
         reward_info=info,
+        robot_files=robot_files,
     )
+
+
+def _dataset(f: h5py.File, path: Path, name: str, shape: tuple[int, ...] | None, dtypes: tuple) -> np.ndarray:
+    """Read one dataset in full, checking shape, dtype and the fletcher32 checksum."""
+    return h5io.read_dataset(f, path, name, shape=shape, dtypes=dtypes)
 
 
 # --------------------------------------------------------------------------- verify
 
 
-def _scan_checksums(path: Path) -> tuple[list[str], int]:
-    """Read every dataset in the file; return (problems, number of datasets read)."""
+def _scan_checksums(path: Path) -> tuple[list[str], int, int]:
+    """Read every dataset in the file; return (problems, datasets read, format version)."""
     problems: list[str] = []
     names: list[str] = []
-    f = _open(path)
+    f, version = h5io.open_checked(path, FORMAT, SUPPORTED_FORMAT_VERSIONS, LABEL)
     try:
         with f:
-            f.visititems(
-                lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None
-            )
+            f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
             for name in names:
                 dset = f[name]
                 if not dset.fletcher32:
-                    problems.append(f"dataset '{name}' carries no fletcher32 checksum")
+                    problems.append(f"dataset '{name}' carries no checksum (not written by qlab)")
                     continue
                 try:
                     dset[()]
                 except OSError as exc:
-                    problems.append(
-                        f"dataset '{name}' is corrupt (checksum or decompression failed): "
-                        f"{_one_line(exc)}"
-                    )
+                    problems.append(f"dataset '{name}' is corrupt (checksum or decompression failed): {_one_line(exc)}")
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         problems.append(f"damaged HDF5 structure: {_one_line(exc)}")
-    return problems, len(names)
+    return problems, len(names), version
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> tuple[bool, bool]:
@@ -752,13 +795,15 @@ def _same(a: np.ndarray, b: np.ndarray) -> tuple[bool, bool]:
 
 
 def verify(path: str | os.PathLike) -> VerifyReport:
-    """Check a reward database in full: checksums, schema, and that its numbers add up.
+    """Check a reward database in full: checksums, schema, attributes, and that its numbers add up.
 
-    Checks that every dataset reads (fletcher32), the schema of :func:`read`, that samples are
-    NaN only where failed or not executed (and in a ``complete`` database only where failed),
-    that ``count`` equals the finite samples, that ``mean`` / ``std`` recomputed from the
-    samples equal the stored ones (exactly, or within 1e-12 relative), that rewards equal
-    mean / scale with the scale equal to max |mean|, and that every |reward| <= 1.
+    Checks the format and version, that every dataset reads (fletcher32), that the attributes
+    fingerprint matches (format version 2; version 1 files carry none, which the report says),
+    the schema of :func:`read`, that samples are NaN only where failed or not executed (and in a
+    ``complete`` database only where failed), that ``count`` equals the finite samples, that
+    ``mean`` / ``std`` recomputed from the samples equal the stored ones (exactly, or within
+    1e-12 relative), that rewards equal mean / scale with the scale equal to max |mean|, and
+    that every |reward| <= 1.
 
     Args:
         path: the database file.
@@ -770,23 +815,29 @@ def verify(path: str | os.PathLike) -> VerifyReport:
         QlabError: ``path`` does not exist or is not a file.
     """
     path = Path(path)
-    _check_path(path)
+    h5io.check_file(path, LABEL)
     checks: list[str] = []
     try:
-        problems, n_datasets = _scan_checksums(path)
+        problems, n_datasets, version = _scan_checksums(path)
     except QlabError as exc:
         return VerifyReport(False, [_strip_path(str(exc), path)], checks, path)
     if problems:
         return VerifyReport(False, problems, checks, path)
     checks.append(f"all {n_datasets} datasets read with valid fletcher32 checksums")
     try:
-        db = read(path)
+        db = read(path, verify=False)
     except QlabError as exc:
         return VerifyReport(False, [_strip_path(str(exc), path)], checks, path)
+    if version >= 2:
+        checks.append(f"attributes and layout match their fingerprint ({h5io.DIGEST_ATTR})")
+    else:
+        checks.append(f"format version {version}: attributes carry no fingerprint (rebuild to protect them)")
     checks.append(
         f"schema: format {FORMAT} v{db.attrs['format_version']}, required attrs and datasets, "
         f"shapes match n_states={db.n_states} and n_repeats={db.n_repeats}, dtypes"
     )
+    if db.robot_files:
+        checks.append(f"robot files stored: {', '.join(sorted(db.robot_files))}")
     problems = _check_consistency(db, checks)
     return VerifyReport(not problems, problems, checks, path)
 
@@ -833,9 +884,7 @@ def _check_consistency(db: RewardDatabase, checks: list[str]) -> list[str]:
     checks.append("count equals the number of finite samples")
     if complete:
         if (db.count < 1).any():
-            problems.append(
-                f"complete database has {int((db.count < 1).sum())} unmeasured transition(s)"
-            )
+            problems.append(f"complete database has {int((db.count < 1).sum())} unmeasured transition(s)")
         for k in MEAN_MEASURES:
             if not np.isfinite(db.mean[k]).all():
                 problems.append(f"complete database has non-finite mean/{k}")
@@ -860,16 +909,12 @@ def _check_consistency(db: RewardDatabase, checks: list[str]) -> list[str]:
         s_expected = stats["scale"][rname]
         s_stored = db.scale[rname]
         if abs(s_stored - s_expected) > STAT_TOLERANCE * max(1.0, s_expected):
-            problems.append(
-                f"reward/{rname} scale {s_stored!r} is not max |mean/{measure}| = {s_expected!r}"
-            )
+            problems.append(f"reward/{rname} scale {s_stored!r} is not max |mean/{measure}| = {s_expected!r}")
         _, close = _same(db.reward[rname], db.mean[measure] / s_stored)
         if not close:
             problems.append(f"reward/{rname} differs from mean/{measure} / scale")
         if db.reward_unit[rname] != UNITS[measure]:
-            problems.append(
-                f"reward/{rname} unit {db.reward_unit[rname]!r}, expected {UNITS[measure]!r}"
-            )
+            problems.append(f"reward/{rname} unit {db.reward_unit[rname]!r}, expected {UNITS[measure]!r}")
     checks.append("rx/ry/ryaw equal mean / scale with scale = max |mean|")
 
     for name, values in db.reward.items():
@@ -972,11 +1017,7 @@ def summary(db: RewardDatabase) -> dict:
             "seed": attrs.get("seed"),
             "urdf_sha256": attrs.get("urdf_sha256"),
             "created_utc": attrs.get("created_utc"),
-            "versions": {
-                k.removesuffix("_version"): attrs[k]
-                for k in (*VERSION_ATTRS, "hdf5_version")
-                if k in attrs
-            },
+            "versions": {k.removesuffix("_version"): attrs[k] for k in (*VERSION_ATTRS, "hdf5_version") if k in attrs},
             "config": _config_summary(attrs.get("config", {})),
         },
     }
