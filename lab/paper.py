@@ -142,3 +142,29 @@ PARK_BIPED_RESULTS = MappingProxyType(
         "two-mode": MappingProxyType({"successes": 33, "longer_than_100": 49}),
     }
 )
+
+# The lamp robot of [Lamp robot]: what the paper fixes (section in the comment). The tick, the
+# scenarios, the threshold and the geometry are qlab's and live with the lamp task, not here.
+LAMP_PARAMS = MappingProxyType(
+    {
+        "servo_range_deg": (0.0, 180.0),  # 2-2: shoulder and head servos limited to 180 deg
+        "angle_bins": 10,  # 2-2, Table 1: each servo angle in 10 equal parts (180/10 deg)
+        "distance_range_cm": (3.0, 300.0),  # 2-2 and Table 3: SRF04 range 3 cm - 3 m
+        "distance_bins": 10,  # 2-2, Table 1: the distance in 10 equal parts (300/10 cm)
+        "n_states": 1000,  # Table 1: 10 x 10 x 10
+        "actions": ("servo up", "servo down", "light on", "light off"),  # 2-2
+        "servo_torque_kgcm": 10.0,  # Table 3: RBM-606MG, about 10 kg cm
+        "person_trigger_cm": 200.0,  # 2-1: reacts to a person from 2 m ...
+        "person_stop_cm": 50.0,  # 2-1: ... who approaches to about 50 cm
+        "object_trigger_cm": 30.0,  # 2-1: an object near 30 cm or less lights the desk
+        "behaviours": ("ready", "person", "light", "stop"),  # 2-1, Fig. 2: lowest to highest priority
+        "alpha": 0.5,  # 3-1 and Figs. 4-5: learning rate
+        "gamma": 0.5,  # 3-1: discount rate
+        "epsilon": 0.1,  # 3-1: random action ratio
+        "reward_every": 10,  # 3-1: the reward is followed every 10 scenarios (Fig. 8)
+        "figure_scenarios": 300,  # 4, Figs. 7-9: the curves shown at the stage of 300 scenarios
+        "reward_late": 2.0,  # 4, Fig. 8: the reward reaches about 2.0 in the latter half
+        "learning_rates": (0.25, 0.5, 0.75, 1.0),  # 4, Fig. 10
+        "fastest_learning_rate": 0.5,  # 4, Fig. 10: converges most rapidly
+    }
+)
