@@ -1,7 +1,9 @@
 """Results file of off-line learning runs (``qlab learn --out FILE``), read by the analysis tools.
 
-One HDF5 file per invocation, written atomically (a temporary file beside the target, then a
-rename), so a crash never leaves a half-written file at the final path. Layout:
+One HDF5 file per invocation, written through :mod:`lab.formats.h5io` like the reward databases:
+composed in memory, published atomically and durably (temp file, fsync, rename, fsync of the
+folder), fletcher32 on every dataset, the attributes fingerprint ``attrs_sha256`` at the root
+(format version 2; version 1 files are still read). Layout:
 
 =================================  ===========================================================
 path                               content
@@ -40,11 +42,34 @@ import numpy as np
 
 from lab import __version__
 from lab.errors import QlabError
+from lab.formats import h5io
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "RunRecord", "Results", "write_results", "read_results"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "SUPPORTED_FORMAT_VERSIONS",
+    "RunRecord",
+    "Results",
+    "write_results",
+    "read_results",
+]
 
 FORMAT = "qlab-learning-results"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: fletcher32 on every dataset and the attributes fingerprint
+SUPPORTED_FORMAT_VERSIONS = (1, 2)
+LABEL = "qlab learning-results file"
+_REQUIRED_ATTRS = ("format", "format_version", "mdp", "unit", "n_runs", "config", "optimum_form", "optimum_mean")
+_RUN_ATTRS = (
+    "seed",
+    "learner_config",
+    "motion_form",
+    "mean",
+    "converged_step",
+    "stable_step",
+    "steps",
+    "trials",
+    "seconds",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,7 +112,11 @@ def write_results(
     config: dict,
     optimum=None,
 ) -> Path:
-    """Write runs and their evaluations atomically to ``path`` and return it.
+    """Write runs and their evaluations atomically and durably to ``path`` and return it.
+
+    Published like a reward database (:func:`lab.formats.h5io.atomic_write`: temp file in the
+    target's folder, fsync, rename, fsync of the folder), with fletcher32 checksums on every
+    dataset and the attributes fingerprint ``attrs_sha256``.
 
     Args:
         path: target file (conventionally ``*.h5``).
@@ -96,97 +125,110 @@ def write_results(
         evaluations: matching :class:`lab.offline.evaluation.RunEvaluation` list.
         config: JSON-serialisable settings of the invocation.
         optimum: a :class:`lab.offline.exact.Cycle` (the exact optimum) or None.
+
+    Raises:
+        QlabError: mismatched inputs, a folder or missing folder at ``path``, a config that is
+            not JSON, or a file system that refused (full, read-only); an existing ``path`` is
+            then left as it was.
     """
     path = Path(path)
     if len(runs) != len(evaluations):
         raise QlabError("write_results needs one evaluation per run")
-    if path.exists() and path.is_dir():
-        raise QlabError(f"{path} is a directory")
+    if path.is_dir():
+        raise QlabError(f"cannot write {path}: it is a folder")
     if not path.parent.exists():
         raise QlabError(f"cannot write {path}: folder {path.parent} does not exist")
     try:
         config_json = json.dumps(config, sort_keys=True)
-    except TypeError as exc:
-        raise QlabError(f"results config is not JSON-serialisable: {exc}") from None
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w") as f:
-            a = f.attrs
-            a["format"] = FORMAT
-            a["format_version"] = FORMAT_VERSION
-            a["created_utc"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-            a["qlab_version"] = __version__
-            a["mdp"] = mdp.name
-            a["unit"] = mdp.unit
-            a["n_runs"] = len(runs)
-            a["config"] = config_json
-            a["optimum_form"] = json.dumps(list(optimum.states) if optimum else [])
-            a["optimum_mean"] = float(optimum.mean) if optimum else float("nan")
-            g_runs = f.create_group("runs")
-            for i, (run, ev) in enumerate(zip(runs, evaluations, strict=True)):
-                g = g_runs.create_group(f"{i:03d}")
-                g.attrs["seed"] = str(run.seed)
-                g.attrs["learner_config"] = json.dumps(run.config.to_dict(), sort_keys=True)
-                g.attrs["motion_form"] = json.dumps(list(ev.final_form))
-                g.attrs["mean"] = ev.final_mean
-                g.attrs["converged_step"] = -1 if ev.converged_step is None else ev.converged_step
-                g.attrs["stable_step"] = ev.stable_step
-                g.attrs["steps"] = run.steps
-                g.attrs["trials"] = run.trials
-                g.attrs["seconds"] = run.seconds
-                g.create_dataset("q", data=run.q)
-                if run.q_failure is not None:
-                    g.create_dataset("q_failure", data=run.q_failure)
-                c = g.create_group("curve")
-                c.create_dataset("step", data=ev.steps)
-                c.create_dataset("trial", data=ev.trials)
-                c.create_dataset("mean", data=ev.mean)
-                c.create_dataset("travel", data=ev.travel)
-                c.create_dataset("accumulated", data=ev.accumulated)
-                c.create_dataset("perturbation", data=ev.perturbation)
-                forms = np.full((len(ev.forms), mdp.n_states), -1, dtype=np.int32)
-                for k, form in enumerate(ev.forms):
-                    forms[k, : len(form)] = form
-                g.create_dataset("forms", data=forms, compression="gzip")
-                g.create_dataset("greedy", data=run.eval_greedy.astype(np.int32), compression="gzip")
-            f.flush()
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise QlabError(f"cannot write {path}: {exc}") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    except (TypeError, ValueError) as exc:
+        raise QlabError(f"results config is not JSON-serialisable: {h5io.one_line(exc)}") from None
+
+    def compose(f: h5py.File) -> None:
+        a = f.attrs
+        a["format"] = FORMAT
+        a["format_version"] = np.int64(FORMAT_VERSION)
+        a["created_utc"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        a["qlab_version"] = __version__
+        a["mdp"] = mdp.name
+        a["unit"] = mdp.unit
+        a["n_runs"] = np.int64(len(runs))
+        a["config"] = config_json
+        a["optimum_form"] = json.dumps(list(optimum.states) if optimum else [])
+        a["optimum_mean"] = float(optimum.mean) if optimum else float("nan")
+        g_runs = f.create_group("runs")
+        for i, (run, ev) in enumerate(zip(runs, evaluations, strict=True)):
+            g = g_runs.create_group(f"{i:03d}")
+            g.attrs["seed"] = str(run.seed)
+            g.attrs["learner_config"] = json.dumps(run.config.to_dict(), sort_keys=True)
+            g.attrs["motion_form"] = json.dumps(list(ev.final_form))
+            g.attrs["mean"] = ev.final_mean
+            g.attrs["converged_step"] = -1 if ev.converged_step is None else ev.converged_step
+            g.attrs["stable_step"] = ev.stable_step
+            g.attrs["steps"] = run.steps
+            g.attrs["trials"] = run.trials
+            g.attrs["seconds"] = run.seconds
+            h5io.create_dataset(g, "q", run.q)
+            if run.q_failure is not None:
+                h5io.create_dataset(g, "q_failure", run.q_failure)
+            c = g.create_group("curve")
+            for key, values in (
+                ("step", ev.steps),
+                ("trial", ev.trials),
+                ("mean", ev.mean),
+                ("travel", ev.travel),
+                ("accumulated", ev.accumulated),
+                ("perturbation", ev.perturbation),
+            ):
+                h5io.create_dataset(c, key, values)
+            forms = np.full((len(ev.forms), mdp.n_states), -1, dtype=np.int32)
+            for k, form in enumerate(ev.forms):
+                forms[k, : len(form)] = form
+            h5io.create_dataset(g, "forms", forms)
+            h5io.create_dataset(g, "greedy", run.eval_greedy.astype(np.int32))
+
+    return h5io.atomic_write(path, compose)
 
 
 def read_results(path: str | os.PathLike) -> Results:
     """Read a results file written by :func:`write_results`.
 
+    Version 2 files are checked like reward databases: every dataset's fletcher32 checksum and
+    the attributes fingerprint; version 1 files (no checksums) are still read.
+
     Raises:
-        QlabError: missing or unreadable file, wrong format or unsupported version.
+        QlabError: one line naming the path: missing or unreadable file, another format, an
+            unsupported version, changed attributes, a missing attribute or dataset, or a
+            checksum failure.
     """
     path = Path(path)
-    if not path.is_file():
-        raise QlabError(f"{path}: no such results file")
+    f, version = h5io.open_checked(path, FORMAT, SUPPORTED_FORMAT_VERSIONS, LABEL)
+    checksum = version >= 2
     try:
-        with h5py.File(path, "r") as f:
-            attrs = {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
-            if attrs.get("format") != FORMAT:
-                raise QlabError(f"{path}: not a qlab results file (format {attrs.get('format')!r})")
-            if attrs.get("format_version") != FORMAT_VERSION:
-                raise QlabError(
-                    f"{path}: results format_version {attrs.get('format_version')!r} is not "
-                    f"supported (this qlab reads {FORMAT_VERSION})"
-                )
+        with f:
+            if checksum or h5io.DIGEST_ATTR in f.attrs:
+                h5io.check_digest(f, path, LABEL)
+            attrs = {k: h5io.plain(v) for k, v in f.attrs.items()}
+            missing = [k for k in _REQUIRED_ATTRS if k not in attrs]
+            if missing:
+                raise QlabError(f"{path}: {LABEL} lacks root attr(s) {', '.join(missing)}")
+            if "runs" not in f or not isinstance(f["runs"], h5py.Group):
+                raise QlabError(f"{path}: {LABEL} lacks the group 'runs'")
             runs = []
             for name in sorted(f["runs"]):
                 g = f["runs"][name]
                 ga = g.attrs
-                forms_arr = g["forms"][()]
+                missing = [k for k in _RUN_ATTRS if k not in ga]
+                if missing:
+                    raise QlabError(f"{path}: run {name} lacks attr(s) {', '.join(missing)}")
+
+                def ds(key, g=g):
+                    return h5io.read_dataset(f, path, f"{g.name}/{key}", checksum=checksum)
+
+                forms_arr = ds("forms")
                 conv = int(ga["converged_step"])
                 runs.append(
                     RunRecord(
-                        seed=str(ga["seed"]),
+                        seed=str(h5io.plain(ga["seed"])),
                         learner_config=json.loads(ga["learner_config"]),
                         motion_form=tuple(json.loads(ga["motion_form"])),
                         mean=float(ga["mean"]),
@@ -195,21 +237,28 @@ def read_results(path: str | os.PathLike) -> Results:
                         steps=int(ga["steps"]),
                         trials=int(ga["trials"]),
                         seconds=float(ga["seconds"]),
-                        q=g["q"][()],
-                        q_failure=g["q_failure"][()] if "q_failure" in g else None,
-                        curve={k: g["curve"][k][()] for k in g["curve"]},
+                        q=ds("q"),
+                        q_failure=ds("q_failure") if "q_failure" in g else None,
+                        curve={k: ds(f"curve/{k}") for k in g["curve"]},
                         forms=[tuple(int(x) for x in row[row >= 0]) for row in forms_arr],
-                        greedy=g["greedy"][()],
+                        greedy=ds("greedy"),
                     )
                 )
+            config = json.loads(attrs["config"])
+            optimum_form = tuple(json.loads(attrs["optimum_form"]))
+            optimum_mean = float(attrs["optimum_mean"])
     except QlabError:
         raise
-    except (OSError, KeyError, ValueError) as exc:
-        raise QlabError(f"{path}: damaged results file: {exc}") from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise QlabError(f"{path}: damaged {LABEL}: {h5io.one_line(exc)}") from None
+    if not isinstance(config, dict):
+        raise QlabError(f"{path}: {LABEL} attr 'config' must be a JSON object")
+    if len(runs) != attrs["n_runs"]:
+        raise QlabError(f"{path}: {LABEL} holds {len(runs)} runs, its attr n_runs says {attrs['n_runs']}")
     return Results(
         attrs=attrs,
-        config=json.loads(attrs["config"]),
-        optimum_form=tuple(json.loads(attrs["optimum_form"])),
-        optimum_mean=float(attrs["optimum_mean"]),
+        config=config,
+        optimum_form=optimum_form,
+        optimum_mean=optimum_mean,
         runs=runs,
     )
