@@ -253,8 +253,9 @@ def slopes_study(
     for ft in terrains:
         form = learned[ft].motion_form
         table[ft] = {}
+        whole = -(-replay_steps // len(form)) * len(form)  # rounded up to whole cycles: like with like
         for rt in terrains:
-            res = replay(dbs[rt], form, steps=replay_steps)
+            res = replay(dbs[rt], form, steps=whole)
             cum = res.cumulative_travel()
             table[ft][rt] = {
                 "mm_per_step": res.mm_per_step,
