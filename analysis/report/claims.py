@@ -1,0 +1,199 @@
+"""The claims engine: a paper's claim is a named rule, judged with a null control and a bootstrap.
+
+A :class:`Rule` is a function from evidence (whatever its section measures) to an
+:class:`Outcome`: does the rule hold, and what is our value. :func:`judge` runs it three ways:
+
+1. on our data: the outcome;
+2. on ``null`` draws, evidence of the same shape that carries no signal (rewards permuted among
+   transitions, terrains made exchangeable, learner labels shuffled): the **null pass rate**. A
+   rule that passes on more than :data:`NULL_MAX` of null draws could not have failed, so it
+   can never give "reproduced" — its verdict is "uninformative";
+3. on ``bootstrap`` draws, our evidence resampled over its repeats (or runs): the
+   **confidence**, the fraction of resamples in which the rule still holds. "reproduced" needs
+   at least :data:`CONFIDENCE_MIN`.
+
+Verdict words, one meaning each (:data:`VERDICTS`); graded rules (a number against the paper's
+number) state both tolerance bands in their text. The engine knows nothing about any section:
+a section defines its rules and its evidence draws and calls :func:`judge`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "NULL_MAX",
+    "CONFIDENCE_MIN",
+    "VERDICTS",
+    "Outcome",
+    "Rule",
+    "ClaimResult",
+    "judge",
+    "graded",
+]
+
+NULL_MAX = 0.05  # a rule passing on more than this fraction of null draws is uninformative
+CONFIDENCE_MIN = 0.9  # bootstrap fraction needed for "reproduced"
+
+VERDICTS = {
+    "reproduced": "the rule holds on our data, passes on at most 5 % of null draws, and holds in at least 90 % of "
+    "bootstrap resamples (where the evidence has repeats to resample)",
+    "partly": "the rule holds on our data but with less than 90 % bootstrap confidence, or a graded rule's value "
+    "falls in its second, wider tolerance band (stated in the rule)",
+    "differs": "a graded rule's value falls outside both tolerance bands: our number is a different number",
+    "not reproduced": "the rule does not hold on our data",
+    "uninformative": "the rule passes on more than 5 % of null draws, so it could not have failed; whatever our data "
+    "say, it does not test the claim",
+}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a rule says about one piece of evidence.
+
+    Attributes:
+        holds: the rule's strict test (for a graded rule: within the first band).
+        ours: our value, as text for the table.
+        value: our value as a number where there is one (else None).
+        partly: a graded rule's second band (holds is False but the value is close).
+    """
+
+    holds: bool
+    ours: str
+    value: float | None = None
+    partly: bool = False
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One claim of a paper as a testable rule.
+
+    Attributes:
+        key: stable identifier, e.g. "caterpillar.type_d_optimal".
+        source: the paper's tag and section, e.g. "[Hara] 4.2".
+        claim: what the paper says, in words.
+        paper: the paper's value, as text.
+        text: the rule in words, every tolerance stated.
+        test: evidence -> :class:`Outcome`.
+        null: how null draws are made, in words (shown beside the null pass rate).
+    """
+
+    key: str
+    source: str
+    claim: str
+    paper: str
+    text: str
+    test: Callable[[object], Outcome]
+    null: str = ""
+
+
+@dataclass
+class ClaimResult:
+    """A judged claim: the row of the claims table and of ``summary.json``."""
+
+    key: str
+    source: str
+    claim: str
+    paper: str
+    rule: str
+    ours: str
+    value: float | None
+    verdict: str
+    null_pass_rate: float | None
+    null_draws: int
+    null_model: str
+    confidence: float | None
+    bootstrap_draws: int
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (NaN-free)."""
+        d = dict(self.__dict__)
+        for k in ("value", "null_pass_rate", "confidence"):
+            if d[k] is not None and not math.isfinite(d[k]):
+                d[k] = None
+        return d
+
+
+def _rate(rule: Rule, draws: Iterable[object] | None) -> tuple[float | None, int]:
+    if draws is None:
+        return None, 0
+    hits = n = 0
+    for ev in draws:
+        n += 1
+        hits += bool(rule.test(ev).holds)
+    return (hits / n if n else None), n
+
+
+def judge(
+    rule: Rule,
+    evidence: object,
+    *,
+    null: Iterable[object] | None = None,
+    bootstrap: Iterable[object] | None = None,
+) -> ClaimResult:
+    """Judge ``rule`` on ``evidence`` with its null control and bootstrap confidence.
+
+    Args:
+        rule: the rule.
+        evidence: our data, in the form ``rule.test`` takes.
+        null: null draws (same form). None: no null model applies (the verdict says so in the
+            table by an empty null column; it can still be "reproduced" only if the rule is a
+            graded comparison with the paper's number, whose null is the paper's number itself).
+        bootstrap: resampled evidence (same form), or None where there is nothing to resample.
+    """
+    out = rule.test(evidence)
+    null_rate, n_null = _rate(rule, null)
+    conf, n_boot = _rate(rule, bootstrap)
+    if null_rate is not None and null_rate > NULL_MAX:
+        verdict = "uninformative"
+    elif out.holds:
+        verdict = "reproduced" if conf is None or conf >= CONFIDENCE_MIN else "partly"
+    elif out.partly:
+        verdict = "partly"
+    elif out.value is not None and rule.test.__dict__.get("graded"):
+        verdict = "differs"
+    else:
+        verdict = "not reproduced"
+    return ClaimResult(
+        key=rule.key,
+        source=rule.source,
+        claim=rule.claim,
+        paper=rule.paper,
+        rule=rule.text,
+        ours=out.ours,
+        value=out.value,
+        verdict=verdict,
+        null_pass_rate=null_rate,
+        null_draws=n_null,
+        null_model=rule.null,
+        confidence=conf,
+        bootstrap_draws=n_boot,
+    )
+
+
+def graded(value_of: Callable[[object], float], paper: float, rel: float, fmt: str = "{:.2f}", unit: str = ""):
+    """A graded test: within ``rel`` of ``paper`` holds, within ``2 * rel`` is "partly", else "differs".
+
+    Returns a test function (evidence -> Outcome) marked as graded for :func:`judge`.
+    """
+
+    def test(ev) -> Outcome:
+        v = float(value_of(ev))
+        if not math.isfinite(v):
+            return Outcome(False, "no value", None)
+        d = abs(v - paper) / abs(paper)
+        return Outcome(d <= rel, (fmt.format(v) + (f" {unit}" if unit else "")).strip(), v, partly=d <= 2 * rel)
+
+    test.graded = True
+    return test
+
+
+def rng_stream(seed: int, key: str) -> np.random.Generator:
+    """A generator for the draws of one rule: the same seed and key give the same draws."""
+    digest = [ord(c) for c in key]
+    return np.random.default_rng(np.random.SeedSequence([int(seed), *digest]))

@@ -1,0 +1,188 @@
+"""Evidence for the reward-database claims: mean tables, their null draws and bootstrap resamples.
+
+Rules about the caterpillar and the starfish are judged on :class:`Tables` (the mean travel of
+every transition, and the repeats it came from). Three ways to draw evidence:
+
+- :func:`permuted`: the null model "the rewards carry no structure": one random permutation of
+  the S x S transitions applied to every measure at once (a transition keeps its dx, dy and dyaw
+  together), so the scale and the distribution of travels are the database's own;
+- :func:`bootstrap`: whole repeats (each one a random Euler tour over every transition) drawn
+  with replacement and averaged again: how sure the repeats make us;
+- :func:`exchangeable`: the null model for terrain claims, "the slope changes nothing": every
+  terrain's table is a bootstrap resample of the flat database.
+
+Learning and cycles on tables use the library's own learner and exact references, so the report
+and ``qlab learn`` cannot disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from lab import paper
+from lab.offline.evaluation import greedy_actions, motion_form
+from lab.offline.exact import max_mean_cycle
+from lab.offline.learners import LearnerConfig, learn
+from lab.offline.mdp import TabularMDP
+from lab.seeding import spawn
+
+MEASURES = ("dx", "dy", "dyaw")
+
+
+@dataclass(frozen=True, eq=False)
+class Tables:
+    """Mean travel of every transition of one database, and the repeats behind it.
+
+    Attributes:
+        name: e.g. "caterpillar-flat".
+        robot: robot name (picks the paper's learning parameters).
+        home: start posture (straight / level).
+        mean: measure -> (S, S) mean over repeats (mm, mm, deg).
+        samples: measure -> (R, S, S) repeats (NaN where not executed), or None.
+    """
+
+    name: str
+    robot: str
+    home: int
+    mean: dict
+    samples: dict | None
+
+    @property
+    def n_states(self) -> int:
+        """Number of postures."""
+        return self.mean["dx"].shape[0]
+
+
+def tables_of(db) -> Tables:
+    """The :class:`Tables` of a loaded reward database."""
+    postures = np.asarray(db.postures, dtype=np.float64)
+    home = int(np.argmin(np.abs(postures).sum(axis=1)))
+    mean = {m: np.asarray(db.mean[m], dtype=np.float64) for m in MEASURES}
+    samples = {m: np.asarray(db.samples[m], dtype=np.float64) for m in MEASURES}
+    return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples)
+
+
+def permuted(t: Tables, rng: np.random.Generator) -> Tables:
+    """Null draw: the transitions' records shuffled among transitions (one permutation)."""
+    n = t.n_states
+    perm = rng.permutation(n * n)
+    mean = {m: a.reshape(-1)[perm].reshape(n, n) for m, a in t.mean.items()}
+    return Tables(t.name + ":permuted", t.robot, t.home, mean, None)
+
+
+def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
+    """Bootstrap draw: whole repeats resampled with replacement, then averaged again."""
+    r = t.samples["dx"].shape[0]
+    pick = rng.integers(0, r, size=r)
+    with np.errstate(invalid="ignore"):
+        mean = {m: np.nanmean(a[pick], axis=0) for m, a in t.samples.items()}
+    for m in mean:  # a transition that only failed in the drawn repeats keeps its full mean
+        bad = ~np.isfinite(mean[m])
+        mean[m][bad] = t.mean[m][bad]
+    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, t.samples)
+
+
+def exchangeable(flat: Tables, names, rng: np.random.Generator) -> dict:
+    """Null draw for terrain claims: every terrain's table is a bootstrap resample of ``flat``."""
+    return {n: bootstrap(flat, rng) for n in names}
+
+
+def canon(form) -> tuple[int, ...]:
+    """A cycle in a canonical rotation (smallest posture first), for comparing cycles."""
+    f = tuple(int(x) for x in form)
+    if not f:
+        return f
+    i = f.index(min(f))
+    return f[i:] + f[:i]
+
+
+def cycle_mean(t: Tables, form, measure: str = "dx") -> float:
+    """Mean travel per step of ``form`` executed as a cycle (whole cycles, so exact)."""
+    f = tuple(form)
+    nxt = f[1:] + f[:1]
+    return float(np.mean([t.mean[measure][p, q] for p, q in zip(f, nxt, strict=True)]))
+
+
+def _mdp(t: Tables, weights: dict) -> TabularMDP:
+    phys = sum(w * t.mean[m] for m, w in weights.items())
+    scale = float(np.nanmax(np.abs(phys))) or 1.0
+    return TabularMDP.target_posture(phys / scale, start=t.home, physical=phys)
+
+
+def best_cycle(t: Tables, measure: str = "dx", weights: dict | None = None) -> tuple[tuple[int, ...], float]:
+    """Karp's maximum mean cycle of the mean table (the best periodic motion there is)."""
+    cyc = max_mean_cycle(_mdp(t, weights or {measure: 1.0}))
+    return canon(cyc.states), float(cyc.mean)
+
+
+@dataclass(frozen=True)
+class Learned:
+    """Final motion forms of independent learning runs on a table."""
+
+    forms: tuple[tuple[int, ...], ...]
+    means: tuple[float, ...]
+    history: tuple[tuple[tuple[int, ...], ...], ...] = ()
+    history_steps: tuple[int, ...] = ()
+
+    @property
+    def consensus(self) -> tuple[int, ...]:
+        """The form most runs end in (ties: the faster)."""
+        best = max(set(self.forms), key=lambda f: (self.forms.count(f), self.means[self.forms.index(f)]))
+        return best
+
+
+def learn_forms(
+    t: Tables,
+    measure: str = "dx",
+    *,
+    runs: int = 3,
+    seed: int = 0,
+    steps: int | None = None,
+    weights: dict | None = None,
+    history_every: int = 0,
+) -> Learned:
+    """Learn off-line on the table with [Hara]'s parameters; the final form of every run.
+
+    Args:
+        t: the table.
+        measure: the measure rewarded ("dx", "dy" or "dyaw"), unless ``weights`` mixes them.
+        runs: independent runs (seeds spawned from ``seed``).
+        seed: root seed.
+        steps: learning steps (default: the paper's for the robot).
+        weights: measure -> weight, a reward mixing measures (the weighting rule).
+        history_every: also record the motion form every this many steps.
+    """
+    d = paper.learning_defaults(t.robot)
+    mdp = _mdp(t, weights or {measure: 1.0})
+    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"])
+    res = learn(mdp, cfg, spawn(seed, runs), steps=int(steps or d["steps"]), eval_every=int(history_every))
+    forms, means, hist = [], [], []
+    for run in res:
+        f = motion_form(mdp, greedy_actions(mdp, run.q))
+        forms.append(canon(f))
+        nxt = f[1:] + f[:1]
+        means.append(float(np.mean([mdp.physical[p, q] for p, q in zip(f, nxt, strict=True)])))
+        if history_every:
+            hist.append(tuple(canon(motion_form(mdp, g)) for g in run.eval_greedy))
+    steps_at = tuple(int(s) for s in res[0].eval_step) if history_every else ()
+    return Learned(tuple(forms), tuple(means), tuple(hist), steps_at)
+
+
+@lru_cache(maxsize=8)
+def _rotate_map(robot: str) -> np.ndarray | None:
+    from lab.robots import load_robot
+
+    spec = load_robot(robot)
+    for sym in spec.symmetries:
+        if sym.name.startswith("rotate"):
+            return np.asarray(sym.state_map, dtype=np.int64)
+    return None
+
+
+def rotated(form, robot: str) -> tuple[int, ...] | None:
+    """``form`` under the robot's 90-degree rotation of postures (None if it has none)."""
+    m = _rotate_map(robot)
+    return None if m is None else canon(int(m[s]) for s in form)

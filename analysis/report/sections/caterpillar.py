@@ -1,0 +1,262 @@
+"""[Hara] 4.1-4.2: the caterpillar learns to advance on flat carpet; motion forms during learning.
+
+Rules (each a function evidence -> Outcome, unit-tested with a passing and a failing case):
+
+- ``type_d_best``: Karp's best cycle on the flat database is Type D (2, 14, 20), any rotation;
+- ``learns_type_d``: every learning run ends in Type D;
+- ``mm_per_step``: the learned form's travel per step is within 25 % of 4.3 mm (partly 50 %);
+- ``little_change``: the form at step 800 is the form at step 4800 in every run;
+- ``several_early``: every run shows at least 3 distinct forms before step 800;
+- ``effective_action``: the learned form's largest-travel step is the push 14 -> 20 or 14 -> 21.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from analysis.report import SECTIONS, Context, Section
+from analysis.report.claims import Outcome, Rule, graded, rng_stream
+from analysis.report.evidence import Learned, best_cycle, bootstrap, canon, learn_forms, permuted
+from lab.offline.evaluation import format_form as fmt
+from lab.paper import HARA, HARA_RESULTS
+
+TYPE_D = canon(HARA_RESULTS["type_d_form"])
+PUSH = ((14, 20), (14, 21))
+EARLY, LATE = 800, 4800
+NULL_PERMUTED = "rewards permuted among the 625 transitions (each transition keeps its dx, dy, dyaw)"
+
+
+def _t_type_d_best(t) -> Outcome:
+    form, mean = best_cycle(t, "dx")
+    return Outcome(form == TYPE_D, f"best cycle {fmt(form)} ({mean:.2f} mm/step)")
+
+
+def _t_learns_type_d(ev: Learned) -> Outcome:
+    n = sum(f == TYPE_D for f in ev.forms)
+    return Outcome(n == len(ev.forms), f"{n} of {len(ev.forms)} runs end in Type D; consensus {fmt(ev.consensus)}")
+
+
+def _learned_mm(ev: Learned) -> float:
+    return ev.means[ev.forms.index(ev.consensus)]
+
+
+def _t_little_change(ev: Learned) -> Outcome:
+    i8, i48 = ev.history_steps.index(EARLY), ev.history_steps.index(LATE)
+    k = sum(h[i8] == h[i48] for h in ev.history)
+    return Outcome(k == len(ev.history), f"form at 800 = form at 4800 in {k} of {len(ev.history)} runs")
+
+
+def _t_several_early(ev: Learned) -> Outcome:
+    i8 = ev.history_steps.index(EARLY)
+    n = [len(set(h[1 : i8 + 1])) for h in ev.history]
+    return Outcome(min(n) >= 3, f"{min(n)}-{max(n)} distinct forms per run before step 800")
+
+
+def effective_step(t, form) -> tuple[tuple[int, int], float]:
+    """The step of a cycle with the largest travel, and its share of the cycle's travel."""
+    f = tuple(form)
+    steps = list(zip(f, f[1:] + f[:1], strict=True))
+    travel = np.array([t.mean["dx"][p, q] for p, q in steps])
+    i = int(np.argmax(travel))
+    total = float(travel.sum())
+    return steps[i], (float(travel[i] / total) if total > 0 else float("nan"))
+
+
+def _t_effective(ev) -> Outcome:
+    t, learned = ev
+    step, share = effective_step(t, learned.consensus)
+    return Outcome(step in PUSH, f"{step[0]} -> {step[1]} carries {100 * share:.0f} % of the cycle's travel")
+
+
+RULES = {
+    "type_d_best": Rule(
+        "caterpillar.type_d_best",
+        f"{HARA.tag} 4.2",
+        "the optimal motion form on flat carpet is Type D",
+        "Type D (2, 14, 20)",
+        "holds if Karp's maximum mean cycle of mean dx on the flat database is the cycle 2-14-20 (any rotation)",
+        _t_type_d_best,
+        NULL_PERMUTED,
+    ),
+    "learns_type_d": Rule(
+        "caterpillar.learns_type_d",
+        f"{HARA.tag} 4.1-4.2",
+        "Q-learning converges to the optimal form, Type D",
+        "3 of 3 runs",
+        "holds if every run (paper's alpha 0.9, gamma 0.8, random actions, 10000 steps) ends in 2-14-20",
+        _t_learns_type_d,
+        NULL_PERMUTED,
+    ),
+    "mm_per_step": Rule(
+        "caterpillar.mm_per_step",
+        f"{HARA.tag} 4.1",
+        "travel per step of the learned form",
+        "about 4.3 mm/step",
+        "holds within 25 % of 4.3 mm/step, partly within 50 % (the learned consensus form, database means, whole "
+        "cycles)",
+        graded(_learned_mm, HARA_RESULTS["caterpillar_mm_per_step"], 0.25, unit="mm/step"),
+        NULL_PERMUTED,
+    ),
+    "little_change": Rule(
+        "caterpillar.little_change",
+        f"{HARA.tag} 4.2",
+        "little change of the motion form between 800 and 4800 steps",
+        "no major change 800-4800",
+        "holds if the greedy form at step 800 is the greedy form at step 4800 in every run",
+        _t_little_change,
+        NULL_PERMUTED,
+    ),
+    "several_early": Rule(
+        "caterpillar.several_early",
+        f"{HARA.tag} 4.2",
+        "several forms appear and disappear early in learning",
+        "Types A-C until about 800 steps",
+        "holds if every run shows at least 3 distinct greedy forms at the evaluation points before step 800",
+        _t_several_early,
+        NULL_PERMUTED,
+    ),
+    "effective_action": Rule(
+        "caterpillar.effective_action",
+        f"{HARA.tag} 4.3",
+        "the pushing step carries the form's travel",
+        "the push 14 -> 20 (or 21)",
+        "holds if the largest-travel step of the learned form is 14 -> 20 or 14 -> 21",
+        _t_effective,
+        NULL_PERMUTED,
+    ),
+}
+
+
+def _learn(t, seed, history=False) -> Learned:
+    return learn_forms(t, "dx", runs=3, seed=seed, history_every=100 if history else 0, steps=None)
+
+
+@SECTIONS.add("caterpillar", order=10)
+def build(ctx: Context) -> list[Section]:
+    """Advancement (4.1) and motion forms (4.2) of the caterpillar on flat carpet."""
+    from analysis.forms import form_travels
+    from analysis.pictures import draw_form_strip
+    from analysis.studies import learning_curves, plot_learning_curves
+    from analysis.style import new_figure
+
+    t = ctx.tables["flat"]
+    ours = _learn(t, ctx.seed, history=True)
+    n = ctx.draws
+
+    ctx.progress("caterpillar: null controls and bootstrap")
+
+    def draws(kind):
+        def make(n):
+            rng = rng_stream(ctx.seed, f"caterpillar:{kind}")
+            draw = permuted if kind == "null" else bootstrap
+            out = []
+            for i in range(n):
+                x = draw(t, rng)
+                out.append({"t": x, "learned": _learn(x, i, history=True)})
+            return out
+
+        return make
+
+    def on(test, pick):
+        return lambda ev: test(pick(ev))
+
+    views = {
+        "type_d_best": lambda ev: ev["t"],
+        "learns_type_d": lambda ev: ev["learned"],
+        "mm_per_step": lambda ev: ev["learned"],
+        "effective_action": lambda ev: (ev["t"], ev["learned"]),
+        "several_early": lambda ev: ev["learned"],
+        "little_change": lambda ev: ev["learned"],
+    }
+    rules = [replace(RULES[k], test=on(RULES[k].test, v)) for k, v in views.items()]
+    for r, k in zip(rules, views, strict=True):
+        if getattr(RULES[k].test, "graded", False):
+            r.test.graded = True
+    claims = ctx.judge_all(
+        rules, {"t": t, "learned": ours}, depends=["flat"], null=draws("null"), bootstrap=draws("boot")
+    )
+
+    # ----- the page: learning curves, forms, strips
+    cur = learning_curves(ctx.paths["flat"], runs=3, seed=ctx.seed, quick=ctx.quick)
+    adv = Section("advancement", f"Caterpillar: learning to advance ({HARA.tag} 4.1, Fig. 6)")
+    adv.claims = [c for c in claims if c.key in ("caterpillar.learns_type_d", "caterpillar.mm_per_step")]
+    fig, ax = new_figure(6.4, 4.0)
+    plot_learning_curves(cur, ax)
+    adv.figures.append(
+        (
+            ctx.figure("advancement_curves.png", fig),
+            "Travel per step of the greedy motion form during learning (database means), runs 1-3; dashed: the "
+            "exact optimum (maximum mean cycle).",
+        )
+    )
+    best_form, best_mean = best_cycle(t, "dx")
+    cons = ours.consensus
+    adv.data = {
+        "learned_forms": [list(f) for f in ours.forms],
+        "learned_mm_per_step": list(ours.means),
+        "consensus_form": list(cons),
+        "best_cycle": list(best_form),
+        "best_cycle_mm_per_step": best_mean,
+        "q_star_form": list(cur["q_star"]["form"]),
+        "q_star_mm_per_step": cur["q_star"]["mean"],
+        "curves": cur,
+    }
+    adv.text = (
+        f"Off-line Q-learning on the flat caterpillar database (alpha {cur['alpha']:g}, gamma {cur['gamma']:g}, "
+        f"random actions, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} mm/step. The best "
+        f"periodic motion the database allows (Karp's maximum mean cycle) is {fmt(best_form)} at {best_mean:.2f} "
+        f"mm/step; the greedy cycle of the exact Q* at gamma {cur['gamma']:g} is {fmt(cur['q_star']['form'])} at "
+        f"{cur['q_star']['mean']:.2f} mm/step. The paper's Type D is {fmt(TYPE_D)} "
+        f"({np.mean([t.mean['dx'][p, q] for p, q in zip(TYPE_D, TYPE_D[1:] + TYPE_D[:1], strict=True)]):.2f} "
+        "mm/step on this database)."
+    )
+    forms = Section("forms", f"Motion forms during learning ({HARA.tag} 4.2, Figs. 7-8)")
+    forms.claims = [c for c in claims if c not in adv.claims]
+    names: dict = {}
+    for h in ours.history:
+        for f in h[1:]:
+            names.setdefault(f, f"F{len(names) + 1}")
+    if TYPE_D in names:
+        names[TYPE_D] = "D (paper's Type D)"
+    rows = []
+    for run, h in enumerate(ours.history, start=1):
+        seq = [names[f] for f in h[1:]]
+        changes = sum(a != b for a, b in zip(seq, seq[1:], strict=False))
+        i8, i48 = ours.history_steps.index(EARLY), ours.history_steps.index(LATE)
+        rows.append([str(run), names[h[i8]], names[h[i48]], names[h[-1]], str(changes)])
+    forms.tables.append(
+        ("Greedy forms of each run", ["run", "form at step 800", "form at step 4800", "final form", "changes"], rows)
+    )
+    forms.tables.append(
+        (
+            "The forms named above",
+            ["name", "motion form", "mm/step (flat database)"],
+            [
+                [nm, fmt(f), f"{np.mean([t.mean['dx'][p, q] for p, q in zip(f, f[1:] + f[:1], strict=True)]):.2f}"]
+                for f, nm in list(names.items())[:12]
+            ],
+        )
+    )
+    top = [f for f in list(names)[:4]]
+    db = ctx.dbs["flat"]
+    fig, axes = new_figure(10, 2.3 * len(top), nrows=len(top))
+    for ax, f in zip(np.atleast_1d(axes), top, strict=True):
+        draw_form_strip(db.robot, f, form_travels(db, f), ax)
+        ax.set_title(f"{names[f]}: {fmt(f)}", fontsize=10, loc="left")
+    forms.figures.append(
+        (
+            ctx.figure("forms_strips.png", fig),
+            "The first forms to appear, as postures (side view, one scale); under each posture the travel (mm) of "
+            "the step leaving it.",
+        )
+    )
+    step, share = effective_step(t, cons)
+    forms.text = (
+        f"{len(names)} distinct forms were greedy at some evaluation point (every 100 steps) of the 3 runs; the "
+        f"table names the first 12. The learned form {fmt(cons)} has {len(cons)} postures; its largest step is "
+        f"{step[0]} -> {step[1]} ({100 * share:.0f} % of the cycle's travel)."
+    )
+    forms.data = {"names": {nm: list(f) for f, nm in names.items()}, "history_steps": list(ours.history_steps)}
+    return [adv, forms]

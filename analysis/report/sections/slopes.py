@@ -1,0 +1,165 @@
+"""[Hara] 4.3: forms learned on flat, uphill and downhill carpet, each judged on each terrain.
+
+Rules, on the databases (mean travel over whole cycles) with the learned consensus forms:
+
+- ``three_forms``: flat, uphill and downhill learn three different forms;
+- ``ascending_best_uphill``: uphill, the form learned uphill travels further per step than both
+  other forms;
+- ``descending_best_downhill``: likewise downhill;
+- ``descending_slips_uphill``: the downhill form travels backwards uphill.
+
+Null model "the slope changes nothing": every terrain's table is a bootstrap resample of the
+flat database, so forms differ only by noise. The PyBullet replays (whole cycles, at least 20
+steps) are shown beside the rule as a check of the databases' predictions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from analysis.report import SECTIONS, Context, Section
+from analysis.report.claims import Outcome, Rule, rng_stream
+from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, learn_forms
+from lab.offline.evaluation import format_form as fmt
+from lab.paper import HARA
+
+TERRAINS = ("flat", "uphill", "downhill")
+NAMES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
+NULL = "no slope effect: each terrain's table is a bootstrap resample of the flat database"
+
+
+def evidence(tables: dict, seed: int) -> dict:
+    """Learned consensus form per terrain and every form's mm/step (whole cycles) on every terrain."""
+    forms = {tr: learn_forms(tables[tr], "dx", runs=3, seed=seed).consensus for tr in TERRAINS}
+    speed = {(ft, rt): cycle_mean(tables[rt], forms[ft]) for ft in TERRAINS for rt in TERRAINS}
+    return {"forms": forms, "speed": speed}
+
+
+def _t_three(ev) -> Outcome:
+    n = len(set(ev["forms"].values()))
+    return Outcome(n == 3, f"{n} different forms: " + ", ".join(f"{t} {fmt(f)}" for t, f in ev["forms"].items()))
+
+
+def _own_best(terrain: str):
+    def test(ev) -> Outcome:
+        sp = ev["speed"]
+        own = sp[(terrain, terrain)]
+        others = {ft: sp[(ft, terrain)] for ft in TERRAINS if ft != terrain}
+        best_other = max(others.values())
+        return Outcome(
+            own > best_other,
+            f"{NAMES[terrain]} form {own:.2f} mm/step on {terrain}; others "
+            + ", ".join(f"{NAMES[k]} {v:.2f}" for k, v in others.items()),
+        )
+
+    return test
+
+
+def _t_slips(ev) -> Outcome:
+    v = ev["speed"][("downhill", "uphill")]
+    return Outcome(v < 0, f"descending form uphill: {v:+.2f} mm/step")
+
+
+RULES = {
+    "three_forms": Rule(
+        "slopes.three_forms",
+        f"{HARA.tag} 4.3",
+        "each environment yields its own optimal form",
+        "3 different forms",
+        "holds if flat, uphill and downhill learn 3 different consensus forms (3 runs each)",
+        _t_three,
+        NULL,
+    ),
+    "ascending": Rule(
+        "slopes.ascending_best_uphill",
+        f"{HARA.tag} 4.3",
+        "the ascending form is best uphill",
+        "best of 3 in Fig. 11a",
+        "holds if, on the uphill database over whole cycles, the form learned uphill travels further per step than "
+        "the forms learned on flat and downhill",
+        _own_best("uphill"),
+        NULL,
+    ),
+    "descending": Rule(
+        "slopes.descending_best_downhill",
+        f"{HARA.tag} 4.3",
+        "the descending form is best downhill",
+        "best of 3 in Fig. 11b",
+        "holds if, on the downhill database over whole cycles, the form learned downhill travels further per step "
+        "than the forms learned on flat and uphill",
+        _own_best("downhill"),
+        NULL,
+    ),
+    "slips": Rule(
+        "slopes.descending_slips_uphill",
+        f"{HARA.tag} 4.3",
+        "the descending form slips back on the uphill",
+        "negative travel in Fig. 11a",
+        "holds if the downhill form's mean travel per step on the uphill database (whole cycles) is negative",
+        _t_slips,
+        NULL,
+    ),
+}
+
+
+@SECTIONS.add("slopes", order=30)
+def build(ctx: Context) -> Section:
+    """Learn per terrain, judge on the databases, replay in PyBullet as a check."""
+    from analysis.slopes import plot_slopes, slopes_study
+    from analysis.style import new_figure
+
+    tables = {t: ctx.tables[t] for t in TERRAINS}
+    ours = evidence(tables, ctx.seed)
+    s = Section("slopes", f"Slopes: normal, ascending and descending forms ({HARA.tag} 4.3, Figs. 10-11)")
+    ctx.progress("slopes: null controls and bootstrap")
+
+    def nulls(n):
+        rng = rng_stream(ctx.seed, "slopes:null")
+        return [evidence(exchangeable(tables["flat"], TERRAINS, rng), i) for i in range(n)]
+
+    def boots(n):
+        rng = rng_stream(ctx.seed, "slopes:boot")
+        return [evidence({t: bootstrap(tables[t], rng) for t in TERRAINS}, i) for i in range(n)]
+
+    s.claims = ctx.judge_all(RULES.values(), ours, depends=list(TERRAINS), null=nulls, bootstrap=boots)
+
+    st = slopes_study(ctx.paths["flat"].parent, runs=2 if ctx.quick else 3, seed=ctx.seed)
+    fig, axes = new_figure(12, 3.8, ncols=3)
+    plot_slopes(st, axes)
+    s.figures.append(
+        (
+            ctx.figure("slopes_travel.png", fig),
+            "Cumulative travel along the slope (mm) of each learned form replayed in PyBullet (whole cycles, at "
+            "least 20 steps), one panel per terrain.",
+        )
+    )
+    header = ["form (learned on)", "motion form"] + [f"{t}: database mm/step" for t in TERRAINS]
+    header += [f"{t}: replayed mm/step" for t in TERRAINS]
+    rows = []
+    for ft in TERRAINS:
+        f = ours["forms"][ft]
+        rows.append(
+            [f"{NAMES[ft]} ({ft})", fmt(f)]
+            + [f"{ours['speed'][(ft, rt)]:.2f}" for rt in TERRAINS]
+            + [f"{st['table'][ft][rt]['mm_per_step']:.2f}" if fmt(st["forms"][ft]["motion_form"]) == fmt(f) else "-"
+               for rt in TERRAINS]
+        )
+    s.tables.append(("Every learned form on every terrain (mm per step, whole cycles)", header, rows))
+    devs = [
+        abs(c["mm_per_step"] - c["predicted_mm_per_step"]) / abs(c["predicted_mm_per_step"])
+        for row in st["table"].values()
+        for c in row.values()
+        if c["predicted_mm_per_step"]
+    ]
+    s.text = (
+        "The rules judge the databases over whole cycles; the replays execute each learned form again in PyBullet "
+        f"and differ from the database's prediction for the same sequence by up to {100 * max(devs):.0f} % "
+        "(a '-' marks a replayed form that differs from the rule's because the replay study learned with fewer runs)."
+    )
+    s.data = {
+        "forms": {t: list(f) for t, f in ours["forms"].items()},
+        "database_mm_per_step": {f"{a}->{b}": v for (a, b), v in ours["speed"].items()},
+        "replay": st,
+        "replay_vs_database_max_relative_difference": float(np.max(devs)) if devs else 0.0,
+    }
+    return s

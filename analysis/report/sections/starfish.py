@@ -1,0 +1,260 @@
+"""[Hara] 5.1-5.2: the starfish advancing in x and y, and planar motion by the weighting rule.
+
+Rules, on the starfish database (learned consensus forms, database means, whole cycles):
+
+- ``y_is_rotated_x``: the +y form is the +x form turned by 90 degrees (the robot's rotate_90 map);
+- ``xy_same``: +x and +y travel per step within 10 % of each other;
+- ``mm_per_step``: +x travel per step within 25 % of 9.0 mm (partly 50 %);
+- ``ratio``: starfish / caterpillar travel per step within 20 % of 2.1 (partly 40 %);
+- ``weighting_45`` / ``weighting_225``: the form learned on the weighting rule with w = +0.5 /
+  -0.5 heads within 15 degrees of its aim (partly 30), dead-reckoned over whole cycles.
+
+Null model: the starfish's transitions permuted (each keeps its dx, dy, dyaw), which destroys
+the robot's symmetry and any structure of the table but keeps its scale.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from analysis.report import SECTIONS, Context, Section
+from analysis.report.claims import Outcome, Rule, graded, rng_stream
+from analysis.report.evidence import bootstrap, learn_forms, permuted, rotated
+from lab.offline.evaluation import format_form as fmt
+from lab.paper import HARA, HARA_RESULTS
+
+NULL = "starfish rewards permuted among the 6561 transitions (each keeps its dx, dy, dyaw)"
+WEIGHTS = (0.5, -0.5)
+
+
+def dead_reckoned(t, form, min_steps: int = 20) -> tuple[float, float, float]:
+    """(x, y, direction in degrees) after whole cycles of ``form`` (at least ``min_steps``), from the means."""
+    f = tuple(form)
+    nxt = f[1:] + f[:1]
+    n = -(-min_steps // len(f)) * len(f)
+    x = y = yaw = 0.0
+    for k in range(n):
+        p, q = f[k % len(f)], nxt[k % len(f)]
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        dx, dy = t.mean["dx"][p, q], t.mean["dy"][p, q]
+        x, y, yaw = x + c * dx - s * dy, y + s * dx + c * dy, yaw + t.mean["dyaw"][p, q]
+    return x, y, math.degrees(math.atan2(y, x)) % 360.0
+
+
+def _wrap(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def aim_of(t, w: float) -> tuple[dict, float]:
+    """Weights over measures of the weighting rule r = w rx + sgn(w) (1 - |w|) ry, and its aim (deg).
+
+    rx and ry are normalised by their own scales (max |mean|), so the rule's effective aim in mm
+    is atan2(b / sy, a / sx) (the scale-corrected aim).
+    """
+    a, b = w, math.copysign(1.0, w) * (1.0 - abs(w))
+    sx, sy = float(np.nanmax(np.abs(t.mean["dx"]))), float(np.nanmax(np.abs(t.mean["dy"])))
+    weights = {"dx": a / sx, "dy": b / sy}
+    return weights, math.degrees(math.atan2(b / sy, a / sx)) % 360.0
+
+
+def evidence(star, cat_mm: float, seed: int) -> dict:
+    """Learned +x, +y and weighting-rule forms on a starfish table."""
+    lx = learn_forms(star, "dx", runs=3, seed=seed)
+    ly = learn_forms(star, "dy", runs=3, seed=seed)
+    ev = {
+        "x_form": lx.consensus,
+        "y_form": ly.consensus,
+        "x_mm": lx.means[lx.forms.index(lx.consensus)],
+        "y_mm": ly.means[ly.forms.index(ly.consensus)],
+        "rotated_x": rotated(lx.consensus, star.robot),
+        "cat_mm": cat_mm,
+    }
+    for w in WEIGHTS:
+        weights, aim = aim_of(star, w)
+        lw = learn_forms(star, weights=weights, runs=3, seed=seed)
+        x, y, d = dead_reckoned(star, lw.consensus)
+        ev[f"w{w:+g}"] = {"form": lw.consensus, "aim": aim, "direction": d, "error": _wrap(d - aim)}
+    return ev
+
+
+def _t_rot(ev) -> Outcome:
+    ok = ev["rotated_x"] is not None and ev["rotated_x"] == ev["y_form"]
+    return Outcome(ok, f"+x {fmt(ev['x_form'])} turned: {fmt(ev['rotated_x'] or ())}; +y {fmt(ev['y_form'])}")
+
+
+def _t_same(ev) -> Outcome:
+    d = abs(ev["x_mm"] - ev["y_mm"]) / max(abs(ev["x_mm"]), 1e-9)
+    return Outcome(d <= 0.10, f"{ev['x_mm']:.2f} vs {ev['y_mm']:.2f} mm/step ({100 * d:.1f} %)", d)
+
+
+def _t_heading(w: float):
+    def test(ev) -> Outcome:
+        c = ev[f"w{w:+g}"]
+        err = abs(c["error"])
+        return Outcome(
+            err <= 15,
+            f"{fmt(c['form'])} heads {c['direction']:.0f} deg (aim {c['aim']:.0f}, {c['error']:+.0f})",
+            err,
+            partly=err <= 30,
+        )
+
+    return test
+
+
+RULES = [
+    Rule(
+        "starfish.y_is_rotated_x",
+        f"{HARA.tag} 5.1",
+        "the +y form is the +x form turned by 90 degrees",
+        "same form, rotated",
+        "holds if the consensus +y form equals the consensus +x form under the robot's rotate_90 posture map",
+        _t_rot,
+        NULL,
+    ),
+    Rule(
+        "starfish.xy_same",
+        f"{HARA.tag} 5.1",
+        "x and y performance almost the same",
+        "Fig. 14: same curves",
+        "holds if +x and +y travel per step differ by at most 10 % (database means of the learned forms)",
+        _t_same,
+        NULL,
+    ),
+    Rule(
+        "starfish.mm_per_step",
+        f"{HARA.tag} 5.1",
+        "starfish travel per step",
+        "about 9.0 mm/step",
+        "holds within 25 % of 9.0 mm/step, partly within 50 % (+x consensus form, database means, whole cycles)",
+        graded(lambda ev: ev["x_mm"], HARA_RESULTS["starfish_mm_per_step"], 0.25, unit="mm/step"),
+        NULL,
+    ),
+    Rule(
+        "starfish.ratio",
+        f"{HARA.tag} 5.1",
+        "the starfish is twice as fast as the caterpillar",
+        "9.0 / 4.3 = 2.1x",
+        "holds within 20 % of 2.1, partly within 40 % (learned forms on the flat databases)",
+        graded(lambda ev: ev["x_mm"] / ev["cat_mm"], HARA_RESULTS["starfish_over_caterpillar"], 0.20, unit="x"),
+        NULL,
+    ),
+    *[
+        Rule(
+            f"weighting.w{w:+g}",
+            f"{HARA.tag} 5.2",
+            f"the weighting rule with w = {w:+g} steers towards its aim",
+            "roughly there (Fig. 16: 45 and 225 deg aimed)",
+            "holds if the learned form's dead-reckoned heading (database means, whole cycles, >= 20 steps) is within "
+            "15 deg of the scale-corrected aim, partly within 30 deg",
+            _t_heading(w),
+            NULL,
+        )
+        for w in WEIGHTS
+    ],
+]
+
+
+@SECTIONS.add("starfish", order=40)
+def build(ctx: Context) -> list[Section]:
+    """+x / +y forms, symmetry, speed; the weighting rule and the heading sweep."""
+    from analysis.forms import form_travels
+    from analysis.pictures import draw_form_strip
+    from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
+    from analysis.report.evidence import learn_forms as lf
+    from analysis.style import new_figure
+
+    star, cat = ctx.tables["starfish"], ctx.tables["flat"]
+    lc = lf(cat, "dx", runs=3, seed=ctx.seed)
+    cat_mm = lc.means[lc.forms.index(lc.consensus)]
+    ours = evidence(star, cat_mm, ctx.seed)
+    ctx.progress("starfish: null controls and bootstrap")
+
+    def nulls(n):
+        rng = rng_stream(ctx.seed, "starfish:null")
+        return [evidence(permuted(star, rng), cat_mm, i) for i in range(n)]
+
+    def boots(n):
+        rng = rng_stream(ctx.seed, "starfish:boot")
+        out = []
+        for i in range(n):
+            c = bootstrap(cat, rng)
+            lcb = lf(c, "dx", runs=3, seed=i)
+            out.append(evidence(bootstrap(star, rng), lcb.means[lcb.forms.index(lcb.consensus)], i))
+        return out
+
+    claims = ctx.judge_all(RULES, ours, depends=["starfish", "flat"], null=nulls, bootstrap=boots)
+
+    a = Section("starfish", f"Starfish: advancing in x and y ({HARA.tag} 5.1, Figs. 13-15)")
+    a.claims = [c for c in claims if c.key.startswith("starfish.")]
+    db = ctx.dbs["starfish"]
+    fig, axes = new_figure(11, 4.2, ncols=2)
+    for ax, (name, form, m) in zip(axes, (("+x", ours["x_form"], "dx"), ("+y", ours["y_form"], "dy")), strict=True):
+        draw_form_strip(db.robot, form, form_travels(db, form, m), ax)
+        ax.set_title(f"{name} form {fmt(form)}", fontsize=10, loc="left")
+    a.figures.append(
+        (
+            ctx.figure("starfish_forms.png", fig),
+            "The learned +x and +y forms (top view; triangles: leg raised / lowered); travel per step along x resp. "
+            "y (mm).",
+        )
+    )
+    st = planar_study(ctx.paths["starfish"], runs=2 if ctx.quick else 3, seed=ctx.seed)
+    a.tables.append(
+        (
+            "Learned forms replayed for 20 steps in PyBullet",
+            ["reward", "motion form", "database mm/step", "replayed mm/step (along the aim)", "direction (deg)"],
+            [
+                [
+                    c["name"],
+                    fmt(c["motion_form"]),
+                    f"{c['predicted_mm_per_step']:.2f}",
+                    f"{c['mm_per_step']:.2f}",
+                    f"{c['direction_deg']:.1f}",
+                ]
+                for c in st["cases"]
+            ],
+        )
+    )
+    a.text = (
+        f"+x form {fmt(ours['x_form'])} at {ours['x_mm']:.2f} mm/step, +y form {fmt(ours['y_form'])} at "
+        f"{ours['y_mm']:.2f} mm/step (database means); the caterpillar's learned form makes {cat_mm:.2f} mm/step, "
+        f"a ratio of {ours['x_mm'] / cat_mm:.2f}."
+    )
+    a.data = {k: (list(v) if isinstance(v, tuple) else v) for k, v in ours.items() if not k.startswith("w")}
+    a.data["replay"] = {k: v for k, v in st.items() if k != "cases"} | {"cases": st["cases"]}
+
+    b = Section("weighting", f"Planar motion by reward manipulation ({HARA.tag} 5.2, Fig. 16)")
+    b.claims = [c for c in claims if c.key.startswith("weighting.")]
+    step = 45 if ctx.quick else 15
+    sweep = heading_sweep(ctx.paths["starfish"], step_deg=step, runs=2 if ctx.quick else 3, seed=ctx.seed)
+    fig, ax = new_figure(6.5, 6.5)
+    plot_trajectories(st, ax)
+    b.figures.append(
+        (
+            ctx.figure("weighting_trajectories.png", fig),
+            "20-step trajectories in PyBullet of the forms learned on rx, ry and the weighting rule (w = +0.5, "
+            "-0.5); dotted: the database's prediction; dashed: the aimed directions.",
+        )
+    )
+    fig, ax = new_figure(6.5, 6.5, subplot_kw={"projection": "polar"})
+    plot_headings(sweep, ax)
+    b.figures.append(
+        (
+            ctx.figure("weighting_headings.png", fig),
+            "Heading form cos(theta) rx + sin(theta) ry: aimed heading (open) and direction reached in PyBullet "
+            "(filled), radius = speed (mm/step).",
+        )
+    )
+    sm = sweep["summary"]
+    b.text = (
+        f"Aimed headings every {step} degrees, replayed in PyBullet: mean absolute error {sm['mean_abs_error_deg']:.1f} "
+        f"deg, largest {sm['max_abs_error_deg']:.1f} deg, {sm['within_15_deg']} of {len(sweep['headings'])} within "
+        f"15 deg, {sm['distinct_forms']} distinct forms."
+    )
+    b.data = {
+        "database": {k: {**v, "form": list(v["form"])} for k, v in ours.items() if k.startswith("w")},
+        "sweep": sweep,
+    }
+    return [a, b]
