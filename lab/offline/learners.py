@@ -45,11 +45,15 @@ __all__ = [
     "q_learning_python",
     "failure_q",
     "paper_defaults",
+    "FAILURE_MEMORY",
 ]
 
 LEARNERS = ("q", "two-mode")
 POLICIES = ("random", "egreedy", "boltzmann")
+FAILURE_MEMORY = ("next-trial", "failure-trial")
 _LEARNER_CODE = {name: i for i, name in enumerate(LEARNERS)}
+# pmax(k) = min(p_cap, eta^(k - kf)) counts from kf = failure trial + offset
+_KF_OFFSET = {"next-trial": 1, "failure-trial": 0}
 _POLICY_CODE = {name: i for i, name in enumerate(POLICIES)}
 
 
@@ -70,23 +74,27 @@ def _finite(name: str, value, lo: float, hi: float, *, lo_open: bool, hi_open: b
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Parameters of one learner (SPEC.md section 7 lists the paper's values).
+    """Parameters of one learner (lab.paper lists the papers' values).
 
     Attributes:
-        learner: "q" (Q-learning, seed 001 eq. (1)) or "two-mode" (seed 000 section 2).
+        learner: "q" (Q-learning, [Hara] eq. (1)) or "two-mode" ([Park 2004] section 2).
         alpha: learning rate, in (0, 1].
         gamma: discount rate, in [0, 1).
-        policy: behaviour policy: "random" (seed 001's), "egreedy" or "boltzmann". Two-mode
-            Q-learning always selects by Boltzmann over QT = QN + QF (seed 000 eq. (1)).
+        policy: behaviour policy: "random" ([Hara]'s), "egreedy" or "boltzmann". Two-mode
+            Q-learning always selects by Boltzmann over QT = QN + QF ([Park 2004] eq. (1)).
         epsilon: e-greedy exploration probability, in [0, 1].
         tau: Boltzmann temperature, in reward units, > 0.
-        c: two-mode step length l(c) = c of the failure ramp (seed 000: c = 2), >= 1.
-        p_min: two-mode minimum failure probability pNmin (seed 000: 0.1), in [0, 1).
-        eta: two-mode decay of the maximum failure probability per trial (seed 000: 0.9),
+        c: two-mode step length l(c) = c of the failure ramp ([Park 2004]: c = 2), >= 1.
+        p_min: two-mode minimum failure probability pNmin ([Park 2004]: 0.1), in [0, 1).
+        eta: two-mode decay of the maximum failure probability per trial ([Park 2004]: 0.9),
             in (0, 1].
-        p_cap: two-mode cap 1 - epsilon of the failure probability (seed 000: 0.99), in
+        p_cap: two-mode cap 1 - epsilon of the failure probability ([Park 2004]: 0.99), in
             (p_min, 1).
         q_init: initial value of every Q entry.
+        failure_memory: the reading of [Park 2004] eq. (5) pmax(k) = eta^(k - kf):
+            "next-trial" (default) counts k - kf from the first trial after the failure, so that
+            trial sees pmax = p_cap and each later trial multiplies it by eta; "failure-trial"
+            counts from the failure trial itself, so the next trial already sees eta^1.
     """
 
     learner: str = "q"
@@ -100,15 +108,20 @@ class LearnerConfig:
     eta: float = 0.9
     p_cap: float = 0.99
     q_init: float = 0.0
+    failure_memory: str = "next-trial"
 
     def __post_init__(self):
         if self.learner not in LEARNERS:
             raise QlabError(f"unknown learner {self.learner!r}; choose one of {', '.join(LEARNERS)}")
         if self.policy not in POLICIES:
             raise QlabError(f"unknown policy {self.policy!r}; choose one of {', '.join(POLICIES)}")
+        if self.failure_memory not in FAILURE_MEMORY:
+            raise QlabError(
+                f"unknown failure memory {self.failure_memory!r}; choose one of {', '.join(FAILURE_MEMORY)}"
+            )
         if self.learner == "two-mode" and self.policy != "boltzmann":
             raise QlabError(
-                "two-mode Q-learning selects actions by Boltzmann over QN + QF (seed 000 eq. (1)); "
+                "two-mode Q-learning selects actions by Boltzmann over QN + QF ([Park 2004] eq. (1)); "
                 f"use policy 'boltzmann', not {self.policy!r}"
             )
         set_ = object.__setattr__
@@ -156,6 +169,7 @@ class LearningRun:
         eval_accumulated: (E,) the accumulated Q table (sum of every valid entry) there.
         steps: updates performed.
         trials: trials completed (done steps plus truncations).
+        truncated: trials cut by ``max_episode_steps`` (0 when there is no cap).
         seconds: wall time of the compiled loop (excluding compilation after the first call).
         trajectory: (states, actions) of the first steps if recorded, else None.
     """
@@ -171,6 +185,7 @@ class LearningRun:
     steps: int
     trials: int
     seconds: float
+    truncated: int = 0
     trajectory: tuple[np.ndarray, np.ndarray] | None = field(default=None)
 
 
@@ -236,6 +251,21 @@ def _uniform(st):
 
 
 # ----------------------------------------------------------------------------- compiled loop
+#
+# The loop is a handful of small helpers: one per behaviour policy (_act_random, _act_egreedy,
+# _act_boltzmann), the Q-learning update and the incremental row maximum (_q_update, _row_max),
+# the two-mode failure module (_two_mode_weight, _two_mode_record) and the evaluation snapshot.
+# Helpers on the per-step path that take scalars are inlined by numba (inline="always"); the
+# ones with loops over arrays are ordinary compiled calls, because numba's inliner adds
+# reference counting of every array argument on each step (measured: 2.7x slower), while the
+# plain call costs nothing where it is rare (Boltzmann's row loop dominates its own cost). The
+# loop reads its inputs from tuples so that it takes six arguments:
+#
+#   model  = (next_state, reward, done, failure, acts, n_act, starts)    the MDP as arrays
+#   params = (alpha, gamma, epsilon, tau, p_min, eta, p_cap)             float64 parameters
+#   counts = (learner, policy, c, n_steps, n_trials, eval_every, max_episode_steps, kf_offset)
+#   table  = (q, kf, wf)                                                 learner state, in place
+#   record = (ev_step, ev_trial, ev_greedy, ev_acc, traj_s, traj_a)      outputs, in place
 
 
 @numba.njit(cache=True)
@@ -251,42 +281,103 @@ def _rescan(q, acts, n_act, s, qmax, qarg):
     qarg[s] = besta
 
 
+@numba.njit(cache=True, inline="always")
+def _act_random(st, acts, na, s):
+    """[Hara] 4.1's random action policy."""
+    return acts[s, _below(st, na)]
+
+
+@numba.njit(cache=True, inline="always")
+def _act_egreedy(st, acts, na, s, greedy, epsilon):
+    """e-greedy; ``greedy`` is the row's incremental argmax (ties: lowest id)."""
+    if _uniform(st) < epsilon:
+        return acts[s, _below(st, na)]
+    return greedy
+
+
+@numba.njit(cache=True, inline="always")
+def _two_mode_weight(kf, wf, s, b, trials, p_min, eta, p_cap):
+    """exp(QF / tau) = 1 - pF of one state-action ([Park 2004] eq. (2)-(5), the ramp reading)."""
+    if kf[s, b] < 0:
+        return 1.0
+    pmax = eta ** (trials - kf[s, b])
+    if pmax > p_cap:
+        pmax = p_cap
+    return 1.0 - (p_min + (pmax - p_min) * wf[s, b])
+
+
 @numba.njit(cache=True)
-def _kernel(
-    nxt,
-    rew,
-    done,
-    fail,
-    acts,
-    n_act,
-    starts,
-    learner,
-    policy,
-    alpha,
-    gamma,
-    epsilon,
-    tau,
-    c,
-    p_min,
-    eta,
-    p_cap,
-    n_steps,
-    n_trials,
-    eval_every,
-    max_episode_steps,
-    st,
-    q,
-    kf,
-    wf,
-    ev_step,
-    ev_trial,
-    ev_greedy,
-    ev_acc,
-    traj_s,
-    traj_a,
-):
+def _act_boltzmann(st, q, qmax, acts, na, s, tau, probs, two_mode, kf, wf, trials, p_min, eta, p_cap):
+    """Boltzmann over QN, or over QT = QN + QF for two-mode ([Park 2004] eq. (1))."""
+    m = qmax[s]
+    total = 0.0
+    for i in range(na):
+        b = acts[s, i]
+        w = math.exp((q[s, b] - m) / tau)
+        if two_mode:
+            w *= _two_mode_weight(kf, wf, s, b, trials, p_min, eta, p_cap)
+        total += w
+        probs[i] = total
+    u = _uniform(st) * total
+    for i in range(na):
+        if u < probs[i]:
+            return acts[s, i]
+    return acts[s, na - 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _q_update(old, target, alpha):
+    """[Hara] eq. (1): Q <- Q + alpha (target - Q)."""
+    return old + alpha * (target - old)
+
+
+@numba.njit(cache=True, inline="always")
+def _row_max(new, a, qmax, qarg):
+    """A row's (maximum, lowest argmax, needs a rescan) after its entry a became ``new``.
+
+    Only when the argmax entry itself fell is the row rescanned (by the caller).
+    """
+    if new > qmax:
+        return new, a, False
+    if new == qmax:
+        return qmax, min(a, qarg), False
+    return qmax, qarg, a == qarg
+
+
+@numba.njit(cache=True)
+def _two_mode_record(kf, wf, tr_s, tr_a, tr_n, c, trial_mark):
+    """Record the failure trace: the last c + 1 state-actions get the ramp position (c - i) / c.
+
+    ``trial_mark`` is the trial number pmax counts from; far to near, so the nearest
+    occurrence of a state-action on the trace wins.
+    """
+    top = c if c < tr_n - 1 else tr_n - 1
+    for i in range(top, -1, -1):
+        idx = (tr_n - 1 - i) % (c + 1)
+        kf[tr_s[idx], tr_a[idx]] = trial_mark
+        wf[tr_s[idx], tr_a[idx]] = (c - i) / c
+
+
+@numba.njit(cache=True)
+def _snapshot(record, n_ev, steps, trials, acc, qarg):
+    ev_step, ev_trial, ev_greedy, ev_acc = record[0], record[1], record[2], record[3]
+    ev_step[n_ev] = steps
+    ev_trial[n_ev] = trials
+    ev_acc[n_ev] = acc
+    for z in range(qarg.shape[0]):
+        ev_greedy[n_ev, z] = qarg[z]
+    return n_ev + 1
+
+
+@numba.njit(cache=True)
+def _kernel(model, params, counts, st, table, record):
+    nxt, rew, done, fail, acts, n_act, starts = model
+    alpha, gamma, epsilon, tau, p_min, eta, p_cap = params
+    learner, policy, c, n_steps, n_trials, eval_every, max_ep, kf_offset = counts
+    q, kf, wf = table
+    traj_s, traj_a = record[4], record[5]
+    two_mode = learner == 1
     n_s = q.shape[0]
-    n_k = starts.shape[0]
     qmax = np.zeros(n_s)
     qarg = np.full(n_s, -1, dtype=np.int64)
     acc = 0.0
@@ -299,112 +390,56 @@ def _kernel(
     tr_s = np.zeros(c + 1, dtype=np.int64)
     tr_a = np.zeros(c + 1, dtype=np.int64)
     tr_n = 0
-    n_traj = traj_s.shape[0]
-
-    steps = 0
-    trials = 0
-    ep_len = 0
-    n_ev = 0
+    steps = trials = ep_len = cut = n_ev = 0
     if eval_every > 0:
-        ev_step[0] = 0
-        ev_trial[0] = 0
-        ev_acc[0] = acc
-        for s in range(n_s):
-            ev_greedy[0, s] = qarg[s]
-        n_ev = 1
+        n_ev = _snapshot(record, n_ev, steps, trials, acc, qarg)
     s = starts[0]
     if n_trials == 0:
         n_steps = 0
     while steps < n_steps:
         na = n_act[s]
-        # ---- action selection
-        if policy == 0:  # random (seed 001, 4.1)
-            a = acts[s, _below(st, na)]
-        elif policy == 1:  # e-greedy, ties -> lowest id
-            if _uniform(st) < epsilon:
-                a = acts[s, _below(st, na)]
-            else:
-                a = qarg[s]
-        else:  # Boltzmann over QN (+ QF for two-mode, seed 000 eq. (1)-(2))
-            m = qmax[s]
-            total = 0.0
-            for i in range(na):
-                b = acts[s, i]
-                w = math.exp((q[s, b] - m) / tau)
-                if learner == 1 and kf[s, b] >= 0:
-                    pmax = eta ** (trials - kf[s, b])
-                    if pmax > p_cap:
-                        pmax = p_cap
-                    # exp(QF / tau) = 1 - pF, seed 000 eq. (2)
-                    w *= 1.0 - (p_min + (pmax - p_min) * wf[s, b])
-                total += w
-                probs[i] = total
-            u = _uniform(st) * total
-            a = acts[s, na - 1]
-            for i in range(na):
-                if u < probs[i]:
-                    a = acts[s, i]
-                    break
-        # ---- Q update, seed 001 eq. (1)
+        if policy == 0:
+            a = _act_random(st, acts, na, s)
+        elif policy == 1:
+            a = _act_egreedy(st, acts, na, s, qarg[s], epsilon)
+        else:
+            a = _act_boltzmann(st, q, qmax, acts, na, s, tau, probs, two_mode, kf, wf, trials, p_min, eta, p_cap)
         s2 = nxt[s, a]
         d = done[s, a]
-        if d:
-            target = rew[s, a]
-        else:
-            target = rew[s, a] + gamma * qmax[s2]
+        target = rew[s, a] if d else rew[s, a] + gamma * qmax[s2]  # a done step is not bootstrapped
         old = q[s, a]
-        new = old + alpha * (target - old)
-        q[s, a] = new
-        acc += new - old
-        if new > qmax[s]:
-            qmax[s] = new
-            qarg[s] = a
-        elif new == qmax[s]:
-            if a < qarg[s]:
-                qarg[s] = a
-        elif a == qarg[s]:
+        q[s, a] = _q_update(old, target, alpha)
+        acc += q[s, a] - old
+        qmax[s], qarg[s], rescan = _row_max(q[s, a], a, qmax[s], qarg[s])
+        if rescan:
             _rescan(q, acts, n_act, s, qmax, qarg)
-        if steps < n_traj:
+        if steps < traj_s.shape[0]:
             traj_s[steps] = s
             traj_a[steps] = a
         steps += 1
         ep_len += 1
-        # ---- two-mode: record the failure trace, seed 000 eq. (4) with SPEC.md 7's reading
-        if learner == 1:
+        if two_mode:
             tr_s[tr_n % (c + 1)] = s
             tr_a[tr_n % (c + 1)] = a
             tr_n += 1
             if fail[s, a]:
-                top = c if c < tr_n - 1 else tr_n - 1
-                for i in range(top, -1, -1):  # far to near: the nearest occurrence wins
-                    idx = (tr_n - 1 - i) % (c + 1)
-                    kf[tr_s[idx], tr_a[idx]] = trials + 1
-                    wf[tr_s[idx], tr_a[idx]] = (c - i) / c
-        # ---- trial bookkeeping
-        if d or (max_episode_steps > 0 and ep_len >= max_episode_steps):
+                _two_mode_record(kf, wf, tr_s, tr_a, tr_n, c, trials + kf_offset)
+        if d or (max_ep > 0 and ep_len >= max_ep):
+            if not d:
+                cut += 1
             trials += 1
             ep_len = 0
             tr_n = 0
-            s = starts[trials % n_k]
+            s = starts[trials % starts.shape[0]]
         else:
             s = s2
         if eval_every > 0 and steps % eval_every == 0:
-            ev_step[n_ev] = steps
-            ev_trial[n_ev] = trials
-            ev_acc[n_ev] = acc
-            for z in range(n_s):
-                ev_greedy[n_ev, z] = qarg[z]
-            n_ev += 1
+            n_ev = _snapshot(record, n_ev, steps, trials, acc, qarg)
         if n_trials >= 0 and trials >= n_trials:
             break
-    if eval_every > 0 and ev_step[n_ev - 1] != steps:
-        ev_step[n_ev] = steps
-        ev_trial[n_ev] = trials
-        ev_acc[n_ev] = acc
-        for z in range(n_s):
-            ev_greedy[n_ev, z] = qarg[z]
-        n_ev += 1
-    return n_ev, steps, trials
+    if eval_every > 0 and record[0][n_ev - 1] != steps:
+        n_ev = _snapshot(record, n_ev, steps, trials, acc, qarg)
+    return n_ev, steps, trials, cut
 
 
 # ----------------------------------------------------------------------------- public API
@@ -444,16 +479,17 @@ def learn(
 ) -> list[LearningRun]:
     """Run independent learning runs on ``mdp``, one per (config, seed) pair.
 
-    Q-learning is eq. (1) of seed 001 (Q <- Q + alpha (r + gamma max Q' - Q)); a done step
+    Q-learning is eq. (1) of [Hara] (Q <- Q + alpha (r + gamma max Q' - Q)); a done step
     (failure, or entering a terminal state) is not bootstrapped and the next trial starts at
-    the next start state (seed 000 section 2.2: the start state rotates each trial). Two-mode
-    Q-learning (seed 000 section 2) learns QN by the same rule and selects actions by
+    the next start state ([Park 2004] section 2.2: the start state rotates each trial). Two-mode
+    Q-learning ([Park 2004] section 2) learns QN by the same rule and selects actions by
     Boltzmann over QT = QN + QF, QF = tau ln(1 - pF). On a failure in trial kf the state-
     actions j = m - c, ..., m of the trace (m: the failing step; c = l(c)) get
     pF = p_min + (pmax(k) - p_min) (j - (m - c)) / c, with pmax(k) = min(p_cap, eta^(k - kf')),
     k the current trial and kf' = kf + 1 the first trial after the failure, so that trial
-    sees pmax = p_cap = 1 - epsilon and every later trial multiplies it by eta (SPEC.md
-    section 7's reading of the garbled eq. (3)-(5)). An entry met again on a later failure
+    sees pmax = p_cap = 1 - epsilon and every later trial multiplies it by eta (the project's
+    reading of the garbled eq. (3)-(5); ``failure_memory="failure-trial"`` takes kf' = kf).
+    An entry met again on a later failure
     trace is re-recorded from that failure. Everything else has QF = 0.
 
     Args:
@@ -513,40 +549,22 @@ def learn(
         ev_acc = np.zeros(n_eval, dtype=np.float64)
         traj_s = np.zeros(record_steps, dtype=np.int64)
         traj_a = np.zeros(record_steps, dtype=np.int64)
-        t0 = time.perf_counter()
-        n_ev, n_done, n_trials = _kernel(
-            mdp.next_state,
-            mdp.reward,
-            done,
-            mdp.failure,
-            acts,
-            n_act,
-            mdp.start_states,
+        model = (mdp.next_state, mdp.reward, done, mdp.failure, acts, n_act, mdp.start_states)
+        params = (cfg.alpha, cfg.gamma, cfg.epsilon, cfg.tau, cfg.p_min, cfg.eta, cfg.p_cap)
+        counts = (
             _LEARNER_CODE[cfg.learner],
             _POLICY_CODE[cfg.policy],
-            cfg.alpha,
-            cfg.gamma,
-            cfg.epsilon,
-            cfg.tau,
             cfg.c,
-            cfg.p_min,
-            cfg.eta,
-            cfg.p_cap,
             steps,
             -1 if trials is None else trials,
             eval_every,
             0 if max_ep is None else max_ep,
-            st,
-            q,
-            kf,
-            wf,
-            ev_step,
-            ev_trial,
-            ev_greedy,
-            ev_acc,
-            traj_s,
-            traj_a,
+            _KF_OFFSET[cfg.failure_memory],
         )
+        table = (q, kf, wf)
+        record = (ev_step, ev_trial, ev_greedy, ev_acc, traj_s, traj_a)
+        t0 = time.perf_counter()
+        n_ev, n_done, n_trials, n_cut = _kernel(model, params, counts, st, table, record)
         seconds = time.perf_counter() - t0
         q_failure = None
         if cfg.learner == "two-mode":
@@ -565,6 +583,7 @@ def learn(
                 steps=int(n_done),
                 trials=int(n_trials),
                 seconds=seconds,
+                truncated=int(n_cut),
                 trajectory=(
                     traj_s[: min(record_steps, int(n_done))].copy(),
                     traj_a[: min(record_steps, int(n_done))].copy(),
@@ -577,7 +596,7 @@ def learn(
 
 
 def failure_q(kf: np.ndarray, wf: np.ndarray, trial: int, cfg: LearnerConfig) -> np.ndarray:
-    """Failure Q values QF = tau ln(1 - pF) at trial ``trial`` (seed 000 eq. (2)).
+    """Failure Q values QF = tau ln(1 - pF) at trial ``trial`` ([Park 2004] eq. (2)).
 
     Args:
         kf: (S, A) first trial after the failure that recorded each entry (-1: never).
@@ -602,7 +621,7 @@ def learn_grid(
     seeds=(0,),
     **kwargs,
 ) -> list[LearningRun]:
-    """Learning runs over the product alphas x gammas x seeds (seed 002, 3.1's rate study).
+    """Learning runs over the product alphas x gammas x seeds ([Lamp robot], 3.1's rate study).
 
     Args:
         mdp: the problem.
@@ -667,7 +686,7 @@ def q_learning_python(
     steps: int,
     seed,
 ) -> np.ndarray:
-    """Reference: random-policy Q-learning (seed 001 eq. (1)) as a plain-Python loop.
+    """Reference: random-policy Q-learning ([Hara] eq. (1)) as a plain-Python loop.
 
     Continuing task, every action valid, the maximum of the next row rescanned every step; the
     random stream is the compiled loop's, so the result equals :func:`learn`'s bit for bit.
@@ -700,7 +719,7 @@ def q_learning_python(
     return np.array(q, dtype=np.float64)
 
 
-# Paper defaults per robot (SPEC.md section 7; seed 001 sections 4.1 and 5.1). Seed 001 gives
+# Paper defaults per robot (lab.paper; [Hara] sections 4.1 and 5.1). [Hara] gives
 # no step count for the starfish: 100000 keeps the caterpillar's ~16 visits per transition
 # (10000 steps / 625 transitions) for its 6561 transitions.
 def paper_defaults(robot: str) -> dict:
