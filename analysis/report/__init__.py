@@ -110,7 +110,19 @@ class Context:
         """Path of each database the report reads."""
         from lab.formats.catalog import find_database
 
-        return {role: find_database(name, db_dir=self.db_dir) for role, name in DATABASES.items()}
+        if self.db_dir is None:
+            return {role: find_database(name) for role, name in DATABASES.items()}
+        folder = Path(self.db_dir)
+        if not folder.is_dir():
+            raise QlabError(f"--db-dir {folder} is not a folder")
+        paths = {role: folder / f"{name}.h5" for role, name in DATABASES.items()}
+        missing = [p.name for p in paths.values() if not p.is_file()]
+        if missing:
+            raise QlabError(
+                f"missing databases in {folder}: {', '.join(missing)}; build them with `qlab build --preset paper "
+                f"--out {folder}` or leave out --db-dir to use the shipped ones"
+            )
+        return paths
 
     @cached_property
     def dbs(self) -> dict:
@@ -246,6 +258,7 @@ def reproduce(
     only: list[str] | None = None,
     cache: bool = True,
     command: str = "",
+    draws: int = 200,
 ) -> dict:
     """Run every registered section and write the report into ``out``; return summary.json's content."""
     from analysis.report import html as report_html
@@ -271,6 +284,7 @@ def reproduce(
         formats=formats,
         cache_dir=(default_cache_dir() / "claims") if cache else None,
         progress=say,
+        draws=draws,
     )
     ctx.dbs  # noqa: B018  (fail early, before any output, if a database is missing or unsound)
     try:

@@ -143,7 +143,6 @@ def build(ctx: Context) -> list[Section]:
 
     t = ctx.tables["flat"]
     ours = _learn(t, ctx.seed, history=True)
-    n = ctx.draws
 
     ctx.progress("caterpillar: null controls and bootstrap")
 

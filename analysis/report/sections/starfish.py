@@ -249,9 +249,9 @@ def build(ctx: Context) -> list[Section]:
     )
     sm = sweep["summary"]
     b.text = (
-        f"Aimed headings every {step} degrees, replayed in PyBullet: mean absolute error {sm['mean_abs_error_deg']:.1f} "
-        f"deg, largest {sm['max_abs_error_deg']:.1f} deg, {sm['within_15_deg']} of {len(sweep['headings'])} within "
-        f"15 deg, {sm['distinct_forms']} distinct forms."
+        f"Aimed headings every {step} degrees, replayed in PyBullet: mean absolute error "
+        f"{sm['mean_abs_error_deg']:.1f} deg, largest {sm['max_abs_error_deg']:.1f} deg, "
+        f"{sm['within_15_deg']} of {len(sweep['headings'])} within 15 deg, {sm['distinct_forms']} distinct forms."
     )
     b.data = {
         "database": {k: {**v, "form": list(v["form"])} for k, v in ours.items() if k.startswith("w")},
