@@ -1,9 +1,9 @@
 """Evaluation during learning: motion forms, travel per step, learning curves, convergence.
 
 The greedy policy of a Q table, followed from the start posture, falls into a cycle of
-postures: the **motion form** (seed 001, 4.2). Its mean physical reward per step (mm of travel
-for "rx") is the learning curve of seed 001 Fig. 6 and 14; the 20-step cumulative travel from
-the start posture is Fig. 11's measure. Convergence follows seed 002, 3.1: the perturbation of
+postures: the **motion form** ([Hara], 4.2). Its mean physical reward per step (mm of travel
+for "rx") is the learning curve of [Hara] Fig. 6 and 14; the 20-step cumulative travel from
+the start posture is Fig. 11's measure. Convergence follows [Lamp robot], 3.1: the perturbation of
 the accumulated Q table between evaluation points stays under a threshold 20 times in a row.
 
 Conventions (documented once, used everywhere):
@@ -12,9 +12,17 @@ Conventions (documented once, used everywhere):
 - A motion form is the tuple of states of the cycle in visiting order, rotated to start at
   its smallest id. A done step (failure, or entering a terminal state) restarts the walk at the
   start state, so an episodic greedy walk's "cycle" is its path from the start.
-- The perturbation at evaluation point i is ``|A_i - A_{i-1}| / N`` with A the accumulated Q
-  table (the sum of all N valid, non-terminal Q entries): the mean change per entry, in reward
-  units, so one threshold fits tables of any size. It is NaN at the first point.
+- The perturbation at evaluation point i is ``|A_i - A_{i-1}| / (t_i - t_{i-1})`` with A the
+  accumulated Q table (the sum of all valid, non-terminal Q entries) and t the learning step:
+  the net change of the table per update, in reward units. Per update rather than per entry,
+  because a random-policy update touches one entry whatever the table's size: with the
+  per-entry form the threshold that marks a stable greedy cycle differed 30-fold between the
+  caterpillar (625 entries) and the starfish (6561), while per update one threshold
+  (:data:`DEFAULT_THRESHOLD`) fits both. It is NaN at the first point.
+- :data:`DEFAULT_THRESHOLD` was chosen so that the criterion agrees with the greedy policy's
+  stability: on every shipped database and reward, over 40 runs with the paper's alpha and
+  gamma, the motion form no longer changed after the reported step in >= 95 % of runs (see
+  the docs' learning page for the measurement; ``tests/test_session.py`` re-checks it).
 """
 
 from __future__ import annotations
@@ -47,8 +55,8 @@ __all__ = [
 ]
 
 CONVERGENCE_WINDOW = paper.CONVERGENCE_WINDOW  # consecutive points under the threshold ([Lamp robot] 3.1)
-DEFAULT_THRESHOLD = 1e-2  # reward units per Q entry between evaluation points
-TRAVEL_STEPS = 20  # seed 001 Fig. 11: cumulative travel over 20 steps
+DEFAULT_THRESHOLD = 3e-4  # net change of the accumulated Q table per update, reward units
+TRAVEL_STEPS = 20  # [Hara] Fig. 11: cumulative travel over 20 steps
 
 
 def format_form(form: Sequence[int]) -> str:
@@ -116,7 +124,7 @@ def _batch(mdp: TabularMDP, greedy: np.ndarray, n_travel: int = TRAVEL_STEPS):
 
 
 def motion_form(mdp: TabularMDP, greedy: np.ndarray) -> tuple[int, ...]:
-    """The motion form of a greedy policy from the start state (seed 001, 4.2).
+    """The motion form of a greedy policy from the start state ([Hara], 4.2).
 
     Args:
         mdp: the problem.
@@ -153,7 +161,7 @@ def convergence_step(
 ) -> int | None:
     """Step at which the perturbation has stayed under ``threshold`` ``window`` points in a row.
 
-    Seed 002, 3.1: learning is judged converged (and may stop) at the window-th consecutive
+    [Lamp robot], 3.1: learning is judged converged (and may stop) at the window-th consecutive
     point under the threshold. Returns None if that never happens.
     """
     run = 0
@@ -184,8 +192,9 @@ class RunEvaluation:
         mean: (E,) mean physical reward per step of the form (mm / deg per step).
         travel: (E,) cumulative physical reward of the first ``TRAVEL_STEPS`` greedy steps.
         accumulated: (E,) accumulated Q table.
-        perturbation: (E,) perturbation per entry (NaN at the first point).
-        converged_step: step of convergence per seed 002, or None.
+        perturbation: (E,) net change of the accumulated Q table per update since the previous
+            point, reward units (NaN at the first point).
+        converged_step: step of convergence per [Lamp robot], or None.
         stable_step: first step from which the form never changes again.
         threshold: the perturbation threshold used.
         unit: physical unit of ``mean`` and ``travel``.
@@ -226,7 +235,7 @@ def evaluate(
     Args:
         mdp: the problem the run learned.
         run: a run with recorded evaluation points (``eval_every > 0``).
-        threshold: perturbation threshold (reward units per Q entry).
+        threshold: perturbation threshold (reward units per update).
         window: consecutive points under the threshold that mean convergence.
     """
     if run.eval_step.size == 0:
@@ -234,10 +243,8 @@ def evaluate(
     if not (np.isfinite(threshold) and threshold > 0):
         raise QlabError(f"threshold must be a positive number, got {threshold!r}")
     forms, means, travel = _batch(mdp, run.eval_greedy)
-    live = mdp.valid & ~mdp.terminal[:, None]
-    n_entries = max(int(live.sum()), 1)
     pert = np.full(run.eval_step.size, np.nan)
-    pert[1:] = np.abs(np.diff(run.eval_accumulated)) / n_entries
+    pert[1:] = np.abs(np.diff(run.eval_accumulated)) / np.maximum(np.diff(run.eval_step), 1)
     return RunEvaluation(
         steps=run.eval_step,
         trials=run.eval_trial,

@@ -1,9 +1,9 @@
-"""Tabular MDPs as plain arrays: the model the off-line simulator learns on (seed 001, 3.3).
+"""Tabular MDPs as plain arrays: the model the off-line simulator learns on ([Hara], 3.3).
 
 A :class:`TabularMDP` is deterministic: taking action ``a`` in state ``s`` leads to
 ``next_state[s, a]`` with reward ``reward[s, a]``. It is built from a reward database
 (:meth:`TabularMDP.from_database`: the action is the target posture, so ``T[s, a] = a``) or
-from the grid world of seed 000 (:mod:`lab.offline.gridworld`).
+from the grid world of [Park 2004] (:mod:`lab.offline.gridworld`).
 
 Step semantics shared by the learners, the exact references and the environments:
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from lab.errors import QlabError
 
-__all__ = ["TabularMDP", "DEFAULT_REWARD"]
+__all__ = ["TabularMDP", "MDPArrays", "DEFAULT_REWARD"]
 
 DEFAULT_REWARD = "rx"
 
@@ -35,6 +35,44 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class MDPArrays:
+    """A :class:`TabularMDP` as the transition and reward arrays other MDP libraries take.
+
+    Attributes:
+        P: transition probabilities, (S', A, S') float64 ndarray, or a ``scipy.sparse`` CSR
+            matrix of shape (S' * A, S') whose row ``s * A + a`` is the distribution of the next
+            state (``sparse=True``). Every row sums to 1.
+        R: (S', A) float64 expected reward of each state-action.
+        valid: (S', A) bool, the action exists in the original MDP.
+        absorbing: index of the added absorbing state that done steps lead to, or None.
+        invalid_reward: the reward given to invalid actions (self-loops).
+    """
+
+    P: object
+    R: np.ndarray
+    valid: np.ndarray
+    absorbing: int | None
+    invalid_reward: float
+
+    @property
+    def n_states(self) -> int:
+        """Number of states S' (the MDP's states plus the absorbing one, if added)."""
+        return int(self.R.shape[0])
+
+    def by_action(self):
+        """P in the action-major form (A, S', S') of pymdptoolbox and MDPtoolbox.
+
+        Returns:
+            An (A, S', S') ndarray (dense P), or a list of A sparse (S', S') CSR matrices.
+        """
+        n, n_a = self.R.shape
+        if isinstance(self.P, np.ndarray):
+            return np.ascontiguousarray(self.P.transpose(1, 0, 2))
+        rows = np.arange(n) * n_a
+        return [self.P[rows + a].tocsr() for a in range(n_a)]
+
+
+@dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A deterministic tabular MDP held as plain arrays (S states, A actions).
 
@@ -42,7 +80,7 @@ class TabularMDP:
         next_state: (S, A) int64, the state reached by action a in state s.
         reward: (S, A) float64, the learning reward (normalised, dimensionless for databases).
         failure: (S, A) bool, the step is a failure (ends the trial; two-mode learning records
-            the trace that led to it, seed 000 section 2).
+            the trace that led to it, [Park 2004] section 2).
         terminal: (S,) bool, entering this state ends the trial (grid world success / fail).
         start_states: (K,) int64, trial i starts at ``start_states[i % K]``.
         valid: (S, A) bool, the action exists in this state.
@@ -156,6 +194,62 @@ class TabularMDP:
         """
         return np.where(self.done, self.start, self.next_state)
 
+    def to_arrays(self, *, sparse: bool = False, invalid_reward: float | None = None) -> MDPArrays:
+        """The MDP as a transition array P and a reward array R, for other libraries' solvers.
+
+        The semantics are this module's: a done step (failure, or entering a terminal state)
+        is not bootstrapped, so it leads to an absorbing zero-reward state; terminal states are
+        absorbing with reward 0 (their value is 0). If any done step exists, one absorbing
+        state is appended as id S (a terminal state could not stand in for it, because a
+        failure step of a robot database leads to an ordinary posture). An invalid action is a
+        self-loop with ``invalid_reward``, far below any valid reward so that no optimal policy
+        takes it. With these conventions Q*(s, a) of the arrays equals
+        :func:`lab.offline.exact.value_iteration` on every valid action of every non-terminal
+        state.
+
+        Args:
+            sparse: return P as a ``scipy.sparse`` CSR matrix (S' * A, S') instead of a dense
+                (S', A, S') array (needs scipy; the starfish's dense P is 4.3 MB, its sparse one
+                0.1 MB).
+            invalid_reward: reward of invalid actions (default: the lowest valid reward minus
+                10^6 times (1 + the reward range)).
+
+        Returns:
+            An :class:`MDPArrays`.
+        """
+        n, n_a = self.n_states, self.n_actions
+        done = self.done
+        absorbing = n if done.any() else None
+        n_out = n + (absorbing is not None)
+        live = self.valid & ~self.terminal[:, None]
+        if invalid_reward is None:
+            r_valid = self.reward[live] if live.any() else np.zeros(1)
+            invalid_reward = float(r_valid.min() - 1e6 * (1.0 + np.ptp(r_valid)))
+        if not np.isfinite(invalid_reward):
+            raise QlabError(f"invalid_reward must be finite, got {invalid_reward!r}")
+        nxt = np.tile(np.arange(n_out, dtype=np.int64)[:, None], (1, n_a))  # self-loops
+        nxt[:n] = np.where(live, self.next_state, np.arange(n)[:, None])
+        if absorbing is not None:
+            nxt[:n][live & done] = absorbing
+        r = np.zeros((n_out, n_a))
+        r[:n] = np.where(live, self.reward, 0.0)
+        r[:n][~self.valid & ~self.terminal[:, None]] = invalid_reward
+        valid = np.zeros((n_out, n_a), dtype=bool)
+        valid[:n] = self.valid
+        if sparse:
+            try:
+                from scipy import sparse as sp
+            except ImportError:  # pragma: no cover - scipy comes with the test extra
+                raise QlabError("sparse=True needs scipy (pip install scipy)") from None
+            p = sp.csr_matrix(
+                (np.ones(n_out * n_a), (np.arange(n_out * n_a), nxt.ravel())),
+                shape=(n_out * n_a, n_out),
+            )
+        else:
+            p = np.zeros((n_out, n_a, n_out))
+            p[np.arange(n_out)[:, None], np.arange(n_a)[None, :], nxt] = 1.0
+        return MDPArrays(P=p, R=r, valid=valid, absorbing=absorbing, invalid_reward=float(invalid_reward))
+
     @classmethod
     def from_database(
         cls,
@@ -165,7 +259,7 @@ class TabularMDP:
         start: int | None = None,
         failure_threshold: float | None = None,
     ) -> TabularMDP:
-        """Build the MDP of a reward database (seed 001, 3.3 and Fig. 4).
+        """Build the MDP of a reward database ([Hara], 3.3 and Fig. 4).
 
         The action is the target posture, so ``T[s, a] = a`` and every action is valid; the
         reward is ``db.reward[reward][s, a]``; ``physical`` is the mean measure the reward
