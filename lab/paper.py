@@ -73,12 +73,18 @@ def cite(key: str) -> str:
 
 # Off-line Q-learning on reward databases, [Hara] 4.1 (caterpillar: 25 actions, random action
 # policy, alpha 0.9, gamma 0.8, 3 runs, converged around 5000 steps) and 5.1 (starfish: 81
-# actions, alpha 0.9, gamma 0.9). Step counts are qlab's: enough for the runs to end on the exact
-# optimum of the problem they learn (see the docs' learning page for the measurement).
+# actions, alpha 0.9, gamma 0.9). Step counts are qlab's ([Hara] gives 10000 for the caterpillar
+# and none for the starfish): enough for >= 95 % of runs to end on the greedy cycle of Q* (the
+# exact solution of the problem they learn) and for the convergence criterion to fire within the
+# budget. Measured over 40 runs on the shipped databases: the caterpillar is on Q*'s cycle in
+# 97.5 % of runs at 10000 steps and converges (threshold 3e-4 per update) by a median 22700 and
+# 95th percentile 25000-28000 steps; the starfish is on it in 17-47 % of runs at 100000 steps,
+# 100 % at 300000, and converges by a median 324000-354000 and 95th percentile 363000-396000
+# steps (rewards rx and ry). The docs' learning page has the commands.
 LEARNING = MappingProxyType(
     {
-        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 10000, "runs": 3}),
-        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 100000, "runs": 3}),
+        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 40000, "runs": 3}),
+        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 500000, "runs": 3}),
     }
 )
 GENERIC_LEARNING = MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3})
