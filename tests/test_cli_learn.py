@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import lab.cli
+from lab import paper
 from lab.formats.results import read_results
 from tests.conftest import assert_one_line_error, run_cli
 from tests.test_mdp import write_synthetic
@@ -28,15 +29,19 @@ def run_json(capsys, *argv):
 
 def test_json_keys_and_paper_defaults(db_path, capsys):
     out = run_json(capsys, db_path)
-    for key in ("motion_form", "mm_per_step", "optimum", "converged_step", "updates_per_second"):
+    for key in ("motion_form", "mm_per_step", "optimum", "q_star", "converged_step", "updates_per_second"):
         assert key in out
-    assert out["alpha"] == 0.9 and out["gamma"] == 0.8 and out["steps"] == 10000
+    for key in ("fraction_on_q_star", "fraction_converged", "changed_after_convergence"):
+        assert key in out
+    assert out["alpha"] == 0.9 and out["gamma"] == 0.8 and out["steps"] == paper.LEARNING["caterpillar"]["steps"]
     assert out["policy"] == "random" and out["unit"] == "mm" and out["start"] == 12
     assert len(out["runs"]) == 3
     for run in out["runs"]:
         assert set(run) >= {"motion_form", "mm_per_step", "curve"}
-        assert run["curve"]["step"][0] == 0 and run["curve"]["step"][-1] == 10000
-        assert len(run["curve"]["step"]) == len(run["curve"]["mm_per_step"]) == 101
+        assert run["curve"]["step"][0] == 0 and run["curve"]["step"][-1] == out["steps"]
+        assert len(run["curve"]["step"]) == len(run["curve"]["mm_per_step"]) == out["steps"] // 100 + 1
+        assert run["on_q_star"] == (run["motion_form"] == out["q_star"]["motion_form"])
+    assert out["fraction_on_q_star"] == np.mean([r["on_q_star"] for r in out["runs"]])
     # the planted fast cycle is the exact optimum and the learners find it
     assert out["optimum"]["motion_form"] == [2, 14, 20]
     assert out["motion_form"] == out["optimum"]["motion_form"]
@@ -125,15 +130,24 @@ def tampered(db_path, tmp_path):
         (["--gamma", "1"], "--gamma must lie in [0, 1)"),
         (["--gamma", "-0.5"], "--gamma must lie in [0, 1)"),
         (["--gamma", "nan"], "--gamma must be a finite number"),
-        (["--steps", "0"], "--steps must be > 0"),
-        (["--runs", "0"], "--runs must be > 0"),
-        (["--eval-every", "0"], "--eval-every must be > 0"),
+        (["--steps", "0"], "argument --steps: must be >= 1"),
+        (["--steps", "1.5"], "argument --steps: must be a whole number"),
+        (["--steps", "lots"], "argument --steps: must be an integer"),
+        (["--steps", "1e11"], "argument --steps: must be at most 100,000,000"),
+        (["--runs", "0"], "argument --runs: must be >= 1"),
+        (["--runs", "1e8"], "argument --runs: must be at most 10,000"),
+        (["--runs", "9000", "--steps", "1e8"], "updates in all"),
+        (["--runs", "1000", "--steps", "1e7", "--eval-every", "10"], "GiB"),
+        (["--eval-every", "0"], "argument --eval-every: must be >= 1"),
         (["--learner", "two-mode", "--policy", "random"], "Boltzmann"),
         (["--start", "99"], "start posture 99"),
     ],
 )
 def test_bad_input(db_path, capsys, extra, message):
-    code = lab.cli.run(["learn", str(db_path), *extra])
+    try:
+        code = lab.cli.run(["learn", str(db_path), *extra])
+    except SystemExit as exc:  # argparse's own one-line usage error, exit code 2
+        code = exc.code
     err = capsys.readouterr().err
     assert code != 0
     lines = err.strip().splitlines()
@@ -144,6 +158,27 @@ def test_refuses_database_that_fails_verification(tampered, capsys):
     code = lab.cli.run(["learn", str(tampered)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "failed verification" in err[0]
+
+
+def test_steps_in_exponent_notation(db_path, capsys):
+    assert run_json(capsys, db_path, "--steps", "2e3", "--runs", "1")["steps"] == 2000
+
+
+def test_out_refuses_to_overwrite_and_never_writes_over_the_input(db_path, tmp_path, capsys):
+    before = db_path.read_bytes()
+    code = lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(db_path), "--force"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "input database" in err[0]
+    assert db_path.read_bytes() == before
+    out = tmp_path / "runs.h5"
+    out.write_bytes(b"keep me")
+    code = lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "--force" in err[0]
+    assert out.read_bytes() == b"keep me"
+    assert lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out), "--force"]) == 0
+    capsys.readouterr()
+    assert len(read_results(out).runs) == 3
 
 
 def test_missing_database(tmp_path, capsys):

@@ -1,37 +1,67 @@
-"""``qlab learn DB``: off-line Q-learning on a reward database (seed 001, 3.3 and 4.1)."""
+"""``qlab learn DB``: off-line Q-learning on a reward database ([Hara] 3.3 and 4.1).
+
+A thin verb over :class:`lab.offline.session.LearningSession`: parse, run one session, print.
+Only what the verb needs is imported, and only when it runs, so that ``qlab learn`` on a
+shipped database finishes in well under a second.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import time
+import sys
 from pathlib import Path
 
 from lab.errors import QlabError
 
-EXAMPLE = """\
+MAX_STEPS = 100_000_000  # = lab.offline.session.MAX_STEPS (kept literal: the parser must not import numba)
+MAX_RUNS = 10_000  # = lab.offline.session.MAX_RUNS
+
+EXAMPLE = f"""\
 example:
   qlab learn databases/caterpillar-flat.h5
   qlab learn databases/starfish-flat.h5 --reward ry --runs 5 --json
-  qlab learn databases/caterpillar-uphill.h5 --learner two-mode --tau 0.2 --out runs.h5
+  qlab learn databases/caterpillar-uphill.h5 --steps 1e5 --out runs.h5
 
-Defaults follow the paper for the database's robot (SPEC.md section 7): caterpillar
-alpha 0.9, gamma 0.8, 10000 steps; starfish alpha 0.9, gamma 0.9, 100000 steps; 3 runs,
-random action policy. Run i uses child i of --seed (lab.seeding.spawn).
+Defaults for the database's robot: [Hara]'s alpha and gamma (caterpillar 0.9 / 0.8,
+starfish 0.9 / 0.9), random action policy, 3 runs; qlab's step counts (caterpillar 40000,
+starfish 500000), with which >= 95 % of runs end on the exact solution. Run i uses child i
+of --seed. Limits: --steps at most {MAX_STEPS:,} per run, --runs at most {MAX_RUNS:,}, and the
+evaluation record (runs x steps / eval-every x postures x 4 bytes) at most 2 GiB,
+and runs x steps at most 10,000,000,000.
 
 Output: each run's final motion form (greedy cycle from the start posture, rotated to start
 at its smallest id; greedy ties go to the lowest posture id), its travel per step in the
-reward's physical unit, the convergence step (seed 002, 3.1: the accumulated-Q perturbation
-per entry under --threshold for 20 evaluation points in a row) and the step after which the
-form never changed; then the form most runs agree on (ties: the faster), and the exact
-optimum: the maximum mean cycle of the posture graph (Karp) and the greedy cycle of Q*.
---json keys: motion_form, mm_per_step, agreeing_runs, optimum {motion_form, mm_per_step},
-q_star {motion_form, mm_per_step}, converged_step (the last run's, null unless all
-converged), updates_per_second, runs [{motion_form, mm_per_step, converged_step,
-stable_step, curve {step, mm_per_step, travel_20}}]. mm_per_step (and travel_20, the
-cumulative travel of the first 20 greedy steps) are in the unit printed (mm or deg).
+reward's physical unit, whether it is Q*'s greedy cycle, its convergence step ([Lamp robot]:
+the net change of the accumulated Q table per update under --threshold at 20 evaluation
+points in a row) and the step after which its form never changed; then the form most runs
+agree on (ties: the faster), the fraction of runs on Q*'s greedy cycle, and the two exact
+references: Q*'s greedy cycle at the session's gamma (what learning converges to) and the
+maximum mean cycle of the posture graph (Karp), which can be faster.
+--json keys: database, robot, terrain, reward, unit, learner, policy, alpha, gamma, steps,
+n_runs, seed, start, threshold, motion_form, mm_per_step, agreeing_runs, optimum and q_star
+{{motion_form, mm_per_step}}, fraction_on_q_star, fraction_converged, converged_step (the last
+run's, null unless all converged), changed_after_convergence (runs whose form changed after
+their convergence step), updates_per_second, wall_seconds, runs [{{motion_form, mm_per_step,
+on_q_star, converged_step, stable_step, steps, curve {{step, mm_per_step, travel_20}}}}].
+mm_per_step and travel_20 are in the unit printed (mm or deg).
+--out FILE writes the runs to a results file; it refuses an existing file unless --force,
+and never writes over the database.
 """
+
+
+def _count_arg(name: str, maximum: int):
+    def parse(text: str) -> int:
+        from lab.offline.session import parse_count
+
+        try:
+            return parse_count(text, name, maximum=maximum)
+        except QlabError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix(f"{name} ")) from None
+
+    parse.__name__ = name.lstrip("-")
+    return parse
 
 
 def register(subparsers) -> None:
@@ -42,17 +72,18 @@ def register(subparsers) -> None:
         description=(
             "Run Q-learning (or two-mode Q-learning) off-line on a reward database: rewards are "
             "looked up by (current posture, next posture), no robot or simulator is needed. "
-            "Reports the learned motion form and its travel per step against the exact optimum."
+            "Reports the learned motion form, its travel per step and the share of runs that end "
+            "on the exact solution (Q*'s greedy cycle), against the best periodic motion (Karp)."
         ),
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("db", metavar="DB", help="reward database file (.h5)")
     p.add_argument("--reward", default="rx", help="reward name: rx, ry, ryaw or an extra one")
-    p.add_argument("--alpha", type=float, help="learning rate in (0, 1] (default: paper's)")
-    p.add_argument("--gamma", type=float, help="discount rate in [0, 1) (default: paper's)")
-    p.add_argument("--steps", type=int, help="learning steps per run (default: paper's)")
-    p.add_argument("--runs", type=int, help="independent runs (default 3)")
+    p.add_argument("--alpha", type=float, help="learning rate in (0, 1] (default: the paper's)")
+    p.add_argument("--gamma", type=float, help="discount rate in [0, 1) (default: the paper's)")
+    p.add_argument("--steps", type=_count_arg("--steps", MAX_STEPS), help="learning steps per run, e.g. 100000 or 1e5")
+    p.add_argument("--runs", type=_count_arg("--runs", MAX_RUNS), help="independent runs (default 3)")
     p.add_argument(
         "--policy",
         choices=("random", "egreedy", "boltzmann"),
@@ -61,12 +92,14 @@ def register(subparsers) -> None:
     p.add_argument("--learner", choices=("q", "two-mode"), default="q", help="default q")
     p.add_argument("--epsilon", type=float, default=0.1, help="e-greedy epsilon (default 0.1)")
     p.add_argument("--tau", type=float, default=0.1, help="Boltzmann temperature, reward units (default 0.1)")
-    p.add_argument("--eval-every", type=int, default=100, help="evaluation interval (steps)")
+    p.add_argument(
+        "--eval-every", type=_count_arg("--eval-every", MAX_STEPS), default=100, help="evaluation interval (steps)"
+    )
     p.add_argument(
         "--threshold",
         type=float,
         default=None,
-        help="convergence threshold: accumulated-Q change per entry between evaluation points (default 1e-2)",
+        help="convergence threshold: net change of the accumulated Q table per update (default 3e-4)",
     )
     p.add_argument("--start", type=int, help="start posture id (default: all joints at 0)")
     p.add_argument(
@@ -76,6 +109,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     p.add_argument("--out", help="write the runs (curves, Q tables, forms) to this results file")
+    p.add_argument("--force", action="store_true", help="let --out replace an existing file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -89,10 +123,6 @@ def _check_numbers(args) -> None:
         raise QlabError(f"--alpha must lie in (0, 1], got {args.alpha}")
     if args.gamma is not None and not 0.0 <= args.gamma < 1.0:
         raise QlabError(f"--gamma must lie in [0, 1), got {args.gamma}")
-    for name in ("steps", "runs", "eval_every"):
-        v = getattr(args, name)
-        if v is not None and v <= 0:
-            raise QlabError(f"--{name.replace('_', '-')} must be > 0, got {v}")
     if args.seed < 0:
         raise QlabError(f"--seed must be >= 0, got {args.seed}")
     if args.threshold is not None and args.threshold <= 0:
@@ -101,159 +131,145 @@ def _check_numbers(args) -> None:
         raise QlabError("two-mode Q-learning selects by Boltzmann: use --policy boltzmann")
 
 
+def _check_out(out: str, db: str, force: bool) -> None:
+    """Refuse to write over the input, or over an existing file without --force."""
+    target, source = Path(out), Path(db)
+    if target.exists() and source.exists():
+        try:
+            same = target.samefile(source)
+        except OSError:
+            same = False
+        if same:
+            raise QlabError(f"--out {out} is the input database; choose another file")
+    if target.resolve() == source.resolve():
+        raise QlabError(f"--out {out} is the input database; choose another file")
+    if target.is_dir():
+        raise QlabError(f"--out {out} is a directory; give a file name")
+    if target.exists() and not force:
+        raise QlabError(f"--out {out} exists; add --force to replace it")
+
+
 def _load(path: str):
     from lab.formats import reward_db
 
-    report = reward_db.verify(path)
-    if not report.ok:
-        more = f" (+{len(report.problems) - 1} more)" if len(report.problems) > 1 else ""
-        raise QlabError(f"{path} failed verification: {report.problems[0]}{more}")
-    return reward_db.read(path)
+    p = Path(path)
+    if not p.exists():
+        raise QlabError(f"{path}: no such file")
+    try:
+        return reward_db.read(p)
+    except QlabError as exc:
+        raise QlabError(f"{path} failed verification: {str(exc).removeprefix(f'{p}: ')}") from None
 
 
 def run(args) -> int:
-    """Learn, evaluate, compare with the exact optimum and print."""
-    from lab.formats.results import write_results
-    from lab.offline.evaluation import (
-        DEFAULT_THRESHOLD,
-        consensus,
-        evaluate,
-        form_mean,
-        format_form,
-        greedy_actions,
-        motion_form,
-    )
-    from lab.offline.exact import max_mean_cycle, value_iteration
-    from lab.offline.learners import LearnerConfig, learn, paper_defaults
-    from lab.offline.mdp import TabularMDP
-    from lab.seeding import spawn
-
+    """Learn, evaluate, compare with the exact references and print."""
     _check_numbers(args)
+    if args.out:
+        _check_out(args.out, args.db, args.force)
     db = _load(args.db)
-    mdp = TabularMDP.from_database(db, args.reward, start=args.start, failure_threshold=args.failure_threshold)
-    defaults = paper_defaults(db.robot)
-    alpha = defaults["alpha"] if args.alpha is None else args.alpha
-    gamma = defaults["gamma"] if args.gamma is None else args.gamma
-    steps = defaults["steps"] if args.steps is None else args.steps
-    n_runs = defaults["runs"] if args.runs is None else args.runs
-    policy = args.policy or ("boltzmann" if args.learner == "two-mode" else "random")
-    threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
-    cfg = LearnerConfig(
-        learner=args.learner,
-        alpha=alpha,
-        gamma=gamma,
-        policy=policy,
+    from lab.offline.session import LearningSession
+
+    session = LearningSession(
+        db,
+        args.reward,
+        args.learner,
+        alpha=args.alpha,
+        gamma=args.gamma,
+        steps=args.steps,
+        runs=args.runs,
+        seed=args.seed,
+        policy=args.policy,
         epsilon=args.epsilon,
         tau=args.tau,
+        eval_every=args.eval_every,
+        threshold=args.threshold,
+        start=args.start,
+        failure_threshold=args.failure_threshold,
     )
-    seeds = spawn(args.seed, n_runs)
-    learn(mdp, cfg, [0], steps=1, eval_every=1)  # load the compiled loop before timing
-    t0 = time.perf_counter()
-    runs = learn(mdp, cfg, seeds, steps=steps, eval_every=args.eval_every)
-    wall = time.perf_counter() - t0
-    evals = [evaluate(mdp, r, threshold=threshold) for r in runs]
-    optimum = max_mean_cycle(mdp, "physical")
-    q_star = value_iteration(mdp, gamma)
-    g_star = greedy_actions(mdp, q_star)
-    star_form, star_mean = motion_form(mdp, g_star), form_mean(mdp, g_star)
-    form, mean, agree = consensus(evals)
-    loop_seconds = sum(r.seconds for r in runs)
-    ups = sum(r.steps for r in runs) / loop_seconds if loop_seconds > 0 else float("inf")
-    conv = [e.converged_step for e in evals]
-    converged = None if any(c is None for c in conv) else max(conv)
+    bar = None
+    if session.n_runs * session.steps >= 50_000_000:  # about a second of learning or more
+        from tqdm import tqdm
 
+        bar = tqdm(total=session.n_runs, unit="run", desc="learning", file=sys.stderr, leave=False)
+    res = session.run(progress=None if bar is None else lambda i: bar.update(1))
+    if bar is not None:
+        bar.close()
+    mdp, cfg = res.mdp, res.config
     if args.out:
-        write_results(
-            args.out,
-            mdp=mdp,
-            runs=runs,
-            evaluations=evals,
-            optimum=optimum,
-            config={
-                "database": Path(args.db).name,
-                "robot": db.robot,
-                "terrain": db.terrain,
-                "reward": args.reward,
-                "steps": steps,
-                "runs": n_runs,
-                "seed": args.seed,
-                "eval_every": args.eval_every,
-                "threshold": threshold,
-                "learner": cfg.to_dict(),
-                "start": mdp.start,
-            },
-        )
-
-    unit = mdp.unit
+        _write(args, db, res)
     if args.json:
-        out = {
-            "database": Path(args.db).name,
-            "robot": db.robot,
-            "terrain": db.terrain,
-            "reward": args.reward,
-            "unit": unit,
-            "learner": args.learner,
-            "policy": policy,
-            "alpha": alpha,
-            "gamma": gamma,
-            "steps": steps,
-            "seed": args.seed,
-            "start": mdp.start,
-            "threshold": threshold,
-            "motion_form": list(form),
-            "mm_per_step": mean,
-            "agreeing_runs": agree,
-            "optimum": {"motion_form": list(optimum.states), "mm_per_step": optimum.mean},
-            "q_star": {"motion_form": list(star_form), "mm_per_step": star_mean},
-            "converged_step": converged,
-            "updates_per_second": ups,
-            "wall_seconds": wall,
-            "runs": [
-                {
-                    "motion_form": list(e.final_form),
-                    "mm_per_step": e.final_mean,
-                    "converged_step": e.converged_step,
-                    "stable_step": e.stable_step,
-                    "curve": {
-                        "step": e.steps.tolist(),
-                        "mm_per_step": e.mean.tolist(),
-                        "travel_20": e.travel.tolist(),
-                    },
-                }
-                for e in evals
-            ],
-        }
+        out = {"database": Path(args.db).name, "terrain": db.terrain, **res.summary(curves=True)}
         if args.out:
             out["out"] = str(args.out)
         print(json.dumps(out))
         return 0
 
+    unit = mdp.unit
     print(
         f"database   {Path(args.db).name} ({db.robot}, {db.terrain}), reward {args.reward} "
         f"(1.0 = {mdp.scale:.4g} {unit}), start posture {mdp.start}"
     )
     print(
-        f"learning   {args.learner}, policy {policy}, alpha {alpha:g}, gamma {gamma:g}, "
-        f"{steps} steps x {n_runs} runs, seed {args.seed}, evaluated every {args.eval_every}"
+        f"learning   {cfg.learner}, policy {cfg.policy}, alpha {cfg.alpha:g}, gamma {cfg.gamma:g}, "
+        f"{res.steps} steps x {res.n_runs} runs, seed {res.seed}, evaluated every {res.eval_every}"
     )
-    for i, e in enumerate(evals, start=1):
+    from lab.offline.evaluation import format_form
+
+    for i, (e, on) in enumerate(zip(res.evaluations, res.on_q_star, strict=True), start=1):
         c = "not converged" if e.converged_step is None else f"converged at {e.converged_step}"
+        star = "Q*" if on else "  "
         print(
-            f"run {i:<6} motion form {format_form(e.final_form):<16} {e.final_mean:8.3f} "
-            f"{unit}/step  {c}, form fixed from step {e.stable_step}"
+            f"run {i:<6} motion form {format_form(e.final_form):<16} {e.final_mean:8.3f} {unit}/step {star} "
+            f"{c}, form fixed from step {e.stable_step}"
         )
-    print(f"learned    motion form {format_form(form)} ({agree}/{n_runs} runs)  {mean:.3f} {unit}/step")
     print(
-        f"optimum    motion form {format_form(optimum.states)}  {optimum.mean:.3f} {unit}/step "
+        f"learned    motion form {format_form(res.consensus_form)} ({res.agreeing_runs}/{res.n_runs} runs)  "
+        f"{res.consensus_mean:.3f} {unit}/step"
+    )
+    on = int(res.on_q_star.sum())
+    print(
+        f"Q* greedy  motion form {format_form(res.q_star_form)}  {res.q_star_mean:.3f} {unit}/step "
+        f"(exact solution at gamma {cfg.gamma:g}); {on}/{res.n_runs} runs end on it ({res.fraction_on_q_star:.0%})"
+    )
+    print(
+        f"optimum    motion form {format_form(res.optimum.states)}  {res.optimum.mean:.3f} {unit}/step "
         "(maximum mean cycle, Karp)"
     )
+    n_conv = sum(c is not None for c in res.converged_steps)
+    cs = f"{n_conv}/{res.n_runs} runs" + ("" if res.converged_step is None else f", all by step {res.converged_step}")
+    late = int(res.changed_after_convergence.sum())
     print(
-        f"Q* greedy  motion form {format_form(star_form)}  {star_mean:.3f} {unit}/step "
-        f"(value iteration, gamma {gamma:g})"
+        f"converged  {cs} (threshold {res.threshold:g} per update, 20 points in a row); "
+        f"form changed after convergence in {late} run(s)"
     )
-    cs = "not all runs converged" if converged is None else f"all runs by step {converged}"
-    print(f"converged  {cs} (threshold {threshold:g} per entry, 20 points in a row)")
-    print(f"speed      {ups / 1e6:.1f} M updates/s")
+    print(f"speed      {res.updates_per_second / 1e6:.1f} M updates/s")
     if args.out:
         print(f"wrote      {args.out}")
     return 0
+
+
+def _write(args, db, res) -> None:
+    from lab.formats.results import write_results
+
+    write_results(
+        args.out,
+        mdp=res.mdp,
+        runs=res.runs,
+        evaluations=res.evaluations,
+        optimum=res.optimum,
+        config={
+            "database": Path(args.db).name,
+            "robot": db.robot,
+            "terrain": db.terrain,
+            "reward": args.reward,
+            "steps": res.steps,
+            "runs": res.n_runs,
+            "seed": res.seed,
+            "eval_every": res.eval_every,
+            "threshold": res.threshold,
+            "learner": res.config.to_dict(),
+            "start": res.mdp.start,
+            "fraction_on_q_star": res.fraction_on_q_star,
+            "q_star_form": list(res.q_star_form),
+        },
+    )
