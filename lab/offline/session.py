@@ -58,6 +58,21 @@ MAX_TOTAL_UPDATES = 10_000_000_000  # over all runs: about 2.5 minutes of learni
 MAX_RECORD_BYTES = 2 * 1024**3  # evaluation record of all runs (greedy policy per point): 2 GiB
 
 
+def _integer_text(value, name: str) -> int:
+    text = str(value).strip().replace("_", "")
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        f = float(text)
+    except ValueError:
+        raise QlabError(f"{name} must be an integer (e.g. 100000 or 1e5), got {value!r}") from None
+    if not math.isfinite(f) or f != math.floor(f):
+        raise QlabError(f"{name} must be a whole number, got {value!r}")
+    return int(f)
+
+
 def parse_count(value, name: str, *, minimum: int = 1, maximum: int | None = None) -> int:
     """An integer count from an int or a text such as ``"100000"``, ``"1e5"`` or ``"100_000"``.
 
@@ -75,21 +90,7 @@ def parse_count(value, name: str, *, minimum: int = 1, maximum: int | None = Non
     if isinstance(value, int | np.integer):
         n = int(value)
     else:
-        text = str(value).strip().replace("_", "")
-        try:
-            n = int(text)
-        except ValueError:
-            try:
-                f = float(text)
-            except ValueError:
-                raise QlabError(f"{name} must be an integer (e.g. 100000 or 1e5), got {value!r}") from None
-            if not math.isfinite(f) or f != math.floor(f):
-                raise QlabError(f"{name} must be a whole number, got {value!r}")
-            if abs(f) > 2**62:
-                raise QlabError(
-                    f"{name} must be at most {maximum:,}, got {value!r}" if maximum else f"{name} is too large"
-                )
-            n = int(f)
+        n = _integer_text(value, name)
     if n < minimum:
         raise QlabError(f"{name} must be >= {minimum}, got {value!r}")
     if maximum is not None and n > maximum:
