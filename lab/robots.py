@@ -353,3 +353,32 @@ def _symmetry(spec: RobotSpec, sd: dict, where: str) -> Symmetry:
     m = sd.get("displacement", [[1.0, 0.0], [0.0, 1.0]])
     disp = ((float(m[0][0]), float(m[0][1])), (float(m[1][0]), float(m[1][1])))
     return Symmetry(str(sd.get("name")), perm, disp, float(sd.get("yaw_sign", 1.0)), tuple(state_map))
+
+
+def load_robot_from_text(toml_text: str, files: dict[str, bytes]) -> RobotSpec:
+    """Load a robot from the text of its robot.toml and the files it names, e.g. as a database stores them.
+
+    The files are written to a private folder that lives as long as this process (PyBullet loads
+    the URDF from a path), then the robot loads exactly like :func:`load_robot` of that folder,
+    so its ``urdf_sha256`` is that of the stored bytes.
+
+    Args:
+        toml_text: the robot.toml.
+        files: file name -> bytes of every file robot.toml names (the URDF, a calibration
+            record); plain file names beside robot.toml.
+
+    Raises:
+        QlabError: a file name that is not a plain file name, or what :func:`load_robot` raises.
+    """
+    import atexit
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="qlab-robot-"))
+    atexit.register(shutil.rmtree, folder, True)
+    for fname, data in files.items():
+        if fname in (DESCRIPTION_FILE, ".", "..") or Path(fname).name != fname or not fname:
+            raise QlabError(f"stored robot file name {fname!r} is not a plain file name beside {DESCRIPTION_FILE}")
+        (folder / fname).write_bytes(data.encode() if isinstance(data, str) else bytes(data))
+    (folder / DESCRIPTION_FILE).write_bytes(toml_text.encode() if isinstance(toml_text, str) else bytes(toml_text))
+    return load_robot(folder)

@@ -146,7 +146,7 @@ def test_sigkill_and_resume_gives_identical_means(user_robot_dir, tmp_path):
             kills += 1
             leftovers = [p.name for p in out.iterdir()] if out.exists() else []
             # nothing but checkpoint / temp files before the resume
-            assert all(".ckpt" in n or ".tmp" in n for n in leftovers), leftovers
+            assert all(".ckpt" in n or ".tmp" in n or n.endswith(".lock") for n in leftovers), leftovers
             ckpt = out / ".inchworm-flat.h5.ckpt"
             resumed_units = max(resumed_units, len(list(ckpt.glob("unit-*.npz"))) if ckpt.exists() else 0)
         else:

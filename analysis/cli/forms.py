@@ -143,7 +143,7 @@ def run(args) -> int:
     names = F.name_forms(histories, order=args.order)
     summary = F.history_summary(histories, names)
     stats = F.form_frequency(histories, names)
-    if args.form:
+    if args.form is not None:  # an empty --form is an error, not the default
         form = _parse_form(args.form)
     else:
         form = max(stats, key=lambda s: (s.final_runs, s.mean)).form

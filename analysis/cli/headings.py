@@ -36,7 +36,7 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, help="learning steps per run (default: the paper preset)")
     p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     p.add_argument("--replay-steps", type=int, default=20, help="transitions per replay (default 20)")
-    p.add_argument("--step", type=float, default=15.0, metavar="DEG", help="heading sweep spacing (default 15)")
+    p.add_argument("--step", type=float, default=15.0, metavar="DEG", help="heading sweep spacing, 1..360 (default 15)")
     p.add_argument("--no-sweep", action="store_true", help="only the planar study")
     p.add_argument("--trajectories", metavar="PNG", help="write the trajectories figure here")
     p.add_argument("--polar", metavar="PNG", help="write the polar aimed-vs-reached figure here")
@@ -54,6 +54,8 @@ def run(args) -> int:
 
     if args.polar and args.no_sweep:
         raise QlabError("--polar needs the sweep: drop --no-sweep")
+    if not (1.0 <= args.step <= 360.0):  # one learned and replayed form per heading: at most 360 of them
+        raise QlabError(f"--step must be in 1..360 degrees (at most 360 headings), got {args.step:g}")
     db = reward_db.read(args.db)
     kw = {"runs": args.runs, "seed": args.seed, "steps": args.steps, "replay_steps": args.replay_steps}
     planar = planar_study(db, **kw)

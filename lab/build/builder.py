@@ -12,16 +12,41 @@ through ``Client.get_executor()``); workers return small arrays and the calling 
 one writer. Finished units are checkpointed (one ``.npz`` per unit, written atomically) in a
 folder next to the target, so a killed build resumes where it stopped; the database is published
 with an atomic rename only when every unit is in, and then the checkpoint is removed.
+
+Never lose or fake data (decisions, each tested in ``tests/test_faults.py``):
+
+- **One build per target.** A build holds an exclusive ``fcntl.flock`` on ``.<target>.lock``
+  next to each target for its whole run; a second build of the same target stops at once and
+  names the holder (pid, host, start time). The lock file is removed when the build ends.
+- **Checked checkpoint units.** Each unit file carries its unit index, the build's fingerprint
+  and a SHA-256 of its arrays; on resume a unit whose file is truncated, flipped, empty, copied
+  from another unit or from another build is removed and executed again.
+- **No silent replacement.** An existing database made by a different config (or robot files),
+  or one that does not verify, is replaced only with ``force``; an identical one is "up to
+  date". A checkpoint left by a build killed just after publishing is removed.
+- **Workers die with the build.** Local workers ignore SIGINT (the build stops them: no
+  traceback from every worker on Ctrl-C), get ``PR_SET_PDEATHSIG`` on Linux and watch their
+  parent from a thread, so a killed build leaves no orphan holding its stdout. SIGTERM stops a
+  build like Ctrl-C (checkpointed units are kept).
+- **Self-contained databases.** The robot's description files (robot.toml and URDF, byte for
+  byte) and the terrain's parameters are stored in the database.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
+import errno
 import hashlib
+import io
 import json
 import os
 import shutil
+import signal
+import socket
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -30,13 +55,18 @@ from pathlib import Path
 import numpy as np
 
 from lab import __version__
-from lab.formats import reward_db as dbfile
-from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
-from lab.terrains import load_terrain
 from lab.build.tours import random_euler_tour
+from lab.errors import QlabError
+from lab.formats import h5io
+from lab.formats import reward_db as dbfile
+from lab.robots import DESCRIPTION_FILE, RobotSpec, load_robot
+from lab.terrains import load_terrain
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 1  # part of every stored config ("qlab_builder"): bumping it changes every config
+UNIT_FORMAT = 2  # checkpoint unit files: 2 = index, fingerprint and checksum inside
+MAX_REPEATS = 10_000
+MAX_SEGMENT_LENGTH = 1_000_000  # transitions per unit
+MAX_SEED = dbfile.MAX_SEED  # seeds are stored as int64
 
 
 @dataclass(frozen=True)
@@ -81,12 +111,24 @@ class BuildConfig:
     world: dict = field(default_factory=dict)  # WorldConfig fields; {} = defaults
 
     def __post_init__(self):
-        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not 1 <= self.repeats <= 10_000:
-            raise QlabError(f"repeats must be an integer in 1..10000, got {self.repeats!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise QlabError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if not isinstance(self.segment_length, int) or self.segment_length < 1:
-            raise QlabError(f"segment_length must be a positive integer, got {self.segment_length!r}")
+        if not isinstance(self.robot, str) or not self.robot.strip():
+            raise QlabError("robot must be a robot name or the path of a robot.toml, got an empty name")
+        if not isinstance(self.terrain, str) or not self.terrain.strip():
+            raise QlabError("terrain must be a terrain name, got an empty name")
+        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not 1 <= self.repeats <= MAX_REPEATS:
+            raise QlabError(f"repeats must be an integer in 1..{MAX_REPEATS}, got {self.repeats!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
+            raise QlabError(f"seed must be an integer in 0..2**63-1, got {self.seed!r}")
+        if (
+            isinstance(self.segment_length, bool)
+            or not isinstance(self.segment_length, int)
+            or not 1 <= self.segment_length <= MAX_SEGMENT_LENGTH
+        ):
+            raise QlabError(
+                f"segment_length must be an integer in 1..{MAX_SEGMENT_LENGTH}, got {self.segment_length!r}"
+            )
+        if not isinstance(self.world, dict):
+            raise QlabError(f"world settings must be a table of WorldConfig fields, got {self.world!r}")
 
     def world_config(self):
         """The :class:`lab.sim.world.WorldConfig` of this build."""
@@ -94,8 +136,8 @@ class BuildConfig:
 
         try:
             return WorldConfig(**self.world)
-        except TypeError as exc:
-            raise QlabError(f"unknown world setting in build config: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise QlabError(f"bad world setting in build config: {h5io.one_line(exc)}") from None
 
     def to_dict(self) -> dict:
         """JSON-able dict, with the world config expanded to every field (defaults included)."""
@@ -117,8 +159,8 @@ class BuildConfig:
                 rebase=RebasePolicy(**d.pop("rebase", {})),
                 **d,
             )
-        except (KeyError, TypeError) as exc:
-            raise QlabError(f"build config is malformed: {exc}") from None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise QlabError(f"build config is malformed: {h5io.one_line(exc)}") from None
 
     def fingerprint(self, urdf_sha256: str) -> str:
         """sha256 of the config, the robot files and the file-format version."""
@@ -162,6 +204,39 @@ def make_plan(config: BuildConfig) -> Plan:
     config.world_config()
     s2 = robot.n_postures**2
     return Plan(config, robot, robot.n_postures, -(-s2 // config.segment_length))
+
+
+def robot_files(robot: RobotSpec, source: str | None = None) -> dict[str, bytes]:
+    """The robot's description files as a database stores them: robot.toml and the files it names.
+
+    Stored are robot.toml, the URDF and (if the robot has one) its calibration record, under
+    their file names, byte for byte.
+
+    Args:
+        robot: the robot as loaded when the build started.
+        source: what it was loaded from (name or path); given, the robot is loaded again and
+            must still have the same ``urdf_sha256`` (the files did not change during the build).
+
+    Raises:
+        QlabError: the files cannot be read or changed during the build.
+    """
+    urdf = robot.urdf_path
+    paths = [urdf.parent / DESCRIPTION_FILE, urdf]
+    calibration = getattr(robot, "calibration", None)
+    if calibration is not None:
+        paths.append(Path(calibration))
+    try:
+        files = {p.name: p.read_bytes() for p in paths}
+    except OSError as exc:
+        raise QlabError(f"cannot read the robot files of {robot.name}: {h5io.os_error_text(exc)}") from None
+    if source is not None and load_robot(source).urdf_sha256 != robot.urdf_sha256:
+        raise QlabError(f"the robot files of {robot.name} changed during the build; rerun it")
+    return files
+
+
+def terrain_spec(name: str) -> dict:
+    """The terrain's parameters as stored in a database (JSON-able)."""
+    return dataclasses.asdict(load_terrain(name))
 
 
 def repeat_streams(seed: int, repeat: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
@@ -240,9 +315,95 @@ def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
     return out
 
 
+# ----- lock --------------------------------------------------------------------------------
+class BuildLock:
+    """An exclusive ``fcntl.flock`` on ``.<target name>.lock`` next to a target, for a whole build.
+
+    The lock file holds who took it (pid, host, start time), so a refused build can say who
+    holds it. It is removed on release; a build that finds the file replaced under it (a
+    release racing an acquire) retries on the new file.
+    """
+
+    def __init__(self, target: Path):
+        self.target = target
+        self.path = target.with_name(f".{target.name}.lock")
+        self._fd: int | None = None
+
+    def acquire(self) -> BuildLock:
+        """Take the lock or raise a one-line error naming its holder."""
+        import fcntl
+
+        for _ in range(20):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise QlabError(f"cannot build into {self.target.parent}: {h5io.os_error_text(exc)}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                holder = _read_holder(fd)
+                os.close(fd)
+                if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                    raise QlabError(
+                        f"another build of {self.target.name} is running ({holder}); wait for it or stop it"
+                    ) from None
+                raise QlabError(f"cannot lock {self.path}: {h5io.os_error_text(exc)}") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # released and removed between our open and flock: take the new file
+                os.close(fd)
+                continue
+            info = f"pid {os.getpid()} on {socket.gethostname()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}"
+            try:
+                os.ftruncate(fd, 0)
+                os.write(fd, info.encode())
+            except OSError:
+                pass  # the lock holds without the note
+            self._fd = fd
+            return self
+        raise QlabError(f"cannot lock {self.path}: it keeps being replaced")
+
+    def release(self) -> None:
+        """Remove the lock file and release the lock."""
+        if self._fd is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(self.path)
+        os.close(self._fd)  # closing releases the flock
+        self._fd = None
+
+
+def _read_holder(fd: int) -> str:
+    try:
+        text = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+    except OSError:
+        text = ""
+    return text or "holder unknown"
+
+
 # ----- checkpoint --------------------------------------------------------------------------
+def _unit_digest(arrays: dict) -> str:
+    """SHA-256 of a unit's arrays (names, dtypes, shapes and bytes), independent of key order."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+_UNIT_KEYS = (*FIELDS, "sim_steps", "rebases", "unit", "wall_seconds")
+
+
 class Checkpoint:
-    """A folder ``.<target name>.ckpt`` next to the target: a manifest and one npz per unit."""
+    """A folder ``.<target name>.ckpt`` next to the target: a manifest and one npz per unit.
+
+    Every unit file carries ``_unit`` (its index), ``_fingerprint`` (the build's) and
+    ``_sha256`` (of its arrays); :meth:`check` refuses a unit that lacks them, whose numbers
+    changed, that belongs to another index or build, or whose tour positions do not match.
+    """
 
     def __init__(self, target: Path, fingerprint: str, config: dict):
         self.target = target
@@ -251,16 +412,16 @@ class Checkpoint:
         self.config = config
 
     def open(self, restart: bool) -> set[int]:
-        """Create or reuse the folder; return the units already done."""
+        """Create or reuse the folder; return the units whose files exist (checked on load)."""
         manifest = self.dir / "manifest.json"
         if self.dir.exists():
             try:
                 old = json.loads(manifest.read_text())
             except (OSError, ValueError):
                 old = None
-            if old is None or old.get("fingerprint") != self.fingerprint:
+            if not isinstance(old, dict) or old.get("fingerprint") != self.fingerprint:
                 if not restart:
-                    why = "unreadable" if old is None else "made by a different config, robot or format version"
+                    why = "unreadable" if not isinstance(old, dict) else "made by a different config, robot or format"
                     raise QlabError(
                         f"checkpoint {self.dir.name} next to {self.target.name} is {why}; "
                         "rerun with --restart to discard it"
@@ -269,17 +430,17 @@ class Checkpoint:
             elif restart:
                 shutil.rmtree(self.dir)
         if not self.dir.exists():
-            self.dir.mkdir(parents=True)
-            tmp = manifest.with_suffix(".tmp")
-            tmp.write_text(
-                json.dumps(
-                    {"fingerprint": self.fingerprint, "config": self.config, "checkpoint_version": CHECKPOINT_VERSION},
-                    sort_keys=True,
-                )
+            try:
+                self.dir.mkdir(parents=True)
+            except OSError as exc:
+                raise QlabError(f"cannot create checkpoint {self.dir}: {h5io.os_error_text(exc)}") from None
+            blob = json.dumps(
+                {"fingerprint": self.fingerprint, "config": self.config, "checkpoint_version": CHECKPOINT_VERSION},
+                sort_keys=True,
             )
-            os.replace(tmp, manifest)
-        for stale in self.dir.glob("*.tmp*"):
-            stale.unlink()
+            h5io.write_bytes_atomic(manifest, blob.encode(), suffix=".tmp")
+        for stale in self.dir.glob("*.tmp*"):  # under the build lock every temp file here is stale
+            stale.unlink(missing_ok=True)
         done = set()
         for p in self.dir.glob("unit-*.npz"):
             try:
@@ -293,19 +454,58 @@ class Checkpoint:
         return self.dir / f"unit-{unit:06d}.npz"
 
     def save(self, unit: int, result: dict) -> None:
-        """Write a unit's arrays atomically (temp file, fsync, rename)."""
-        final = self.path(unit)
-        tmp = final.with_name(final.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **result)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
+        """Write a unit's arrays with its index, fingerprint and checksum, atomically (fsync, rename)."""
+        arrays = {k: np.asarray(v) for k, v in result.items()}
+        meta = {
+            "_unit": np.int64(unit),
+            "_fingerprint": np.str_(self.fingerprint),
+            "_format": np.int64(UNIT_FORMAT),
+            "_sha256": np.str_(_unit_digest(arrays)),
+        }
+        buf = io.BytesIO()
+        np.savez(buf, **arrays, **meta)
+        try:
+            h5io.write_bytes_atomic(self.path(unit), buf.getvalue(), suffix=".npz")
+        except QlabError as exc:
+            raise QlabError(f"cannot save checkpoint unit {unit}: {str(exc).split(': ', 1)[-1]}") from None
 
-    def load(self, unit: int) -> dict:
-        """Read a unit's arrays (a damaged file is removed and the unit redone)."""
-        with np.load(self.path(unit)) as z:
-            return {k: z[k] for k in z.files}
+    def load(self, unit: int, plan: Plan | None = None) -> dict:
+        """Read and check a unit's arrays.
+
+        Raises:
+            ValueError: the file is damaged or is not this build's unit ``unit`` (the caller
+                removes it and the unit is redone).
+        """
+        try:
+            with np.load(self.path(unit), allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError, KeyError, EOFError) as exc:
+            raise ValueError(f"unreadable ({h5io.one_line(exc)})") from None
+        except Exception as exc:  # zipfile raises assorted errors on damaged archives
+            raise ValueError(f"unreadable ({type(exc).__name__})") from None
+        self.check(unit, data, plan)
+        return {k: v for k, v in data.items() if not k.startswith("_")}
+
+    def check(self, unit: int, data: dict, plan: Plan | None) -> None:
+        """Raise ValueError unless ``data`` is this build's intact unit ``unit``."""
+        for key in ("_unit", "_fingerprint", "_sha256", *_UNIT_KEYS):
+            if key not in data:
+                raise ValueError(f"lacks {key!r} (made by an older qlab or damaged)")
+        if int(data["_unit"]) != unit or int(data["unit"]) != unit:
+            raise ValueError(f"holds unit {int(data['_unit'])}, not {unit}")
+        if str(data["_fingerprint"]) != self.fingerprint:
+            raise ValueError("belongs to another build (fingerprint differs)")
+        arrays = {k: v for k, v in data.items() if not k.startswith("_")}
+        if _unit_digest(arrays) != str(data["_sha256"]):
+            raise ValueError("its numbers do not match its checksum")
+        if plan is not None:
+            r, a, b = plan.unit_range(unit)
+            for k in FIELDS:
+                if data[k].shape != (b - a,):
+                    raise ValueError(f"{k} has {data[k].shape[0] if data[k].ndim else 0} entries, expected {b - a}")
+            tour = repeat_tour(plan, r)
+            if not (np.array_equal(data["start"], tour[a:b]) and np.array_equal(data["target"], tour[a + 1 : b + 1])):
+                raise ValueError("its transitions are not this unit's part of the tour")
 
     def remove(self) -> None:
         """Delete the folder."""
@@ -313,8 +513,7 @@ class Checkpoint:
 
 
 def _clean_stale_temps(target: Path) -> None:
-    for p in target.parent.glob(f".{target.stem}.tmp-*"):
-        p.unlink(missing_ok=True)
+    h5io.clean_stale_temps(target)
 
 
 # ----- the build ---------------------------------------------------------------------------
@@ -330,6 +529,8 @@ class Job:
     pending: list = field(default_factory=list)
     skipped: bool = False
     t_start: float = 0.0
+    redone: int = 0  # damaged checkpoint units removed and executed again
+    lock: BuildLock = None
 
 
 @dataclass(frozen=True)
@@ -349,16 +550,18 @@ class BuildSummary:
     worst_case_steps: int  # what a fixed worst-case duration (the time cap) would have cost
     wall_seconds: float
     skipped: bool = False
+    redone_units: int = 0  # damaged checkpoint units that were removed and executed again
 
     def line(self) -> str:
         """One-line summary for the CLI."""
         if self.skipped:
             return f"{self.path.name}: up to date (same config and robot), not rebuilt"
         per = max(1, self.transitions)
+        redone = f", {self.redone_units} damaged checkpoint unit(s) redone" if self.redone_units else ""
         return (
             f"{self.path.name}: {self.transitions // self.repeats} transitions x {self.repeats} repeats, "
             f"{self.failed} failed, {self.timeouts} hit the time cap, {self.rebases} rebases, "
-            f"mean {self.measured_steps / per:.0f} steps/transition (cap {self.worst_case_steps // per}); "
+            f"mean {self.measured_steps / per:.0f} steps/transition (cap {self.worst_case_steps // per}){redone}; "
             f"published {self.wall_seconds:.1f} s after the build started"
         )
 
@@ -392,6 +595,26 @@ def assemble(plan: Plan, results: dict[int, dict]) -> dict[str, np.ndarray]:
     return samples
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: stop the workers, keep the checkpoint, publish nothing."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def build(
     configs: Iterable[BuildConfig],
     out_dir: Path,
@@ -399,6 +622,7 @@ def build(
     executor: cf.Executor | None = None,
     workers: int | None = None,
     restart: bool = False,
+    force: bool = False,
     progress: bool = True,
     unit_fn: Callable = run_unit,
     created_utc: str | None = None,
@@ -411,42 +635,113 @@ def build(
         executor: where units run; default a local process pool of ``workers`` processes.
         workers: size of the default pool (default: CPU count).
         restart: discard existing checkpoints (and rebuild up-to-date databases).
+        force: replace an existing database made by a different config, or one that does not
+            verify (without it such a database is never touched).
         progress: show a tqdm progress bar (transitions/s, ETA) on stderr.
         unit_fn: the unit function (tests inject failures here).
         created_utc: fixed creation time for reproducible bytes.
 
     Raises:
-        QlabError: bad config, foreign checkpoint, or a unit that failed (named in the message);
-            nothing is published at a target whose build did not complete.
+        QlabError: bad config, a target locked by another build, an existing database of a
+            different config (without ``force``), a foreign checkpoint, a unit that failed
+            (named in the message) or a file system that refused; nothing is published at a
+            target whose build did not complete.
+        KeyboardInterrupt: Ctrl-C or SIGTERM; finished units stay checkpointed.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise QlabError(f"--out {out_dir} exists and is not a folder")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 512):
+        raise QlabError(f"workers must be an integer in 1..512, got {workers!r}")
     jobs: list[Job] = []
-    for config in configs:
+    for config in configs:  # validate everything before touching any file
         plan = make_plan(config)
         name = f"{plan.robot.name}-{config.terrain}.h5"
         target = out_dir / name
         if any(j.target == target for j in jobs):
             raise QlabError(f"two builds write {name}")
-        job = Job(config, target, plan)
-        fp = config.fingerprint(plan.robot.urdf_sha256)
-        if target.exists() and not restart and _up_to_date(target, fp):
-            job.skipped = True
-            jobs.append(job)
-            continue
-        _clean_stale_temps(target)
-        job.checkpoint = Checkpoint(target, fp, config.to_dict())
-        done = job.checkpoint.open(restart)
-        for u in sorted(done):
-            try:
-                job.results[u] = job.checkpoint.load(u)
-            except (OSError, ValueError, KeyError):
-                job.checkpoint.path(u).unlink(missing_ok=True)
-        job.pending = [u for u in range(plan.n_units) if u not in job.results]
-        jobs.append(job)
+        jobs.append(Job(config, target, plan))
+    if not jobs:
+        raise QlabError("nothing to build: give at least one robot and terrain")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QlabError(f"cannot create --out {out_dir}: {h5io.os_error_text(exc)}") from None
+    try:
+        with _sigterm_as_interrupt():
+            for job in jobs:
+                job.lock = BuildLock(job.target).acquire()
+            for job in jobs:
+                _prepare(job, restart=restart, force=force)
+            return _run(jobs, executor, workers, progress, unit_fn, created_utc)
+    finally:
+        for job in jobs:
+            if job.lock is not None:
+                job.lock.release()
 
+
+def _prepare(job: Job, *, restart: bool, force: bool) -> None:
+    """Decide what to do with an existing target and load the checkpoint (under the lock)."""
+    config, plan, target = job.config, job.plan, job.target
+    fp = config.fingerprint(plan.robot.urdf_sha256)
+    _clean_stale_temps(target)
+    job.checkpoint = Checkpoint(target, fp, config.to_dict())
+    if target.exists():
+        state = _existing(target, fp, config, plan.robot.urdf_sha256)
+        if state == "same":
+            if not restart:
+                job.skipped = True
+                if job.checkpoint.dir.exists():  # left by a build killed just after publishing
+                    job.checkpoint.remove()
+                return
+        elif state != "rebuild" and not force:
+            raise QlabError(f"{target} {state}; pass --force to replace it (or build into another --out)")
+    done = job.checkpoint.open(restart)
+    for u in sorted(done):
+        try:
+            job.results[u] = job.checkpoint.load(u, plan)
+        except ValueError:
+            job.checkpoint.path(u).unlink(missing_ok=True)
+            job.redone += 1
+    job.pending = [u for u in range(plan.n_units) if u not in job.results]
+
+
+def _comparable(config: dict, urdf_sha256: str) -> dict:
+    d = {k: v for k, v in config.items() if k != "robot"}  # a robot given by another path is the same robot
+    d["robot_files_sha256"] = urdf_sha256
+    return d
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            short = "robot_files_sha256" in key
+            out.append(f"{prefix}{key} {'changed' if short else f'{a!r} -> {b!r}'}")
+    return out
+
+
+def _existing(target: Path, fingerprint: str, config: BuildConfig, urdf_sha256: str) -> str:
+    """``"same"``, ``"rebuild"`` (same config, older file format) or why the file must not be replaced."""
+    try:
+        db = dbfile.read(target)
+    except QlabError as exc:
+        return f"exists but is not a sound reward database ({str(exc).removeprefix(f'{target}: ')})"
+    if db.attrs.get("build_fingerprint") == fingerprint:
+        return "same"  # a finished build (``complete`` is False only where every repeat failed)
+    old = _comparable(db.attrs.get("config", {}), str(db.attrs.get("urdf_sha256", "")))
+    new = _comparable(config.to_dict(), urdf_sha256)
+    diff = _differences(old, new)
+    if not diff:
+        return "rebuild"  # the same config in an older file format: the same measurements, rewritten
+    more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
+    return f"holds a different build ({', '.join(diff[:3])}{more})"
+
+
+def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildSummary]:
     total = sum(j.plan.n_transitions for j in jobs if not j.skipped)
     already = sum(sum(len(r["dx"]) for r in j.results.values()) for j in jobs if not j.skipped)
     summaries: dict[int, BuildSummary] = {}
@@ -454,12 +749,19 @@ def build(
     if own_pool and any(j.pending for j in jobs):
         n = workers or os.cpu_count() or 1
         # one worker runs in this process: no pool start-up, same results
-        executor = InlineExecutor() if n == 1 else cf.ProcessPoolExecutor(max_workers=n, mp_context=_mp_context())
+        executor = (
+            InlineExecutor()
+            if n == 1
+            else cf.ProcessPoolExecutor(
+                max_workers=n, mp_context=_mp_context(), initializer=_worker_init, initargs=(os.getpid(),)
+            )
+        )
     bar = None
     if progress and total:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=already, unit="tr", desc="build", dynamic_ncols=True, smoothing=0.05)
+    interrupted = False
     try:
         futures = {}
         t_start = time.perf_counter()
@@ -476,11 +778,16 @@ def build(
             job = jobs[ji]
             try:
                 res = fut.result()
+            except cf.process.BrokenProcessPool:
+                raise QlabError(
+                    f"a worker process of the {job.target.name} build died (killed, or out of memory); "
+                    "completed units are checkpointed, rerun to resume"
+                ) from None
             except Exception as exc:  # a worker raised: stop, name the unit, publish nothing
                 for f in futures:
                     f.cancel()
                 r, a, b = job.plan.unit_range(u)
-                msg = str(exc).splitlines()[0] if str(exc) else ""
+                msg = h5io.one_line(str(exc)) if str(exc) else ""
                 raise QlabError(
                     f"unit {u} of {job.target.name} (repeat {r}, tour transitions {a}-{b - 1}) failed: "
                     f"{type(exc).__name__}: {msg}; completed units are checkpointed, rerun to resume"
@@ -491,10 +798,15 @@ def build(
                 bar.update(len(res["dx"]))
             if len(job.results) == job.plan.n_units:
                 summaries[ji] = _publish(job, created_utc, t_start)
+    except BaseException:
+        interrupted = True
+        raise
     finally:
         if bar is not None:
             bar.close()
         if own_pool and executor is not None:
+            if interrupted:
+                _stop_workers(executor)
             executor.shutdown(wait=True, cancel_futures=True)
     out = []
     for ji, job in enumerate(jobs):
@@ -519,6 +831,61 @@ def build(
         else:
             out.append(summaries[ji])
     return out
+
+
+def _stop_workers(executor) -> None:
+    """End a local pool's workers now (a unit in flight is lost; its checkpointed peers are kept)."""
+    for proc in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Runs in every local worker: die with the build, leave Ctrl-C to the build."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the build stops its workers; no traceback from each
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent(parent_pid)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Kill this process when its parent goes (prctl PR_SET_PDEATHSIG on Linux, plus a watch thread).
+
+    A forkserver worker's parent is the fork server, which exits when the build does; the
+    watch thread also catches the build itself going (its pid no longer alive, or reparenting).
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    ppid = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != ppid or not _alive(parent_pid):
+                os._exit(1)
+
+    threading.Thread(target=watch, name="qlab-parent-watch", daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie, killed but not yet reaped, counts as gone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            state = fh.read().rsplit(b")", 1)[-1].split()[0]
+        return state not in (b"Z", b"X")
+    except (OSError, IndexError):
+        return True
 
 
 def _mp_context():
@@ -562,14 +929,6 @@ class InlineExecutor(cf.Executor):
             self._calls.clear()
 
 
-def _up_to_date(target: Path, fingerprint: str) -> bool:
-    try:
-        db = dbfile.read(target)
-    except QlabError:
-        return False
-    return db.attrs.get("build_fingerprint") == fingerprint and bool(db.attrs.get("complete"))
-
-
 def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
     from lab.sim.world import FLAG_TIMEOUT
 
@@ -599,9 +958,13 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
                 "timeouts": int(((flags & FLAG_TIMEOUT) != 0).sum()),
             },
             created_utc=created_utc,
+            robot_files=robot_files(plan.robot, config.robot),
+            terrain_spec=terrain_spec(config.terrain),
         )
-    except (ValueError, OSError) as exc:
-        raise QlabError(f"cannot write {job.target.name}: {exc}") from None
+    except ValueError as exc:
+        raise QlabError(f"cannot write {job.target.name}: {h5io.one_line(exc)}") from None
+    except QlabError as exc:
+        raise QlabError(f"{exc}; the finished units stay checkpointed, rerun to publish") from None
     job.checkpoint.remove()
     return BuildSummary(
         path=job.target,
@@ -616,4 +979,5 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
         sim_steps=sim,
         worst_case_steps=plan.n_transitions * cap_steps,
         wall_seconds=time.perf_counter() - t_start,
+        redone_units=job.redone,
     )

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -17,8 +19,13 @@ examples:
   qlab build --preset paper            # the databases the reproduce report uses
 
 A killed build resumes from its checkpoint when rerun with the same options; --restart
-discards the checkpoint (and rebuilds databases that are already up to date).
+discards the checkpoint (and rebuilds databases that are already up to date). An existing
+database made with other options (or another robot) is never replaced without --force, and
+only one build at a time may write a database (a second one says which process holds it).
 """
+
+MAX_WORKERS = 512
+HANDSHAKE_SECONDS = 10.0  # s, bound on connecting to a Dask scheduler
 
 PRESETS = {
     # seed 001: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
@@ -53,6 +60,9 @@ def register(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="no servo angle error or friction variation")
     p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
     p.add_argument(
+        "--force", action="store_true", help="replace an existing database made with other options or robot files"
+    )
+    p.add_argument(
         "--segment-length",
         type=int,
         default=625,
@@ -74,9 +84,14 @@ def run(args) -> int:
     else:
         if not args.robot:
             raise QlabError("give a ROBOT (caterpillar, starfish, or a robot.toml path) or --preset paper")
-        specs = [(args.robot, t.strip(), args.repeats) for t in args.terrain.split(",") if t.strip()]
-    if args.workers is not None and args.workers < 1:
-        raise QlabError("--workers must be >= 1")
+        terrains = [t.strip() for t in args.terrain.split(",")]
+        if not any(terrains):
+            raise QlabError("--terrain is empty; give one or more terrain names, e.g. --terrain flat,uphill")
+        if not all(terrains):
+            raise QlabError(f"--terrain {args.terrain!r} has an empty name between its commas")
+        specs = [(args.robot, t, args.repeats) for t in terrains]
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise QlabError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     noise = NoiseConfig(enabled=not args.no_noise)
     configs = [
         BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise)
@@ -85,14 +100,7 @@ def run(args) -> int:
     executor = None
     client = None
     if args.scheduler:
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise QlabError("--scheduler needs dask.distributed: pip install 'qlab[cluster]'") from None
-        try:
-            client = Client(args.scheduler, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise QlabError(f"cannot reach Dask scheduler {args.scheduler}: {exc}") from None
+        client = connect_scheduler(args.scheduler)
         executor = client.get_executor()
     t0 = time.perf_counter()
     try:
@@ -102,11 +110,13 @@ def run(args) -> int:
             executor=executor,
             workers=args.workers or os.cpu_count(),
             restart=args.restart,
+            force=args.force,
             progress=not args.quiet,
         )
     finally:
         if client is not None:
-            client.close()
+            with contextlib.suppress(Exception):
+                client.close(timeout=HANDSHAKE_SECONDS)
     for s in summaries:
         print(s.line())
     built = [s for s in summaries if not s.skipped]
@@ -115,3 +125,38 @@ def run(args) -> int:
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0
+
+
+def connect_scheduler(address: str, timeout: float = HANDSHAKE_SECONDS):
+    """A ``dask.distributed.Client`` of ``address``, or a one-line error within ``timeout`` seconds.
+
+    Dask's own connect timeout does not bound a peer that accepts the connection but never
+    speaks the protocol, so the handshake runs in a daemon thread that is abandoned at the
+    deadline.
+    """
+    if not isinstance(address, str) or "://" not in address or not address.split("://", 1)[1]:
+        raise QlabError(f"--scheduler {address!r} is not a scheduler address; expected e.g. tcp://host:8786")
+    try:
+        import dask
+        from dask.distributed import Client
+    except ImportError:
+        raise QlabError("--scheduler needs dask.distributed: pip install 'qlab[cluster]'") from None
+    box: dict = {}
+
+    def connect() -> None:
+        try:
+            with dask.config.set({"distributed.comm.timeouts.connect": f"{timeout}s"}):
+                box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # noqa: BLE001 - reported on the calling thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, name="qlab-dask-handshake", daemon=True)
+    thread.start()
+    thread.join(timeout + 2.0)
+    if thread.is_alive():
+        raise QlabError(f"Dask scheduler {address} did not complete the handshake within {timeout:g} s")
+    if "error" in box:
+        exc = box["error"]
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise QlabError(f"cannot reach Dask scheduler {address}: {text}")
+    return box["client"]
