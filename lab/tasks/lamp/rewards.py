@@ -1,0 +1,79 @@
+"""Table 2 of [Lamp robot]: the reward of each learned behaviour, in the reading qlab adopts.
+
+Table 2 gives, per behaviour, a shoulder and a head term in the scale ``s`` (1-10) of the
+servo's state bin; its formulas are garbled in the paper's text. The reading (docs/lamp.md has
+the argument):
+
+============================  ============================  ==========================
+Table 2 as printed            read as                        best scale
+============================  ============================  ==========================
+Human Coming (Shoulder)       ((10/2) - abs(s - 10/2)) - 10/2 = -|s - 5|   s = 5
+  ``((s/2) - abs(s)) - s/2``
+Human Coming (Head)           s/2 - s/4 = s/4 (as printed)    s = 10
+Light On (Shoulder)           as Human Coming (Shoulder)      s = 5
+Light On (Head)               ((10/2) - s)/2 (as printed)      s = 1
+============================  ============================  ==========================
+
+The light has no term in Table 2; the paper's light behaviour "turns on the lamp light on the
+desk" (Fig. 5), so qlab adds -1 while the light is off in the light behaviour (0 when on) and
+nothing in the person behaviour. The reward of a tick is that of the posture (and light) the
+tick ends in. Its best value is 2.0 for the light behaviour (the value the paper's Fig. 8 rises
+to) and 2.5 for the person behaviour.
+"""
+
+from __future__ import annotations
+
+from lab.errors import QlabError
+from lab.tasks.lamp.spaces import ANGLE_BINS
+
+__all__ = ["LEARNED", "reward", "goal_posture", "best_reward", "shoulder_term", "head_term", "light_term"]
+
+LEARNED = ("person", "light")  # the learned behaviours, each with its own Q table
+_HALF = ANGLE_BINS / 2  # 10/2 in Table 2
+
+
+def _check(behaviour: str) -> None:
+    if behaviour not in LEARNED:
+        raise QlabError(f"unknown learned behaviour {behaviour!r}; choose one of {', '.join(LEARNED)}")
+
+
+def shoulder_term(behaviour: str, s: int) -> float:
+    """Table 2's shoulder term at scale ``s`` (1-10): -|s - 5| for both behaviours."""
+    _check(behaviour)
+    return (_HALF - abs(s - _HALF)) - _HALF
+
+
+def head_term(behaviour: str, s: int) -> float:
+    """Table 2's head term at scale ``s`` (1-10): s/4 (person), (5 - s)/2 (light)."""
+    _check(behaviour)
+    if behaviour == "person":
+        return s / 2 - s / 4
+    return (_HALF - s) / 2
+
+
+def light_term(behaviour: str, light: bool) -> float:
+    """Qlab's light term: -1 with the light off in the light behaviour, else 0."""
+    _check(behaviour)
+    return -1.0 if (behaviour == "light" and not light) else 0.0
+
+
+def reward(behaviour: str, shoulder_bin: int, head_bin: int, light: bool) -> float:
+    """Reward of ending a tick in these servo bins (0-9) with the light on / off."""
+    return (
+        shoulder_term(behaviour, shoulder_bin + 1) + head_term(behaviour, head_bin + 1) + light_term(behaviour, light)
+    )
+
+
+def goal_posture(behaviour: str) -> tuple[int, int, bool | None]:
+    """(shoulder bin, head bin, light) where ``reward`` is largest (light None: either)."""
+    _check(behaviour)
+    bins = range(ANGLE_BINS)
+    sh = max(bins, key=lambda b: (shoulder_term(behaviour, b + 1), -b))
+    hd = max(bins, key=lambda b: (head_term(behaviour, b + 1), -b))
+    return sh, hd, (True if behaviour == "light" else None)
+
+
+def best_reward(behaviour: str) -> float:
+    """The largest reward of a tick in ``behaviour``."""
+    sh, hd, light = goal_posture(behaviour)
+    return reward(behaviour, sh, hd, bool(light))
