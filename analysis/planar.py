@@ -235,13 +235,6 @@ def with_reward(db, name: str, extra):
     )
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
-        return a.resolve() == b.resolve()
-
-
 def write_database(
     db,
     out: str | os.PathLike,
@@ -252,6 +245,9 @@ def write_database(
 ) -> Path:
     """Write a new database: the same samples (hence the same statistics) plus ``rewards``.
 
+    The writing is the format layer's (:func:`lab.formats.reward_db.write_derived`): it carries
+    over the robot files, terrain and provenance and never touches the schema's attributes.
+
     Args:
         db: the input :class:`lab.formats.reward_db.RewardDatabase` or its path (never modified).
         out: the new file.
@@ -261,60 +257,13 @@ def write_database(
             ``derived`` together with the input's name, build time and seed.
 
     Returns:
-        The path written (atomically, by :func:`lab.formats.reward_db.write`).
+        The path written (atomically and durably).
     """
     from lab.formats import reward_db
 
-    db = _read(db)
-    out = Path(out)
-    if db.path is not None and (_same_file(out, Path(db.path)) or out.resolve() == Path(db.path).resolve()):
-        raise QlabError(f"--out {out} is the input database; write the combined database to a new file")
-    if out.exists() and not force:
-        raise QlabError(f"{out} exists; pass --force to replace it")
-    if out.is_dir():
-        raise QlabError(f"{out} is a directory")
-    for name in rewards:
-        if name in db.reward:
-            raise QlabError(f"the database already has a reward {name!r}; choose another name")
-    kept = {}
-    for name, values in db.reward.items():
-        if name in reward_db.REWARDS:
-            continue
-        info = db.reward_info.get(name, {})
-        kept[name] = reward_db.ExtraReward(
-            values, db.scale[name], db.reward_unit[name], info.get("source", ""), info.get("description", "")
-        )
-    reserved = set(reward_db.REQUIRED_ATTRS) | {"hdf5_version"}
-    attrs = {k: v for k, v in db.attrs.items() if k not in reserved}
-    previous = attrs.pop("derived", None)
-    derived = {
-        "from_database": Path(db.path).name if db.path is not None else "",
-        "from_created_utc": db.attrs.get("created_utc", ""),
-        "tool": "qlab-analyze combine",
-        "rewards": {name: {"source": r.source, "scale": float(r.scale), "unit": r.unit} for name, r in rewards.items()},
-        **dict(provenance or {}),
-    }
-    if previous is not None:
-        derived["previous"] = previous
-    attrs["derived"] = derived
-    try:
-        return reward_db.write(
-            out,
-            robot=db.robot,
-            terrain=db.terrain,
-            postures=db.postures,
-            samples=db.samples,
-            config=db.attrs["config"],
-            seed=int(db.attrs["seed"]),
-            urdf_sha256=str(db.attrs["urdf_sha256"]),
-            complete=db.complete,
-            extra_rewards={**kept, **rewards},
-            extra_attrs=attrs,
-        )
-    except ValueError as exc:
-        raise QlabError(f"cannot write {out}: {exc}") from None
-    except OSError as exc:
-        raise QlabError(f"cannot write {out}: {exc.strerror or exc}") from None
+    return reward_db.write_derived(
+        _read(db), out, rewards, force=force, provenance=provenance, tool="qlab-analyze combine"
+    )
 
 
 # ----------------------------------------------------------------------------- studies

@@ -132,12 +132,9 @@ class BuildConfig:
 
     def world_config(self):
         """The :class:`lab.sim.world.WorldConfig` of this build."""
-        from lab.sim.world import WorldConfig
+        from lab.sim.replay import checked_world_config  # the same checks as a database's stored settings
 
-        try:
-            return WorldConfig(**self.world)
-        except (TypeError, ValueError) as exc:
-            raise QlabError(f"bad world setting in build config: {h5io.one_line(exc)}") from None
+        return checked_world_config(self.world)
 
     def to_dict(self) -> dict:
         """JSON-able dict, with the world config expanded to every field (defaults included)."""

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
+import sys
 from pathlib import Path
 
 from lab.errors import QlabError
+from lab.formats import h5io
 
 EXAMPLE = """\
 examples:
@@ -25,7 +29,9 @@ dx, dy, dyaw of the same transitions (on the database's own terrain).
 predicted_travel_mm {x, y}, mm_per_step_xy {x, y}, direction_deg, trajectory [{x, y, yaw}]
 (mm, mm, deg; row 0 is the settled start), predicted_trajectory, transitions, postures, ...
 --gif renders the motion in real time (or one frame per step with --per-step) with PyBullet's
-TinyRenderer (no display needed).
+TinyRenderer (no display needed); a GIF that could need more than 2 GiB of frames is refused up
+front. The robot and terrain are the ones stored in the database at build time; a warning on
+stderr says when a built-in robot or terrain of the same name differs.
 """
 
 
@@ -44,7 +50,9 @@ def register(sub) -> None:
     p.add_argument("--motion-form", required=True, help="comma-separated posture ids of the cycle, e.g. 2,23,5,4,15")
     p.add_argument("--terrain", help="terrain to replay on (default: the database's)")
     p.add_argument("--steps", type=int, default=20, help="transitions to execute (default 20, seed 001 Fig. 11)")
-    p.add_argument("--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step (default 0)")
+    p.add_argument(
+        "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--gif", metavar="FILE", help="write an animated GIF of the replay")
     p.add_argument("--gif-size", default="320x240", metavar="WxH", help="GIF frame size in px (default 320x240)")
@@ -65,6 +73,26 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _check_writable(path: Path) -> None:
+    """Refuse a --gif that cannot be written before the replay runs (folder, read-only, full)."""
+    if path.is_dir():
+        raise QlabError(f"--gif {path} is a folder")
+    folder = path.parent
+    if not folder.is_dir():
+        raise QlabError(f"--gif {path}: folder {folder} does not exist")
+    probe = folder / f".{path.name}.probe-{os.getpid()}"
+    try:
+        with open(probe, "wb") as fh:
+            fh.write(b"GIF89a")
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise QlabError(f"cannot write --gif {path}: {h5io.os_error_text(exc)}") from None
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+
+
 def run(args) -> int:
     """Run the verb."""
     from lab.cli.execute import parse_ids
@@ -72,17 +100,18 @@ def run(args) -> int:
     from lab.sim.replay import RenderConfig, replay, write_gif
 
     form = parse_ids(args.motion_form, "motion-form")
-    if not math.isfinite(args.along):
-        raise QlabError(f"--along must be a finite number of degrees, got {args.along}")
+    if not (math.isfinite(args.along) and abs(args.along) <= 360.0):
+        raise QlabError(f"--along must be a number of degrees in -360..360, got {args.along:g}")
     render = None
     if args.gif:
         w, h = _size(args.gif_size)
         fps = args.fps if args.fps is not None else (4.0 if args.per_step else 20.0)
         render = RenderConfig(width=w, height=h, fps=fps, realtime=not args.per_step)
-        if Path(args.gif).is_dir():
-            raise QlabError(f"--gif {args.gif} is a directory")
+        _check_writable(Path(args.gif))
     db = reward_db.read(args.db)
     res = replay(db, form, terrain=args.terrain, steps=args.steps, along_deg=args.along, render=render)
+    for note in res.warnings:
+        print(f"qlab: warning: {note}", file=sys.stderr)
     if args.gif:
         write_gif(res.frames, args.gif, fps=render.fps)
     if args.json:

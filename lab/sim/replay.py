@@ -28,6 +28,14 @@ What is measured (decisions documented once, here):
   form (mean of ``mean dx`` over the cycle) when N is a whole number of cycles.
 - Physics is the database's: its ``config["world"]`` settings, no rig noise (the database
   averaged noisy repeats; the replay is one clean rollout). No rebasing: the plane is large.
+  Settings read from a file are validated like ones given in code (:func:`checked_world_config`),
+  including that a transition and a settle each take at most ``MAX_CAP_STEPS`` simulation steps,
+  so every loop of a replay is bounded.
+- The robot and terrain are the database's own: the robot.toml and URDF stored in it at build
+  time and its terrain parameters (format version 2). A built-in robot or terrain of the same
+  name that differs is not used; the result carries a warning saying so. A version-1 database
+  (no stored robot) falls back to the built-in robot of its name, with a warning if that robot's
+  files are not the ones the database was built with.
 - A transition the world flags as failed (robot flipped, simulation diverged) ends the replay;
   ``completed_steps`` says how many transitions were measured and travel per step is over those.
 
@@ -51,7 +59,7 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
+import io
 import math
 import os
 from collections.abc import Sequence
@@ -61,13 +69,58 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
+from lab.formats import h5io
+from lab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
 from lab.sim.world import World, WorldConfig
-from lab.terrains import Terrain, load_terrain
+from lab.terrains import Surface, Terrain, load_terrain, terrain_names
 
-__all__ = ["MAX_STEPS", "RenderConfig", "ReplayResult", "predict", "replay", "write_gif"]
+__all__ = [
+    "MAX_CAP_STEPS",
+    "MAX_FRAME_BYTES",
+    "MAX_STEPS",
+    "RenderConfig",
+    "ReplayResult",
+    "checked_world_config",
+    "database_robot",
+    "database_terrain",
+    "predict",
+    "replay",
+    "write_gif",
+]
 
 MAX_STEPS = 10_000  # transitions; a guard against typos, far beyond any study's needs
+MAX_CAP_STEPS = 100_000  # simulation steps of one transition or settle (default 480 and 720)
+MAX_FRAME_BYTES = 2 * 1024**3  # bytes of GIF frames a replay may hold in memory (worst case, checked up front)
+MAX_ALONG_DEG = 360.0  # |along_deg| beyond one turn is a typo, not a direction
+
+
+def checked_world_config(settings: dict | WorldConfig) -> WorldConfig:
+    """World settings (a dict as stored in a database, or a WorldConfig) validated for use.
+
+    Besides :class:`WorldConfig`'s own checks, the time caps must fit ``MAX_CAP_STEPS``
+    simulation steps (``transition_cap / time_step`` and ``settle_cap / time_step``): a
+    stored time step of 1e-12 s would otherwise make one transition run for days.
+
+    Raises:
+        QlabError: an unknown or malformed setting, or caps beyond ``MAX_CAP_STEPS`` steps.
+    """
+    if isinstance(settings, WorldConfig):
+        cfg = settings
+    else:
+        if not isinstance(settings, dict):
+            raise QlabError(f"world settings must be a table of WorldConfig fields, got {type(settings).__name__}")
+        try:
+            cfg = WorldConfig(**settings)
+        except (TypeError, ValueError) as exc:
+            raise QlabError(f"world settings do not fit this qlab: {h5io.one_line(exc)}") from None
+    for cap in ("transition_cap", "settle_cap"):
+        steps = getattr(cfg, cap) / cfg.time_step
+        if not steps <= MAX_CAP_STEPS:
+            raise QlabError(
+                f"world settings: {cap} {getattr(cfg, cap):g} s at time_step {cfg.time_step:g} s is {steps:.3g} "
+                f"simulation steps, more than {MAX_CAP_STEPS}"
+            )
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -128,6 +181,7 @@ class ReplayResult:
     failure: str
     world_config: dict
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
+    warnings: tuple[str, ...] = ()  # e.g. a built-in robot of the same name differs from the stored one
 
     @property
     def travel_mm(self) -> tuple[float, float]:
@@ -229,6 +283,7 @@ class ReplayResult:
             if self.predicted is None
             else [{"x": float(x), "y": float(y), "yaw": float(w)} for x, y, w in self.predicted],
             "transitions": [t.to_dict() for t in self.transitions],
+            "warnings": list(self.warnings),
         }
 
 
@@ -293,8 +348,66 @@ def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray
     return out
 
 
+def database_robot(db) -> tuple[RobotSpec, list[str]]:
+    """The robot a database was built with, and warnings about it.
+
+    Rebuilt from the robot files stored in the database; a version-1 database (none stored)
+    falls back to the built-in robot of its name.
+
+    Raises:
+        QlabError: the stored files do not load or do not match the database's ``urdf_sha256``,
+            or (version 1) there is no built-in robot of that name.
+    """
+    notes: list[str] = []
+    stored_sha = str(db.attrs.get("urdf_sha256", ""))
+    if db.robot_files:
+        from lab.formats.reward_db import ROBOT_DESCRIPTION
+
+        files = dict(db.robot_files)
+        toml = files.pop(ROBOT_DESCRIPTION)
+        robot = load_robot_from_text(toml, files)
+        if robot.urdf_sha256 != stored_sha:
+            raise QlabError(f"the robot files stored in the database do not match its urdf_sha256 ({db.robot!r})")
+        if robot.name in builtin_robots() and load_robot(robot.name).urdf_sha256 != stored_sha:
+            notes.append(
+                f"the built-in robot {robot.name!r} differs from the one this database was built with; "
+                "replaying the stored one"
+            )
+        return robot, notes
+    if db.robot not in builtin_robots():
+        raise QlabError(
+            f"the database stores no robot files (format version {db.attrs.get('format_version')}) and there is "
+            f"no built-in robot {db.robot!r}; rebuild it with this qlab"
+        )
+    robot = load_robot(db.robot)
+    if robot.urdf_sha256 != stored_sha:
+        notes.append(
+            f"the database stores no robot files and the built-in robot {db.robot!r} is not the one it was built "
+            "with (its files changed); the replay may not match the prediction"
+        )
+    return robot, notes
+
+
+def database_terrain(db) -> tuple[Terrain, list[str]]:
+    """The terrain a database was built on (its stored parameters, else the built-in of its name)."""
+    notes: list[str] = []
+    spec = db.attrs.get("terrain_spec")
+    if isinstance(spec, dict):
+        try:
+            terrain = Terrain(**{**spec, "surface": Surface(**spec["surface"])})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise QlabError(f"the database's terrain parameters do not fit this qlab: {h5io.one_line(exc)}") from None
+        if terrain.name in terrain_names() and load_terrain(terrain.name) != terrain:
+            notes.append(
+                f"the built-in terrain {terrain.name!r} differs from the one this database was built on; "
+                "replaying on the stored one"
+            )
+        return terrain, notes
+    return load_terrain(db.terrain), notes
+
+
 def _resolve(db_or_robot, terrain, world_config):
-    """(robot spec, terrain, world config, database or None)."""
+    """(robot spec, terrain, world config, database or None, warnings)."""
     from lab.formats import reward_db
 
     db = None
@@ -306,18 +419,20 @@ def _resolve(db_or_robot, terrain, world_config):
         if not isinstance(db_or_robot, RobotSpec | str | os.PathLike):
             raise QlabError(f"replay needs a reward database or a robot, got {type(db_or_robot).__name__}")
         robot = db_or_robot if isinstance(db_or_robot, RobotSpec) else load_robot(db_or_robot)
-        cfg = world_config or WorldConfig()
-        return robot, load_terrain(terrain or "flat"), cfg, None
-    robot = load_robot(db.robot)
+        cfg = checked_world_config(world_config or WorldConfig())
+        return robot, load_terrain(terrain or "flat"), cfg, None, []
+    robot, notes = database_robot(db)
     if robot.n_postures != db.n_states:
         raise QlabError(f"database has {db.n_states} postures, robot {robot.name!r} has {robot.n_postures}")
     if world_config is None:
-        settings = db.attrs.get("config", {}).get("world", {})
-        try:
-            world_config = WorldConfig(**settings)
-        except TypeError as exc:
-            raise QlabError(f"the database's world settings do not fit this qlab: {exc}") from None
-    return robot, load_terrain(terrain or db.terrain), world_config, db
+        world_config = db.attrs.get("config", {}).get("world", {})
+    cfg = checked_world_config(world_config)
+    if terrain is None:
+        terr, more = database_terrain(db)
+        notes += more
+    else:
+        terr = load_terrain(terrain)
+    return robot, terr, cfg, db, notes
 
 
 def replay(
@@ -353,11 +468,13 @@ def replay(
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or not 1 <= steps <= MAX_STEPS:
         raise QlabError(f"steps must be an integer in 1..{MAX_STEPS}, got {steps!r}")
     steps = int(steps)
-    if not (isinstance(along_deg, int | float) and math.isfinite(along_deg)):
-        raise QlabError(f"along_deg must be a finite number of degrees, got {along_deg!r}")
-    robot, terr, cfg, db = _resolve(db_or_robot, terrain, world_config)
+    if not (isinstance(along_deg, int | float) and math.isfinite(along_deg) and abs(along_deg) <= MAX_ALONG_DEG):
+        raise QlabError(f"along_deg must be a number of degrees in -360..360, got {along_deg!r}")
+    robot, terr, cfg, db, notes = _resolve(db_or_robot, terrain, world_config)
     form = _check_form(motion_form, robot.n_postures)
     seq = _sequence(form, steps)
+    if render is not None:
+        _check_frame_budget(render, cfg, steps)
 
     traj = np.zeros((steps + 1, 3))
     records = []
@@ -419,7 +536,22 @@ def replay(
         failure=failure,
         world_config=cfg.to_dict(),
         frames=frames,
+        warnings=tuple(notes),
     )
+
+
+def _check_frame_budget(render: RenderConfig, cfg: WorldConfig, steps: int) -> None:
+    """Refuse up front a rendering whose frames could exceed ``MAX_FRAME_BYTES`` in the worst case."""
+    frames = steps + 1
+    if render.realtime:
+        frame_steps = max(1, int(round(1.0 / (render.fps * cfg.time_step))))
+        frames += steps * (int(math.ceil(cfg.transition_cap / cfg.time_step)) // frame_steps + 1)
+    need = frames * render.width * render.height * 3
+    if need > MAX_FRAME_BYTES:
+        raise QlabError(
+            f"a GIF of {steps} steps at {render.width}x{render.height} px could need {need / 1024**3:.1f} GiB of "
+            f"frames (limit {MAX_FRAME_BYTES / 1024**3:g} GiB); use fewer steps, one frame per step or a smaller size"
+        )
 
 
 # ----- rendering ---------------------------------------------------------------------------
@@ -496,7 +628,7 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: float = 4.0) -> Path:
-    """Write RGB frames as a looping animated GIF (Pillow), atomically (temp file + rename).
+    """Write RGB frames as a looping animated GIF (Pillow), atomically and durably.
 
     Args:
         frames: (H, W, 3) uint8 arrays, all the same size.
@@ -516,21 +648,19 @@ def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: flo
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     duration = max(20, int(round(1000.0 / fps)))  # ms per frame
     last_hold = max(duration, 1000)  # ms: pause on the final pose before looping
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.gif")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        images[0].save(
-            tmp,
-            format="GIF",
-            save_all=True,
-            append_images=images[1:],
-            duration=[duration] * (len(images) - 1) + [last_hold],
-            loop=0,
-            optimize=False,
-        )
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise QlabError(f"cannot write {path}: {exc}") from None
-    return path
+    buf = io.BytesIO()
+    images[0].save(
+        buf,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        duration=[duration] * (len(images) - 1) + [last_hold],
+        loop=0,
+        optimize=False,
+    )
+    if not path.parent.is_dir():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise QlabError(f"cannot write {path}: {h5io.os_error_text(exc)}") from None
+    return h5io.write_bytes_atomic(path, buf.getvalue(), suffix=".gif")  # temp, fsync, rename: never half a GIF
