@@ -190,7 +190,7 @@ def run(args) -> int:
     if session.n_runs * session.steps >= 50_000_000:  # about a second of learning or more
         from tqdm import tqdm
 
-        bar = tqdm(total=session.n_runs, unit="run", desc="learning", file=sys.stderr, leave=False)
+        bar = tqdm(total=session.n_runs, unit="run", desc="learning", file=sys.stderr, leave=False, disable=None)
     res = session.run(progress=None if bar is None else lambda i: bar.update(1))
     if bar is not None:
         bar.close()
