@@ -1,8 +1,8 @@
-"""Motion forms during learning: history, names, frequency, effective action (seed 001, 4.2-4.3).
+"""Motion forms during learning: history, names, frequency, effective action ([Hara] 4.2-4.3).
 
 The greedy policy of a Q table, walked from the start posture, falls into a cycle: the
-**motion form** (seed 001, 4.2; extraction and its conventions live in :mod:`lab.offline.evaluation`:
-ties go to the lowest posture id, a form is rotated to start at its smallest id). Seed 001
+**motion form** ([Hara] 4.2; extraction and its conventions live in :mod:`lab.offline.evaluation`:
+ties go to the lowest posture id, a form is rotated to start at its smallest id). [Hara]
 watched the form every 100 learning steps up to 5000 steps, named the representative ones
 Type A-D (Fig. 7) and drew which one was greedy when (Fig. 8). Section 4.3 then asks which
 step of a form does the work (the rear part "pushes" from 14 to 20): the **effective action**.
@@ -77,7 +77,7 @@ __all__ = [
     "plot_form_frequency",
 ]
 
-PAPER_EVERY = 100  # seed 001, 4.2: forms extracted every 100 learning steps
+PAPER_EVERY = 100  # [Hara] 4.2: forms extracted every 100 learning steps
 PAPER_UNTIL = 5000  # ... until 5000 steps
 _MEASURE_UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
 
@@ -189,7 +189,7 @@ class Transition:
 
 @dataclass(frozen=True)
 class EffectiveActions:
-    """Which transitions of a motion form carry its travel (seed 001, 4.3's "pushing" step).
+    """Which transitions of a motion form carry its travel ([Hara] 4.3's "pushing" step).
 
     Attributes:
         form: posture ids of the cycle.
@@ -232,7 +232,7 @@ class EffectiveActions:
 
 
 def greedy_form(mdp: TabularMDP, q: np.ndarray) -> tuple[int, ...]:
-    """The motion form of Q table ``q``: the greedy cycle from the start state (seed 001, 4.2).
+    """The motion form of Q table ``q``: the greedy cycle from the start state ([Hara] 4.2).
 
     Args:
         mdp: the problem.
@@ -272,15 +272,15 @@ def form_history(
     every: int | None = None,
     skip_initial: bool = True,
 ) -> list[RunForms]:
-    """History of the greedy motion form of every run (seed 001, 4.2 and Fig. 8).
+    """History of the greedy motion form of every run ([Hara] 4.2 and Fig. 8).
 
     Args:
         source: a results file path, a :class:`lab.formats.results.Results`, a sequence of
             :class:`lab.offline.evaluation.RunEvaluation`, or a sequence of
             :class:`lab.offline.learners.LearningRun` (evaluated on ``mdp``).
         mdp: the problem the runs learned (needed for ``LearningRun`` sources only).
-        until: keep evaluation points up to this learning step (seed 001: 5000); None keeps all.
-        every: keep only points whose step is a multiple of this (seed 001: 100); None keeps
+        until: keep evaluation points up to this learning step ([Hara]: 5000); None keeps all.
+        every: keep only points whose step is a multiple of this ([Hara]: 100); None keeps
             every recorded point.
         skip_initial: drop step 0, the untrained all-zero table (whose greedy walk is the
             lowest-id tie-break, posture 0, not anything learned).
@@ -358,7 +358,7 @@ def type_name(index: int) -> str:
 
 
 def name_forms(histories: Sequence[RunForms], *, order: str = "run") -> dict[tuple[int, ...], str]:
-    """Name every form seen "Type A", "B", ... by first appearance (seed 001, Fig. 7-8).
+    """Name every form seen "Type A", "B", ... by first appearance ([Hara] Fig. 7-8).
 
     Args:
         histories: from :func:`form_history`.
@@ -455,7 +455,7 @@ def _check_form(db, form) -> tuple[int, ...]:
 
 
 def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, ...]:
-    """Mean travel of each step of a motion form, read from the database (seed 001, Fig. 7, 10).
+    """Mean travel of each step of a motion form, read from the database ([Hara] Fig. 7, 10).
 
     Args:
         db: a :class:`lab.formats.reward_db.RewardDatabase` or a path to one.
@@ -480,7 +480,7 @@ def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, .
 def effective_actions(db, form: Sequence[int], measure: str = "dx") -> EffectiveActions:
     """Per-transition travel of a motion form and each one's share of the cycle's travel.
 
-    Seed 001, 4.3 reads the learned forms step by step (the rear part pushes the robot from 14
+    [Hara] 4.3 reads the learned forms step by step (the rear part pushes the robot from 14
     to the next state); this makes that reading a number: share_i = travel_i / sum(travel).
 
     Args:
@@ -595,14 +595,14 @@ def forms_study(
 ) -> dict:
     """Motion forms of learned runs, named, counted, and the learned form's effective action.
 
-    Seed 001, 4.2-4.3 in one call (see :func:`learn_histories` for the runs).
+    [Hara] 4.2-4.3 in one call (see :func:`learn_histories` for the runs).
 
     Args:
         db_path: reward database path (or a loaded database).
         runs: number of runs (``quick``: 3).
         seed: root seed.
         steps: learning steps per run (default: the paper's).
-        until: last learning step read (seed 001: 5000; default: all).
+        until: last learning step read ([Hara]: 5000; default: all).
         every: read every this many steps (default: every 100).
         quick: 3 runs.
 
@@ -673,7 +673,7 @@ def timeline_rows(history: RunForms, names: dict, max_rows: int = 24) -> tuple[l
 
 
 def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0", max_rows: int = 24) -> None:
-    """Fig. 8 of seed 001: which motion form is greedy at each evaluation step of one run.
+    """Fig. 8 of [Hara]: which motion form is greedy at each evaluation step of one run.
 
     The y axis lists the forms this run visited, in naming order (first appearance at the
     bottom), labelled with their posture ids and travel per step; the line steps between them.

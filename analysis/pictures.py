@@ -1,6 +1,6 @@
-"""Pictures of postures: a motion form as a strip of robot silhouettes (seed 001, Fig. 7, 10, 13).
+"""Pictures of postures: a motion form as a strip of robot silhouettes ([Hara] Fig. 7, 10, 13).
 
-Seed 001 draws each motion form as the robot in each posture of the cycle, the posture id
+[Hara] draws each motion form as the robot in each posture of the cycle, the posture id
 written over each picture. This module draws the same from the URDF alone (no simulator): the
 joint angles of a posture (:meth:`lab.robots.RobotSpec.target_angles`, held joints included)
 go through yourdfpy forward kinematics, and every box of every link's collision geometry is
@@ -230,7 +230,7 @@ def posture_view(robot, posture_id: int, *, view: str | None = None, rest: bool 
 
     Args:
         robot: a robot name or :class:`lab.robots.RobotSpec`.
-        posture_id: the posture (SPEC.md section 3 ids).
+        posture_id: the posture (the project docs ids).
         view: "side" (x-z) or "top" (x-y); default :func:`default_view`.
         rest: side view only: set the robot down on z = 0 (module docstring); False draws the
             body frame with its lowest point at z = 0.
@@ -341,7 +341,7 @@ def draw_form_strip(
     unit: str = "mm",
     rest: bool = True,
 ) -> Strip:
-    """Draw a motion form as a row of posture pictures (seed 001, Fig. 7, 10, 13).
+    """Draw a motion form as a row of posture pictures ([Hara] Fig. 7, 10, 13).
 
     Over each picture: its posture id. Under it: the travel of the step that leaves it and
     the posture it goes to (the last step closes the cycle), e.g. ``+26.3 mm -> 4``.

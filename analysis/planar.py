@@ -1,6 +1,6 @@
-"""Planar motion of the starfish and the weighting rule (seed 001, 5.1-5.2, Fig. 13-16).
+"""Planar motion of the starfish and the weighting rule ([Hara] 5.1-5.2, Fig. 13-16).
 
-Seed 001 learned the starfish's +x and +y forms from the normalised rewards ``rx`` and ``ry``
+[Hara] learned the starfish's +x and +y forms from the normalised rewards ``rx`` and ``ry``
 (alpha 0.9, gamma 0.9, random action policy) and then steered it by learning on a mixed reward,
 its eq. (4):
 
@@ -90,8 +90,8 @@ __all__ = [
 ]
 
 COMBINED = "combined"  # default name of the weighting rule's reward
-PAPER_AIMS = {0.5: 45.0, -0.5: 225.0}  # seed 001, 5.2 (s = +1)
-PAPER_FIGURE_MARKS_DEG = (38.0, 58.0)  # seed 001 Fig. 16 marks these next to the two trajectories
+PAPER_AIMS = {0.5: 45.0, -0.5: 225.0}  # [Hara] 5.2 (s = +1)
+PAPER_FIGURE_MARKS_DEG = (38.0, 58.0)  # [Hara] Fig. 16 marks these next to the two trajectories
 
 
 # ----------------------------------------------------------------------------- the rule
@@ -105,7 +105,7 @@ def check_weight(w) -> float:
     if not math.isfinite(w):
         raise QlabError(f"w must be a finite number in [-1, 1], got {w}")
     if abs(w) > 1.0:
-        raise QlabError(f"w must lie in [-1, 1] (seed 001 eq. (4)), got {w:g}")
+        raise QlabError(f"w must lie in [-1, 1] ([Hara] eq. (4)), got {w:g}")
     if w == 0.0:
         raise QlabError(
             "w = 0 makes the weighting rule all zero (sgn(0) = 0); for pure y use the heading form "
@@ -132,7 +132,7 @@ def _coefficients(w: float, sign: int) -> tuple[float, float]:
 
 
 def weighting_rule(rx: np.ndarray, ry: np.ndarray, w: float, sign: int = 1) -> np.ndarray:
-    """Seed 001 eq. (4): ``w * rx + s * sgn(w) * (1 - |w|) * ry`` (arrays of the same shape).
+    """[Hara] eq. (4): ``w * rx + s * sgn(w) * (1 - |w|) * ry`` (arrays of the same shape).
 
     Raises:
         QlabError: |w| > 1, NaN or 0 (see :func:`check_weight`), sign not +/-1.
@@ -189,7 +189,7 @@ def _extra(db, a: float, b: float, source: str, label: str):
 
 
 def combine(db, w: float, sign: int = 1):
-    """The weighting rule (seed 001 eq. (4)) as an :class:`lab.formats.reward_db.ExtraReward`.
+    """The weighting rule ([Hara] eq. (4)) as an :class:`lab.formats.reward_db.ExtraReward`.
 
     Args:
         db: a :class:`lab.formats.reward_db.RewardDatabase` (or its path) with ``rx`` and ``ry``.
@@ -203,7 +203,7 @@ def combine(db, w: float, sign: int = 1):
     db = _read(db)
     w, s = check_weight(w), check_sign(sign)
     a, b = _coefficients(w, s)
-    source = f"w*rx + s*sgn(w)*(1-|w|)*ry with w={w:g}, s={s:+d} (seed 001 eq. (4))"
+    source = f"w*rx + s*sgn(w)*(1-|w|)*ry with w={w:g}, s={s:+d} ([Hara] eq. (4))"
     return _extra(db, a, b, source, f"weighting rule aimed at {aimed_direction(w, s):g} deg")
 
 
@@ -361,8 +361,8 @@ def planar_study(
         runs: learning runs per reward (the consensus form is replayed).
         seed: root seed (the same for every reward).
         steps: learning steps per run (default: the paper preset for the robot).
-        replay_steps: transitions per replay (seed 001 Fig. 15-16: 20).
-        weights: the w of eq. (4) to try (seed 001: +0.5 and -0.5).
+        replay_steps: transitions per replay ([Hara] Fig. 15-16: 20).
+        weights: the w of eq. (4) to try ([Hara]: +0.5 and -0.5).
         sign: s of eq. (4).
 
     Returns:
@@ -406,7 +406,7 @@ def planar_study(
         "paper": {
             "aims_deg": {f"{w:+g}": a for w, a in PAPER_AIMS.items()},
             "figure_marks_deg": list(PAPER_FIGURE_MARKS_DEG),
-            "note": "seed 001 Fig. 16 marks 38 deg and 58 deg next to the w=0.5 and w=-0.5 trajectories; "
+            "note": "[Hara] Fig. 16 marks 38 deg and 58 deg next to the w=0.5 and w=-0.5 trajectories; "
             "the extracted text does not say which angle each measures",
         },
     }

@@ -1,6 +1,6 @@
-"""Slopes: does each terrain's own learned form move best there? (seed 001, 4.3, Fig. 10-11).
+"""Slopes: does each terrain's own learned form move best there? ([Hara] 4.3, Fig. 10-11).
 
-Seed 001 learned the caterpillar on a flat carpet and on +/-5 degree carpeted slopes (the
+[Hara] learned the caterpillar on a flat carpet and on +/-5 degree carpeted slopes (the
 "normal", "ascending" and "descending" motion forms, Fig. 10) with the parameters of its
 section 4.1 (alpha 0.9, gamma 0.8, random action policy, 3 runs), then ran each form on each
 slope for 20 steps and compared the cumulative travel (Fig. 11): the ascending form was best
@@ -65,7 +65,7 @@ __all__ = [
     "format_form",
 ]
 
-# seed 001, 4.3: the names of the forms learned on each terrain
+# [Hara] 4.3: the names of the forms learned on each terrain
 FORM_TYPES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
 TERRAINS = ("flat", "uphill", "downhill")
 TIE_MM = 1e-9  # mm/step: replayed travels closer than this count as equal
@@ -92,7 +92,7 @@ class LearnedForm:
         steps: learning steps per run.
         runs: number of runs.
         seed: root seed.
-        policy: behaviour policy ("random", seed 001).
+        policy: behaviour policy ("random", [Hara]).
     """
 
     database: str
@@ -218,14 +218,14 @@ def slopes_study(
     robot: str = "caterpillar",
     terrains: Sequence[str] = TERRAINS,
 ) -> dict:
-    """Learn a form per terrain, replay every form on every terrain, and judge (seed 001, 4.3).
+    """Learn a form per terrain, replay every form on every terrain, and judge ([Hara] 4.3).
 
     Args:
         db_dir: folder holding ``<robot>-<terrain>.h5`` for every terrain.
         runs: learning runs per terrain (the consensus form is replayed).
         seed: root seed of the learning runs (the same for every terrain, as ``qlab learn``).
         steps: learning steps per run (default: the paper's preset).
-        replay_steps: transitions per replay (seed 001 Fig. 11: 20).
+        replay_steps: transitions per replay ([Hara] Fig. 11: 20).
         robot: robot name in the database file names.
         terrains: the terrains, each with its own database.
 
@@ -333,7 +333,7 @@ def slopes_table_rows(study: dict) -> list[dict]:
 
 
 def plot_slopes(study: dict, axes) -> None:
-    """Cumulative travel vs step on each terrain, one line per learned form (seed 001 Fig. 11).
+    """Cumulative travel vs step on each terrain, one line per learned form ([Hara] Fig. 11).
 
     Args:
         study: a :func:`slopes_study` result.

@@ -1,27 +1,27 @@
-"""Learning studies: learning rate vs convergence (seed 002 Fig. 10), two-mode vs Q (seed 000 Fig. 3), curves.
+"""Learning studies: learning rate vs convergence ([Lamp robot] Fig. 10), two-mode vs Q ([Park 2004] Fig. 3), curves.
 
 Three studies on the off-line simulator, each a data function returning a JSON-able dict of
 finite numbers (no None, no NaN) and a plot function taking an ``Axes``:
 
 - ``alpha_study(db_path, alphas=ALPHAS, runs=20, seed=0, *, gamma=0.8, policy="random",
   epsilon=0.1, steps=None, eval_every=100, threshold=STUDY_THRESHOLD, quick=False) -> dict``
-  and ``plot_alpha_box(study, ax)``. Seed 002, 3.1 and Fig. 10: learning steps until the
+  and ``plot_alpha_box(study, ax)``. [Lamp robot] 3.1 and Fig. 10: learning steps until the
   perturbation of the accumulated Q table stays under a threshold 20 evaluation points in a
   row (:func:`lab.offline.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
   runs each (the same 20 seeds for every rate). Also the step from which the motion form
   never changes again (:func:`lab.offline.evaluation.stable_step`), a threshold-free second measure.
 - ``two_mode_study(trials=(300, 1000, 3000), iterations=20, seed=0, *, quick=False) -> dict``
-  and ``plot_two_mode(study, ax)``. Seed 000, 2.2 and Fig. 3: convergence ratio Q / Q* of
+  and ``plot_two_mode(study, ax)``. [Park 2004] 2.2 and Fig. 3: convergence ratio Q / Q* of
   Q-learning and two-mode Q-learning on the 17 x 17 grid world
   (:func:`lab.offline.gridworld.compare_learners`, whose parameters it records).
 - ``learning_curves(db_path, runs=3, seed=0, *, steps=None, eval_every=100, quick=False)
-  -> dict`` and ``plot_learning_curves(curves, ax)``. Seed 001 Fig. 6 / 14: travel per step of
+  -> dict`` and ``plot_learning_curves(curves, ax)``. [Hara] Fig. 6 / 14: travel per step of
   the greedy motion form against the learning step, with the exact optimum.
 
 Choices, stated once:
 
-- **Action policy of the alpha study: random** (seed 001, 4.1's policy and the one the
-  databases are learned with), not seed 002's e-greedy 0.1: on the caterpillar database
+- **Action policy of the alpha study: random** ([Hara] 4.1's policy and the one the
+  databases are learned with), not [Lamp robot]'s e-greedy 0.1: on the caterpillar database
   e-greedy 0.1 locks onto early cycles (most runs end in a slower form than Q*'s and many never
   meet the criterion within 100000 steps); ``policy="egreedy"`` runs it anyway.
 - **Threshold 1e-3** (reward units per Q entry between points 100 steps apart), not the lab
@@ -32,7 +32,7 @@ Choices, stated once:
 - A run that never meets the criterion within the budget counts as the budget (a lower bound)
   in the statistics and is counted in ``censored``.
 - Grid world parameters (alpha 0.1, gamma 0.9, tau 10, at most 1000 steps a trial) are those of
-  :data:`lab.offline.gridworld.COMPARE_DEFAULTS`; seed 000 does not give them for the grid.
+  :data:`lab.offline.gridworld.COMPARE_DEFAULTS`; [Park 2004] does not give them for the grid.
 
 Sizes: ``quick=True`` cuts the alpha study to 5 runs, the two-mode study to 5 iterations and
 the curves to 2 runs (each study then runs in well under a second after compilation).
@@ -60,8 +60,8 @@ __all__ = [
     "plot_learning_curves",
 ]
 
-ALPHAS = (0.25, 0.5, 0.75, 1.0)  # seed 002, 3.1 Fig. 10
-TRIALS = (300, 1000, 3000)  # seed 000, 2.2 Fig. 3
+ALPHAS = (0.25, 0.5, 0.75, 1.0)  # [Lamp robot] 3.1 Fig. 10
+TRIALS = (300, 1000, 3000)  # [Park 2004] 2.2 Fig. 3
 STUDY_THRESHOLD = 1e-3  # reward units per Q entry between evaluation points (module docstring)
 ALPHA_STEPS = 60_000  # learning steps per run of the alpha study (all random-policy runs converge)
 QUICK_RUNS = 5
@@ -127,15 +127,15 @@ def alpha_study(
     threshold: float = STUDY_THRESHOLD,
     quick: bool = False,
 ) -> dict:
-    """Steps to converge for each learning rate (seed 002, 3.1 and Fig. 10).
+    """Steps to converge for each learning rate ([Lamp robot] 3.1 and Fig. 10).
 
     Args:
         db_path: reward database path (or a loaded :class:`lab.formats.reward_db.RewardDatabase`).
         alphas: learning rates, each in (0, 1].
         runs: runs per rate; run i uses child i of ``seed`` for every rate.
         seed: root seed (:func:`lab.seeding.spawn`).
-        gamma: discount rate (seed 001, 4.1: 0.8 for the caterpillar).
-        policy: "random" (default, seed 001) or "egreedy" (seed 002, with ``epsilon``).
+        gamma: discount rate ([Hara] 4.1: 0.8 for the caterpillar).
+        policy: "random" (default, [Hara]) or "egreedy" ([Lamp robot] with ``epsilon``).
         epsilon: e-greedy exploration probability.
         steps: learning steps per run (default 60000).
         eval_every: evaluation interval (learning steps).
@@ -213,7 +213,7 @@ def alpha_study(
 
 
 def plot_alpha_box(study: dict, ax) -> None:
-    """Seed 002 Fig. 10: box plot of steps to converge per learning rate.
+    """[Lamp robot] Fig. 10: box plot of steps to converge per learning rate.
 
     Per alpha, two boxes: the perturbation criterion (blue) and the step from which the motion
     form stayed fixed (grey); every run is a dot. Medians are written over the boxes.
@@ -264,11 +264,11 @@ def plot_alpha_box(study: dict, ax) -> None:
 
 
 def two_mode_study(trials: Sequence[int] = TRIALS, iterations: int = 20, seed: int = 0, *, quick: bool = False) -> dict:
-    """Convergence ratio of Q-learning vs two-mode Q-learning (seed 000, 2.2 and Fig. 3).
+    """Convergence ratio of Q-learning vs two-mode Q-learning ([Park 2004] 2.2 and Fig. 3).
 
     Args:
-        trials: trial counts (seed 000: 300, 1000, 3000).
-        iterations: independent runs per learner and trial count (seed 000: 20).
+        trials: trial counts ([Park 2004]: 300, 1000, 3000).
+        iterations: independent runs per learner and trial count ([Park 2004]: 20).
         seed: root seed.
         quick: 5 iterations instead of ``iterations``.
 
@@ -290,7 +290,7 @@ def two_mode_study(trials: Sequence[int] = TRIALS, iterations: int = 20, seed: i
 
 
 def plot_two_mode(study: dict, ax) -> None:
-    """Seed 000 Fig. 3: grouped bars of the convergence ratio, mean +/- std over iterations.
+    """[Park 2004] Fig. 3: grouped bars of the convergence ratio, mean +/- std over iterations.
 
     Args:
         study: from :func:`two_mode_study`.
@@ -333,14 +333,14 @@ def learning_curves(
     eval_every: int = 100,
     quick: bool = False,
 ) -> dict:
-    """Travel per step of the greedy form during learning (seed 001 Fig. 6 / 14).
+    """Travel per step of the greedy form during learning ([Hara] Fig. 6 / 14).
 
     The paper's parameters for the database's robot (:func:`lab.offline.learners.paper_defaults`,
     random action policy); run i uses child i of ``seed``, as ``qlab learn`` does.
 
     Args:
         db_path: reward database path (or a loaded database).
-        runs: number of runs (seed 001: 3).
+        runs: number of runs ([Hara]: 3).
         seed: root seed.
         steps: learning steps per run (default: the paper's).
         eval_every: evaluation interval (learning steps).
@@ -393,7 +393,7 @@ def learning_curves(
 
 
 def plot_learning_curves(curves: dict, ax) -> None:
-    """Seed 001 Fig. 6 / 14: travel per step of the greedy form vs learning step.
+    """[Hara] Fig. 6 / 14: travel per step of the greedy form vs learning step.
 
     One line per run; dashed: the exact optimum (maximum mean cycle); dotted: the greedy form
     of Q* at the run's gamma (what Q-learning converges to).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,14 +12,15 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_cli(*args, prog: str = "lab.cli", timeout: float = 300, cwd=None) -> subprocess.CompletedProcess:
-    """Run ``python -m <prog> args...`` in a subprocess and capture its output."""
+def run_cli(*args, prog: str = "lab.cli", timeout: float = 300, cwd=None, env=None) -> subprocess.CompletedProcess:
+    """Run ``python -m <prog> args...`` in a subprocess and capture its output (``env`` adds variables)."""
     return subprocess.run(
         [sys.executable, "-m", prog, *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,
         cwd=cwd,
+        env=None if env is None else {**os.environ, **env},
     )
 
 

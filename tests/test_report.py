@@ -1,4 +1,4 @@
-"""The reproduce report: HTML, JSON and every linked figure; finite numbers; bad input."""
+"""The reproduce report: HTML, JSON and every linked figure; claims with their controls; bad input."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ import re
 
 import pytest
 
-from analysis.report import Claim, finite_json, verdict_close
+from analysis.report import SECTIONS
+from analysis.report import sections as _sections  # noqa: F401
+from analysis.report.claims import NULL_MAX, VERDICTS
+from analysis.report.html import finite_json
 
 from .conftest import assert_one_line_error, run_cli
 
@@ -16,7 +19,10 @@ from .conftest import assert_one_line_error, run_cli
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
-    proc = run_cli("reproduce", "--quick", "--out", out, "--quiet", prog="analysis.cli", timeout=600)
+    cache = tmp_path_factory.mktemp("cache")
+    proc = run_cli(
+        "reproduce", "--quick", "--out", out, "--quiet", prog="analysis.cli", timeout=900, env={"QLAB_CACHE": str(cache)}
+    )
     assert proc.returncode == 0, proc.stderr
     return out, proc
 
@@ -36,39 +42,45 @@ def test_report_files_and_links(report):
     out, proc = report
     html = (out / "index.html").read_text()
     links = re.findall(r'href="([^"]+\.(?:png|gif))"', html)
-    assert len(links) >= 10
+    assert len(links) >= 6
     for name in links:
-        png = out / name
-        assert png.is_file() and png.stat().st_size > 2000, name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" or png.read_bytes()[:6] == b"GIF89a"
+        data = (out / name).read_bytes()
+        assert len(data) > 2000, name
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" or data[:6] == b"GIF89a"
     assert len(re.findall(r"data:image/(?:png|gif);base64,", html)) == len(links)  # self-contained
     assert "index.html" in proc.stdout
+    assert "References" in html and "Park" in html and "Hara" in html
+    assert "sha256" in html
 
 
-def test_summary_numbers_are_finite_and_complete(report):
+def test_summary_claims_carry_their_controls(report):
     out, _ = report
     summary = json.loads((out / "summary.json").read_text())
-    nums = list(_numbers(summary))
-    assert len(nums) > 100
-    assert all(math.isfinite(v) for v in nums)
-    assert set(summary["sections"]) == {"advancement", "forms", "slopes", "starfish", "weighting", "alpha", "two_mode"}
-    verdicts = {c["verdict"] for c in summary["claims"]}
-    assert verdicts <= {"reproduced", "partly", "differs", "not reproduced"}
+    assert all(math.isfinite(v) for v in _numbers(summary))
+    assert set(summary["verdict_words"]) == set(VERDICTS)
     assert len(summary["claims"]) >= 15
     for c in summary["claims"]:
-        assert c["ours"] and c["rule"] and c["paper"]
-    # every figure a section lists was written
+        for k in ("rule", "ours", "paper", "null_pass_rate", "confidence", "verdict", "source"):
+            assert k in c, (c["key"], k)
+        assert c["verdict"] in VERDICTS
+        assert c["rule"] and c["ours"] and c["paper"]
+        if c["verdict"] == "reproduced":
+            assert c["null_pass_rate"] is None or c["null_pass_rate"] <= NULL_MAX, c
+            assert c["null_draws"] >= 200 or c["null_pass_rate"] is None
     for sec in summary["sections"].values():
         for name in sec["figures"]:
             assert (out / name).is_file()
 
 
-def test_verdict_rule():
-    assert verdict_close(4.4, 4.3, 0.25) == "reproduced"
-    assert verdict_close(6.0, 4.3, 0.25) == "partly"
-    assert verdict_close(11.3, 4.3, 0.25) == "differs"
-    assert verdict_close(float("nan"), 4.3, 0.25) == "not reproduced"
-    assert Claim("s", "c", "p", "o", "reproduced", "r").to_dict()["verdict"] == "reproduced"
+def test_no_internal_names_in_the_report(report):
+    out, _ = report
+    text = (out / "index.html").read_text() + (out / "summary.json").read_text()
+    for bad in ("seed 00", "SPEC.md", "issue ", "lab.offline", "lab.sim", "analysis.report"):
+        assert bad not in text, bad
+
+
+def test_sections_are_registered():
+    assert list(SECTIONS)[:3] == ["caterpillar", "slopes", "starfish"]
 
 
 def test_finite_json_rejects_nan():
@@ -77,8 +89,11 @@ def test_finite_json_rejects_nan():
 
 
 def test_reproduce_bad_input(tmp_path):
-    assert_one_line_error(run_cli("reproduce", "--db-dir", tmp_path / "none", "--out", tmp_path / "r",
-                                  prog="analysis.cli"))
+    assert_one_line_error(
+        run_cli("reproduce", "--db-dir", tmp_path / "none", "--out", tmp_path / "r", prog="analysis.cli")
+    )
     (tmp_path / "f").write_text("x")
     assert_one_line_error(run_cli("reproduce", "--out", tmp_path / "f", prog="analysis.cli"))
     assert_one_line_error(run_cli("reproduce", "--seed", "-1", prog="analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--only", "nosuch", "--out", tmp_path / "r", prog="analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--format", "bmp", prog="analysis.cli"))

@@ -28,12 +28,14 @@ def test_study_is_complete_and_consistent(study):
     assert (lr["alpha"], lr["gamma"], lr["policy"], lr["runs"]) == (0.9, 0.8, "random", 3)
     for ft in TERRAINS:
         assert study["forms"][ft]["terrain"] == ft
+        n_form = len(study["forms"][ft]["motion_form"])
+        whole = -(-20 // n_form) * n_form  # at least 20 steps, rounded up to whole cycles
         for rt in TERRAINS:
             cell = study["table"][ft][rt]
-            assert len(cell["cumulative_mm"]) == 21 and cell["cumulative_mm"][0] == 0.0
+            assert len(cell["cumulative_mm"]) == whole + 1 and cell["cumulative_mm"][0] == 0.0
             assert cell["travel_mm"] == pytest.approx(cell["cumulative_mm"][-1])
-            assert cell["mm_per_step"] == pytest.approx(cell["travel_mm"] / 20)
-            assert cell["completed_steps"] == 20
+            assert cell["mm_per_step"] == pytest.approx(cell["travel_mm"] / whole)
+            assert cell["completed_steps"] == whole
     assert study["verdicts"] == judge(study["table"], TERRAINS)
     assert study["all_own_best"] == all(v["own_form_best"] for v in study["verdicts"].values())
 

@@ -14,7 +14,7 @@ examples:
   qlab learn starfish-45.h5 --reward combined
   qlab-analyze combine databases/starfish-flat.h5 --heading 90 --out starfish-90.h5 --name heading90
 
-Seed 001 eq. (4): r_new = w*rx + s*sgn(w)*(1-|w|)*ry with -1 <= w <= 1 and s = +1 or -1
+[Hara] eq. (4): r_new = w*rx + s*sgn(w)*(1-|w|)*ry with -1 <= w <= 1 and s = +1 or -1
 (w = +0.5, s = + aims at 45 deg; w = -0.5 at 225 deg). w = 0 is refused (sgn(0) = 0 makes the
 reward all zero): use the heading form --heading THETA, cos(theta)*rx + sin(theta)*ry, which
 covers every direction (90 = pure y). The new file holds the same samples as DB plus the new
@@ -29,7 +29,7 @@ def register(sub) -> None:
     """Add the ``combine`` verb."""
     p = sub.add_parser(
         "combine",
-        help="mix rx and ry by the weighting rule (seed 001 eq. (4)) into a new database",
+        help="mix rx and ry by the weighting rule ([Hara] eq. (4)) into a new database",
         description="Write a new reward database with the same samples as DB plus a reward mixed from rx and "
         "ry: the weighting rule (--w, --sign) or the heading form (--heading).",
         epilog=EXAMPLE,
@@ -37,7 +37,7 @@ def register(sub) -> None:
     )
     p.add_argument("db", metavar="DB", help="input reward database (.h5), never modified")
     how = p.add_mutually_exclusive_group(required=True)
-    how.add_argument("--w", type=float, help="weight w in [-1, 1], not 0 (seed 001 eq. (4))")
+    how.add_argument("--w", type=float, help="weight w in [-1, 1], not 0 ([Hara] eq. (4))")
     how.add_argument("--heading", type=float, metavar="DEG", help="heading form cos(theta)*rx + sin(theta)*ry")
     p.add_argument("--sign", default="+", help="s of eq. (4): + or - (default +)")
     p.add_argument("--out", required=True, metavar="NEW.h5", help="the new database file")

@@ -1,4 +1,4 @@
-"""``qlab-analyze forms SOURCE``: motion forms during learning (seed 001, 4.2-4.3, Fig. 7-8)."""
+"""``qlab-analyze forms SOURCE``: motion forms during learning ([Hara] 4.2-4.3, Fig. 7-8)."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def register(subparsers) -> None:
         "forms",
         help="motion forms during learning: history, Type A/B/... names, frequency, effective action",
         description=(
-            "Watch the greedy motion form during learning (seed 001, 4.2): which forms appear and "
+            "Watch the greedy motion form during learning ([Hara] 4.2): which forms appear and "
             "disappear, how often each is greedy across runs, and which step of the learned form "
             "carries its travel."
         ),
@@ -52,7 +52,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("source", metavar="SOURCE", help="results file (qlab learn --out) or reward database (.h5)")
     p.add_argument("--db", help="reward database of a results file (for effective actions and pictures)")
-    p.add_argument("--until", type=int, help="last learning step to read (seed 001: 5000; default: all)")
+    p.add_argument("--until", type=int, help="last learning step to read ([Hara]: 5000; default: all)")
     p.add_argument("--every", type=int, help="read every this many steps (default: every recorded point)")
     p.add_argument("--order", choices=("run", "step"), default="run", help="naming order (default run)")
     p.add_argument("--run", type=int, default=0, help="run drawn in forms-timeline.png (default 0)")

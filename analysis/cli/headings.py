@@ -1,4 +1,4 @@
-"""``qlab-analyze headings DB``: planar motion of the starfish, learned and replayed (seed 001, 5)."""
+"""``qlab-analyze headings DB``: planar motion of the starfish, learned and replayed ([Hara] 5)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ examples:
 
 Two studies on the starfish database (alpha 0.9, gamma 0.9, random action policy, --runs runs,
 consensus form, each replayed in PyBullet for --replay-steps steps):
-  planar   the +x and +y forms (rewards rx, ry) and the weighting rule of seed 001 eq. (4) for
+  planar   the +x and +y forms (rewards rx, ry) and the weighting rule of [Hara] eq. (4) for
            w = +0.5 and -0.5 (s = +1, aimed at 45 and 225 deg): the direction reached,
            atan2 of the net displacement, against the aim (Fig. 15-16);
   sweep    the heading form cos(theta)*rx + sin(theta)*ry for theta every --step degrees.
@@ -25,7 +25,7 @@ def register(sub) -> None:
     """Add the ``headings`` verb."""
     p = sub.add_parser(
         "headings",
-        help="starfish +x/+y forms, weighting rule w = +/-0.5 and a heading sweep, replayed (seed 001 5.1-5.2)",
+        help="starfish +x/+y forms, weighting rule w = +/-0.5 and a heading sweep, replayed ([Hara] 5.1-5.2)",
         description="Learn the starfish's forms for +x, +y, the weighting rule's w = +0.5 / -0.5 and aimed "
         "headings every --step degrees, replay each in PyBullet and report the direction reached.",
         epilog=EXAMPLE,

@@ -10,7 +10,7 @@ examples:
   qlab-analyze slopes
   qlab-analyze slopes --db-dir databases --runs 3 --figure slopes.png --json
 
-Seed 001, 4.3 (Fig. 10-11): the caterpillar's forms learned on each terrain (alpha 0.9,
+[Hara] 4.3 (Fig. 10-11): the caterpillar's forms learned on each terrain (alpha 0.9,
 gamma 0.8, random action policy, --runs runs, consensus form; the same as 'qlab learn') are
 replayed in PyBullet on every terrain for --replay-steps steps. The table gives mm per step and
 the cumulative travel along the slope (+x: up on uphill, down on downhill); the verdict says
@@ -23,7 +23,7 @@ def register(sub) -> None:
     """Add the ``slopes`` verb."""
     p = sub.add_parser(
         "slopes",
-        help="forms learned on flat / uphill / downhill, replayed on every terrain (seed 001 Fig. 11)",
+        help="forms learned on flat / uphill / downhill, replayed on every terrain ([Hara] Fig. 11)",
         description="Learn the caterpillar's motion form on each terrain's database, replay each form on "
         "each terrain in PyBullet and report the 3 x 3 table and whether each terrain's own form is best.",
         epilog=EXAMPLE,

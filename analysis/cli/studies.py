@@ -19,15 +19,15 @@ example:
   qlab-analyze studies curves --db databases/starfish-flat.h5 --quick
 
 STUDY is alpha, two-mode, curves or all (default all):
-  alpha     seed 002 Fig. 10: steps until the accumulated-Q perturbation stays under
+  alpha     [Lamp robot] Fig. 10: steps until the accumulated-Q perturbation stays under
             --threshold (default 1e-3 per entry, 20 points in a row) for alpha 0.25, 0.5,
             0.75, 1.0, --runs runs each (default 20, the same seeds for every alpha), gamma
-            0.8, random action policy (seed 001's; --policy egreedy for seed 002's e-greedy
+            0.8, random action policy ([Hara]'s; --policy egreedy for [Lamp robot]'s e-greedy
             0.1), 60000 steps per run; also the step from which the motion form stayed fixed.
-  two-mode  seed 000 Fig. 3: convergence ratio Q / Q* of Q-learning and two-mode Q-learning
+  two-mode  [Park 2004] Fig. 3: convergence ratio Q / Q* of Q-learning and two-mode Q-learning
             on the 17 x 17 grid world after 300, 1000 and 3000 trials, --iterations runs each
             (default 20).
-  curves    seed 001 Fig. 6: travel per step of the greedy form vs learning step, 3 runs with
+  curves    [Hara] Fig. 6: travel per step of the greedy form vs learning step, 3 runs with
             the paper's parameters, beside the exact optimum.
 --quick: 5 runs / 5 iterations / 2 curves. --out DIR writes studies-alpha.png,
 studies-two-mode.png, studies-curves.png and studies.json; --json prints the same object
@@ -39,7 +39,7 @@ def register(subparsers) -> None:
     """Add the ``studies`` verb."""
     p = subparsers.add_parser(
         "studies",
-        help="learning-rate (seed 002), two-mode (seed 000) and learning-curve studies",
+        help="learning-rate ([Lamp robot]), two-mode ([Park 2004]) and learning-curve studies",
         description=(
             "Run the learning studies of the seed papers on the off-line simulator: steps to "
             "converge per learning rate, two-mode vs Q-learning convergence ratio, learning curves."

@@ -1,0 +1,165 @@
+"""The claims engine and every rule: a hand-made case that must pass and one that must fail.
+
+Plus the engine's verdict logic (null pass rate > 5 % gives "uninformative", bootstrap
+confidence < 0.9 caps at "partly", graded bands) and, on the shipped databases, that every
+claim the report calls "reproduced" has a null pass rate under 5 %.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analysis.report.claims import Outcome, Rule, graded, judge
+from analysis.report.evidence import Learned, Tables, best_cycle, bootstrap, canon, cycle_mean, permuted
+from analysis.report.sections import caterpillar, slopes, starfish
+
+
+def _tables(n=25, fill=-20.0, edges=None, robot="caterpillar", name="t") -> Tables:
+    dx = np.full((n, n), fill)
+    for (p, q), v in (edges or {}).items():
+        dx[p, q] = v
+    mean = {"dx": dx, "dy": np.zeros((n, n)), "dyaw": np.zeros((n, n))}
+    samples = {m: np.stack([a, a]) for m, a in mean.items()}
+    return Tables(name, robot, 12, mean, samples)
+
+
+TYPE_D = {(2, 14): 1.0, (14, 20): 10.0, (20, 2): 2.0}
+OTHER = {(4, 22): 2.0, (22, 10): 9.0, (10, 4): 3.0}
+
+
+def _rule(rules, key):
+    return next(r for r in (rules.values() if isinstance(rules, dict) else rules) if r.key == key)
+
+
+# ----- engine
+
+
+def test_canon_and_cycle_mean():
+    assert canon((14, 20, 2)) == (2, 14, 20)
+    t = _tables(edges=TYPE_D)
+    assert cycle_mean(t, (20, 2, 14)) == pytest.approx(13 / 3)
+    assert best_cycle(t)[0] == (2, 14, 20)
+
+
+def test_permuted_keeps_values_and_bootstrap_keeps_shape():
+    t = _tables(edges=TYPE_D)
+    p = permuted(t, np.random.default_rng(0))
+    assert sorted(p.mean["dx"].ravel()) == sorted(t.mean["dx"].ravel())
+    b = bootstrap(t, np.random.default_rng(0))
+    np.testing.assert_array_equal(b.mean["dx"], t.mean["dx"])  # identical repeats
+
+
+def test_uninformative_when_null_passes():
+    r = Rule("k", "[x]", "c", "p", "rule", lambda ev: Outcome(ev > 0, str(ev)))
+    res = judge(r, 1, null=[1] * 10 + [0] * 90, bootstrap=[1] * 100)
+    assert res.null_pass_rate == pytest.approx(0.10)
+    assert res.verdict == "uninformative"  # holds, confident, but 10 % of null draws pass too
+
+
+def test_verdict_words():
+    r = Rule("k", "[x]", "c", "p", "rule", lambda ev: Outcome(ev > 0, str(ev)))
+    assert judge(r, 1, null=[0] * 100, bootstrap=[1] * 100).verdict == "reproduced"
+    assert judge(r, 1, null=[1] * 6 + [0] * 94).verdict == "uninformative"
+    assert judge(r, 1, null=[1] * 5 + [0] * 95).verdict == "reproduced"
+    assert judge(r, 1, null=[0] * 100, bootstrap=[1] * 80 + [0] * 20).verdict == "partly"
+    assert judge(r, 0, null=[0] * 100).verdict == "not reproduced"
+    g = Rule("g", "[x]", "c", "p", "rule", graded(lambda ev: ev, 4.3, 0.25))
+    assert judge(g, 4.4).verdict == "reproduced"
+    assert judge(g, 6.0).verdict == "partly"
+    assert judge(g, 11.6).verdict == "differs"
+
+
+# ----- caterpillar rules
+
+
+def _learned(forms, means=None, hist=None, steps=()):
+    forms = tuple(canon(f) for f in forms)
+    return Learned(forms, tuple(means or [1.0] * len(forms)), tuple(hist or ()), tuple(steps))
+
+
+def test_type_d_best_passes_and_fails():
+    r = caterpillar.RULES["type_d_best"]
+    assert r.test(_tables(edges=TYPE_D)).holds
+    assert not r.test(_tables(edges=OTHER)).holds
+
+
+def test_learns_type_d_and_mm():
+    r = caterpillar.RULES["learns_type_d"]
+    assert r.test(_learned([(2, 14, 20)] * 3)).holds
+    assert not r.test(_learned([(2, 14, 20), (2, 14, 20), (4, 22, 10)])).holds
+    g = caterpillar.RULES["mm_per_step"]
+    assert g.test(_learned([(2, 14, 20)] * 3, [4.5] * 3)).holds
+    assert not g.test(_learned([(2, 14, 20)] * 3, [11.6] * 3)).holds
+
+
+def test_little_change_and_several_early():
+    steps = list(range(0, 10001, 100))
+    i8, i48 = steps.index(800), steps.index(4800)
+    stay = [(1, 2)] * len(steps)
+    moving = [(k % 5, 7) for k in range(len(steps))]
+    lc = caterpillar.RULES["little_change"]
+    assert lc.test(_learned([(1, 2)] * 2, hist=[stay, stay], steps=steps)).holds
+    changed = list(stay)
+    changed[i48] = (3, 4)
+    assert not lc.test(_learned([(1, 2)] * 2, hist=[stay, changed], steps=steps)).holds
+    se = caterpillar.RULES["several_early"]
+    assert se.test(_learned([(1, 2)] * 2, hist=[moving, moving], steps=steps)).holds
+    assert not se.test(_learned([(1, 2)] * 2, hist=[stay, moving], steps=steps)).holds
+    assert i8 < i48
+
+
+def test_effective_action():
+    r = caterpillar.RULES["effective_action"]
+    assert r.test((_tables(edges=TYPE_D), _learned([(2, 14, 20)] * 3))).holds
+    assert not r.test((_tables(edges=OTHER), _learned([(4, 22, 10)] * 3))).holds
+
+
+# ----- slopes rules
+
+
+def _slope_ev(forms, speed):
+    return {"forms": forms, "speed": speed}
+
+
+def test_slope_rules_pass_and_fail():
+    forms = {"flat": (1, 2), "uphill": (3, 4), "downhill": (5, 6)}
+    good = {(a, b): (5.0 if a == b else 1.0) for a in slopes.TERRAINS for b in slopes.TERRAINS}
+    good[("downhill", "uphill")] = -2.0
+    bad = {k: 1.0 for k in good}
+    assert slopes.RULES["three_forms"].test(_slope_ev(forms, good)).holds
+    assert not slopes.RULES["three_forms"].test(_slope_ev({**forms, "uphill": (1, 2)}, good)).holds
+    for key in ("ascending", "descending", "slips"):
+        assert slopes.RULES[key].test(_slope_ev(forms, good)).holds, key
+        assert not slopes.RULES[key].test(_slope_ev(forms, bad)).holds, key
+
+
+# ----- starfish rules
+
+
+def test_starfish_rules_pass_and_fail():
+    base = {"x_form": (1, 2), "y_form": (3, 4), "rotated_x": (3, 4), "x_mm": 9.0, "y_mm": 9.1, "cat_mm": 4.3}
+    w = {"form": (1, 2), "aim": 45.0, "direction": 50.0, "error": 5.0}
+    ev = {**base, "w+0.5": w, "w-0.5": {**w, "aim": 225.0, "direction": 200.0, "error": -25.0}}
+    rules = {r.key: r for r in starfish.RULES}
+    assert rules["starfish.y_is_rotated_x"].test(ev).holds
+    assert not rules["starfish.y_is_rotated_x"].test({**ev, "rotated_x": (5, 6)}).holds
+    assert rules["starfish.xy_same"].test(ev).holds
+    assert not rules["starfish.xy_same"].test({**ev, "y_mm": 5.0}).holds
+    assert rules["starfish.mm_per_step"].test(ev).holds
+    assert not rules["starfish.mm_per_step"].test({**ev, "x_mm": 17.0}).holds
+    assert rules["starfish.ratio"].test(ev).holds
+    assert not rules["starfish.ratio"].test({**ev, "cat_mm": 11.6}).holds
+    assert rules["weighting.w+0.5"].test(ev).holds
+    assert not rules["weighting.w-0.5"].test(ev).holds
+    assert rules["weighting.w-0.5"].test(ev).partly
+
+
+def test_dead_reckoning_turns_with_yaw():
+    t = _tables(n=4, fill=0.0, robot="starfish")
+    t.mean["dx"][0, 1] = t.mean["dx"][1, 0] = 10.0
+    x, y, d = starfish.dead_reckoned(t, (0, 1), min_steps=4)
+    assert (x, y) == pytest.approx((40.0, 0.0)) and d == pytest.approx(0.0)
+    t.mean["dyaw"][0, 1] = 90.0
+    x, y, d = starfish.dead_reckoned(t, (0, 1), min_steps=2)
+    assert (x, y) == pytest.approx((10.0, 10.0))
