@@ -1,0 +1,157 @@
+"""``qlab balance``: the biped keeps its ZMP inside its feet under a push ([Park 2004] section 3)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+
+from lab.errors import QlabError
+
+EXAMPLE = """\
+example:
+  qlab balance --trials 40 --test-trials 10 --runs 2 --json
+  qlab balance --learner two-mode --trials 800 --test-trials 80 --runs 5 --workers 2 --out balance.h5
+  qlab balance --learner q --trials 100 --test-trials 5 --gif trial.gif
+
+Each run learns for --trials trials (800 in [Park 2004]) with alpha 0.1, gamma 0.9 and
+Boltzmann selection (two-mode: pNmin 0.1, eta 0.9, c 4), then counts the successes (the whole
+4 s trial within the angle and ZMP constraints) and the trials longer than 100 ticks in
+--test-trials test trials (80) with the learned table. Run i uses seed S + i for both learners,
+so they meet the same pushes. One 800 + 80 trial run takes minutes of wall time per core.
+"""
+
+MAX_TRIALS = 100_000
+
+
+def register(subparsers) -> None:
+    """Add the ``balance`` verb."""
+    p = subparsers.add_parser(
+        "balance",
+        help="learn to keep the biped's ZMP inside its feet under a push (Q / two-mode Q-learning)",
+        description=(
+            "The biped of [Park 2004] standing under a lateral push: its ankle roll (hip roll "
+            "mirrored, legs parallel) is learned by Q-learning and two-mode Q-learning on the "
+            "297 states and 3 actions of the paper, then tested; prints the success table beside "
+            "the paper's Table 1."
+        ),
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--learner", default="q,two-mode", help="q, two-mode, or both comma-separated (default: q,two-mode)")
+    p.add_argument("--trials", type=int, default=800, help="learning trials per run (default 800)")
+    p.add_argument("--test-trials", type=int, default=80, help="test trials per run (default 80)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run (default 0)")
+    p.add_argument("--runs", type=int, default=1, help="runs per learner, seeds S, S+1, ... (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--out", help="write every run (learned tables included) to this HDF5 file")
+    p.add_argument("--gif", help="render the first test trial of the last learner's first run as a GIF")
+    p.set_defaults(func=run)
+
+
+def _learners(text: str) -> list[str]:
+    from lab.tasks.balance.learning import LEARNERS
+
+    out = []
+    for name in text.split(","):
+        name = name.strip()
+        if name not in LEARNERS:
+            raise QlabError(f"unknown learner {name!r}; choose q, two-mode or q,two-mode")
+        if name not in out:
+            out.append(name)
+    return out
+
+
+def _check(args) -> None:
+    for name, lo, hi in (("trials", 1, MAX_TRIALS), ("test_trials", 1, MAX_TRIALS), ("runs", 1, 1000)):
+        v = getattr(args, name)
+        if not lo <= v <= hi:
+            raise QlabError(f"--{name.replace('_', '-')} must be in [{lo}, {hi}], got {v}")
+    if args.seed < 0:
+        raise QlabError(f"--seed must be >= 0, got {args.seed}")
+    if not 1 <= args.workers <= 64:
+        raise QlabError(f"--workers must be in [1, 64], got {args.workers}")
+
+
+def run(args) -> int:
+    """Run the learners, print the table (or JSON), write the results and the GIF."""
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from lab.paper import PARK_BIPED_RESULTS, cite
+    from lab.tasks.balance.learning import RunConfig, run_many, summarize
+    from lab.tasks.balance.results import write_balance_results
+
+    learners = _learners(args.learner)
+    _check(args)
+    base = RunConfig(trials=args.trials, test_trials=args.test_trials)
+    if args.tau is not None:
+        base = replace(base, tau=args.tau)
+    configs, seeds = [], []
+    for learner in learners:
+        for i in range(args.runs):
+            configs.append(replace(base, learner=learner))
+            seeds.append(args.seed + i)
+    total = sum(c.trials + c.test_trials for c in configs)
+    with tqdm(total=total, unit="trial", file=sys.stderr, desc="balance", disable=None) as bar:
+        runs = run_many(configs, seeds, workers=args.workers, progress=bar.update, record_test=0)
+    summary = summarize(runs)
+    config = base.to_dict()
+    config.pop("learner")
+    command = "qlab balance " + " ".join(
+        shlex.quote(a)
+        for a in (
+            "--learner", ",".join(learners), "--trials", str(args.trials), "--test-trials", str(args.test_trials),
+            "--seed", str(args.seed), "--runs", str(args.runs), "--tau", str(base.tau),
+        )
+    )  # fmt: skip
+    out = {
+        "command": command,
+        "config": config,
+        "learners": summary,
+        "paper": {k: dict(v) for k, v in PARK_BIPED_RESULTS.items()},
+    }
+    if args.out:
+        path = write_balance_results(args.out, runs, config, command)
+        out["out"] = str(path)
+    if args.gif:
+        from lab.tasks.balance.gif import trial_gif
+        from lab.tasks.balance.task import Push
+
+        r = runs[-args.runs]
+        push = Push(**r["trace"]["push"])
+        path, info = trial_gif(r["q_total"], push, args.gif, config=base.task)
+        out["gif"] = {"path": str(path), "learner": r["learner"], "seed": r["seed"], **info}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(
+        f"biped balance: {args.runs} run(s) per learner, seeds {args.seed}..{args.seed + args.runs - 1}; "
+        f"{args.trials} learning + {args.test_trials} test trials; alpha {base.alpha}, gamma {base.gamma}, "
+        f"tau {base.tau}; two-mode pNmin {base.p_min}, eta {base.eta}, c {base.c}"
+    )
+    print(f"{'learner':>9}  {'successes':>22}  {'longer than 100 ticks':>22}  {'paper ' + cite('park'):>24}")
+    for learner, s in summary.items():
+        paper = PARK_BIPED_RESULTS[learner]
+        n = s["test_trials"]
+        print(
+            f"{learner:>9}  {s['successes_mean']:>7.1f} +- {s['successes_std']:<4.1f} of {n:<4}  "
+            f"{s['longer_than_100_mean']:>7.1f} +- {s['longer_than_100_std']:<4.1f} of {n:<4}  "
+            f"{paper['successes']:>5} and {paper['longer_than_100']:>2} of 80"
+        )
+    for learner, s in summary.items():
+        curve = " ".join(f"{x:.0f}" for x in s["learning_curve_mean"])
+        print(f"{learner:>9}  failures per {s['curve_block']} learning trials: {curve}")
+    if args.out:
+        print(f"wrote {out['out']}")
+    if args.gif:
+        g = out["gif"]
+        print(
+            f"wrote {g['path']} ({g['learner']}, seed {g['seed']}: {g['ticks']} ticks, "
+            f"{'failed' if g['failed'] else 'success'})"
+        )
+    return 0
