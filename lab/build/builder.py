@@ -1,4 +1,4 @@
-"""Reward-database builder (seed 001, section 3.3): execute every transition several times.
+"""Reward-database builder ([Hara], section 3.3): execute every transition several times.
 
 A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`lab.build.tours`), each cut
 into fixed-length **segments**; a (repeat, segment) pair is a **work unit**. A unit starts

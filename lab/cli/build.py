@@ -28,7 +28,7 @@ MAX_WORKERS = 512
 HANDSHAKE_SECONDS = 10.0  # s, bound on connecting to a Dask scheduler
 
 PRESETS = {
-    # seed 001: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
+    # [Hara]: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
     "paper": [
         ("caterpillar", "flat", 16),
         ("caterpillar", "uphill", 16),

@@ -67,9 +67,7 @@ def format_summary(s: dict) -> list[str]:
     c = s["completeness"]
     rows.append(("database", str(s["path"])))
     rows.append(("robot", f"{s['robot']} on {s['terrain']}"))
-    rows.append(
-        ("size", f"{s['n_states']} postures x {s['n_joints']} joints, {s['n_repeats']} repeats")
-    )
+    rows.append(("size", f"{s['n_states']} postures x {s['n_joints']} joints, {s['n_repeats']} repeats"))
     rows.append(
         (
             "complete",
@@ -83,8 +81,7 @@ def format_summary(s: dict) -> list[str]:
         rows.append(
             (
                 f"reward {name}",
-                f"{_fmt(r['min'])} .. {_fmt(r['max'])}"
-                f" (1.0 = {r['scale']:.4g} {r['unit']}, from {r['source']})",
+                f"{_fmt(r['min'])} .. {_fmt(r['max'])} (1.0 = {r['scale']:.4g} {r['unit']}, from {r['source']})",
             )
         )
     for k, r in s["largest_std"].items():

@@ -15,9 +15,9 @@ from lab.formats import h5io
 
 EXAMPLE = """\
 examples:
-  qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15
-  qlab replay databases/caterpillar-flat.h5 --motion-form 2,23,5,4,15 --terrain uphill --json
-  qlab replay databases/starfish-flat.h5 --motion-form 7,28,16,45 --steps 20 --gif starfish.gif
+  qlab replay databases/caterpillar-flat.h5 --motion-form 2,14,20
+  qlab replay databases/caterpillar-flat.h5 --motion-form 2,14,20 --terrain uphill --json
+  qlab replay databases/starfish-flat.h5 --motion-form 73,52,64,35 --steps 20 --gif starfish.gif
 
 The robot is settled in the form's first posture on the database's terrain (or --terrain) and
 the form's postures are commanded cyclically for --steps transitions, with the database's world
@@ -47,9 +47,9 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("db", metavar="DB", help="reward database file (.h5): robot, terrain, world settings, prediction")
-    p.add_argument("--motion-form", required=True, help="comma-separated posture ids of the cycle, e.g. 2,23,5,4,15")
+    p.add_argument("--motion-form", required=True, help="comma-separated posture ids of the cycle, e.g. 2,14,20")
     p.add_argument("--terrain", help="terrain to replay on (default: the database's)")
-    p.add_argument("--steps", type=int, default=20, help="transitions to execute (default 20, seed 001 Fig. 11)")
+    p.add_argument("--steps", type=int, default=20, help="transitions to execute (default 20, [Hara] Fig. 11)")
     p.add_argument(
         "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
     )

@@ -1,19 +1,19 @@
-"""Reward-database file format (HDF5), SPEC.md section 6: the one module that reads and writes it.
+"""Reward-database file format (HDF5, schema in databases/README.md): the one module that reads and writes it.
 
 A reward database holds every measured repeat of every posture-to-posture transition of one
 robot on one terrain, the statistics over repeats and the normalised rewards the off-line
-learner looks up (seed 001, section 2: execute every transition several times, average, and
+learner looks up ([Hara], section 2: execute every transition several times, average, and
 normalise). Arrays are indexed ``[from_state, to_state]``; repeats are the first axis.
 
 Public API: :func:`compute_statistics`, :func:`write`, :func:`read`, :func:`verify`,
 :func:`summary`, and the :class:`RewardDatabase` / :class:`VerifyReport` /
 :class:`ExtraReward` records.
 
-Decisions beyond SPEC.md section 6 (schema additions are marked "added"):
+Decisions beyond the schema contract (schema additions are marked "added"):
 
 - ``samples/failed`` (added): (R, S, S) uint8, 1 where the sample was flagged failed (simulation
   blow-up, robot flipped). Failed samples are NaN in every ``samples/<measure>``; they are
-  never stored as numbers (SPEC section 5). Stored as uint8, not HDF5's bool enum, so that any
+  never stored as numbers. Stored as uint8, not HDF5's bool enum, so that any
   HDF5 reader sees plain 0/1; :func:`read` returns it as bool.
 - A sample is either measured or not: the NaN pattern of dx, dy, dyaw and tilt is identical.
   In an incomplete database a NaN sample is "not executed yet" (or failed); in a ``complete``
@@ -26,7 +26,7 @@ Decisions beyond SPEC.md section 6 (schema additions are marked "added"):
   there is no finite mean) the scale is 1.0 and the reward is 0 (NaN stays NaN).
 - ``reward/*`` attrs (added beyond ``scale``): ``unit`` ("mm" / "deg"), ``source`` (the dataset
   normalised, e.g. "mean/dx") and ``description``. Extra rewards (e.g. the weighting rule's
-  "combined", seed 001 section 5.2) carry the same attrs.
+  "combined", [Hara] section 5.2) carry the same attrs.
 - Root attrs (added): ``qlab_version``, ``pybullet_version``, ``numpy_version``,
   ``h5py_version``, ``hdf5_version``; ``config`` is a JSON string with sorted keys.
 - Every dataset is chunked, shuffled, gzip-compressed and fletcher32-checksummed; the writer
@@ -70,7 +70,7 @@ MEAN_MEASURES = ("dx", "dy", "dyaw")  # averaged measures
 REWARDS = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}  # reward name -> measure it normalises
 UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg", "tilt": "deg"}
 
-# Root attrs every file carries (SPEC section 6 plus the version attrs).
+# Root attrs every file carries (the schema contract plus the version attrs).
 VERSION_ATTRS = ("qlab_version", "pybullet_version", "numpy_version", "h5py_version")
 REQUIRED_ATTRS = (
     "format",
@@ -217,7 +217,7 @@ def compute_statistics(samples: Mapping[str, np.ndarray], failed: np.ndarray | N
         if failed.shape != shape:
             raise ValueError(f"failed has shape {failed.shape}, samples {shape}")
         if (failed.astype(bool) & valid).any():
-            raise ValueError("failed samples must be NaN in every measure (SPEC section 5)")
+            raise ValueError("failed samples must be NaN in every measure")
 
     n_repeats = shape[0]
     count = np.zeros(shape[1:], dtype=np.int32)

@@ -1,14 +1,14 @@
 """Replay a motion form in PyBullet and compare the travel with the database's prediction.
 
-A motion form (seed 001, 4.2) is a cycle of postures, e.g. ``(2, 23, 5, 4, 15)``. Replaying it
+A motion form ([Hara], 4.2) is a cycle of postures, e.g. ``(2, 14, 20)``. Replaying it
 settles the robot in the form's first posture and then commands the form's postures cyclically,
 one transition per step, for ``steps`` transitions: for the form ``(a, b, c)`` the executed
-sequence is ``a -> b -> c -> a -> b -> ...``. This is the check seed 001 makes with its real
+sequence is ``a -> b -> c -> a -> b -> ...``. This is the check [Hara] makes with its real
 robots (Fig. 11, 15, 16: 20-step cumulative travel and trajectories of the learned forms).
 
 What is measured (decisions documented once, here):
 
-- **Trajectory of the centre.** The robot's centre of mass (SPEC.md section 5: the paper tracked
+- **Trajectory of the centre.** The robot's centre of mass (the paper tracked
   an LED at the centre) in the plane frame after each step: ``x``, ``y`` (mm, relative to the
   settled start) and the heading ``yaw`` (deg, counter-clockwise from +x, unwrapped). Row 0 is
   the settled start. The plane frame's +x is the heading the robot is settled in; on the slopes
@@ -53,7 +53,7 @@ Public API:
 
 Example:
     >>> from lab.formats import reward_db
-    >>> res = replay(reward_db.read("databases/caterpillar-flat.h5"), (2, 23, 5, 4, 15))
+    >>> res = replay(reward_db.read("databases/caterpillar-flat.h5"), (2, 14, 20))
     >>> round(res.mm_per_step, 1), round(res.predicted_mm_per_step, 1)
 """
 
@@ -453,7 +453,7 @@ def replay(
             robot (name, robot.toml path or :class:`RobotSpec`; no prediction).
         motion_form: posture ids of the cycle, in order; the first is the start posture.
         terrain: terrain to replay on (default: the database's; "flat" for a bare robot).
-        steps: transitions to execute (seed 001 Fig. 11 uses 20).
+        steps: transitions to execute ([Hara] Fig. 11 uses 20).
         world_config: physics settings (default: the database's ``config["world"]``).
         along_deg: direction travel per step is measured along (deg counter-clockwise from +x,
             the start heading).
