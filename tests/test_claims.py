@@ -163,3 +163,20 @@ def test_dead_reckoning_turns_with_yaw():
     t.mean["dyaw"][0, 1] = 90.0
     x, y, d = starfish.dead_reckoned(t, (0, 1), min_steps=2)
     assert (x, y) == pytest.approx((10.0, 10.0))
+
+
+# ----- grid world rule
+
+
+def test_gridworld_rule_passes_and_fails():
+    from analysis.report.sections import gridworld
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(0.03, 0.001, 20)
+    ahead = {(lay, t): (q, q + 0.01) for lay in ("a", "b") for t in gridworld.TRIALS}
+    tied = {k: (q, q + rng.normal(0, 0.001, 20)) for k in ahead}
+    assert gridworld.RULE.test(ahead).holds
+    assert not gridworld.RULE.test(tied).holds
+    # the null (labels shuffled) almost never passes on clearly separated arms either
+    null = [gridworld._shuffled(ahead, rng) for _ in range(50)]
+    assert sum(gridworld.RULE.test(n).holds for n in null) == 0
