@@ -11,7 +11,7 @@ from lab.errors import QlabError
 from lab.offline.evaluation import greedy_actions
 from lab.offline.exact import value_iteration
 from lab.offline.gridworld import gridworld
-from lab.offline.learners import LearnerConfig, learn, learn_grid, q_learning_python
+from lab.offline.learners import LearnerConfig, failure_q, learn, learn_grid, q_learning_python
 from lab.offline.mdp import TabularMDP
 from lab.seeding import spawn
 
@@ -239,3 +239,30 @@ def test_alpha_one_gamma_zero_learns_immediate_rewards():
     mdp = tiny_mdp()
     run = learn(mdp, LearnerConfig(alpha=1.0, gamma=0.0), [0], steps=500)[0]
     np.testing.assert_array_equal(run.q, mdp.reward)
+
+
+def test_failure_memory_readings():
+    """ "next-trial": the trial after a failure sees pmax = cap; "failure-trial": already eta^1."""
+    mdp = gridworld()
+    kw = dict(learner="two-mode", policy="boltzmann", alpha=0.1, gamma=0.9, tau=10.0)
+    nxt = LearnerConfig(**kw)
+    now = LearnerConfig(failure_memory="failure-trial", **kw)
+    a = learn(mdp, nxt, [4], trials=60, eval_every=0, record_steps=10**6)[0]
+    b = learn(mdp, now, [4], trials=60, eval_every=0, record_steps=10**6)[0]
+    assert not np.array_equal(a.q, b.q)
+    # one failure, seen from the next trial: the failing step's pF is the cap, or eta
+    kf = np.array([[1]])
+    wf = np.array([[1.0]])
+    assert failure_q(kf, wf, 1, nxt)[0, 0] == pytest.approx(nxt.tau * math.log(1 - nxt.p_cap))
+    assert failure_q(kf - 1, wf, 1, now)[0, 0] == pytest.approx(now.tau * math.log(1 - now.eta))
+    with pytest.raises(QlabError, match="failure memory"):
+        LearnerConfig(failure_memory="forever")
+
+
+def test_truncated_trials_are_counted():
+    mdp = gridworld()
+    cfg = LearnerConfig(policy="boltzmann", alpha=0.1, gamma=0.9, tau=10.0)
+    capped = learn(mdp, cfg, [1], trials=30, eval_every=0, max_episode_steps=3)[0]
+    assert capped.trials == 30 and 0 < capped.truncated <= 30 and capped.steps <= 90
+    free = learn(mdp, cfg, [1], trials=30, eval_every=0)[0]
+    assert free.truncated == 0 and free.trials == 30

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,3 +174,100 @@ def test_convergence_ratio():
     assert convergence_ratio(mdp, q, q) == pytest.approx(1.0)
     assert convergence_ratio(mdp, 0.5 * q, q) == pytest.approx(0.5)
     assert convergence_ratio(mdp, np.zeros_like(q), q) == 0.0
+
+
+# ----------------------------------------------------------------------------- peers
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / "databases").glob("*.h5"))
+PEER_CASES = [(p, "rx") for p in SHIPPED] + [(p, "ry") for p in SHIPPED if p.name.startswith("starfish")]
+
+
+def _peer_cases():
+    return [pytest.param(p, r, id=f"{p.stem}:{r}") for p, r in PEER_CASES]
+
+
+def _q_from_v(arrays, v, gamma):
+    p = arrays.by_action()
+    ev = np.stack([np.asarray(p[a] @ v).ravel() for a in range(arrays.R.shape[1])], axis=1)
+    return arrays.R + gamma * ev
+
+
+@pytest.mark.parametrize(("path", "reward"), _peer_cases())
+@pytest.mark.parametrize("sparse", [False, True])
+@pytest.mark.filterwarnings("ignore::scipy.sparse.SparseEfficiencyWarning")
+def test_pymdptoolbox_policy_iteration_gives_qlabs_q_star(path, reward, sparse):
+    import mdptoolbox.mdp as mdptoolbox  # pymdptoolbox, in the test extra
+
+    from lab.offline.learners import paper_defaults
+
+    db = reward_db.read(path)
+    mdp = TabularMDP.from_database(db, reward)
+    gamma = paper_defaults(db.robot)["gamma"]
+    arrays = mdp.to_arrays(sparse=sparse)
+    pi = mdptoolbox.PolicyIteration(arrays.by_action(), arrays.R, gamma, eval_type=0)
+    pi.run()
+    q_peer = _q_from_v(arrays, np.asarray(pi.V), gamma)
+    q = value_iteration(mdp, gamma)
+    np.testing.assert_allclose(q_peer, q, rtol=0, atol=1e-9)
+    assert motion_form(mdp, np.asarray(pi.policy)) == motion_form(mdp, greedy_actions(mdp, q))
+
+
+def test_pymdptoolbox_on_the_grid_world_with_terminals_and_invalid_actions():
+    import mdptoolbox.mdp as mdptoolbox
+
+    mdp = gridworld()
+    arrays = mdp.to_arrays()
+    assert arrays.absorbing == mdp.n_states and arrays.P.shape == (290, 4, 290)
+    np.testing.assert_allclose(arrays.P.sum(axis=2), 1.0)
+    pi = mdptoolbox.PolicyIteration(arrays.by_action(), arrays.R, 0.9, eval_type=0)
+    pi.run()
+    q_peer = _q_from_v(arrays, np.asarray(pi.V), 0.9)
+    q = value_iteration(mdp, 0.9)
+    live = mdp.valid & ~mdp.terminal[:, None]
+    np.testing.assert_allclose(q_peer[: mdp.n_states][live], q[live], rtol=0, atol=1e-9)
+    # the peer's policy is optimal for qlab too (ties may be broken differently)
+    pol = np.asarray(pi.policy)[: mdp.n_states]
+    rows = np.flatnonzero(~mdp.terminal)
+    np.testing.assert_allclose(q[rows, pol[rows]], np.where(mdp.valid, q, -np.inf)[rows].max(axis=1), atol=1e-9)
+
+
+@pytest.mark.parametrize(("path", "reward"), _peer_cases())
+def test_pymdptoolbox_average_reward_equals_karp(path, reward):
+    """Relative value iteration on the aperiodic transform (I + P) / 2, which keeps the gain."""
+    import mdptoolbox.mdp as mdptoolbox
+
+    mdp = TabularMDP.from_database(reward_db.read(path), reward)
+    phys = TabularMDP.target_posture(mdp.physical, start=mdp.start)
+    p = phys.to_arrays().by_action()
+    p = 0.5 * p + 0.5 * np.eye(p.shape[1])[None]
+    rvi = mdptoolbox.RelativeValueIteration(p, phys.reward, epsilon=1e-11, max_iter=100_000)
+    rvi.run()
+    assert rvi.average_reward == pytest.approx(max_mean_cycle(mdp).mean, abs=1e-8)
+
+
+def test_to_arrays_failure_steps_go_to_the_absorbing_state():
+    r = np.array([[1.0, 2.0], [0.5, -1.0]])
+    failure = np.array([[False, True], [False, False]])
+    mdp = TabularMDP.target_posture(r, start=0, failure=failure)
+    arrays = mdp.to_arrays(sparse=True)
+    assert arrays.absorbing == 2 and arrays.P.shape == (6, 3)
+    dense = mdp.to_arrays()
+    assert dense.P[0, 1, 2] == 1.0 and dense.P[0, 0, 0] == 1.0 and dense.P[2, :, 2].tolist() == [1.0, 1.0]
+    np.testing.assert_array_equal(arrays.P.toarray().reshape(3, 2, 3), dense.P)
+    q_peer = _q_from_v(dense, _v_by_solve(dense, 0.5), 0.5)
+    np.testing.assert_allclose(q_peer[:2], value_iteration(mdp, 0.5), atol=1e-12)
+
+
+def _v_by_solve(arrays, gamma):
+    """Optimal values by plain policy iteration with numpy (a second, independent peer)."""
+    n, n_a = arrays.R.shape
+    p = arrays.P
+    pol = np.zeros(n, dtype=int)
+    for _ in range(100):
+        v = np.linalg.solve(np.eye(n) - gamma * p[np.arange(n), pol], arrays.R[np.arange(n), pol])
+        q = arrays.R + gamma * p @ v
+        new = np.argmax(q, axis=1)
+        if np.array_equal(new, pol):
+            return v
+        pol = new
+    raise AssertionError("policy iteration did not stop")
