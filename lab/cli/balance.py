@@ -46,6 +46,7 @@ def register(subparsers) -> None:
     p.add_argument("--runs", type=int, default=1, help="runs per learner, seeds S, S+1, ... (default 1)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
+    p.add_argument("--robot", help="folder of another biped (with biped.toml and its URDF); default: the built-in one")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--out", help="write every run (learned tables included) to this HDF5 file")
     p.add_argument("--gif", help="render the first test trial of the last learner's first run as a GIF")
@@ -83,12 +84,17 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from lab.paper import PARK_BIPED_RESULTS, cite
+    from lab.sim.biped import BipedWorld
     from lab.tasks.balance.learning import RunConfig, run_many, summarize
     from lab.tasks.balance.results import write_balance_results
+    from lab.tasks.balance.task import BalanceConfig
 
     learners = _learners(args.learner)
     _check(args)
-    base = RunConfig(trials=args.trials, test_trials=args.test_trials)
+    task = BalanceConfig(robot=args.robot)
+    if args.robot is not None:
+        BipedWorld(task.physics, args.robot).close()  # a broken robot fails here, before any work
+    base = RunConfig(trials=args.trials, test_trials=args.test_trials, task=task)
     if args.tau is not None:
         base = replace(base, tau=args.tau)
     configs, seeds = [], []

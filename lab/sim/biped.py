@@ -27,9 +27,17 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import QlabError
-from lab.sim.client import new_client, pybullet
+from lab.sim.client import _quiet_stdout, new_client, pybullet
 
-__all__ = ["BipedConfig", "BipedDescription", "BipedWorld", "load_biped", "default_biped_dir"]
+__all__ = [
+    "BipedConfig",
+    "BipedDescription",
+    "BipedWorld",
+    "load_biped",
+    "default_biped_dir",
+    "zmp_from_pads",
+    "convex_hull",
+]
 
 _DESCRIPTION_KEYS = {
     "name": str,
@@ -207,7 +215,8 @@ class BipedWorld:
             self.ground = c.createMultiBody(0, plane)
             c.changeDynamics(self.ground, -1, lateralFriction=self.config.lateral_friction)
             try:
-                self.body = c.loadURDF(str(self.robot.urdf_path), [0, 0, 0.5], useFixedBase=False)
+                with _quiet_stdout():  # Bullet prints its own parse errors on fd 2: the user gets one line
+                    self.body = c.loadURDF(str(self.robot.urdf_path), [0, 0, 0.5], useFixedBase=False)
             except pybullet.error:
                 raise QlabError(
                     f"cannot load the biped URDF {self.robot.urdf_path.name} (broken or not a URDF)"
@@ -366,11 +375,7 @@ class BipedWorld:
     def zmp(self, forces: np.ndarray | None = None) -> np.ndarray | None:
         """(x, y) ZMP by eq. (6) of [Park 2004], m; None when no pad carries force."""
         f = self.pad_forces() if forces is None else forces
-        total = float(f.sum())
-        if total <= 1e-9:
-            return None
-        p = self.pad_positions()[:, :2]
-        return (f[:, None] * p).sum(axis=0) / total
+        return zmp_from_pads(f, self.pad_positions()[:, :2])
 
     def zmp_mm(self) -> np.ndarray | None:
         """(x, y) ZMP in mm (None without pad contact)."""
@@ -460,6 +465,24 @@ class BipedWorld:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def zmp_from_pads(forces: np.ndarray, positions: np.ndarray) -> np.ndarray | None:
+    """Eq. (6) of [Park 2004]: x_ZMP = sum f_i x_i / sum f_i, y likewise.
+
+    Args:
+        forces: (N,) normal force of each pad, N (>= 0).
+        positions: (N, 2) pad centres (x, y), any length unit.
+
+    Returns:
+        (x, y) in the unit of ``positions``, or None when the pads carry no force.
+    """
+    f = np.asarray(forces, dtype=np.float64)
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    total = float(f.sum())
+    if total <= 1e-9:
+        return None
+    return (f[:, None] * p).sum(axis=0) / total
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:

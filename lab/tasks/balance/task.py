@@ -54,6 +54,7 @@ class BalanceConfig:
         push_rise_ticks: ticks over which a push rises to its size.
         push_decay_ticks: resisted ticks that remove a whole push: each removes size / this.
         physics: the world's physics.
+        robot: folder (or ``biped.toml``) of the biped; None: the built-in one.
     """
 
     trial_ticks: int = PARK_BIPED["trial_ticks"]
@@ -65,8 +66,11 @@ class BalanceConfig:
     push_rise_ticks: int = 10
     push_decay_ticks: int = 15
     physics: BipedConfig = field(default_factory=BipedConfig)
+    robot: str | None = None
 
     def __post_init__(self):
+        if self.robot is not None and not isinstance(self.robot, str):
+            raise QlabError(f"robot must be a path (text) or None, got {self.robot!r}")
         if isinstance(self.trial_ticks, bool) or not isinstance(self.trial_ticks, int) or self.trial_ticks < 1:
             raise QlabError(f"trial_ticks must be an integer >= 1, got {self.trial_ticks!r}")
         _pos("angle_limit_deg", self.angle_limit_deg)
@@ -200,12 +204,13 @@ class BalanceTask:
 
     Args:
         config: the task's parameters.
-        robot: a biped folder / description (None: the built-in biped).
+        robot: a biped folder / description (None: ``config.robot``).
         markers: add the ZMP and push markers that :meth:`BipedWorld.render` draws.
     """
 
     def __init__(self, config: BalanceConfig | None = None, robot=None, *, markers: bool = False):
         self.config = config or BalanceConfig()
+        robot = self.config.robot if robot is None else robot
         self.world = BipedWorld(self.config.physics, robot, markers=markers)
         self.world.reset()
         z = self.world.zmp_mm()

@@ -1,0 +1,409 @@
+"""The biped and its balance task: robot files, ZMP from the pads, encoding, trials, learning, CLI."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+from lab.errors import QlabError
+from lab.paper import PARK_BIPED
+from lab.seeding import make_rng
+from lab.sim.biped import BipedConfig, BipedWorld, convex_hull, default_biped_dir, load_biped, zmp_from_pads
+from lab.tasks.balance import encoding as enc
+from lab.tasks.balance.learning import RunConfig, learn_and_test, learning_curve, run_many, summarize
+from lab.tasks.balance.results import read_balance_results, write_balance_results
+from lab.tasks.balance.task import BalanceConfig, BalanceTask, Push, draw_pushes, no_control, resist_push
+from tests.conftest import assert_one_line_error, run_cli
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def world():
+    with BipedWorld() as w:
+        yield w
+
+
+@pytest.fixture(scope="module")
+def task():
+    with BalanceTask() as t:
+        yield t
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location("biped_generate", default_biped_dir() / "generate.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# ------------------------------------------------------------------------------------ robot files
+
+
+def test_committed_files_are_the_generators_output():
+    gen = _generator()
+    assert (default_biped_dir() / "biped.urdf").read_text() == gen.urdf()
+    assert (default_biped_dir() / "biped.toml").read_text() == gen.description()
+
+
+def test_urdf_loads_in_yourdfpy_with_12_servos_and_8_pads():
+    yourdfpy = pytest.importorskip("yourdfpy")
+    robot = yourdfpy.URDF.load(str(default_biped_dir() / "biped.urdf"), build_scene_graph=False, load_meshes=False)
+    revolute = [j for j in robot.robot.joints if j.type == "revolute"]
+    assert len(revolute) == PARK_BIPED["servos"] == 12
+    for j in revolute:
+        assert j.limit.lower == pytest.approx(-math.pi / 2, abs=1e-4) and j.limit.upper == pytest.approx(
+            math.pi / 2, abs=1e-4
+        )
+        assert j.limit.effort > 0 and j.limit.velocity > 0
+    pads = [lk.name for lk in robot.robot.links if "_pad_" in lk.name]
+    assert len(pads) == 2 * PARK_BIPED["pads_per_sole"]
+    desc = load_biped()
+    assert {j.name for j in revolute} == set(desc.joints)
+    assert sum(lk.inertial.mass for lk in robot.robot.links) == pytest.approx(_generator().total_mass())
+
+
+def test_world_loads_steps_and_stays_finite(world):
+    world.reset()
+    for _ in range(20):
+        world.tick(0.0, 0.0)
+    assert world.finite()
+    assert world.mass == pytest.approx(_generator().total_mass())
+    assert world.link_forces() == 0.0  # only the pads touch the ground
+    assert np.abs(world.joint_positions_deg() - np.array(list(load_biped().standing_deg.values()))).max() < 1.0
+
+
+def test_unknown_key_in_description_is_refused(tmp_path):
+    shutil.copy(default_biped_dir() / "biped.urdf", tmp_path)
+    text = (default_biped_dir() / "biped.toml").read_text().replace('name = "biped"', 'name = "biped"\ncolour = "red"')
+    (tmp_path / "biped.toml").write_text(text)
+    with pytest.raises(QlabError, match="unknown key"):
+        load_biped(tmp_path)
+
+
+def test_broken_urdf_is_a_user_error(tmp_path):
+    shutil.copy(default_biped_dir() / "biped.toml", tmp_path)
+    (tmp_path / "biped.urdf").write_text((default_biped_dir() / "biped.urdf").read_text()[:3000])
+    with pytest.raises(QlabError, match="cannot load"):
+        BipedWorld(robot=tmp_path)
+
+
+# ------------------------------------------------------------------------------------ ZMP
+
+
+def test_eq6_by_hand():
+    f = np.array([1.0, 3.0, 0.0, 4.0])
+    p = np.array([[0.0, 0.0], [2.0, 0.0], [5.0, 5.0], [0.0, 1.0]])
+    np.testing.assert_allclose(zmp_from_pads(f, p), [6.0 / 8.0, 4.0 / 8.0])
+    assert zmp_from_pads(np.zeros(4), p) is None
+
+
+def test_zmp_of_the_robot_standing_still_is_its_com_projection(world):
+    world.reset()
+    forces = []
+    for _ in range(40):
+        world.tick(0.0, 0.0)
+        forces.append(world.pad_forces())
+    f = np.mean(forces[10:], axis=0)  # contact forces jitter from step to step: average 0.6 s
+    assert f.sum() == pytest.approx(world.mass * G, rel=0.01)  # the pads carry the weight, N
+    z = world.zmp(f)
+    com = world.com()
+    assert np.abs(z - com[:2]).max() < 1.5e-3  # m
+    assert abs(z[1]) < 2e-3  # symmetric robot: the ZMP is between the feet
+    hull = world.support_polygon()
+    assert hull[:, 1].max() == pytest.approx(0.075, abs=1e-3) and hull[:, 1].min() == pytest.approx(-0.075, abs=1e-3)
+
+
+@pytest.mark.parametrize("angle", [-6.0, 4.0])
+def test_zmp_of_a_robot_leaning_at_a_known_angle(world, angle):
+    """Ankle rolls at +angle, hip rolls at -angle: a parallelogram lean; statics says ZMP = COM projection."""
+    world.reset()
+    for _ in range(int(abs(angle) / 0.5)):  # at the task's speed, 0.5 deg per tick
+        world.tick(math.copysign(0.5, angle), 0.0)
+    forces = []
+    for _ in range(50):
+        world.tick(0.0, 0.0)
+        forces.append(world.pad_forces())
+    assert world.ankle_roll_deg() == pytest.approx(angle, abs=0.2)
+    assert abs(world.pelvis_roll_deg()) < 0.1
+    z, com = world.zmp(np.mean(forces[20:], axis=0)), world.com()
+    assert np.abs(z - com[:2]).max() < 1.5e-3
+    z_rel = z[1] - world.pad_positions()[:, 1].mean()  # from the feet's midpoint
+    angle = world.ankle_roll_deg()
+    # the COM's lateral shift from the kinematics: every link above the ankle swings about the
+    # ankle roll axis, so the shift is sum m_i h_i sin(angle) / M (h_i: height above that axis)
+    world.reset()
+    for _ in range(25):
+        world.tick(0.0, 0.0)
+    c = world._c
+    ankle_z = c.getLinkState(world.body, world._ankle[0])[4][2]
+    moments = 0.0
+    for lk in range(-1, c.getNumJoints(world.body)):
+        m = c.getDynamicsInfo(world.body, lk)[0]
+        pos = c.getBasePositionAndOrientation(world.body)[0] if lk < 0 else c.getLinkState(world.body, lk)[0]
+        h = pos[2] - ankle_z
+        if h > 1e-4:
+            moments += m * h
+    expected = moments * math.sin(math.radians(angle)) / world.mass
+    assert z_rel == pytest.approx(expected, abs=1.5e-3)
+    assert np.sign(z_rel) == np.sign(angle)
+
+
+def test_zmp_under_a_steady_lateral_force(world):
+    """Moment balance about the ground: M g (y_zmp - y_com) = F h, h the height the force acts at."""
+    world.reset()
+    for _ in range(40):
+        world.tick(0.0, 1.0)
+    z, com, h = world.zmp(), world.com(), world.pelvis_position()[2]
+    assert z[1] - com[1] == pytest.approx(1.0 * h / (world.mass * G), rel=0.1)
+
+
+def test_convex_hull_of_a_square_with_an_inner_point():
+    hull = convex_hull(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]]))
+    assert len(hull) == 4
+
+
+# ------------------------------------------------------------------------------------ encoding
+
+
+def test_encoding_covers_297_states_and_round_trips():
+    assert enc.N_STATES == 297 and enc.N_ACTIONS == 3
+
+    def mids(edges):
+        e = list(edges)
+        return [e[0] - 1.0] + [(a + b) / 2 for a, b in zip(e[:-1], e[1:], strict=True)] + [e[-1] + 1.0]
+
+    seen = set()
+    for i, a in enumerate(mids(enc.ANGLE_EDGES_DEG)):
+        for j, v in enumerate(mids(enc.VELOCITY_EDGES_DEG)):
+            for k, z in enumerate(mids(enc.ZMP_EDGES_MM)):
+                s = enc.encode(a, v, z)
+                assert enc.decode(s) == (i, j, k)
+                lab = enc.bin_labels(s)
+                assert lab["angle_deg"][0] <= a < lab["angle_deg"][1]
+                assert lab["zmp_y_mm"][0] <= z < lab["zmp_y_mm"][1]
+                seen.add(s)
+    assert seen == set(range(297))
+
+
+def test_bin_edges_are_figure_6_and_values_on_an_edge_fall_upwards():
+    assert list(enc.ANGLE_EDGES_DEG) == [-10, -6, -3, -1, 1, 3, 6, 10]
+    assert list(enc.ZMP_EDGES_MM) == [-70, -45, -25, -12, -4, 4, 12, 25, 45, 70]
+    assert enc.decode(enc.encode(1.0, 0.0, 4.0)) == (5, 1, 6)
+    assert enc.decode(enc.encode(0.0, 0.5, 0.0)) == (4, 2, 5)
+    with pytest.raises(QlabError):
+        enc.decode(297)
+    with pytest.raises(QlabError):
+        enc.encode(float("nan"), 0.0, 0.0)
+
+
+def test_rewards_of_section_3_2():
+    up, stay, down = 0, 1, 2  # +0.5, 0, -0.5 deg per tick
+    assert enc.reward(down, 2.0, 30.0, False) == 100.0  # a push to +y is resisted by moving to -y
+    assert enc.reward(up, -2.0, 30.0, False) == 100.0
+    assert enc.reward(up, 2.0, 30.0, False) == pytest.approx(50.0 / 40.0)
+    assert enc.reward(stay, 2.0, -15.0, False) == pytest.approx(50.0 / 25.0)
+    assert enc.reward(down, 0.0, 0.0, False) == pytest.approx(5.0)
+    assert enc.reward(down, 2.0, 30.0, True) == -100.0
+
+
+# ------------------------------------------------------------------------------------ trials
+
+
+PUSHES = [Push(20, 4.0, 1), Push(40, 6.0, -1), Push(60, 5.0, 1)]
+
+
+@pytest.mark.parametrize("push", PUSHES)
+def test_a_push_without_control_fails(task, push):
+    res = task.run_trial(push, no_control)
+    assert res.failed and res.reason == "zmp"
+
+
+@pytest.mark.parametrize("push", PUSHES)
+def test_a_hand_written_resisting_controller_succeeds(task, push):
+    res = task.run_trial(push, resist_push, record=True)
+    assert res.success and res.ticks == 200
+    assert np.abs(res.trace["zmp_y_mm"]).max() <= task.config.zmp_limit_mm
+    assert np.abs(res.trace["push_n"][-20:]).max() == 0.0  # the push was worn down
+
+
+def test_a_controller_that_always_resists_one_way_hits_the_angle_constraint(task):
+    res = task.run_trial(Push(20, 4.0, 1), lambda obs, tick: 2)
+    assert res.failed and res.reason == "angle"
+
+
+def test_pushes_are_drawn_in_the_configured_ranges_and_per_seed():
+    cfg = BalanceConfig()
+    a = draw_pushes(make_rng(5), 50, cfg)
+    assert a == draw_pushes(make_rng(5), 50, cfg) != draw_pushes(make_rng(6), 50, cfg)
+    assert all(cfg.push_min_n <= p.size_n <= cfg.push_max_n and p.side in (-1, 1) for p in a)
+    assert {p.side for p in a} == {-1, 1}
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"trial_ticks": 0},
+        {"angle_limit_deg": -1.0},
+        {"zmp_limit_mm": float("nan")},
+        {"push_min_n": 7.0},
+        {"push_rise_ticks": 0},
+    ],
+)
+def test_bad_task_config(kwargs):
+    with pytest.raises(QlabError):
+        BalanceConfig(**kwargs)
+
+
+def test_bad_physics_config():
+    with pytest.raises(QlabError):
+        BipedConfig(time_step=0.003)  # 20 ms is not a whole number of 3 ms steps
+
+
+# ------------------------------------------------------------------------------------ learning
+
+
+TINY = {"trials": 4, "test_trials": 2}
+
+
+def test_learning_is_deterministic_per_seed(task):
+    cfg = RunConfig(learner="two-mode", **TINY)
+    a = learn_and_test(cfg, 3, task=task)
+    b = learn_and_test(cfg, 3)  # a fresh world: the same result
+    c = learn_and_test(cfg, 4, task=task)
+    for k in ("q", "q_total", "learning_ticks", "test_ticks"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert not np.array_equal(a["learning_ticks"], c["learning_ticks"]) or not np.array_equal(a["q"], c["q"])
+    assert a["q"].shape == (297, 3) and a["q_failure"].shape == (297, 3)
+    assert (a["q"] != 0).any()  # it learned something
+
+
+def test_two_mode_records_failures_and_q_does_not(task):
+    a = learn_and_test(RunConfig(learner="two-mode", **TINY), 1, task=task)
+    q = learn_and_test(RunConfig(learner="q", **TINY), 1, task=task)
+    assert a["learning_failures"].any()
+    assert (a["q_failure"] < 0).any() and q["q_failure"] is None
+    np.testing.assert_array_equal(q["q"], q["q_total"])
+
+
+def test_summary_and_curve():
+    assert learning_curve(np.array([1, 0, 1, 1, 0]), block=2).tolist() == [1, 2, 0]
+    runs = [
+        {"learner": "q", "seed": s, "successes": n, "longer_than_100": n + 1, "learning_failures": np.ones(4, np.int8),
+         "test_ticks": np.zeros(3), "seconds": 1.0}
+        for s, n in ((0, 2), (1, 4))
+    ]  # fmt: skip
+    s = summarize(runs, block=2)["q"]
+    assert s["successes"] == [2, 4] and s["successes_mean"] == 3.0 and s["successes_std"] == pytest.approx(math.sqrt(2))
+    assert s["learning_curve_mean"] == [2.0, 2.0]
+
+
+def test_bad_run_configs():
+    for kwargs in ({"learner": "sarsa"}, {"trials": 0}, {"test_trials": 10**9}, {"tau": 0.0}):
+        with pytest.raises(QlabError):
+            RunConfig(**kwargs)
+
+
+def test_results_round_trip_and_fingerprint(tmp_path, task):
+    runs = run_many([RunConfig(learner="two-mode", **TINY)], [0], record_test=0)
+    path = write_balance_results(tmp_path / "r.h5", runs, {"x": 1}, "qlab balance --trials 4")
+    back = read_balance_results(path)
+    np.testing.assert_array_equal(back["runs"][0]["q_total"], runs[0]["q_total"])
+    assert back["runs"][0]["successes"] == runs[0]["successes"]
+    assert back["trace"]["push"] == runs[0]["trace"]["push"]
+    assert back["command"] == "qlab balance --trials 4"
+    import h5py
+
+    with h5py.File(path, "r+") as f:  # tamper with the data: fletcher32 still fine, the fingerprint not
+        del f["runs/0/q"]
+        f["runs/0"].create_dataset("q", data=np.zeros((297, 3)), fletcher32=True, chunks=True)
+    with pytest.raises(QlabError):
+        read_balance_results(path)
+
+
+# ------------------------------------------------------------------------------------ Gymnasium
+
+
+def test_gymnasium_env():
+    import gymnasium as gym
+
+    from lab.tasks.balance.env import ENV_ID, register_envs
+
+    register_envs()
+    env = gym.make(ENV_ID, seed=2)
+    try:
+        s, info = env.reset(seed=2)
+        assert env.observation_space.n == 297 and env.action_space.n == 3
+        assert 0 <= s < 297 and "push" in info
+        total, steps, done = 0.0, 0, False
+        while not done:
+            s, r, term, trunc, info = env.step(1)
+            total += r
+            steps += 1
+            done = term or trunc
+        assert term and info["reason"] == "zmp"  # standing still under the push fails, as the task's own trial
+        env.reset(seed=2)
+        steps2 = 0
+        while True:
+            *_, term, trunc, _ = env.step(1)
+            steps2 += 1
+            if term or trunc:
+                break
+        assert steps2 == steps  # same seed, same push, same trial
+    finally:
+        env.close()
+
+
+# ------------------------------------------------------------------------------------ CLI
+
+
+def test_cli_json_out_and_gif(tmp_path):
+    out, gif = tmp_path / "b.h5", tmp_path / "b.gif"
+    proc = run_cli("balance", "--trials", 3, "--test-trials", 2, "--json", "--out", out, "--gif", gif)
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout)
+    for learner in ("q", "two-mode"):
+        s = d["learners"][learner]
+        assert 0 <= s["successes_mean"] <= 2 and len(s["learning_curve"][0]) == 1
+        assert {"successes_std", "longer_than_100_std", "longer_than_100"} <= set(s)
+    assert d["paper"]["two-mode"]["successes"] == 33
+    assert len(read_balance_results(out)["runs"]) == 2
+    from PIL import Image
+
+    assert Image.open(gif).n_frames >= 2
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("--learner", "sarsa"),
+        ("--trials", "0"),
+        ("--trials", "1000000000"),
+        ("--test-trials", "-3"),
+        ("--runs", "0"),
+        ("--seed", "-1"),
+    ],
+)
+def test_cli_bad_input_is_one_line(args):
+    assert_one_line_error(run_cli("balance", *args))
+
+
+def test_cli_broken_urdf_is_one_line(tmp_path):
+    shutil.copy(default_biped_dir() / "biped.toml", tmp_path)
+    (tmp_path / "biped.urdf").write_text("<robot name='x'><link name='a'><inertial><mass value='oops'")
+    assert_one_line_error(run_cli("balance", "--robot", tmp_path, "--trials", 2, "--test-trials", 1))
+
+
+def test_cli_help_has_an_example():
+    proc = run_cli("balance", "--help")
+    assert proc.returncode == 0 and "example:" in proc.stdout and "[Park 2004]" in proc.stdout
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q"]))
