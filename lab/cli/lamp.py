@@ -54,7 +54,7 @@ The scripted scene: nobody (Ready); a person walks in from 3 m (person approachi
 stops at 50 cm; an object is set down 20 cm in front of the lamp (light on the desk); the stop
 switch is pressed for 2 s; the object is taken away. One line per tick: the winning layer, its
 action, the sonar reading (cm), the servo angles and the light. Without --q the two behaviours
-are first learned on the lamp's reward database (about 10 s).
+are first learned on the lamp's reward database (2000 scenarios each, about 10 s).
 """
 
 BUILD_EXAMPLE = """\
@@ -88,7 +88,11 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="lamp_verb", metavar="ACTION", parser_class=type(p))
     p.set_defaults(func=lambda args: _no_action(p))
 
+    def lamp_option(q) -> None:
+        q.add_argument("--lamp", type=Path, help="a lamp folder or lamp.toml (default: the shipped lamp)")
+
     def common_learning(q) -> None:
+        lamp_option(q)
         q.add_argument("--db", type=Path, help="a lamp database from 'qlab lamp build' (default: build one)")
         q.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
         q.add_argument("--json", action="store_true", help="print one JSON object")
@@ -99,6 +103,7 @@ def register(subparsers) -> None:
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     b.add_argument("--force", action="store_true", help="overwrite an existing file")
     b.add_argument("--json", action="store_true", help="print one JSON object")
+    lamp_option(b)
     b.set_defaults(func=run_build)
 
     lrn = _parser(
@@ -135,8 +140,11 @@ def _no_action(p) -> int:
 
 
 def _check_common(args) -> None:
+    from lab.sim.lamp import load_lamp_description
+
     if args.seed < 0:
         raise QlabError(f"--seed must be >= 0, got {args.seed}")
+    args.description = load_lamp_description(args.lamp) if args.lamp is not None else None
 
 
 def _behaviours(text: str, allow_all: bool = True) -> list[str]:
@@ -152,18 +160,18 @@ def _behaviours(text: str, allow_all: bool = True) -> list[str]:
 
 def _database(args, progress: bool = True):
     from lab.tasks.lamp.backends import LampDatabase, build_database
-    from lab.tasks.lamp.scenarios import learning_configurations
+    from lab.tasks.lamp.scenarios import database_configurations
 
     if getattr(args, "db", None) is not None:
         return LampDatabase.load(args.db)
-    configs = learning_configurations("person") + learning_configurations("light")
-    return build_database(configs, seed=args.seed, progress=progress)
+    configs = database_configurations()
+    return build_database(configs, seed=args.seed, description=args.description, progress=progress)
 
 
 def run_build(args) -> int:
     """Build and write the lamp database."""
     from lab.tasks.lamp.backends import build_database
-    from lab.tasks.lamp.scenarios import learning_configurations
+    from lab.tasks.lamp.scenarios import database_configurations
 
     _check_common(args)
     if args.repeats < 1:
@@ -172,8 +180,8 @@ def run_build(args) -> int:
         raise QlabError(f"{args.out} exists; pass --force to overwrite it")
     if not args.out.parent.is_dir():
         raise QlabError(f"no folder {args.out.parent} to write {args.out.name} into")
-    configs = learning_configurations("person") + learning_configurations("light")
-    db = build_database(configs, repeats=args.repeats, seed=args.seed, progress=True)
+    configs = database_configurations()
+    db = build_database(configs, repeats=args.repeats, seed=args.seed, description=args.description, progress=True)
     db.save(args.out)
     info = {"out": str(args.out), "configurations": len(configs), "repeats": args.repeats, **db.meta}
     if args.json:
@@ -187,13 +195,13 @@ def run_build(args) -> int:
     return 0
 
 
-def _scene_goal_rate(q, behaviour: str, seed: int) -> float:
+def _scene_goal_rate(q, behaviour: str, seed: int, description=None) -> float:
     from lab.seeding import make_rng
     from lab.tasks.lamp.backends import SceneBackend
     from lab.tasks.lamp.learning import goal_rate
 
     starts = [(i, j) for i in range(0, 10, 2) for j in range(0, 10, 2)]  # 25 starts over the posture grid
-    be = SceneBackend(noise_rng=make_rng(seed + 7))
+    be = SceneBackend(noise_rng=make_rng(seed + 7), description=description)
     try:
         return goal_rate(be, behaviour, q, starts, seed=seed)
     finally:
@@ -231,13 +239,16 @@ def run_learn(args) -> int:
         res = {}
         for m in methods:
             noise = make_rng(args.seed + 1)
-            backend = SceneBackend(noise_rng=noise) if m == "online" else DatabaseBackend(db, noise_rng=noise)
+            if m == "online":
+                backend = SceneBackend(noise_rng=noise, description=args.description)
+            else:
+                backend = DatabaseBackend(db, noise_rng=noise)
             try:
                 r = learn(backend, b, scenarios=args.scenarios, alpha=args.alpha, seed=args.seed, progress=True)
             finally:
                 backend.close()
             d = r.to_dict()
-            d["goal_rate_in_scene"] = _scene_goal_rate(r.q, b, args.seed)
+            d["goal_rate_in_scene"] = _scene_goal_rate(r.q, b, args.seed, args.description)
             d["q"] = r.q
             res[m] = d
         if len(methods) == 2:
@@ -369,7 +380,9 @@ def run_run(args) -> int:
             ).q
             for b in LEARNED
         }
-    records, frames = run_demo(q, seed=args.seed, render=args.gif is not None, progress=True)
+    records, frames = run_demo(
+        q, seed=args.seed, render=args.gif is not None, progress=True, description=args.description
+    )
     if args.gif is not None:
         from lab.sim.replay import write_gif
 

@@ -193,28 +193,31 @@ def load_lamp_description(path: str | Path | None = None) -> LampDescription:
 
 
 def _check_urdf(desc: LampDescription) -> None:
-    """The URDF parses and has the joints and links the description names (yourdfpy, no simulator)."""
-    import yourdfpy
+    """The URDF parses and has the joints and links the description names (XML only, no simulator)."""
+    import xml.etree.ElementTree as ET
 
     path = desc.urdf_path
     if not path.is_file():
         raise QlabError(f"lamp URDF not found: {path}")
     try:
-        model = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False)
-    except Exception as exc:  # yourdfpy / lxml raise many types on a broken file
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise QlabError(f"lamp URDF {path.name} is broken: {first}") from None
-    if model.robot is None or not model.robot.links:
-        raise QlabError(f"lamp URDF {path.name} is broken: no links")
-    joints = {j.name: j for j in model.robot.joints}
-    links = {ln.name for ln in model.robot.links}
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise QlabError(f"lamp URDF {path.name} is broken: {exc}") from None
+    if root.tag != "robot" or root.find("link") is None:
+        raise QlabError(f"lamp URDF {path.name} is broken: no <robot> with links")
+    joints = {j.get("name"): j for j in root.findall("joint")}
+    links = {ln.get("name") for ln in root.findall("link")}
     for name in (desc.shoulder_joint, desc.head_joint):
         j = joints.get(name)
         if j is None:
             raise QlabError(f"lamp URDF {path.name} has no joint {name!r}; joints: {', '.join(joints) or 'none'}")
-        if j.type != "revolute" or j.limit is None:
+        limit = j.find("limit")
+        if j.get("type") != "revolute" or limit is None:
             raise QlabError(f"lamp URDF {path.name}: joint {name!r} must be revolute with limits")
-        lo, hi = math.degrees(j.limit.lower), math.degrees(j.limit.upper)
+        try:
+            lo, hi = math.degrees(float(limit.get("lower"))), math.degrees(float(limit.get("upper")))
+        except (TypeError, ValueError):
+            raise QlabError(f"lamp URDF {path.name}: joint {name!r} has no numeric lower / upper limit") from None
         if abs(lo) > 1e-6 or abs(hi - 180.0) > 1e-6:
             raise QlabError(f"lamp URDF {path.name}: joint {name!r} must span 0-180 deg, spans {lo:g}-{hi:g}")
     for name in (desc.sensor_link, desc.light_link):

@@ -68,11 +68,11 @@ class SceneBackend:
 
     method = "online"
 
-    def __init__(self, scene=None, *, noise_rng: np.random.Generator):
+    def __init__(self, scene=None, *, noise_rng: np.random.Generator, description=None):
         from lab.sim.lamp import LampScene
 
         self._own = scene is None
-        self.scene = scene if scene is not None else LampScene()
+        self.scene = scene if scene is not None else LampScene(description)
         self.rng = noise_rng
         self.targets = (0, 0)
         self.light = False
@@ -231,6 +231,7 @@ def build_database(
     repeats: int = 10,
     seed: int = 0,
     scene=None,
+    description=None,
     progress: bool = False,
 ) -> LampDatabase:
     """Execute every (posture, action) of the lamp and read the sensor in every configuration.
@@ -241,6 +242,7 @@ def build_database(
         repeats: noisy readings per (configuration, posture), >= 1.
         seed: seed of the sensor noise.
         scene: a :class:`lab.sim.lamp.LampScene` to use (default: a new one).
+        description: the lamp of a new scene (default: the shipped lamp).
         progress: show a progress bar on stderr.
 
     Returns:
@@ -257,7 +259,7 @@ def build_database(
         raise QlabError("build_database needs at least one scene configuration")
     t0 = time.perf_counter()
     own = scene is None
-    scene = scene if scene is not None else LampScene()
+    scene = scene if scene is not None else LampScene(description)
     rng = make_rng(seed)
     try:
         nxt = np.zeros((N_POSTURES, N_ACTIONS, 2), dtype=np.int64)

@@ -42,6 +42,7 @@ def run_demo(
     render: bool = False,
     size: tuple[int, int] = (320, 240),
     progress: bool = False,
+    description=None,
 ) -> tuple[list[TickRecord], list[np.ndarray]]:
     """Run ``timeline`` (default: the demo scene) in PyBullet under subsumption.
 
@@ -52,6 +53,7 @@ def run_demo(
         render: render one labelled frame per tick.
         size: frame (width, height) in pixels.
         progress: progress bar on stderr.
+        description: the lamp (default: the shipped lamp).
 
     Returns:
         (records, frames); frames is empty without ``render``.
@@ -62,7 +64,7 @@ def run_demo(
 
     coordinator = Coordinator(q_tables)
     timeline = timeline if timeline is not None else demo_timeline()
-    backend = SceneBackend(noise_rng=make_rng(seed))
+    backend = SceneBackend(noise_rng=make_rng(seed), description=description)
     frames: list[np.ndarray] = []
     bar = tqdm(total=timeline.n_ticks, desc="lamp run", unit="tick", disable=not progress, leave=False)
 

@@ -15,8 +15,11 @@ Light On (Head)               ((10/2) - s)/2 (as printed)      s = 1
 ============================  ============================  ==========================
 
 The light has no term in Table 2; the paper's light behaviour "turns on the lamp light on the
-desk" (Fig. 5), so qlab adds -1 while the light is off in the light behaviour (0 when on) and
-nothing in the person behaviour. The reward of a tick is that of the posture (and light) the
+desk" (Fig. 5), so qlab adds -1 in the light behaviour while the head faces the desk (head scale
+1, Table 2's best) with the light off, and nothing elsewhere or in the person behaviour. (A
+penalty for the light being off everywhere would make the reward depend on something Table 1's
+state does not hold, the light, in every state; tied to the goal posture it only decides the
+choice the goal posture offers: light on or not.) The reward of a tick is that of the posture (and light) the
 tick ends in. Its best value is 2.0 for the light behaviour (the value the paper's Fig. 8 rises
 to) and 2.5 for the person behaviour.
 """

@@ -36,6 +36,7 @@ __all__ = [
     "OBJECT_PLACEMENTS",
     "learning_timeline",
     "learning_configurations",
+    "database_configurations",
     "draw_start",
     "demo_timeline",
 ]
@@ -103,6 +104,11 @@ def learning_configurations(behaviour: str) -> list[Tick]:
         for tick in learning_timeline(behaviour, k).ticks:
             seen.setdefault(tick.key(), Tick(tick.person_cm, tick.object_xy_cm))
     return list(seen.values())
+
+
+def database_configurations() -> list[Tick]:
+    """The scene configurations a lamp database is built for: both learning scenarios, and nobody there."""
+    return learning_configurations("person") + learning_configurations("light") + [Tick()]
 
 
 def draw_start(rng: np.random.Generator, behaviour: str) -> tuple[tuple[int, int], int]:
