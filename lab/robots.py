@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -26,6 +27,14 @@ import numpy as np
 from lab.errors import QlabError
 
 DESCRIPTION_FILE = "robot.toml"
+NAME_PATTERN = re.compile(r"[a-z0-9_-]+")  # robot names are identifiers (file names, database names)
+TORQUE_SPEED_CURVES = ("linear", "flat")
+MEASURED_POINT_COM = "com"
+
+
+def _is_number(v) -> bool:
+    """True for a finite int or float that is not a bool."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _builtin_root() -> Path:
@@ -78,18 +87,33 @@ class Symmetry:
 
 @dataclass(frozen=True)
 class ServoSpec:
-    """Servo limits applied by the position controller."""
+    """The servo model applied by the position controller (every number in ``robot.toml [servo]``).
 
-    stall_torque_nm: float  # N*m, the force limit of the position motor
-    no_load_speed_dps: float  # deg/s, the joint velocity cap
+    Attributes:
+        stall_torque_nm: N*m, torque at zero speed (the position motor's force limit).
+        no_load_speed_dps: deg/s, speed at zero torque (the joint velocity cap).
+        dead_band_deg: deg, half-width of the band around the target inside which the servo stops
+            driving: a joint approaching its target stops this far short of it.
+        torque_speed: ``"linear"`` (available torque falls linearly from the stall torque at rest to
+            zero at the no-load speed, as for a DC motor) or ``"flat"`` (full torque up to the cap).
+    """
+
+    stall_torque_nm: float
+    no_load_speed_dps: float
+    dead_band_deg: float = 0.0
+    torque_speed: str = "linear"
 
     def __post_init__(self):
         for label, v in (
             ("stall_torque_nm", self.stall_torque_nm),
             ("no_load_speed_dps", self.no_load_speed_dps),
         ):
-            if not (math.isfinite(v) and v > 0):
+            if not (_is_number(v) and v > 0):
                 raise QlabError(f"servo.{label} must be a positive number, got {v!r}")
+        if not (_is_number(self.dead_band_deg) and 0 <= self.dead_band_deg < 20):
+            raise QlabError(f"servo.dead_band_deg must be a number in [0, 20) deg, got {self.dead_band_deg!r}")
+        if self.torque_speed not in TORQUE_SPEED_CURVES:
+            raise QlabError(f"servo.torque_speed must be one of {list(TORQUE_SPEED_CURVES)}, got {self.torque_speed!r}")
 
 
 @dataclass(frozen=True)
@@ -99,7 +123,7 @@ class RobotSpec:
     name: str
     urdf_path: Path
     summary: str
-    heading_link: str
+    heading_link: str  # its +x axis, projected on the ground plane, is the robot's heading
     joints: tuple[JointSpec, ...]  # every actuated joint qlab commands
     order: tuple[str, ...]  # enabled joints, most significant digit of the posture id first
     grids_deg: tuple[tuple[float, ...], ...]  # positions of each joint in ``order``, index order
@@ -107,6 +131,8 @@ class RobotSpec:
     servo: ServoSpec
     symmetries: tuple[Symmetry, ...] = field(default=())
     link_names: tuple[str, ...] = field(default=())
+    measured_point: str = MEASURED_POINT_COM  # "com" (centre of mass) or a link whose origin is tracked
+    calibration: Path | None = None  # the calibration record the servo numbers come from, if any
 
     # ----- posture ids (SPEC.md section 3) -------------------------------------------------
     @property
@@ -204,6 +230,8 @@ class RobotSpec:
         desc = self.urdf_path.parent / DESCRIPTION_FILE
         if desc.exists():
             h.update(desc.read_bytes())
+        if self.calibration is not None and self.calibration.is_file():
+            h.update(self.calibration.read_bytes())
         return h.hexdigest()
 
 
@@ -215,89 +243,250 @@ def _resolve(name_or_path: str | Path) -> Path:
         return p
     if p.is_dir() and (p / DESCRIPTION_FILE).is_file():
         return p / DESCRIPTION_FILE
-    builtin = _builtin_root() / str(name_or_path) / DESCRIPTION_FILE
-    if "/" not in str(name_or_path) and builtin.is_file():
-        return builtin
-    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
-        raise QlabError(f"no robot description at {name_or_path!s}: expected a robot.toml file or a folder holding one")
-    raise QlabError(
-        f"unknown robot {str(name_or_path)!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)"
-    )
+    text = str(name_or_path)
+    if NAME_PATTERN.fullmatch(text):
+        builtin = _builtin_root() / text / DESCRIPTION_FILE
+        if builtin.is_file():
+            return builtin
+    if p.suffix == ".toml" or p.exists() or "/" in text:
+        raise QlabError(f"no robot description at {text}: expected a robot.toml file or a folder holding one")
+    raise QlabError(f"unknown robot {text!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)")
+
+
+# The schema of robot.toml: key -> (kind, required). Kinds: "str", "num", "int", "bool", "list", "table".
+_TOP_KEYS = {
+    "name": ("str", True),
+    "urdf": ("str", True),
+    "summary": ("str", False),
+    "heading_link": ("str", False),
+    "measured_point": ("str", False),
+    "calibration": ("str", False),
+    "servo": ("table", True),
+    "joints": ("list", True),
+    "postures": ("table", True),
+    "symmetries": ("list", False),
+}
+_SERVO_KEYS = {
+    "stall_torque_nm": ("num", True),
+    "no_load_speed_dps": ("num", True),
+    "dead_band_deg": ("num", False),
+    "torque_speed": ("str", False),
+}
+_JOINT_KEYS = {"name": ("str", True), "enabled": ("bool", False), "hold_deg": ("num", False)}
+_POSTURE_KEYS = {
+    "order": ("list", False),
+    "grid_deg": ("list", False),
+    "grids_deg": ("table", False),
+    "home": ("int", False),
+}
+_SYMMETRY_KEYS = {
+    "name": ("str", True),
+    "permutation": ("list", True),
+    "displacement": ("list", False),
+    "yaw_sign": ("num", False),
+}
+_KIND_TEXT = {
+    "str": "a string",
+    "num": "a finite number",
+    "int": "an integer",
+    "bool": "true or false (unquoted)",
+    "list": "an array",
+    "table": "a table",
+}
+
+
+def _kind_ok(kind: str, v) -> bool:
+    if kind == "str":
+        return isinstance(v, str)
+    if kind == "num":
+        return _is_number(v)
+    if kind == "int":
+        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "list":
+        return isinstance(v, list)
+    return isinstance(v, dict)
+
+
+def _checked(d, schema: dict, where: str, section: str) -> dict:
+    """Refuse unknown keys, missing required keys and wrong types, naming the key."""
+    label = f"{section}." if section else ""
+    if not isinstance(d, dict):
+        raise QlabError(f"{where}: {section or 'the file'} must be a table")
+    for key in d:
+        if key not in schema:
+            raise QlabError(f"{where}: unknown key {label}{key!r}; valid keys: {', '.join(schema)}")
+    for key, (kind, required) in schema.items():
+        if key not in d:
+            if required:
+                raise QlabError(f"{where}: missing key {label}{key!r}")
+            continue
+        if not _kind_ok(kind, d[key]):
+            raise QlabError(f"{where}: {label}{key} must be {_KIND_TEXT[kind]}, got {d[key]!r}")
+    return d
+
+
+def _list_of(kind: str, v: list, where: str, key: str) -> list:
+    bad = [x for x in v if not _kind_ok(kind, x)]
+    if bad:
+        raise QlabError(f"{where}: {key} must hold only {_KIND_TEXT[kind]} items, got {bad[0]!r}")
+    return v
+
+
+def _urdf_float(el, attr: str, default: str, where: str) -> float:
+    raw = el.get(attr, default)
+    try:
+        v = float(raw)
+    except (TypeError, ValueError):
+        raise QlabError(f"{where}: <{el.tag} {attr}={raw!r}> is not a number") from None
+    if math.isnan(v):
+        raise QlabError(f"{where}: <{el.tag} {attr}> is NaN")
+    return v
 
 
 def _urdf_joints(urdf_path: Path) -> tuple[dict[str, tuple[str, float, float]], list[str]]:
-    """Map joint name -> (type, lower, upper) in degrees, and the link names, from a URDF."""
+    """Map joint name -> (type, lower, upper) in degrees, and the link names, from a URDF.
+
+    Every number qlab or PyBullet reads (limits, masses, inertias, origins, axes, box sizes) is
+    checked here, so a malformed URDF is a one-line error naming the element, not a crash later.
+    """
     try:
         root = ET.parse(urdf_path).getroot()
     except (ET.ParseError, OSError) as exc:
         raise QlabError(f"cannot parse URDF {urdf_path.name}: {exc}") from None
     if root.tag != "robot":
         raise QlabError(f"{urdf_path.name} is not a URDF (root element <{root.tag}>, expected <robot>)")
+    links = []
+    for link in root.findall("link"):
+        lname = link.get("name")
+        if not lname:
+            raise QlabError(f"{urdf_path.name}: a <link> has no name")
+        where = f"{urdf_path.name} link {lname!r}"
+        inertial = link.find("inertial")
+        if inertial is not None:
+            mass = inertial.find("mass")
+            if mass is not None:
+                m = _urdf_float(mass, "value", "nan", where)
+                if not (math.isfinite(m) and m > 0):
+                    raise QlabError(f"{where}: mass must be a positive finite number of kg, got {m!r}")
+            inertia = inertial.find("inertia")
+            if inertia is not None:
+                for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                    if not math.isfinite(_urdf_float(inertia, a, "0", where)):
+                        raise QlabError(f"{where}: inertia {a} must be finite")
+        for el in link.iter():
+            for a in ("xyz", "rpy", "size"):
+                if el.get(a) is not None:
+                    _urdf_vector(el, a, where)
+        links.append(lname)
     joints = {}
     for j in root.findall("joint"):
+        jname = j.get("name")
+        where = f"{urdf_path.name} joint {jname!r}"
         lim = j.find("limit")
-        lo = math.degrees(float(lim.get("lower", "-inf"))) if lim is not None else -math.inf
-        hi = math.degrees(float(lim.get("upper", "inf"))) if lim is not None else math.inf
-        joints[j.get("name")] = (j.get("type"), lo, hi)
-    links = [link.get("name") for link in root.findall("link")]
+        lo = math.degrees(_urdf_float(lim, "lower", "-inf", where)) if lim is not None else -math.inf
+        hi = math.degrees(_urdf_float(lim, "upper", "inf", where)) if lim is not None else math.inf
+        if lim is not None:
+            for a in ("effort", "velocity"):
+                if lim.get(a) is not None and not _urdf_float(lim, a, "0", where) >= 0:
+                    raise QlabError(f"{where}: limit {a} must be >= 0")
+        if lo > hi:
+            raise QlabError(f"{where}: limit lower {lo:.1f} deg is above upper {hi:.1f} deg")
+        for el in j.iter():
+            for a in ("xyz", "rpy"):
+                if el.get(a) is not None:
+                    _urdf_vector(el, a, where)
+        joints[jname] = (j.get("type"), lo, hi)
     return joints, links
+
+
+def _urdf_vector(el, attr: str, where: str) -> tuple[float, ...]:
+    raw = el.get(attr)
+    try:
+        v = tuple(float(x) for x in raw.split())
+    except ValueError:
+        raise QlabError(f"{where}: <{el.tag} {attr}={raw!r}> is not a list of numbers") from None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise QlabError(f"{where}: <{el.tag} {attr}={raw!r}> must be three finite numbers")
+    return v
 
 
 def load_robot(name_or_path: str | Path) -> RobotSpec:
     """Load and validate a robot by built-in name (``caterpillar``, ``starfish``) or path.
 
     Raises:
-        QlabError: unknown name, missing or malformed files, joints missing from the URDF,
-            grid positions outside the joint limits; the message lists what is valid.
+        QlabError: unknown name, missing or malformed files, an unknown key or a value of the
+            wrong type in robot.toml, joints missing from the URDF, grid positions outside the
+            joint limits; the message names the key and lists what is valid.
     """
     desc_path = _resolve(name_or_path)
     try:
-        with open(desc_path, "rb") as fh:
-            d = tomllib.load(fh)
-    except (tomllib.TOMLDecodeError, OSError) as exc:
+        text = desc_path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise QlabError(f"cannot read {desc_path.name}: {exc}") from None
-    where = f"{desc_path.parent.name}/{desc_path.name}"
+    return _spec_from_text(text, desc_path.parent, f"{desc_path.parent.name}/{desc_path.name}")
+
+
+def _spec_from_text(text: str, folder: Path, where: str) -> RobotSpec:
+    """Parse robot.toml ``text`` whose relative paths resolve in ``folder``."""
     try:
-        name = str(d["name"])
-        urdf_path = desc_path.parent / d["urdf"]
-        servo_d = d["servo"]
-        joints_d = d["joints"]
-        post_d = d["postures"]
-    except KeyError as exc:
-        raise QlabError(f"{where}: missing key {exc.args[0]!r} (needs name, urdf, servo, joints, postures)") from None
-    if not urdf_path.is_file():
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise QlabError(f"cannot read {where}: {exc}") from None
+    return _spec_from_dict(d, folder, where)
+
+
+def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
+    """Validate a parsed robot.toml strictly and build the spec."""
+    _checked(d, _TOP_KEYS, where, "")
+    name = d["name"]
+    if not NAME_PATTERN.fullmatch(name):
+        raise QlabError(f"{where}: name {name!r} must be an identifier of a-z, 0-9, '_' and '-'")
+    urdf_path = folder / d["urdf"]
+    if not d["urdf"] or not urdf_path.is_file():
         raise QlabError(f"{where}: URDF {d['urdf']!r} not found beside it")
+    servo_d = _checked(d["servo"], _SERVO_KEYS, where, "servo")
+    post_d = _checked(d["postures"], _POSTURE_KEYS, where, "postures")
     urdf_joints, links = _urdf_joints(urdf_path)
     movable = {n: v for n, v in urdf_joints.items() if v[0] in ("revolute", "continuous", "prismatic")}
 
     joints = []
-    for jd in joints_d:
-        jname = jd.get("name")
+    for k, jd in enumerate(d["joints"]):
+        _checked(jd, _JOINT_KEYS, where, f"joints[{k}]")
+        jname = jd["name"]
         if jname not in movable:
             raise QlabError(
                 f"{where}: joint {jname!r} is not a movable joint of {urdf_path.name}; "
                 f"movable joints: {sorted(movable)}"
             )
         _, lo, hi = movable[jname]
-        joints.append(JointSpec(jname, bool(jd.get("enabled", True)), float(jd.get("hold_deg", 0.0)), lo, hi))
+        joints.append(JointSpec(jname, jd.get("enabled", True), float(jd.get("hold_deg", 0.0)), lo, hi))
+    if not joints:
+        raise QlabError(f"{where}: joints must list at least one actuated joint")
     names = [j.name for j in joints]
     if len(set(names)) != len(names):
         raise QlabError(f"{where}: a joint is listed twice: {names}")
 
-    order = tuple(post_d.get("order", [j.name for j in joints if j.enabled]))
     enabled = [j.name for j in joints if j.enabled]
-    if sorted(order) != sorted(enabled):
+    order = tuple(_list_of("str", post_d.get("order", enabled), where, "postures.order"))
+    if sorted(order) != sorted(enabled) or not enabled:
         raise QlabError(f"{where}: postures.order {list(order)} must list exactly the enabled joints {enabled}")
     grids = []
     per_joint = post_d.get("grids_deg", {})
+    for key, v in per_joint.items():
+        if key not in order:
+            raise QlabError(f"{where}: postures.grids_deg.{key}: not an enabled joint; enabled: {list(order)}")
+        if not isinstance(v, list):
+            raise QlabError(f"{where}: postures.grids_deg.{key} must be an array of numbers, got {v!r}")
     for jname in order:
-        grid = tuple(float(v) for v in per_joint.get(jname, post_d.get("grid_deg", [])))
+        label = f"postures.grids_deg.{jname}" if jname in per_joint else "postures.grid_deg"
+        raw = _list_of("num", per_joint.get(jname, post_d.get("grid_deg", [])), where, label)
+        grid = tuple(float(v) for v in raw)
         if not grid:
-            raise QlabError(
-                f"{where}: no grid positions for joint {jname!r} (postures.grid_deg or postures.grids_deg.{jname})"
-            )
-        if any(not math.isfinite(v) for v in grid) or len(set(grid)) != len(grid):
-            raise QlabError(f"{where}: grid of joint {jname!r} must be distinct finite angles, got {list(grid)}")
+            raise QlabError(f"{where}: no grid positions for joint {jname!r} (postures.grid_deg or postures.grids_deg)")
+        if len(set(grid)) != len(grid):
+            raise QlabError(f"{where}: grid of joint {jname!r} must be distinct angles, got {list(grid)}")
         js = next(j for j in joints if j.name == jname)
         bad = [v for v in grid if not js.lower_deg - 1e-9 <= v <= js.upper_deg + 1e-9]
         if bad:
@@ -306,6 +495,8 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
                 f"[{js.lower_deg:.1f}, {js.upper_deg:.1f}] deg"
             )
         grids.append(grid)
+    if math.prod(len(g) for g in grids) > 100_000:
+        raise QlabError(f"{where}: more than 100000 postures; use fewer grid positions")
     for j in joints:
         if not j.enabled and not j.lower_deg <= j.hold_deg <= j.upper_deg:
             raise QlabError(
@@ -314,45 +505,66 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
     heading = d.get("heading_link", links[0] if links else "")
     if heading not in links:
         raise QlabError(f"{where}: heading_link {heading!r} is not a link of {urdf_path.name}; links: {links}")
+    point = d.get("measured_point", MEASURED_POINT_COM)
+    if point != MEASURED_POINT_COM and point not in links:
+        raise QlabError(
+            f"{where}: measured_point {point!r} must be {MEASURED_POINT_COM!r} or a link of {urdf_path.name}; "
+            f"links: {links}"
+        )
+    calibration = None
+    if "calibration" in d:
+        calibration = (folder / d["calibration"]).resolve()
+        if not d["calibration"] or not calibration.is_file():
+            raise QlabError(f"{where}: calibration record {d['calibration']!r} not found beside it")
 
     spec = RobotSpec(
         name=name,
         urdf_path=urdf_path.resolve(),
-        summary=str(d.get("summary", "")),
+        summary=d.get("summary", ""),
         heading_link=heading,
         joints=tuple(joints),
         order=order,
         grids_deg=tuple(grids),
         home=0,
         servo=ServoSpec(
-            float(servo_d.get("stall_torque_nm", math.nan)),
-            float(servo_d.get("no_load_speed_dps", math.nan)),
+            float(servo_d["stall_torque_nm"]),
+            float(servo_d["no_load_speed_dps"]),
+            float(servo_d.get("dead_band_deg", 0.0)),
+            servo_d.get("torque_speed", "linear"),
         ),
         link_names=tuple(links),
+        measured_point=point,
+        calibration=calibration,
     )
     home = spec.check_posture(post_d.get("home", 0))
-    syms = tuple(_symmetry(spec, sd, where) for sd in d.get("symmetries", []))
+    syms = tuple(_symmetry(spec, sd, where, k) for k, sd in enumerate(d.get("symmetries", [])))
     object.__setattr__(spec, "home", home)
     object.__setattr__(spec, "symmetries", syms)
     return spec
 
 
-def _symmetry(spec: RobotSpec, sd: dict, where: str) -> Symmetry:
-    perm = tuple(sd.get("permutation", ()))
+def _symmetry(spec: RobotSpec, sd, where: str, k: int) -> Symmetry:
+    _checked(sd, _SYMMETRY_KEYS, where, f"symmetries[{k}]")
+    perm = tuple(_list_of("str", sd["permutation"], where, f"symmetries[{k}].permutation"))
     if sorted(perm) != sorted(spec.order):
-        raise QlabError(
-            f"{where}: symmetry {sd.get('name')!r}: permutation {list(perm)} must reorder {list(spec.order)}"
-        )
+        raise QlabError(f"{where}: symmetry {sd['name']!r}: permutation {list(perm)} must reorder {list(spec.order)}")
     src = [spec.order.index(j) for j in perm]
-    if any(spec.grids_deg[k] != spec.grids_deg[s] for k, s in enumerate(src)):
-        raise QlabError(f"{where}: symmetry {sd.get('name')!r} maps joints with different grids")
+    if any(spec.grids_deg[i] != spec.grids_deg[s] for i, s in enumerate(src)):
+        raise QlabError(f"{where}: symmetry {sd['name']!r} maps joints with different grids")
     state_map = []
     for s in range(spec.n_postures):
         idx = spec.posture_indices(s)
-        state_map.append(spec.posture_id([idx[k] for k in src]))
+        state_map.append(spec.posture_id([idx[i] for i in src]))
     m = sd.get("displacement", [[1.0, 0.0], [0.0, 1.0]])
+    if not (len(m) == 2 and all(isinstance(r, list) and len(r) == 2 and all(_is_number(v) for v in r) for r in m)):
+        raise QlabError(f"{where}: symmetries[{k}].displacement must be a 2 x 2 array of numbers, got {m!r}")
     disp = ((float(m[0][0]), float(m[0][1])), (float(m[1][0]), float(m[1][1])))
-    return Symmetry(str(sd.get("name")), perm, disp, float(sd.get("yaw_sign", 1.0)), tuple(state_map))
+    if not np.allclose(np.asarray(disp) @ np.asarray(disp).T, np.eye(2), atol=1e-9):
+        raise QlabError(f"{where}: symmetries[{k}].displacement must be orthogonal (a rotation or reflection)")
+    yaw_sign = float(sd.get("yaw_sign", 1.0))
+    if yaw_sign not in (1.0, -1.0):
+        raise QlabError(f"{where}: symmetries[{k}].yaw_sign must be 1 or -1, got {yaw_sign!r}")
+    return Symmetry(sd["name"], perm, disp, yaw_sign, tuple(state_map))
 
 
 def load_robot_from_text(toml_text: str, files: dict[str, bytes]) -> RobotSpec:

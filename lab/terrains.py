@@ -16,6 +16,18 @@ from pathlib import Path
 
 from lab.errors import QlabError
 
+SURFACE_KEYS = (
+    "lateral_friction",
+    "spinning_friction",
+    "rolling_friction",
+    "contact_stiffness",
+    "contact_damping",
+    "restitution",
+    "pile_stiffness",
+    "pile_damping",
+)
+TERRAIN_KEYS = ("slope_deg", "surface", "summary")
+
 
 @dataclass(frozen=True)
 class Surface:
@@ -28,18 +40,13 @@ class Surface:
     contact_stiffness: float  # N/m; 0 = rigid contact
     contact_damping: float  # N*s/m
     restitution: float = 0.0
+    pile_stiffness: float = 0.0  # N/m per contact point, tangential (bristle) spring; 0 = Bullet's rigid friction
+    pile_damping: float = 0.0  # N*s/m per contact point, tangential damper of the pile
 
     def __post_init__(self):
-        for key in (
-            "lateral_friction",
-            "spinning_friction",
-            "rolling_friction",
-            "contact_stiffness",
-            "contact_damping",
-            "restitution",
-        ):
+        for key in SURFACE_KEYS:
             v = getattr(self, key)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
                 raise QlabError(f"surface {self.name!r}: {key} must be a finite number >= 0, got {v!r}")
 
 
@@ -91,18 +98,28 @@ def load_terrain(name: str | Terrain, path: Path | None = None) -> Terrain:
     if name not in terrains:
         raise QlabError(f"unknown terrain {name!r}; valid: {', '.join(terrains)}")
     t = terrains[name]
+    if not isinstance(t, dict):
+        raise QlabError(f"terrain {name!r} must be a table")
+    unknown = [k for k in t if k not in TERRAIN_KEYS]
+    if unknown:
+        raise QlabError(f"terrain {name!r}: unknown key {unknown[0]!r}; valid keys: {', '.join(TERRAIN_KEYS)}")
     sname = t.get("surface", "")
     surfaces = table.get("surfaces", {})
-    if sname not in surfaces:
+    if not isinstance(sname, str) or sname not in surfaces:
         raise QlabError(f"terrain {name!r}: unknown surface {sname!r}; valid: {', '.join(surfaces)}")
     s = surfaces[sname]
-    try:
-        surface = Surface(name=sname, **s)
-    except TypeError as exc:
-        raise QlabError(f"surface {sname!r}: {exc}") from None
+    unknown = [k for k in s if k not in SURFACE_KEYS]
+    if unknown:
+        raise QlabError(f"surface {sname!r}: unknown key {unknown[0]!r}; valid keys: {', '.join(SURFACE_KEYS)}")
+    missing = [k for k in SURFACE_KEYS[:5] if k not in s]
+    if missing:
+        raise QlabError(f"surface {sname!r}: missing key {missing[0]!r}")
+    slope = t.get("slope_deg", 0.0)
+    if isinstance(slope, bool) or not isinstance(slope, int | float):
+        raise QlabError(f"terrain {name!r}: slope_deg must be a number of degrees, got {slope!r}")
     return Terrain(
         name=name,
-        slope_deg=float(t.get("slope_deg", 0.0)),
-        surface=surface,
+        slope_deg=float(slope),
+        surface=Surface(name=sname, **s),
         summary=str(t.get("summary", "")),
     )

@@ -37,7 +37,7 @@ def test_straight_caterpillar_lies_flat():
 
 
 def test_tips_down_stand_on_the_tips():
-    pv = P.posture_view(CAT, 0)  # both tips at -52 deg: a bridge on two tip corners
+    pv = P.posture_view(CAT, 24)  # both tips at -52 deg: a bridge on two tip corners
     assert pv.extent[2] == pytest.approx(0.0, abs=1e-9)
     centre = next(o for o in pv.outlines if o.link == "center")
     assert centre.polygon[:, 1].min() > 20.0  # the body is lifted off the ground
@@ -55,14 +55,14 @@ def test_every_caterpillar_posture_rests_stably(pid):
 
 
 def test_mirror_postures_tilt_opposite():
-    # 2: front tip down, rear straight; 10: the mirror image (front and rear swapped)
-    a, b = P.posture_view(CAT, 2), P.posture_view(CAT, 10)
+    # 22: front tip down, rear straight; 14: the mirror image (front and rear swapped)
+    a, b = P.posture_view(CAT, 22), P.posture_view(CAT, 14)
     assert a.pitch_deg > 1.0  # resting on the lowered front tip lifts the front end
     assert b.pitch_deg == pytest.approx(-a.pitch_deg, abs=1e-9)
 
 
 def test_body_frame_option():
-    pv = P.posture_view(CAT, 2, rest=False)
+    pv = P.posture_view(CAT, 22, rest=False)
     assert pv.pitch_deg == 0.0 and pv.extent[2] == pytest.approx(0.0)
     centre = next(o for o in pv.outlines if o.link == "center")
     assert np.ptp(centre.polygon[:, 1]) == pytest.approx(38.0)  # not rotated
@@ -74,7 +74,7 @@ def test_resting_pitch_matches_pybullet():
     from lab.sim.world import World
 
     with World("caterpillar") as world:
-        for pid in (2, 4, 5, 20, 23):
+        for pid in (22, 20, 19, 4, 1):
             world.settle(pid)
             assert world.tilt_deg() == pytest.approx(abs(P.posture_view(CAT, pid).pitch_deg), abs=0.3), pid
 
@@ -82,7 +82,7 @@ def test_resting_pitch_matches_pybullet():
 def test_starfish_top_view_marks():
     level = P.posture_view("starfish", 40)
     assert level.view == "top" and level.marks == ()
-    low = P.posture_view("starfish", 0)  # every leg at -52
+    low = P.posture_view("starfish", 80)  # every leg at -52
     assert len(low.marks) == 4 and {m[2] for m in low.marks} == {P._DOWN}
     hub = next(o for o in low.outlines if o.link == "hub")
     assert np.ptp(hub.polygon[:, 0]) == pytest.approx(100.0)
@@ -93,7 +93,7 @@ def test_starfish_top_view_marks():
 
 
 def test_strip_panels_and_png(tmp_path):
-    form, travels = (2, 23, 5, 4, 15), (2.3, 3.8, 26.3, 5.1, 19.1)
+    form, travels = (22, 1, 19, 20, 9), (2.3, 3.8, 26.3, 5.1, 19.1)
     fig, ax = new_figure()
     strip = P.draw_form_strip("caterpillar", form, travels, ax)
     assert strip.panels == 5 and strip.postures == form
@@ -109,7 +109,7 @@ def test_strip_panels_and_png(tmp_path):
 
 def test_strip_figure_grows_with_the_form(tmp_path):
     small = P.form_strip_figure("caterpillar", (12,), (0.0,))
-    big = P.form_strip_figure("starfish", (15, 36, 16, 29), (14.1, 20.3, 11.9, 22.3), title="starfish")
+    big = P.form_strip_figure("starfish", (65, 44, 64, 51), (14.1, 20.3, 11.9, 22.3), title="starfish")
     assert big.get_size_inches()[0] > small.get_size_inches()[0]
     for name, fig in (("small", small), ("big", big)):
         p = save_figure(fig, tmp_path / f"{name}.png")

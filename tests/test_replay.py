@@ -73,8 +73,8 @@ def test_trajectory_layout_and_consistency(flat_replay, learned_form):
 
 
 def test_replay_is_deterministic_and_measures_along_any_direction(flat_db):
-    a = replay(flat_db, (2, 23, 5, 4, 15), steps=3)
-    b = replay(flat_db, (2, 23, 5, 4, 15), steps=3, along_deg=90.0)
+    a = replay(flat_db, (22, 1, 19, 20, 9), steps=3)
+    b = replay(flat_db, (22, 1, 19, 20, 9), steps=3, along_deg=90.0)
     assert np.array_equal(a.trajectory, b.trajectory)
     assert b.mm_per_step == pytest.approx(b.trajectory[-1, 1] / 3)
     assert a.world_config == reward_db.read(CATERPILLAR_FLAT).attrs["config"]["world"]
@@ -95,7 +95,7 @@ def test_predict_dead_reckons_turns():
 
 
 def test_bare_robot_has_no_prediction():
-    res = replay("caterpillar", (12, 2), steps=2)
+    res = replay("caterpillar", (12, 22), steps=2)
     assert res.predicted is None and res.predicted_mm_per_step is None and res.relative_error is None
     assert res.to_dict()["predicted_trajectory"] is None
     assert res.terrain == "flat"
@@ -118,7 +118,7 @@ def test_render_config_and_gif_validation(tmp_path):
 
 
 def test_cli_json_keys():
-    proc = run_cli("replay", CATERPILLAR_FLAT, "--motion-form", "2,23,5,4,15", "--steps", "4", "--json")
+    proc = run_cli("replay", CATERPILLAR_FLAT, "--motion-form", "22,1,19,20,9", "--steps", "4", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     for key in ("mm_per_step", "predicted_mm_per_step", "travel_mm", "trajectory", "relative_error"):
@@ -127,14 +127,14 @@ def test_cli_json_keys():
     assert len(out["trajectory"]) == 5
     assert out["travel_mm"]["x"] == pytest.approx(out["trajectory"][-1]["x"])
     assert out["mm_per_step"] * 4 == pytest.approx(out["travel_mm"]["x"])
-    assert out["terrain"] == "flat" and out["motion_form"] == [2, 23, 5, 4, 15]
+    assert out["terrain"] == "flat" and out["motion_form"] == [22, 1, 19, 20, 9]
 
 
 def test_cli_gif_is_a_readable_animation(tmp_path):
     from PIL import Image
 
     gif = tmp_path / "replay.gif"
-    args = ["replay", CATERPILLAR_FLAT, "--motion-form", "2,23", "--steps", "2", "--gif", gif, "--gif-size", "64x48"]
+    args = ["replay", CATERPILLAR_FLAT, "--motion-form", "22,1", "--steps", "2", "--gif", gif, "--gif-size", "64x48"]
     proc = run_cli(*args, "--per-step")
     assert proc.returncode == 0, proc.stderr
     with Image.open(gif) as im:
@@ -171,11 +171,11 @@ def test_cli_missing_database_is_one_line(tmp_path):
 
 
 def test_realtime_render_records_motion_without_changing_it():
-    plain = replay(CATERPILLAR_FLAT, (2, 23, 5), steps=3)
+    plain = replay(CATERPILLAR_FLAT, (22, 1, 19), steps=3)
     shown = replay(
-        CATERPILLAR_FLAT, (2, 23, 5), steps=3, render=RenderConfig(width=48, height=32, fps=20.0, realtime=True)
+        CATERPILLAR_FLAT, (22, 1, 19), steps=3, render=RenderConfig(width=48, height=32, fps=20.0, realtime=True)
     )
     assert np.array_equal(plain.trajectory, shown.trajectory)
-    per_step = replay(CATERPILLAR_FLAT, (2, 23, 5), steps=3, render=RenderConfig(width=48, height=32))
+    per_step = replay(CATERPILLAR_FLAT, (22, 1, 19), steps=3, render=RenderConfig(width=48, height=32))
     assert len(per_step.frames) == 4  # the settled start and one frame per step
     assert len(shown.frames) > 2 * len(per_step.frames)  # frames during the motion too

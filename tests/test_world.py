@@ -30,8 +30,7 @@ def test_loads_and_steps_one_second_quietly(name):
         f"w = World({name!r}, 'flat')\n"
         "w.settle(w.robot.home)\n"
         "c = w.client\n"
-        "for _ in range(int(1 / w.config.time_step)):\n"
-        "    c.stepSimulation()\n"
+        "w.step(int(1 / w.config.time_step))\n"
         "pos, q = c.getBasePositionAndOrientation(w.body)\n"
         "states = c.getJointStates(w.body, w.joint_index)\n"
         "vals = [*pos, *q] + [v for s in states for v in s[:2]]\n"
@@ -58,8 +57,8 @@ def test_pybullet_joints_match_spec(name):
 
 
 SEQUENCES = {
-    "caterpillar": [12, 2, 14, 20, 2, 14, 20, 24, 0, 12],
-    "starfish": [40, 13, 40, 67, 80, 0, 41, 39],
+    "caterpillar": [12, 22, 10, 4, 22, 10, 4, 0, 24, 12],
+    "starfish": [40, 67, 40, 13, 0, 80, 39, 41],
 }
 
 
@@ -85,10 +84,8 @@ def test_resting_robot_does_not_slide_or_sink(name, terrain):
     with World(name, terrain) as w:
         rec = w.settle(w.robot.home)
         assert not rec.flags, rec
-        c = w.client
         com0 = w.center_of_mass()
-        for _ in range(int(2.0 / w.config.time_step)):
-            c.stepSimulation()
+        w.step(int(2.0 / w.config.time_step))
         com1 = w.center_of_mass()
         slide_mm = np.linalg.norm((com1 - com0)[:2]) * 1000
         assert slide_mm < 0.5, slide_mm
@@ -107,8 +104,7 @@ def test_caterpillar_tips_reach_every_angle_when_lifted(joint):
             idx = list(spec.posture_indices(12))
             idx[k] = spec.grids_deg[k].index(angle)
             w._command(w._targets(spec.posture_id(idx)))
-            for _ in range(int(0.6 / w.config.time_step)):
-                c.stepSimulation()
+            w.step(int(0.6 / w.config.time_step))
             got = w.joint_angles_deg()
             assert abs(got[joint] - angle) < 1.0, (joint, angle, got)
             assert abs(got["front_inner"]) < 1.0 and abs(got["rear_inner"]) < 1.0
@@ -180,3 +176,122 @@ def test_cli_bad_input(args):
 def test_cli_malformed_urdf(user_robot_dir):
     (user_robot_dir / "inchworm.urdf").write_text("<robot><link name='x'>")
     assert_one_line_error(run_cli("execute", user_robot_dir / "robot.toml", "--postures", "1,2"))
+
+
+# ----- heading, measured point, servo and carpet models, plausibility ------------------------
+def test_heading_is_the_forward_axis_on_the_ground_with_the_tilt_taken_out():
+    from lab.sim.world import _heading
+
+    def turn_then_tilt(yaw, tilt_axis, tilt):
+        q_yaw = pybullet.getQuaternionFromEuler([0, 0, math.radians(yaw)])
+        q_tilt = _axis_angle(tilt_axis, math.radians(tilt))
+        return pybullet.multiplyTransforms([0, 0, 0], q_tilt, [0, 0, 0], q_yaw)[1]
+
+    for yaw in (0.0, 30.0, -120.0, 179.0):
+        for axis in ((1, 0, 0), (0, 1, 0), (1, 1, 0), (1, -2, 0)):
+            for tilt in (0.0, 17.0, -40.0):
+                q = turn_then_tilt(yaw, axis, tilt)
+                # pybullet computes in float32 inside
+                assert _wrap(math.degrees(_heading(q)) - yaw) == pytest.approx(0.0, abs=1e-4), (yaw, axis, tilt)
+    # tilted about its own forward or sideways axis, the heading is the forward axis' direction on the ground
+    for yaw in (10.0, -75.0):
+        for tilt_axis in ((1, 0, 0), (0, 1, 0)):
+            q_yaw = pybullet.getQuaternionFromEuler([0, 0, math.radians(yaw)])
+            q = pybullet.multiplyTransforms([0, 0, 0], q_yaw, [0, 0, 0], _axis_angle(tilt_axis, 0.4))[1]
+            m = np.asarray(pybullet.getMatrixFromQuaternion(q)).reshape(3, 3)
+            assert math.degrees(_heading(q)) == pytest.approx(math.degrees(math.atan2(m[1, 0], m[0, 0])), abs=1e-4)
+    # the Euler yaw (= the plain projection of the tilted forward axis) moves when the body tilts about
+    # a diagonal axis: the old, biased measure
+    q = turn_then_tilt(30.0, (1, 1, 0), 17.0)
+    assert abs(math.degrees(pybullet.getEulerFromQuaternion(q)[2]) - 30.0) > 0.5
+    # relabelling the body frame by a 90-degree turn turns the heading by exactly 90 degrees, tilted or not
+    q90 = pybullet.multiplyTransforms([0, 0, 0], q, [0, 0, 0], pybullet.getQuaternionFromEuler([0, 0, math.pi / 2]))[1]
+    assert _wrap(math.degrees(_heading(q90) - _heading(q)) - 90.0) == pytest.approx(0.0, abs=1e-4)
+
+
+def _axis_angle(axis, angle):
+    n = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    return (*(n * math.sin(angle / 2)), math.cos(angle / 2))
+
+
+def _wrap(a):
+    return (a + 180.0) % 360.0 - 180.0
+
+
+NOSE = """  <link name="nose">
+    <inertial><mass value="0.01"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>
+  </link>
+  <joint name="nose_mount" type="fixed"><parent link="body"/><child link="nose"/><origin xyz="0 0 0.01" rpy="0 0 1.5708"/></joint>
+</robot>"""
+
+
+def test_heading_link_and_measured_point_are_used(user_robot_dir):
+    urdf = user_robot_dir / "inchworm.urdf"
+    urdf.write_text(urdf.read_text().replace("</robot>", NOSE))
+    toml = user_robot_dir / "robot.toml"
+    base = toml.read_text()
+    with World(load_robot(user_robot_dir)) as w:
+        w.settle(4)
+        assert abs(w.heading_deg()) < 1.0
+    toml.write_text(base.replace('heading_link = "body"', 'heading_link = "nose"\nmeasured_point = "paddle_a"'))
+    spec = load_robot(user_robot_dir)
+    with World(spec) as w:
+        w.settle(4)
+        assert w.heading_deg() == pytest.approx(90.0, abs=1.0)  # the nose points along +y
+        com = w.center_of_mass()
+        point = w.measured_point()
+        assert point[0] - com[0] > 0.02  # the front paddle's centre, not the robot's centre of mass
+
+
+def test_dead_band_stops_a_joint_short_of_its_target():
+    import dataclasses
+
+    spec = load_robot("caterpillar")
+    spec = dataclasses.replace(spec, servo=dataclasses.replace(spec.servo, dead_band_deg=3.0))
+    with World(spec) as w:
+        w.settle(12)
+        w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
+        w.step(int(1.0 / w.config.time_step))  # hang it in the air, then move the tips freely
+        w.execute(2)  # front to +52 deg from 0: stops 3 deg short
+        assert w.joint_angles_deg()["front"] == pytest.approx(49.0, abs=0.5)
+        w.execute(12)  # and back: stops 3 deg short of 0 on the way down
+        assert w.joint_angles_deg()["front"] == pytest.approx(3.0, abs=0.5)
+
+
+def test_pile_carries_the_friction_on_carpet():
+    with World("caterpillar", "flat") as w:
+        assert w.terrain.surface.pile_stiffness > 0 and w._pile is not None
+        w.settle(12)
+        assert w.client.getDynamicsInfo(w.plane, -1)[1] == 0.0  # Bullet's own friction is off
+        rec = w.execute(2)
+        assert not rec.flags and w._pile.anchors  # contacts hold anchored bristles
+
+
+def _light_caterpillar(tmp_path, mass: str):
+    import re
+    import shutil
+
+    d = tmp_path / "light"
+    shutil.copytree(load_robot("caterpillar").urdf_path.parent, d)
+    u = d / "caterpillar.urdf"
+    u.write_text(re.sub(r'<mass value="[0-9.e-]+"/>', f'<mass value="{mass}"/>', u.read_text(), count=1))
+    return load_robot(d)
+
+
+def test_nearly_massless_links_are_flagged_as_failed(tmp_path):
+    with World(_light_caterpillar(tmp_path, "1e-9")) as w:
+        assert "weighs" in w.fault
+        recs = w.execute_sequence([12, 2, 14, 20])
+    assert all(r.failed and "implausible" in r.flag_names for r in recs)
+    assert all(math.isnan(r.dx) for r in recs)
+
+
+def test_plausibility_checks_can_fire():
+    # the same transition, with a speed bound no real motion meets: flagged, never stored as a number
+    with World("caterpillar", "flat", WorldConfig(max_body_speed=1e-4)) as w:
+        w.settle(12)
+        rec = w.execute(20)
+    assert rec.failed and "implausible" in rec.flag_names
+    with World("caterpillar", "flat") as w:
+        w.settle(12)
+        assert not w.execute(20).flags

@@ -10,7 +10,7 @@ from lab.errors import QlabError
 EXAMPLE = """\
 examples:
   qlab execute caterpillar --terrain uphill --postures 12,2,14,20
-  qlab execute starfish --postures 40,13,40,67 --json
+  qlab execute starfish --postures 40,67,40,13 --json
   qlab execute path/to/my_robot/robot.toml --postures 0,3,1
 """
 

@@ -8,8 +8,24 @@ Measurement (SPEC.md section 5): from a settled posture, every actuated joint is
 the target posture with position control limited to the servo's stall torque and no-load speed;
 the world steps until the joints are within tolerance and the body is at rest (or a time cap)
 and reports, in the robot's heading frame at the start of the transition, the travel of the
-robot's centre of mass (dx forward, dy left, mm), the yaw change (deg, counter-clockwise), the
-largest body tilt seen (deg) and the steps used.
+robot's measured point (``robot.toml`` ``measured_point``: the centre of mass by default; dx
+forward, dy left, mm), the heading change (deg, counter-clockwise), the largest body tilt seen
+(deg) and the steps used. The heading is the direction of the heading link's forward (+x) axis
+on the ground plane with the body's tilt taken out (:func:`_heading`), so a body that tilts
+without turning has not turned.
+
+Physics beyond Bullet's defaults (every number in ``robot.toml`` or ``terrains.toml``):
+
+- the servo's dead band: a joint approaching its target stops ``dead_band_deg`` short of it;
+- the servo's torque-speed curve: the position motor's force limit falls linearly from the stall
+  torque at rest to zero at the no-load speed;
+- a compliant carpet pile: each robot-ground contact point carries a tangential spring-damper
+  (``pile_stiffness``, ``pile_damping``) anchored where the contact began, whose force is capped
+  by Coulomb friction (``lateral_friction`` times the normal force); beyond the cap the anchor
+  slides (a bristle friction model). Bullet's own friction is off on that surface.
+
+Plausibility checks flag physics faults (e.g. nearly massless links) as failed: a body or joint
+faster than the servos can drive it, a joint beyond its limits, deep ground penetration.
 
 Example:
     >>> from lab.robots import load_robot
@@ -35,15 +51,16 @@ from lab.terrains import Terrain, load_terrain
 FLAG_TIMEOUT = 1  # the time cap was reached before the joints and body were at rest
 FLAG_BLOWUP = 2  # non-finite or absurd state: the simulation diverged
 FLAG_FLIPPED = 4  # body tilt beyond WorldConfig.flip_tilt_deg
-FAILED_FLAGS = FLAG_BLOWUP | FLAG_FLIPPED
-FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "flipped"}
+FLAG_IMPLAUSIBLE = 8  # a physics fault: speed, joint range or penetration beyond what the robot can do
+FAILED_FLAGS = FLAG_BLOWUP | FLAG_FLIPPED | FLAG_IMPLAUSIBLE
+FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "flipped", FLAG_IMPLAUSIBLE: "implausible"}
 
 
 @dataclass(frozen=True)
 class WorldConfig:
     """Every physics and measurement setting of a world (part of a database's provenance)."""
 
-    time_step: float = 1.0 / 240.0  # s, fixed simulation step
+    time_step: float = 1.0 / 480.0  # s, fixed simulation step (the pile contact needs 1/480; see urdf/README.md)
     solver_iterations: int = 100  # Bullet's numSolverIterations (50 halves the cost, doubles the integrator error)
     deterministic_overlapping_pairs: bool = True
     gravity: float = 9.81  # m/s^2 magnitude; its direction comes from the terrain's slope
@@ -59,6 +76,13 @@ class WorldConfig:
     flip_tilt_deg: float = 75.0  # deg, a tilt beyond this counts as a flip
     position_gain: float = 0.3  # Bullet position-motor gain (error fraction corrected per step)
     drop_height: float = 0.001  # m, gap above the ground when the robot is placed
+    max_body_speed: float = 1.0  # m/s, a body faster than this is a physics fault (servos move it at ~0.1 m/s)
+    joint_speed_margin: float = 4.0  # a joint faster than this times the servo's no-load speed is a fault
+    joint_limit_margin_deg: float = 5.0  # deg, a joint this far beyond its URDF limit is a fault
+    max_penetration: float = 0.005  # m, a contact deeper than this is a fault
+    min_link_mass: float = 1e-4  # kg, a lighter link makes the solver's numbers meaningless: every transition fails
+    max_mass_ratio: float = 1e4  # heaviest / lightest link beyond this is flagged the same way
+    torque_floor: float = 0.02  # fraction of the stall torque the torque-speed curve never falls below
 
     def __post_init__(self):
         for f in fields(self):
@@ -115,9 +139,19 @@ class Perturbation:
     friction_scale: float = 1.0  # multiplies the surface's lateral friction
 
 
-def _yaw(quat) -> float:
+def _heading(quat) -> float:
+    """Heading (rad) of a frame: its turn about the plane normal with the tilt taken out.
+
+    The rotation is split into a twist about the plane normal (world z; the plane frame is level)
+    and a swing about a horizontal axis; the heading is the twist angle, ``2 atan2(q_z, q_w)``.
+    For a level body, or one tilted about its own forward or sideways axis, this is exactly the
+    direction of the forward (+x) axis projected on the ground; unlike that projection (which is
+    the Euler yaw) it does not move when the body tilts about any other horizontal axis, and it
+    turns by exactly 90 degrees when the body frame is relabelled by a 90-degree turn, so a
+    symmetric robot measures the same turn from every side.
+    """
     x, y, z, w = quat
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return math.atan2(math.sin(2.0 * math.atan2(z, w)), math.cos(2.0 * math.atan2(z, w)))
 
 
 def _tilt_deg(quat) -> float:
@@ -129,6 +163,70 @@ def _tilt_deg(quat) -> float:
 
 def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
+
+
+class _Pile:
+    """Tangential spring-damper (bristle) friction at each robot-ground contact point.
+
+    A contact point that appears anchors a bristle where it touches; while it persists the
+    bristle pulls it back with ``-k d - c v`` (d: tangential offset from the anchor, v: the
+    point's tangential velocity), capped at ``mu * N``; a bristle stretched beyond the cap lets
+    its anchor slide along (slip). Forces are applied for the next step (explicit), which the
+    Coulomb cap keeps bounded.
+    """
+
+    MATCH_RADIUS = 0.004  # m, a contact point within this of last step's point of the same link is the same
+
+    def __init__(self, client, body: int, plane: int, k: float, c: float, mu: float, dt: float):
+        self.cid = client._client
+        self.body, self.plane = body, plane
+        self.k, self.c, self.mu, self.dt = k, c, mu, dt
+        self.anchors: dict[int, list[list[float]]] = {}  # link -> [[ax, ay, px, py], ...]
+        self.max_depth = 0.0  # m, deepest penetration seen since the last reset
+
+    def reset(self) -> None:
+        """Forget every anchor (the robot was moved by hand)."""
+        self.anchors = {}
+
+    def apply(self) -> None:
+        """Read this step's contacts and apply the pile forces for the next step."""
+        pts = pybullet.getContactPoints(self.body, self.plane, physicsClientId=self.cid)
+        k, c, mu, dt = self.k, self.c, self.mu, self.dt
+        r2 = self.MATCH_RADIUS**2
+        old = self.anchors
+        new: dict[int, list[list[float]]] = {}
+        apply_force = pybullet.applyExternalForce
+        for p in pts:
+            link = p[3]
+            px, py, pz = p[5]
+            n = p[9]
+            if -p[8] > self.max_depth:
+                self.max_depth = -p[8]
+            prev = None
+            best = r2
+            for a in old.get(link, ()):
+                d2 = (a[2] - px) ** 2 + (a[3] - py) ** 2
+                if d2 < best:
+                    best, prev = d2, a
+            if prev is None or n <= 0.0:
+                new.setdefault(link, []).append([px, py, px, py])
+                continue
+            ax, ay = prev[0], prev[1]
+            vx, vy = (px - prev[2]) / dt, (py - prev[3]) / dt
+            dx, dy = px - ax, py - ay
+            cap = mu * n
+            spring = k * math.hypot(dx, dy)
+            if spring > cap:  # slip: the anchor follows so the bristle holds exactly the cap
+                f = cap / spring
+                dx, dy = dx * f, dy * f
+                ax, ay = px - dx, py - dy
+            fx, fy = -k * dx - c * vx, -k * dy - c * vy
+            mag = math.hypot(fx, fy)
+            if mag > cap:
+                fx, fy = fx * cap / mag, fy * cap / mag
+            apply_force(self.body, link, (fx, fy, 0.0), (px, py, pz), pybullet.WORLD_FRAME, physicsClientId=self.cid)
+            new.setdefault(link, []).append([ax, ay, px, py])
+        self.anchors = new
 
 
 class World:
@@ -181,25 +279,39 @@ class World:
             rgbaColor=[0.55, 0.45, 0.38, 1],
         )
         self.plane = c.createMultiBody(0, plane_shape, plane_visual)
-        self._apply_surface()
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
         try:
             self.body = c.loadURDF(str(self.robot.urdf_path), [0, 0, 0.1], flags=flags)
         except pybullet.error as exc:
             raise QlabError(f"PyBullet cannot load {self.robot.urdf_path.name}: {exc}") from None
         names = {}
+        self.link_index = {c.getBodyInfo(self.body)[0].decode(): -1}
         for j in range(c.getNumJoints(self.body)):
             info = c.getJointInfo(self.body, j)
             names[info[1].decode()] = j
+            self.link_index[info[12].decode()] = j
             # joints are driven only by the position motors below: no default velocity motors
             c.setJointMotorControl2(self.body, j, pybullet.VELOCITY_CONTROL, force=0)
         missing = [j.name for j in self.robot.joints if j.name not in names]
         if missing:
             raise QlabError(f"{self.robot.name}: joints {missing} not in the URDF; URDF joints: {sorted(names)}")
+        for what, link in (("heading_link", self.robot.heading_link), ("measured_point", self.robot.measured_point)):
+            if link != "com" and link not in self.link_index:
+                raise QlabError(f"{self.robot.name}: {what} {link!r} is not a link PyBullet loaded")
+        self._heading_link = self.link_index[self.robot.heading_link]
+        self._point_link = None if self.robot.measured_point == "com" else self.link_index[self.robot.measured_point]
         self.joint_index = [names[j.name] for j in self.robot.joints]
+        self._limits = [
+            (
+                math.radians(j.lower_deg - cfg.joint_limit_margin_deg),
+                math.radians(j.upper_deg + cfg.joint_limit_margin_deg),
+            )
+            for j in self.robot.joints
+        ]
         self._offsets = np.radians([self.perturbation.joint_offsets_deg.get(j.name, 0.0) for j in self.robot.joints])
         self.link_masses = np.array([c.getDynamicsInfo(self.body, i)[0] for i in range(-1, c.getNumJoints(self.body))])
         self.total_mass = float(self.link_masses.sum())
+        self.fault = self._mass_fault()
         for i in range(-1, c.getNumJoints(self.body)):
             c.changeDynamics(
                 self.body,
@@ -212,18 +324,42 @@ class World:
                 angularDamping=0.0,
             )
         self._link_ids = list(range(c.getNumJoints(self.body)))
-        self._torque = self.robot.servo.stall_torque_nm
-        self._speed = math.radians(self.robot.servo.no_load_speed_dps)
+        servo = self.robot.servo
+        self._torque = servo.stall_torque_nm
+        self._speed = math.radians(servo.no_load_speed_dps)
+        self._dead_band = math.radians(servo.dead_band_deg)
+        self._torque_speed = servo.torque_speed == "linear"
+        self._motor_targets = [0.0] * len(self.joint_index)
+        self._pile = None
+        self._apply_surface()
+
+    def _mass_fault(self) -> str:
+        """Why this robot's masses make every transition implausible ("" when they do not)."""
+        cfg = self.config
+        lightest = int(np.argmin(self.link_masses))
+        m_min, m_max = float(self.link_masses[lightest]), float(self.link_masses.max())
+        name = next(n for n, i in self.link_index.items() if i == lightest - 1)
+        if m_min < cfg.min_link_mass:
+            return f"link {name!r} weighs {m_min:.3g} kg (< {cfg.min_link_mass:g} kg)"
+        if m_max / m_min > cfg.max_mass_ratio:
+            return f"link masses span {m_max / m_min:.3g}x (> {cfg.max_mass_ratio:g}x; lightest {name!r})"
+        return ""
 
     def _apply_surface(self) -> None:
         s = self.terrain.surface
+        mu = s.lateral_friction * self.perturbation.friction_scale
         kw = {}
         if s.contact_stiffness > 0:
             kw = {"contactStiffness": s.contact_stiffness, "contactDamping": s.contact_damping}
+        if s.pile_stiffness > 0:
+            # the pile carries the tangential force; Bullet's own (rigid) friction is off
+            self._pile = _Pile(
+                self._client, self.body, self.plane, s.pile_stiffness, s.pile_damping, mu, self.config.time_step
+            )
         self._client.changeDynamics(
             self.plane,
             -1,
-            lateralFriction=s.lateral_friction * self.perturbation.friction_scale,
+            lateralFriction=0.0 if self._pile is not None else mu,
             spinningFriction=s.spinning_friction,
             rollingFriction=s.rolling_friction,
             restitution=s.restitution,
@@ -259,15 +395,25 @@ class World:
         t = self.robot.target_angles(posture_id)
         return np.radians([t[j.name] for j in self.robot.joints]) + self._offsets
 
-    def _command(self, targets: np.ndarray) -> None:
+    def _servo_targets(self, targets: np.ndarray) -> np.ndarray:
+        """Where the servos stop: ``dead_band`` short of each target on the side they approach from."""
+        if self._dead_band <= 0:
+            return np.asarray(targets, dtype=float)
+        q = np.array([s[0] for s in self._client.getJointStates(self.body, self.joint_index)])
+        err = np.asarray(targets) - q
+        stop = np.where(np.abs(err) > self._dead_band, np.asarray(targets) - np.sign(err) * self._dead_band, q)
+        return stop
+
+    def _command(self, targets, forces=None) -> None:
         c = self._client
-        for j, q in zip(self.joint_index, targets, strict=True):
+        self._motor_targets = [float(q) for q in targets]
+        for k, (j, q) in enumerate(zip(self.joint_index, self._motor_targets, strict=True)):
             c.setJointMotorControl2(
                 self.body,
                 j,
                 pybullet.POSITION_CONTROL,
-                targetPosition=float(q),
-                force=self._torque,
+                targetPosition=q,
+                force=self._torque if forces is None else forces[k],
                 maxVelocity=self._speed,
                 positionGain=self.config.position_gain,
             )
@@ -279,9 +425,21 @@ class World:
         pos += [s[0] for s in c.getLinkStates(self.body, self._link_ids)]
         return self.link_masses @ np.asarray(pos) / self.total_mass
 
+    def measured_point(self) -> np.ndarray:
+        """The point whose travel is measured (m, plane frame): ``robot.toml`` ``measured_point``."""
+        if self._point_link is None:
+            return self.center_of_mass()
+        return np.asarray(self._link_pose(self._point_link)[0])
+
+    def _link_pose(self, link: int):
+        if link < 0:
+            return self._client.getBasePositionAndOrientation(self.body)
+        st = self._client.getLinkState(self.body, link)
+        return st[0], st[1]
+
     def heading_deg(self) -> float:
-        """Yaw of the heading link (deg, counter-clockwise from +x)."""
-        return math.degrees(_yaw(self._client.getBasePositionAndOrientation(self.body)[1]))
+        """Heading (deg, counter-clockwise from +x) of the heading link, tilt taken out (:func:`_heading`)."""
+        return math.degrees(_heading(self._link_pose(self._heading_link)[1]))
 
     def joint_angles_deg(self) -> dict[str, float]:
         """Current angle of every actuated joint (deg)."""
@@ -290,7 +448,7 @@ class World:
 
     def tilt_deg(self) -> float:
         """Current tilt of the heading link from the plane normal (deg)."""
-        return _tilt_deg(self._client.getBasePositionAndOrientation(self.body)[1])
+        return _tilt_deg(self._link_pose(self._heading_link)[1])
 
     def _place(self, posture_id: int, yaw: float = 0.0, xy=(0.0, 0.0), orientation=None) -> None:
         c = self._client
@@ -304,9 +462,11 @@ class World:
         lowest = min(c.getAABB(self.body, i)[0][2] for i in range(-1, c.getNumJoints(self.body)))
         pos, _ = c.getBasePositionAndOrientation(self.body)
         c.resetBasePositionAndOrientation(self.body, [pos[0], pos[1], pos[2] - lowest + self.config.drop_height], quat)
+        if self._pile is not None:
+            self._pile.reset()
 
     # ----- stepping --------------------------------------------------------------------------
-    def _run(self, targets: np.ndarray, cap_s: float, observer=None) -> tuple[int, float, int]:
+    def _run(self, targets, cap_s: float, observer=None) -> tuple[int, float, int]:
         """Step until at rest near ``targets`` or the cap; return (steps, max tilt, flags).
 
         ``observer(steps)``, if given, is called at every rest check (read-only use: rendering).
@@ -322,24 +482,48 @@ class World:
         vlin2 = cfg.rest_linear_speed**2
         vang2 = math.radians(cfg.rest_angular_speed) ** 2
         vj = math.radians(cfg.rest_joint_speed)
+        vmax2 = cfg.max_body_speed**2
+        vjmax = cfg.joint_speed_margin * self._speed
+        limits = self._limits
         cap = max(1, int(round(cap_s / cfg.time_step)))
         min_steps = int(round(cfg.min_duration / cfg.time_step))
         every = cfg.check_every
         flip = cfg.flip_tilt_deg
         targets = [float(q) for q in targets]
+        pile = self._pile.apply if self._pile is not None else None
+        if self._pile is not None:
+            self._pile.max_depth = 0.0
+        motor = self._motor_update if self._torque_speed else None
         steps = 0
         calm = 0
         max_tilt = _tilt_deg(get_pose()[1])
         flags = 0
         while steps < cap:
             n = min(every, cap - steps)
-            for _ in range(n):
-                step()
+            if pile is None and motor is None:
+                for _ in range(n):
+                    step()
+            else:
+                for _ in range(n):
+                    if motor is not None:
+                        motor()
+                    step()
+                    if pile is not None:
+                        pile()
             steps += n
             pos, quat = get_pose()
             lin, ang = get_vel()
             if not isfinite(sum(pos) + sum(quat) + sum(lin) + sum(ang)) or abs(pos[2]) > 10 or abs(lin[2]) > 50:
                 flags |= FLAG_BLOWUP
+                break
+            joints = get_joints()
+            if lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] > vmax2 or any(
+                abs(st[1]) > vjmax or not lo <= st[0] <= hi for st, (lo, hi) in zip(joints, limits, strict=True)
+            ):
+                flags |= FLAG_IMPLAUSIBLE
+                break
+            if self._pile is not None and self._pile.max_depth > cfg.max_penetration:
+                flags |= FLAG_IMPLAUSIBLE
                 break
             if observer is not None:
                 observer(steps)
@@ -356,7 +540,7 @@ class World:
                 and ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] < vang2
             )
             if at_rest:
-                for st, q in zip(get_joints(), targets, strict=True):
+                for st, q in zip(joints, targets, strict=True):
                     if abs(st[0] - q) > tol or abs(st[1]) > vj:
                         at_rest = False
                         break
@@ -365,14 +549,56 @@ class World:
                 break
         else:
             flags |= FLAG_TIMEOUT
+        if self.fault:
+            flags |= FLAG_IMPLAUSIBLE
+        if not flags & FAILED_FLAGS and self._pile is None:
+            pts = self._client.getContactPoints(self.body, self.plane)
+            if pts and -min(p[8] for p in pts) > cfg.max_penetration:
+                flags |= FLAG_IMPLAUSIBLE
         self.total_steps += steps
         return steps, max_tilt, flags
+
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation ``n`` steps with the servo and carpet models applied.
+
+        Anything that steps a world outside a transition (tests, renderers) must use this, not the
+        raw client: the pile forces and the torque-speed curve are applied step by step here.
+        """
+        for _ in range(int(n)):
+            if self._torque_speed:
+                self._motor_update()
+            self._client.stepSimulation()
+            if self._pile is not None:
+                self._pile.apply()
+        self.total_steps += int(n)
+
+    def _motor_update(self) -> None:
+        """The torque-speed curve: each motor's force limit for the next step from its joint speed."""
+        cid = self._client._client
+        states = pybullet.getJointStates(self.body, self.joint_index, physicsClientId=cid)
+        floor = self.config.torque_floor
+        for j, q, st in zip(self.joint_index, self._motor_targets, states, strict=True):
+            # a DC motor driving towards its target at speed w has tau_s (1 - w / w0) left; one that
+            # is back-driven (moving away from the target) brakes with up to the stall torque
+            w = st[1] if q >= st[0] else -st[1]
+            frac = 1.0 - w / self._speed if w > 0 else 1.0
+            pybullet.setJointMotorControl2(
+                self.body,
+                j,
+                pybullet.POSITION_CONTROL,
+                targetPosition=q,
+                force=self._torque * (frac if frac > floor else floor),
+                maxVelocity=self._speed,
+                positionGain=self.config.position_gain,
+                physicsClientId=cid,
+            )
 
     def settle(self, posture_id: int) -> TransitionResult:
         """Place the robot at the origin, heading +x, in ``posture_id``, and let it come to rest."""
         pid = self.robot.check_posture(posture_id)
         self._place(pid)
-        steps, tilt, flags = self._run(self._targets(pid), self.config.settle_cap)
+        targets = self._targets(pid)
+        steps, tilt, flags = self._run(targets, self.config.settle_cap)
         self.posture = pid
         return TransitionResult(pid, pid, 0.0, 0.0, 0.0, tilt, steps, flags)
 
@@ -380,20 +606,23 @@ class World:
         """Put the robot back at the origin heading +x, same posture and tilt, and let it settle.
 
         Long sequences call this so the robot never walks off the plane or turns away from the
-        slope direction; the current posture is kept.
+        slope direction; the current posture and joint angles are kept. The body is turned about
+        the plane normal by minus its heading, so its tilt is unchanged.
         """
         if self.posture is None:
             raise QlabError("rebase needs a settled robot: call settle() first")
         c = self._client
         pos, quat = c.getBasePositionAndOrientation(self.body)
-        roll, pitch, _ = c.getEulerFromQuaternion(quat)
-        q0 = c.getQuaternionFromEuler([roll, pitch, 0.0])
+        turn = c.getQuaternionFromEuler([0.0, 0.0, -math.radians(self.heading_deg())])
+        _, q0 = c.multiplyTransforms([0, 0, 0], turn, [0, 0, 0], quat)
         c.resetBasePositionAndOrientation(self.body, [0.0, 0.0, pos[2]], q0)
         c.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0])
         for j in self.joint_index:
             q = c.getJointState(self.body, j)[0]
             c.resetJointState(self.body, j, q, 0.0)
-        steps, tilt, flags = self._run(self._targets(self.posture), self.config.settle_cap)
+        if self._pile is not None:
+            self._pile.reset()
+        steps, tilt, flags = self._run(self._motor_targets, self.config.settle_cap)
         return TransitionResult(self.posture, self.posture, 0.0, 0.0, 0.0, tilt, steps, flags)
 
     def execute(self, target: int, *, observer=None) -> TransitionResult:
@@ -407,11 +636,9 @@ class World:
         if self.posture is None:
             raise QlabError("execute needs a settled robot: call settle() first")
         tid = self.robot.check_posture(target)
-        c = self._client
-        _, quat0 = c.getBasePositionAndOrientation(self.body)
-        yaw0 = _yaw(quat0)
-        com0 = self.center_of_mass()
-        targets = self._targets(tid)
+        heading0 = math.radians(self.heading_deg())
+        p0 = self.measured_point()
+        targets = self._servo_targets(self._targets(tid))
         self._command(targets)
         steps, tilt, flags = self._run(targets, self.config.transition_cap, observer)
         start = self.posture
@@ -419,13 +646,11 @@ class World:
         if flags & FAILED_FLAGS:
             nan = math.nan
             return TransitionResult(start, tid, nan, nan, nan, tilt, steps, flags)
-        com1 = self.center_of_mass()
-        _, quat1 = c.getBasePositionAndOrientation(self.body)
-        d = com1 - com0
-        cy, sy = math.cos(yaw0), math.sin(yaw0)
-        dx = (cy * d[0] + sy * d[1]) * 1000.0
-        dy = (-sy * d[0] + cy * d[1]) * 1000.0
-        dyaw = _wrap_deg(math.degrees(_yaw(quat1) - yaw0))
+        d = self.measured_point() - p0
+        cy, sy = math.cos(heading0), math.sin(heading0)
+        dx = float(cy * d[0] + sy * d[1]) * 1000.0
+        dy = float(-sy * d[0] + cy * d[1]) * 1000.0
+        dyaw = _wrap_deg(self.heading_deg() - math.degrees(heading0))
         if not all(math.isfinite(v) for v in (dx, dy, dyaw)):
             return TransitionResult(start, tid, math.nan, math.nan, math.nan, tilt, steps, flags | FLAG_BLOWUP)
         return TransitionResult(start, tid, dx, dy, dyaw, tilt, steps, flags)

@@ -1,0 +1,613 @@
+"""Calibration: fit a robot's free physical parameters to measured targets, and keep the record.
+
+The servo and carpet models (``robot.toml [servo]``, ``terrains.toml [surfaces.carpet]``) have
+parameters no data sheet gives: the servo's dead band, the carpet pile's tangential stiffness and
+damping, its friction. :func:`calibrate` fits the ones a targets file declares free (each with a
+range) to measured targets, and writes a calibration record (targets, fitted values, residuals,
+the search history) that the robot's ``robot.toml`` cites, so every database built from the robot
+cites it too (the record is part of the robot's fingerprint).
+
+Targets (TOML) are quantities measured on the real robot, e.g. from [Hara] 4.1-4.2::
+
+    robot = "caterpillar"
+    terrain = "flat"
+    [[free]]
+    name = "carpet.pile_stiffness"   # N/m
+    low = 50.0
+    high = 800.0
+    [[target]]
+    kind = "cycle_speed"              # the cycle's mean travel per step (mm/step)
+    cycle = [2, 14, 20]
+    value = 4.3
+    [[target]]
+    kind = "cycle_is_best"            # no cycle of the table beats it (relative gap, 0 = best)
+    cycle = [2, 14, 20]
+
+or a CSV of transitions measured on a rig (columns ``from,to,dx,dy,dyaw``; mm, mm, deg), which
+are re-executed, each from a settled start, and compared one by one.
+
+The search is a Latin-hypercube design over the free ranges followed by a bounded Nelder-Mead
+from the best design point (scipy), each evaluation one tour of the transitions that matter (the
+whole table when a target asks which cycle is best) with one repeat.
+
+Example:
+    >>> rec = load_record("caterpillar")  # doctest: +SKIP
+    >>> rec["fitted"], rec["residuals"]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from lab.errors import QlabError
+from lab.robots import RobotSpec, load_robot
+from lab.terrains import Terrain, load_terrain
+
+RECORD_FORMAT = "qlab-calibration-record"
+RECORD_VERSION = 1
+RECORD_FILE = "calibration.json"
+
+# Every parameter a calibration may free: name -> (where it lives, field, unit).
+PARAMETERS = {
+    "servo.dead_band_deg": ("servo", "dead_band_deg", "deg"),
+    "servo.stall_torque_nm": ("servo", "stall_torque_nm", "N*m"),
+    "servo.no_load_speed_dps": ("servo", "no_load_speed_dps", "deg/s"),
+    "carpet.pile_stiffness": ("surface", "pile_stiffness", "N/m"),
+    "carpet.pile_damping": ("surface", "pile_damping", "N*s/m"),
+    "carpet.lateral_friction": ("surface", "lateral_friction", "1"),
+}
+TARGET_KINDS = ("cycle_speed", "cycle_is_best")
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeParameter:
+    """A parameter the search may move, within [low, high] (its unit is in :data:`PARAMETERS`)."""
+
+    name: str
+    low: float
+    high: float
+
+    def __post_init__(self):
+        if self.name not in PARAMETERS:
+            raise QlabError(f"free parameter {self.name!r} unknown; valid: {', '.join(PARAMETERS)}")
+        if not (_num(self.low) and _num(self.high) and self.low < self.high):
+            raise QlabError(f"free parameter {self.name}: need finite low < high, got {self.low!r}, {self.high!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One measured quantity the model must reproduce."""
+
+    kind: str  # "cycle_speed" (mm/step) or "cycle_is_best"
+    cycle: tuple[int, ...]
+    value: float = 0.0  # mm/step for cycle_speed; unused for cycle_is_best
+    weight: float = 1.0
+    source: str = ""
+
+    def describe(self) -> str:
+        """A short human label, e.g. 'cycle 2-14-20 travels 4.3 mm/step'."""
+        form = "-".join(str(s) for s in self.cycle)
+        if self.kind == "cycle_speed":
+            return f"cycle {form} travels {self.value:g} mm/step"
+        return f"cycle {form} is the best cycle"
+
+
+@dataclasses.dataclass(frozen=True)
+class Targets:
+    """A targets file: robot, terrain, free parameters, targets (or measured transitions)."""
+
+    robot: str
+    terrain: str
+    free: tuple[FreeParameter, ...]
+    targets: tuple[Target, ...] = ()
+    transitions: tuple[tuple[int, int, float, float, float], ...] = ()  # measured (from, to, dx, dy, dyaw)
+    path: str = ""
+
+    @property
+    def needs_table(self) -> bool:
+        """True if a target asks which cycle is best (then every transition is executed)."""
+        return any(t.kind == "cycle_is_best" for t in self.targets)
+
+
+def _num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+# ----- reading targets -----------------------------------------------------------------------
+def read_targets(path: str | Path, robot: str | None = None, free: list[FreeParameter] | None = None) -> Targets:
+    """Read a targets TOML, or a CSV of measured transitions (then ``robot`` and ``free`` are needed).
+
+    Raises:
+        QlabError: unreadable file, unknown keys, wrong types, unknown parameter or target kind.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        return _read_csv(path, robot, free)
+    try:
+        d = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"cannot read targets file {path.name}: {exc}") from None
+    allowed = {"robot", "terrain", "free", "target", "transitions_csv"}
+    for k in d:
+        if k not in allowed:
+            raise QlabError(f"{path.name}: unknown key {k!r}; valid keys: {', '.join(sorted(allowed))}")
+    if not isinstance(d.get("robot", robot or ""), str) or not isinstance(d.get("terrain", "flat"), str):
+        raise QlabError(f"{path.name}: robot and terrain must be strings")
+    free_list = [_free(f, path.name, i) for i, f in enumerate(_tables(d.get("free", []), path.name, "free"))]
+    targets = [_target(t, path.name, i) for i, t in enumerate(_tables(d.get("target", []), path.name, "target"))]
+    transitions: tuple = ()
+    if "transitions_csv" in d:
+        if not isinstance(d["transitions_csv"], str):
+            raise QlabError(f"{path.name}: transitions_csv must be a path string")
+        transitions = _read_csv(
+            path.parent / d["transitions_csv"], "x", [FreeParameter("servo.dead_band_deg", 0, 1)]
+        ).transitions
+    if not free_list:
+        raise QlabError(f"{path.name}: declare at least one [[free]] parameter with low and high")
+    if not targets and not transitions:
+        raise QlabError(f"{path.name}: give at least one [[target]] or a transitions_csv")
+    names = [f.name for f in free_list]
+    if len(set(names)) != len(names):
+        raise QlabError(f"{path.name}: a free parameter is listed twice: {names}")
+    return Targets(
+        robot=d.get("robot", robot or ""),
+        terrain=d.get("terrain", "flat"),
+        free=tuple(free_list),
+        targets=tuple(targets),
+        transitions=transitions,
+        path=path.name,
+    )
+
+
+def _tables(v, where: str, key: str) -> list:
+    if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+        raise QlabError(f"{where}: {key} must be an array of tables ([[{key}]])")
+    return v
+
+
+def _free(f: dict, where: str, i: int) -> FreeParameter:
+    for k in f:
+        if k not in ("name", "low", "high"):
+            raise QlabError(f"{where}: unknown key free[{i}].{k}; valid keys: name, low, high")
+    if not isinstance(f.get("name"), str) or not _num(f.get("low")) or not _num(f.get("high")):
+        raise QlabError(f"{where}: free[{i}] needs name (string), low and high (numbers)")
+    return FreeParameter(f["name"], float(f["low"]), float(f["high"]))
+
+
+def _target(t: dict, where: str, i: int) -> Target:
+    allowed = ("kind", "cycle", "value", "weight", "source")
+    for k in t:
+        if k not in allowed:
+            raise QlabError(f"{where}: unknown key target[{i}].{k}; valid keys: {', '.join(allowed)}")
+    kind = t.get("kind")
+    if kind not in TARGET_KINDS:
+        raise QlabError(f"{where}: target[{i}].kind must be one of {', '.join(TARGET_KINDS)}, got {kind!r}")
+    cycle = t.get("cycle")
+    if not (isinstance(cycle, list) and cycle and all(isinstance(s, int) and not isinstance(s, bool) for s in cycle)):
+        raise QlabError(f"{where}: target[{i}].cycle must be a non-empty array of posture ids")
+    value = t.get("value", 0.0)
+    weight = t.get("weight", 1.0)
+    if kind == "cycle_speed" and not (_num(value) and value != 0):
+        raise QlabError(f"{where}: target[{i}].value must be a non-zero number of mm/step")
+    if not (_num(weight) and weight > 0):
+        raise QlabError(f"{where}: target[{i}].weight must be a positive number")
+    if not isinstance(t.get("source", ""), str):
+        raise QlabError(f"{where}: target[{i}].source must be a string")
+    return Target(kind, tuple(cycle), float(value), float(weight), t.get("source", ""))
+
+
+def _read_csv(path: Path, robot: str | None, free) -> Targets:
+    if not robot or not free:
+        raise QlabError("a CSV of measured transitions needs a robot and --free NAME=LOW:HIGH parameters")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise QlabError(f"cannot read {path.name}: {exc}") from None
+    cols = ("from", "to", "dx", "dy", "dyaw")
+    out = []
+    for n, row in enumerate(rows, start=2):
+        try:
+            s, t = int(row["from"]), int(row["to"])
+            vals = tuple(float(row[c]) for c in cols[2:])
+        except (KeyError, TypeError, ValueError):
+            raise QlabError(f"{path.name} line {n}: need integer from, to and numbers dx, dy, dyaw") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise QlabError(f"{path.name} line {n}: dx, dy, dyaw must be finite")
+        out.append((s, t, *vals))
+    if not out:
+        raise QlabError(f"{path.name}: no transitions (columns {', '.join(cols)})")
+    return Targets(robot=robot, terrain="flat", free=tuple(free), transitions=tuple(out), path=path.name)
+
+
+# ----- the model with parameters set --------------------------------------------------------
+def with_parameters(robot: RobotSpec, terrain: Terrain, values: dict[str, float]) -> tuple[RobotSpec, Terrain]:
+    """The robot and terrain with ``values`` (parameter name -> value) replacing their numbers."""
+    servo, surface = {}, {}
+    for name, v in values.items():
+        if name not in PARAMETERS:
+            raise QlabError(f"unknown parameter {name!r}; valid: {', '.join(PARAMETERS)}")
+        where, field, _ = PARAMETERS[name]
+        (servo if where == "servo" else surface)[field] = float(v)
+    new_robot = dataclasses.replace(robot, servo=dataclasses.replace(robot.servo, **servo)) if servo else robot
+    new_terrain = terrain
+    if surface:
+        new_terrain = dataclasses.replace(terrain, surface=dataclasses.replace(terrain.surface, **surface))
+    return new_robot, new_terrain
+
+
+def current_values(robot: RobotSpec, terrain: Terrain, names) -> dict[str, float]:
+    """The values the robot and terrain files give the parameters ``names``."""
+    out = {}
+    for name in names:
+        where, field, _ = PARAMETERS[name]
+        out[name] = float(getattr(robot.servo if where == "servo" else terrain.surface, field))
+    return out
+
+
+def _run_walk(args) -> list[tuple[int, int, float, float, float, int]]:
+    """Worker: settle in walk[0] and execute the rest; (from, to, dx, dy, dyaw, flags) each."""
+    robot, terrain, world_config, walk = args
+    from lab.sim.world import World
+
+    out = []
+    with World(robot, terrain, world_config) as w:
+        w.settle(int(walk[0]))
+        for k in range(1, len(walk)):
+            rec = w.execute(int(walk[k]))
+            out.append((rec.start, rec.target, rec.dx, rec.dy, rec.dyaw, rec.flags))
+            if rec.failed:
+                w.settle(rec.target)
+            elif abs(w.heading_deg()) > 10 or float(np.hypot(*w.center_of_mass()[:2])) > 0.25:
+                w.rebase()
+    return out
+
+
+def measure_table(
+    robot: RobotSpec,
+    terrain: Terrain,
+    *,
+    world_config=None,
+    repeats: int = 1,
+    seed: int = 0,
+    workers: int = 1,
+    pool=None,
+) -> dict[str, np.ndarray]:
+    """Execute every transition ``repeats`` times (random Euler tours) and return mean dx, dy, dyaw.
+
+    Returns:
+        dict of (S, S) arrays "dx", "dy" (mm), "dyaw" (deg) (NaN where every repeat failed),
+        "failed" (count of failed repeats) and "steps" of simulation.
+    """
+    from lab.build.tours import random_euler_tour
+    from lab.seeding import spawn
+
+    S = robot.n_postures
+    walks = []
+    for ss in spawn(seed, repeats):
+        tour = random_euler_tour(S, ss, start=robot.home)
+        cuts = np.linspace(0, len(tour) - 1, workers + 1).astype(int)
+        walks += [tour[a : b + 1] for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    jobs = [(robot, terrain, world_config, w) for w in walks]
+    results = _map(jobs, workers, pool)
+    acc = {k: np.zeros((S, S)) for k in ("dx", "dy", "dyaw")}
+    count = np.zeros((S, S))
+    failed = np.zeros((S, S), dtype=int)
+    for res in results:
+        for s, t, dx, dy, dyaw, _flags in res:
+            if math.isfinite(dx):
+                acc["dx"][s, t] += dx
+                acc["dy"][s, t] += dy
+                acc["dyaw"][s, t] += dyaw
+                count[s, t] += 1
+            else:
+                failed[s, t] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = {k: np.where(count > 0, v / np.maximum(count, 1), np.nan) for k, v in acc.items()}
+    out["failed"] = failed
+    return out
+
+
+def _map(jobs, workers: int, pool=None):
+    if pool is not None:
+        return list(pool.map(_run_walk, jobs))
+    if workers <= 1 or len(jobs) <= 1:
+        return [_run_walk(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        return list(ex.map(_run_walk, jobs))
+
+
+def cycle_speed(dx: np.ndarray, cycle) -> float:
+    """Mean travel per step (mm/step) of a cycle of postures in a (S, S) dx table."""
+    c = list(cycle)
+    return float(np.mean([dx[a, b] for a, b in zip(c, c[1:] + c[:1], strict=True)]))
+
+
+def best_cycle(dx: np.ndarray) -> tuple[tuple[int, ...], float]:
+    """The maximum mean cycle of a dx table (Karp): its postures and mm/step."""
+    from lab.offline.exact import karp
+
+    S = dx.shape[0]
+    ok = np.isfinite(dx)
+    cyc = karp(np.tile(np.arange(S), (S, 1)), np.where(ok, dx, 0.0), ok)
+    return cyc.states, cyc.mean
+
+
+def cycle_walk(cycle, n_cycles: int) -> list[int]:
+    """A walk that settles in cycle[0] and goes round the cycle ``n_cycles`` times."""
+    c = list(cycle)
+    return [c[0]] + (c[1:] + c[:1]) * n_cycles
+
+
+# ----- objective ------------------------------------------------------------------------------
+def evaluate(
+    targets: Targets,
+    robot: RobotSpec,
+    terrain: Terrain,
+    values: dict,
+    *,
+    world_config=None,
+    workers=1,
+    pool=None,
+    seed=0,
+) -> dict:
+    """Run the model with ``values`` and return every target's model value and residual.
+
+    A cycle_speed residual is (model - target) / target; a cycle_is_best residual is the relative
+    gap (best cycle - the cycle) / best cycle (0 when the cycle is the best). The loss is the
+    weighted sum of squared residuals.
+    """
+    r, t = with_parameters(robot, terrain, values)
+    out = {"values": dict(values), "targets": []}
+    if targets.targets:
+        if targets.needs_table:
+            table = measure_table(r, t, world_config=world_config, workers=workers, pool=pool, seed=seed)
+            dx = table["dx"]
+            best, best_mm = best_cycle(dx)
+            out["best_cycle"], out["best_mm_per_step"] = list(best), best_mm
+            out["failed_transitions"] = int((table["failed"] > 0).sum())
+        else:
+            dx = np.full((r.n_postures, r.n_postures), np.nan)
+            walks = [cycle_walk(tg.cycle, 4) for tg in targets.targets]
+            for res, w in zip(_map([(r, t, world_config, w) for w in walks], workers, pool), walks, strict=True):
+                ncyc = len(w) - 1
+                for s, q, x, *_ in res[ncyc // 4 :]:  # drop the first round (start-up)
+                    dx[s, q] = x if math.isnan(dx[s, q]) else 0.5 * (dx[s, q] + x)
+        for tg in targets.targets:
+            speed = cycle_speed(dx, tg.cycle)
+            if tg.kind == "cycle_speed":
+                res = (speed - tg.value) / tg.value
+                out["targets"].append({"target": tg.describe(), "model": speed, "want": tg.value, "residual": res})
+            else:
+                gap = (out["best_mm_per_step"] - speed) / abs(out["best_mm_per_step"])
+                out["targets"].append(
+                    {"target": tg.describe(), "model": speed, "best": out["best_mm_per_step"], "residual": gap}
+                )
+    if targets.transitions:
+        jobs = [(r, t, world_config, [s, q]) for s, q, *_ in targets.transitions]
+        for res, meas in zip(_map(jobs, workers, pool), targets.transitions, strict=True):
+            _, _, dx, dy, dyaw, _ = res[0]
+            scale = max(1.0, math.hypot(meas[2], meas[3]))
+            out["targets"].append(
+                {
+                    "target": f"transition {meas[0]} -> {meas[1]}",
+                    "model": [dx, dy, dyaw],
+                    "want": list(meas[2:]),
+                    "residual": math.hypot(dx - meas[2], dy - meas[3]) / scale if math.isfinite(dx) else 10.0,
+                }
+            )
+    weights = [tg.weight for tg in targets.targets] + [1.0] * len(targets.transitions)
+    resid = [x["residual"] if math.isfinite(x["residual"]) else 10.0 for x in out["targets"]]
+    out["loss"] = float(sum(w * r * r for w, r in zip(weights, resid, strict=True)))
+    return out
+
+
+# ----- the search -----------------------------------------------------------------------------
+def calibrate(
+    targets: Targets,
+    *,
+    budget: int = 30,
+    design: int | None = None,
+    seed: int = 0,
+    workers: int = 2,
+    world_config=None,
+    sensitivity_step: float = 0.2,
+    progress=None,
+) -> dict:
+    """Fit the free parameters of ``targets`` and return the calibration record (a JSON-able dict).
+
+    Args:
+        targets: what to fit and to what (:func:`read_targets`).
+        budget: model evaluations for the search (the design plus the local method).
+        design: Latin-hypercube points (default: half the budget, at least the number of free
+            parameters + 1).
+        seed: seeds the design and every tour.
+        workers: processes that execute transitions in parallel.
+        world_config: physics settings (default: :class:`lab.sim.world.WorldConfig`).
+        sensitivity_step: each parameter is moved by this fraction of its range either side of the
+            fitted value for the sensitivity table (0 = no table).
+        progress: optional callable ``progress(n_done, best_loss)`` after each evaluation.
+
+    Raises:
+        QlabError: a budget too small for the design, unknown robot or terrain.
+    """
+    from scipy.optimize import minimize
+    from scipy.stats import qmc
+
+    from lab.sim.world import WorldConfig
+
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
+        raise QlabError(f"budget must be an integer >= 2 evaluations, got {budget!r}")
+    robot = load_robot(targets.robot)
+    terrain = load_terrain(targets.terrain)
+    world_config = world_config or WorldConfig()
+    free = targets.free
+    d = len(free)
+    n_design = design if design is not None else max(d + 1, budget // 2)
+    if not 1 <= n_design <= budget:
+        raise QlabError(f"design must be 1..budget ({budget}) points, got {n_design}")
+    lo = np.array([f.low for f in free])
+    hi = np.array([f.high for f in free])
+    history: list[dict] = []
+    t0 = time.perf_counter()
+
+    def to_values(u) -> dict:
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        return {f.name: float(v) for f, v in zip(free, lo + u * (hi - lo), strict=True)}
+
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+
+        def loss(u, phase: str) -> float:
+            if len(history) >= budget:
+                return history_best()["loss"] + 1.0  # out of budget: never better than the best
+            t = time.perf_counter()
+            ev = evaluate(targets, robot, terrain, to_values(u), world_config=world_config, pool=pool, seed=seed)
+            ev["phase"], ev["seconds"] = phase, time.perf_counter() - t
+            history.append(ev)
+            if progress is not None:
+                progress(len(history), history_best()["loss"])
+            return ev["loss"]
+
+        def history_best() -> dict:
+            return min(history, key=lambda e: e["loss"])
+
+        sampler = qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed))
+        for u in sampler.random(n_design):
+            loss(u, "design")
+        remaining = budget - len(history)
+        if remaining > 0:
+            best = history_best()
+            u0 = np.array([(best["values"][f.name] - f.low) / (f.high - f.low) for f in free])
+            simplex = [u0] + [np.clip(u0 + 0.15 * np.eye(d)[i] * (1 if u0[i] < 0.5 else -1), 0, 1) for i in range(d)]
+            minimize(
+                lambda u: loss(u, "nelder-mead"),
+                u0,
+                method="Nelder-Mead",
+                bounds=[(0.0, 1.0)] * d,
+                options={"maxfev": remaining, "initial_simplex": np.array(simplex), "xatol": 0.01, "fatol": 1e-4},
+            )
+        best = history_best()
+        search_seconds = time.perf_counter() - t0
+        sens = []
+        if sensitivity_step > 0:
+            sens = sensitivity(
+                targets, robot, terrain, best, world_config=world_config, pool=pool, seed=seed, step=sensitivity_step
+            )
+    edges = [
+        f.name
+        for f in free
+        if min(best["values"][f.name] - f.low, f.high - best["values"][f.name]) < 0.02 * (f.high - f.low)
+    ]
+    return {
+        "format": RECORD_FORMAT,
+        "format_version": RECORD_VERSION,
+        "robot": robot.name,
+        "terrain": terrain.name,
+        "targets_file": targets.path,
+        "targets": [dataclasses.asdict(t) | {"label": t.describe()} for t in targets.targets],
+        "measured_transitions": len(targets.transitions),
+        "free": [{"name": f.name, "low": f.low, "high": f.high, "unit": PARAMETERS[f.name][2]} for f in free],
+        "fitted": best["values"],
+        "residuals": best["targets"],
+        "loss": best["loss"],
+        "best_cycle": best.get("best_cycle"),
+        "best_mm_per_step": best.get("best_mm_per_step"),
+        "at_range_edge": edges,
+        "method": f"Latin hypercube ({n_design} points) then bounded Nelder-Mead, {budget} evaluations in all, "
+        "1 repeat per evaluation",
+        "evaluations": len(history),
+        "search_seconds": search_seconds,
+        "sensitivity": sens,
+        "history": [{k: v for k, v in e.items() if k != "phase"} | {"phase": e["phase"]} for e in history],
+        "world": world_config.to_dict(),
+        "seed": seed,
+        "workers": workers,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def sensitivity(targets, robot, terrain, best: dict, *, world_config, pool, seed: int, step: float) -> list[dict]:
+    """How much each free parameter moves the optimum: each moved by ``step`` of its range either side.
+
+    Returns one row per parameter: the values tried and, at each, the best cycle, its mm/step
+    and the first target's model value (e.g. the Type D speed).
+    """
+    rows = []
+    for f in targets.free:
+        row = {"parameter": f.name, "unit": PARAMETERS[f.name][2], "fitted": best["values"][f.name], "points": []}
+        for sgn in (-1, 1):
+            v = float(np.clip(best["values"][f.name] + sgn * step * (f.high - f.low), f.low, f.high))
+            values = dict(best["values"]) | {f.name: v}
+            ev = evaluate(targets, robot, terrain, values, world_config=world_config, pool=pool, seed=seed)
+            row["points"].append(
+                {
+                    "value": v,
+                    "best_cycle": ev.get("best_cycle"),
+                    "best_mm_per_step": ev.get("best_mm_per_step"),
+                    "targets": [t["model"] for t in ev["targets"]],
+                    "loss": ev["loss"],
+                }
+            )
+        opt = [p["best_mm_per_step"] for p in row["points"] if p["best_mm_per_step"] is not None]
+        if opt and best.get("best_mm_per_step"):
+            row["optimum_change_pct"] = [100.0 * (o - best["best_mm_per_step"]) / best["best_mm_per_step"] for o in opt]
+        rows.append(row)
+    return rows
+
+
+# ----- records --------------------------------------------------------------------------------
+def record_path(robot: str | RobotSpec) -> Path:
+    """Where ``robot``'s calibration record lives (its ``robot.toml`` ``calibration`` key, or beside it)."""
+    spec = robot if isinstance(robot, RobotSpec) else load_robot(robot)
+    return spec.calibration if spec.calibration is not None else spec.urdf_path.parent / RECORD_FILE
+
+
+def write_record(record: dict, path: str | Path) -> Path:
+    """Write a record as JSON (atomically: a temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n")
+    tmp.replace(path)
+    return path
+
+
+HELD_OUT_FILE = "held_out.json"
+
+
+def load_record(robot: str | RobotSpec) -> dict:
+    """The calibration record of ``robot`` as a dict, with the held-out predictions if measured.
+
+    Keys: ``robot``, ``terrain``, ``targets``, ``free`` (name, low, high, unit), ``fitted``
+    (name -> value), ``residuals`` (per target: label, model, want, residual), ``sensitivity``
+    (per parameter: the values tried and the optimum at each), ``history`` (every evaluation),
+    ``search_seconds``, ``at_range_edge``; and ``held_out`` (list of claims: claim, paper, ours,
+    unit, verdict) when ``held_out.json`` exists beside the record.
+
+    Raises:
+        QlabError: the robot has no record, or the file is not a calibration record.
+    """
+    path = record_path(robot)
+    try:
+        rec = json.loads(path.read_text())
+    except OSError:
+        raise QlabError(f"no calibration record at {path.name} for this robot; run `qlab calibrate`") from None
+    except ValueError as exc:
+        raise QlabError(f"{path.name} is not valid JSON: {exc}") from None
+    if rec.get("format") != RECORD_FORMAT or rec.get("format_version") != RECORD_VERSION:
+        raise QlabError(f"{path.name} is not a version-{RECORD_VERSION} calibration record")
+    held = path.with_name(HELD_OUT_FILE)
+    if held.is_file():
+        try:
+            rec["held_out"] = json.loads(held.read_text())["claims"]
+        except (ValueError, KeyError) as exc:
+            raise QlabError(f"{held.name} is malformed: {exc}") from None
+    return rec

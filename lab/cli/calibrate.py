@@ -1,0 +1,116 @@
+"""``qlab calibrate``: fit a robot's free servo and carpet parameters to measured targets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from lab.errors import QlabError
+
+EXAMPLE = """\
+examples:
+  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 4 --out /tmp/cal.json
+  qlab calibrate caterpillar --targets rig.csv --free servo.dead_band_deg=0:6 --budget 20
+  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 30 --workers 2 --json
+
+A targets TOML declares the free parameters ([[free]] name, low, high) and the targets
+([[target]] kind = "cycle_speed" with value in mm/step, or kind = "cycle_is_best"); a CSV holds
+transitions measured on a rig (columns from,to,dx,dy,dyaw) and takes --free on the command line.
+The record (targets, fitted values, residuals, sensitivity, the search history) is written as JSON.
+"""
+
+
+def _free(text: str):
+    from lab.calibration import FreeParameter
+
+    try:
+        name, rng = text.split("=")
+        lo, hi = (float(v) for v in rng.split(":"))
+    except ValueError:
+        raise QlabError(f"--free {text!r}: expected NAME=LOW:HIGH, e.g. servo.dead_band_deg=0:6") from None
+    return FreeParameter(name, lo, hi)
+
+
+def register(sub) -> None:
+    """Add the ``calibrate`` verb."""
+    p = sub.add_parser(
+        "calibrate",
+        help="fit a robot's free servo and carpet parameters to measured targets",
+        description="Fit the parameters a targets file declares free (each within its range) to the "
+        "measured targets: a Latin-hypercube design, then a bounded Nelder-Mead from its best point; "
+        "each evaluation executes the transitions that matter once. Writes a calibration record.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("robot", help="built-in robot name or path to a robot.toml")
+    p.add_argument("--targets", required=True, type=Path, help="targets TOML or measured-transitions CSV")
+    p.add_argument("--free", action="append", default=[], metavar="NAME=LOW:HIGH", help="free parameter (CSV targets)")
+    p.add_argument("--budget", type=int, default=30, help="model evaluations in all (default: 30)")
+    p.add_argument("--design", type=int, default=None, help="Latin-hypercube points (default: half the budget)")
+    p.add_argument("--workers", type=int, default=2, help="processes executing transitions (default: 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the design and the tours (default: 0)")
+    p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity table")
+    p.add_argument("--out", type=Path, default=Path("calibration.json"), help="record file (default: calibration.json)")
+    p.add_argument("--json", action="store_true", help="print the fitted values and residuals as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the verb."""
+    from tqdm import tqdm
+
+    from lab.calibration import calibrate, read_targets, write_record
+    from lab.robots import load_robot
+
+    robot = load_robot(args.robot)
+    if args.workers < 1:
+        raise QlabError("--workers must be >= 1")
+    if args.seed < 0:
+        raise QlabError("--seed must be >= 0")
+    if not args.targets.is_file():
+        raise QlabError(f"--targets: no file {args.targets}")
+    free = [_free(f) for f in args.free]
+    targets = read_targets(args.targets, robot=args.robot, free=free or None)
+    if free and args.targets.suffix.lower() != ".csv":
+        raise QlabError("--free is for CSV targets; a targets TOML declares its own [[free]] parameters")
+    if targets.robot not in (robot.name, str(args.robot)):
+        raise QlabError(f"{args.targets.name} is for robot {targets.robot!r}, not {robot.name!r}")
+    if not args.out.parent.is_dir():
+        raise QlabError(f"--out: folder {args.out.parent} does not exist")
+    bar = tqdm(total=args.budget, desc="calibrate", unit="eval", file=sys.stderr)
+
+    def progress(n: int, best: float) -> None:
+        bar.update(n - bar.n)
+        bar.set_postfix(best_loss=f"{best:.4f}")
+
+    try:
+        record = calibrate(
+            targets,
+            budget=args.budget,
+            design=args.design,
+            seed=args.seed,
+            workers=args.workers,
+            sensitivity_step=0.0 if args.no_sensitivity else 0.2,
+            progress=progress,
+        )
+    finally:
+        bar.close()
+    write_record(record, args.out)
+    if args.json:
+        keys = ("robot", "terrain", "fitted", "residuals", "loss", "best_cycle", "best_mm_per_step", "at_range_edge")
+        print(json.dumps({k: record[k] for k in keys} | {"record": str(args.out)}))
+        return 0
+    n, secs = record["evaluations"], record["search_seconds"]
+    print(f"{record['robot']} on {record['terrain']}: {n} evaluations in {secs:.0f} s")
+    for f in record["free"]:
+        edge = "  (at the edge of its range)" if f["name"] in record["at_range_edge"] else ""
+        print(f"  {f['name']:26s} = {record['fitted'][f['name']]:.4g} {f['unit']}  [{f['low']:g}, {f['high']:g}]{edge}")
+    for r in record["residuals"]:
+        model = r["model"] if isinstance(r["model"], list) else round(r["model"], 3)
+        print(f"  {r['target']:40s} model {model}  residual {r['residual']:+.3f}")
+    if record.get("best_cycle"):
+        print(f"  best cycle {'-'.join(map(str, record['best_cycle']))} at {record['best_mm_per_step']:.2f} mm/step")
+    print(f"record written to {args.out}")
+    return 0
