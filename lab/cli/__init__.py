@@ -15,7 +15,7 @@ from lab import __version__
 from lab.errors import QlabError
 
 # Verb modules, in the order they appear in ``qlab --help``.
-VERB_MODULES = ["execute", "build", "db", "learn", "gridworld", "replay", "lamp"]
+VERB_MODULES = ["execute", "build", "db", "learn", "gridworld", "replay", "lamp", "calibrate", "balance"]
 
 
 class _Parser(argparse.ArgumentParser):
