@@ -33,7 +33,7 @@ PRESETS = {
         ("caterpillar", "flat", 16),
         ("caterpillar", "uphill", 16),
         ("caterpillar", "downhill", 16),
-        ("starfish", "flat", 4),
+        ("starfish", "flat", 16),  # 16 everywhere: with 4 the starfish's top cycles were within 1 %
     ],
 }
 
