@@ -54,16 +54,18 @@ def head_term(behaviour: str, s: int) -> float:
     return (_HALF - s) / 2
 
 
-def light_term(behaviour: str, light: bool) -> float:
-    """Qlab's light term: -1 with the light off in the light behaviour, else 0."""
+def light_term(behaviour: str, light: bool, head_s: int) -> float:
+    """The light term (qlab's): -1 in the light behaviour with the head at scale 1 and the light off."""
     _check(behaviour)
-    return -1.0 if (behaviour == "light" and not light) else 0.0
+    return -1.0 if (behaviour == "light" and head_s == 1 and not light) else 0.0
 
 
 def reward(behaviour: str, shoulder_bin: int, head_bin: int, light: bool) -> float:
     """Reward of ending a tick in these servo bins (0-9) with the light on / off."""
     return (
-        shoulder_term(behaviour, shoulder_bin + 1) + head_term(behaviour, head_bin + 1) + light_term(behaviour, light)
+        shoulder_term(behaviour, shoulder_bin + 1)
+        + head_term(behaviour, head_bin + 1)
+        + light_term(behaviour, light, head_bin + 1)
     )
 
 
