@@ -27,7 +27,7 @@ def shipped_dir() -> Path:
         p = Path(str(resources.files("databases")))
         if p.is_dir() and any(p.glob("*.h5")):
             return p
-    except (ModuleNotFoundError, TypeError):
+    except (ModuleNotFoundError, TypeError, OSError):
         pass
     return Path(__file__).resolve().parents[2] / "databases"
 

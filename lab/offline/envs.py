@@ -3,7 +3,7 @@
 Both environments share one interface, so any tabular or SB3-style agent can use either:
 the observation is the current posture id, the action is the target posture id, the reward is
 the normalised travel of the transition. :class:`DatabaseEnv` looks the reward up in a reward
-database (seed 001, 3.3: no robot needed); :class:`lab.sim.envs.OnlineEnv` measures it by executing the
+database ([Hara] 3.3: no robot needed); :class:`lab.sim.envs.OnlineEnv` measures it by executing the
 transition in the PyBullet world (the "conventional method with a robotic simulator" the paper
 argues against), which is what the on-line baseline (:func:`q_learning_env`) and
 ``benchmarks/bench_online_vs_offline.py`` compare against.
@@ -106,7 +106,7 @@ class TabularEnv(gym.Env):
 
 
 class DatabaseEnv(TabularEnv):
-    """The off-line environment of a reward database (seed 001, 3.3).
+    """The off-line environment of a reward database ([Hara] 3.3).
 
     ## Action Space
     ``Discrete(S)``: the target posture id; every posture can follow every posture.
@@ -125,7 +125,8 @@ class DatabaseEnv(TabularEnv):
     Never terminates (the robot keeps crawling); truncated after ``max_episode_steps``.
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase`, or a path to one.
+        db: a :class:`lab.formats.reward_db.RewardDatabase`, a path, or a database name such as
+            "caterpillar-flat" (see ``qlab list``).
         reward: reward name ("rx", "ry", "ryaw" or an extra one).
         start: start posture id.
         max_episode_steps: truncation length (None: never).
@@ -141,8 +142,9 @@ class DatabaseEnv(TabularEnv):
     ):
         if not hasattr(db, "reward"):
             from lab.formats import reward_db
+            from lab.formats.catalog import find_database
 
-            db = reward_db.read(db)
+            db = reward_db.read(find_database(db))
         self.db = db
         super().__init__(TabularMDP.from_database(db, reward, start=start), max_episode_steps=max_episode_steps)
 
@@ -157,7 +159,7 @@ def q_learning_env(
     steps: int,
     seed=0,
 ) -> tuple[np.ndarray, float]:
-    """Random-policy Q-learning (seed 001 eq. (1)) against any Discrete/Discrete environment.
+    """Random-policy Q-learning ([Hara] eq. (1)) against any Discrete/Discrete environment.
 
     The on-line baseline: the same algorithm and random stream as the compiled off-line loop
     (:func:`lab.offline.learners.learn`), but every reward comes from ``env.step``, so with a
@@ -187,10 +189,7 @@ def q_learning_env(
 
 
 def register_envs() -> None:
-    """Register ``qlab/Database-v0`` and ``qlab/Online-v0`` with Gymnasium (idempotent)."""
-    for env_id, entry in (
-        ("qlab/Database-v0", "lab.offline.envs:DatabaseEnv"),
-        ("qlab/Online-v0", "lab.sim.envs:OnlineEnv"),
-    ):
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry)
+    """Register qlab's Gymnasium ids (see :mod:`lab.registration`)."""
+    from lab.registration import register_envs as _register
+
+    _register()

@@ -37,7 +37,8 @@ class OnlineEnv(gym.Env):
     or flip) gives reward 0 and ends the episode.
 
     ## Starting State
-    The straight / level posture, settled at the origin.
+    The straight / level posture, settled at the origin of a freshly built world: ``reset``
+    rebuilds the whole simulation, so an episode never depends on the one before.
 
     ## Episode End
     Terminated on a failed transition; truncated after ``max_episode_steps``. The robot is put
@@ -48,16 +49,19 @@ class OnlineEnv(gym.Env):
         robot: robot name or :class:`lab.robots.RobotSpec`.
         terrain: terrain name.
         reward: "rx", "ry" or "ryaw".
-        db: a database whose reward scale normalises the measurements (or pass ``scale``).
+        db: a database (object, path or name) whose reward scale normalises the measurements
+            (or pass ``scale``).
         scale: physical units per reward 1.0 (overrides ``db``).
         raw: reward in raw physical units.
         start: start posture id (default: the one closest to all joints at 0).
         world_config: a :class:`lab.sim.world.WorldConfig`.
         rebase_every: steps between rebases (0: never).
-        max_episode_steps: truncation length (None: never).
+        max_episode_steps: truncation length (None: never; the registered ids truncate through
+            Gymnasium's ``TimeLimit``).
+        render_mode: None or "rgb_array" (a frame of the robot from qlab's own renderer).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -72,7 +76,16 @@ class OnlineEnv(gym.Env):
         world_config=None,
         rebase_every: int = 20,
         max_episode_steps: int | None = None,
+        render_mode: str | None = None,
     ):
+        if render_mode not in (None, "rgb_array"):
+            raise QlabError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        if db is not None and not hasattr(db, "scale"):
+            from lab.formats import reward_db
+            from lab.formats.catalog import find_database
+
+            db = reward_db.read(find_database(db))
         if reward not in _MEASURE:
             raise QlabError(f"unknown reward {reward!r}; on-line rewards: {', '.join(_MEASURE)}")
         if scale is None and not raw:
@@ -94,16 +107,21 @@ class OnlineEnv(gym.Env):
             raise QlabError(f"start posture {self.start} not in [0, {n})")
         self.rebase_every = int(rebase_every)
         self.max_episode_steps = max_episode_steps
-        self.world = World(self.robot, terrain=terrain, config=world_config or WorldConfig())
+        self._terrain, self._world_config = terrain, world_config or WorldConfig()
+        self.world = World(self.robot, terrain=terrain, config=self._world_config)
         self.observation_space = spaces.Discrete(n)
         self.action_space = spaces.Discrete(n)
         self._state = self.start
         self._t = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Settle the robot in the start posture at the origin."""
+        """Rebuild the world and settle the robot in the start posture at the origin."""
         super().reset(seed=seed)
         s = int(options["state"]) if options and "state" in options else self.start
+        if not 0 <= s < self.observation_space.n:
+            raise QlabError(f"reset state {s} is not a posture id in [0, {self.observation_space.n})")
+        self.world.close()
+        self.world = World(self.robot, terrain=self._terrain, config=self._world_config)
         self.world.settle(s)
         self._state = s
         self._t = 0
@@ -124,6 +142,14 @@ class OnlineEnv(gym.Env):
             self.world.rebase()
         truncated = self.max_episode_steps is not None and self._t >= self.max_episode_steps
         return a, reward, failed, bool(truncated), {"physical": physical, "failed": failed}
+
+    def render(self):
+        """An RGB frame (H, W, 3) of the robot in its current pose, or None without a render mode."""
+        if self.render_mode != "rgb_array":
+            return None
+        from lab.sim.replay import RenderConfig, _pose, _render
+
+        return _render(self.world, [_pose(self.world)], RenderConfig(width=320, height=240))[0]
 
     def close(self):
         """Release the PyBullet client."""

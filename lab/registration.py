@@ -1,0 +1,57 @@
+"""Gymnasium ids of qlab, registered through the ``gymnasium.envs`` entry point.
+
+After ``pip install qlab``, ``gym.make("qlab/CaterpillarFlat-v0")`` works with no import and no
+argument: Gymnasium calls :func:`register_envs` when it loads its plugins. Nothing here imports
+PyBullet; the on-line environments load it when they are made.
+
+Ids:
+    ``qlab/<Robot><Terrain>-v0``: the off-line environment of a shipped database (``db=`` takes
+    another database by name or path);
+    ``qlab/<Robot><Terrain>Online-v0``: the same robot and terrain executed in PyBullet, rewards
+    normalised by the shipped database's scale;
+    ``qlab/Database-v0`` and ``qlab/Online-v0``: generic, ``db=`` / ``robot=`` required.
+Every id is truncated by Gymnasium's ``TimeLimit`` (:data:`EPISODE_STEPS` steps).
+"""
+
+from __future__ import annotations
+
+__all__ = ["register_envs", "ENV_IDS", "EPISODE_STEPS", "ONLINE_EPISODE_STEPS"]
+
+EPISODE_STEPS = 1000  # off-line: a database never terminates, so episodes are cut here
+ONLINE_EPISODE_STEPS = 100  # on-line: every step is a simulated transition
+SHIPPED = {
+    "CaterpillarFlat": ("caterpillar", "flat"),
+    "CaterpillarUphill": ("caterpillar", "uphill"),
+    "CaterpillarDownhill": ("caterpillar", "downhill"),
+    "StarfishFlat": ("starfish", "flat"),
+}
+EXTRA: dict[str, tuple[str, dict, int]] = {}  # id -> (entry point, kwargs, max_episode_steps), added by tasks
+
+
+def _ids() -> dict[str, tuple[str, dict, int | None]]:
+    ids: dict[str, tuple[str, dict, int | None]] = {
+        "qlab/Database-v0": ("lab.offline.envs:DatabaseEnv", {}, EPISODE_STEPS),
+        "qlab/Online-v0": ("lab.sim.envs:OnlineEnv", {}, ONLINE_EPISODE_STEPS),
+    }
+    for name, (robot, terrain) in SHIPPED.items():
+        db = f"{robot}-{terrain}"
+        ids[f"qlab/{name}-v0"] = ("lab.offline.envs:DatabaseEnv", {"db": db}, EPISODE_STEPS)
+        ids[f"qlab/{name}Online-v0"] = (
+            "lab.sim.envs:OnlineEnv",
+            {"robot": robot, "terrain": terrain, "db": db},
+            ONLINE_EPISODE_STEPS,
+        )
+    ids.update(EXTRA)
+    return ids
+
+
+ENV_IDS = tuple(_ids())
+
+
+def register_envs() -> None:
+    """Register every qlab id with Gymnasium (idempotent; the ``gymnasium.envs`` entry point)."""
+    import gymnasium as gym
+
+    for env_id, (entry, kwargs, steps) in _ids().items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry, kwargs=kwargs, max_episode_steps=steps)
