@@ -84,3 +84,25 @@ def user_robot_dir(tmp_path) -> Path:
     (d / "inchworm.urdf").write_text(TWO_JOINT_URDF)
     (d / "robot.toml").write_text(TWO_JOINT_TOML)
     return d
+
+
+TINY_DB_CREATED = "2026-01-01T00:00:00Z"  # fixed creation time: the tiny database's bytes are reproducible
+
+
+@pytest.fixture(scope="session")
+def tiny_db(tmp_path_factory) -> Path:
+    """A real reward database built fast, once per session: the two-joint robot, 1 repeat, no noise.
+
+    81 transitions in PyBullet, one worker (about 3 s). Shared by the session's tests: copy it
+    before damaging it.
+    """
+    from lab.build.builder import BuildConfig, NoiseConfig, build
+
+    root = tmp_path_factory.mktemp("tiny_db")
+    robot = root / "inchworm"
+    robot.mkdir()
+    (robot / "inchworm.urdf").write_text(TWO_JOINT_URDF)
+    (robot / "robot.toml").write_text(TWO_JOINT_TOML)
+    config = BuildConfig(str(robot / "robot.toml"), "flat", repeats=1, segment_length=81, noise=NoiseConfig(False))
+    (summary,) = build([config], root / "db", workers=1, progress=False, created_utc=TINY_DB_CREATED)
+    return summary.path

@@ -411,6 +411,8 @@ class Checkpoint:
     def open(self, restart: bool) -> set[int]:
         """Create or reuse the folder; return the units whose files exist (checked on load)."""
         manifest = self.dir / "manifest.json"
+        if self.dir.is_dir() and not manifest.exists() and not any(self.dir.glob("unit-*.npz")):
+            shutil.rmtree(self.dir, ignore_errors=True)  # a creation that failed half-way: nothing to keep
         if self.dir.exists():
             try:
                 old = json.loads(manifest.read_text())
@@ -435,7 +437,11 @@ class Checkpoint:
                 {"fingerprint": self.fingerprint, "config": self.config, "checkpoint_version": CHECKPOINT_VERSION},
                 sort_keys=True,
             )
-            h5io.write_bytes_atomic(manifest, blob.encode(), suffix=".tmp")
+            try:
+                h5io.write_bytes_atomic(manifest, blob.encode(), suffix=".tmp")
+            except QlabError:
+                shutil.rmtree(self.dir, ignore_errors=True)
+                raise
         for stale in self.dir.glob("*.tmp*"):  # under the build lock every temp file here is stale
             stale.unlink(missing_ok=True)
         done = set()
@@ -775,7 +781,7 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
             job = jobs[ji]
             try:
                 res = fut.result()
-            except cf.process.BrokenProcessPool:
+            except cf.BrokenExecutor:
                 raise QlabError(
                     f"a worker process of the {job.target.name} build died (killed, or out of memory); "
                     "completed units are checkpointed, rerun to resume"
