@@ -721,3 +721,14 @@ def test_a_scheduler_that_never_speaks_is_bounded(tmp_path):
         for c in accepted:
             c.close()
         server.close()
+
+
+def test_an_error_message_spanning_lines_is_printed_as_one(capsys):
+    from lab.cli import guarded
+
+    def verb(args):
+        raise QlabError("robot.toml: cannot parse\n  line 3: expected '='")
+
+    assert guarded(verb, None, prog="qlab") == 1
+    err = capsys.readouterr().err
+    assert err == "qlab: error: robot.toml: cannot parse line 3: expected '='\n"

@@ -60,7 +60,7 @@ def guarded(func, args, *, prog: str) -> int:
     try:
         return int(func(args) or 0)
     except QlabError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)  # always one line
         return 1
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
