@@ -611,3 +611,58 @@ def load_record(robot: str | RobotSpec) -> dict:
         except (ValueError, KeyError) as exc:
             raise QlabError(f"{held.name} is malformed: {exc}") from None
     return rec
+
+
+# ----- how sure is an optimum ------------------------------------------------------------------
+def optimum_stability(samples: np.ndarray, *, n_boot: int = 200, seed: int = 0) -> dict:
+    """The best cycle of a table of repeated measurements, and how often it stays the best.
+
+    The repeats (first axis) are resampled with replacement ``n_boot`` times; for each resample the
+    mean table's best cycle (Karp) is compared with the full table's.
+
+    Args:
+        samples: (R, S, S) measured travel (e.g. a database's ``samples/dx``), NaN where missing.
+        n_boot: bootstrap resamples.
+        seed: seeds the resampling.
+
+    Returns:
+        dict: ``cycle`` (postures), ``mm_per_step``, ``fraction`` (share of resamples in which
+        the same cycle is the best), ``runner_up`` (the cycle most often best otherwise, or None)
+        and ``n_boot``.
+    """
+    from lab.seeding import make_rng
+
+    x = np.asarray(samples, dtype=float)
+    if x.ndim != 3 or x.shape[1] != x.shape[2] or x.shape[0] < 1:
+        raise QlabError(f"samples must be (repeats, S, S), got shape {x.shape}")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 1:
+        raise QlabError(f"n_boot must be a positive integer, got {n_boot!r}")
+    full = _nanmean(x)
+    best, mm = best_cycle(full)
+    rng = make_rng(seed)
+    wins = 0
+    others: dict[tuple[int, ...], int] = {}
+    for _ in range(n_boot):
+        idx = rng.integers(0, x.shape[0], x.shape[0])
+        cyc, _ = best_cycle(_nanmean(x[idx]))
+        if cyc == best:
+            wins += 1
+        else:
+            others[cyc] = others.get(cyc, 0) + 1
+    runner = max(others, key=others.get) if others else None
+    return {
+        "cycle": list(best),
+        "mm_per_step": mm,
+        "fraction": wins / n_boot,
+        "runner_up": list(runner) if runner else None,
+        "n_boot": n_boot,
+    }
+
+
+def _nanmean(x: np.ndarray) -> np.ndarray:
+    """Mean over the first axis ignoring NaN (all-NaN cells stay NaN, silently)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(x, axis=0)

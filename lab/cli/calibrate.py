@@ -69,6 +69,10 @@ def run(args) -> int:
         raise QlabError("--workers must be >= 1")
     if args.seed < 0:
         raise QlabError("--seed must be >= 0")
+    if args.budget < 2:
+        raise QlabError(f"--budget must be >= 2 evaluations, got {args.budget}")
+    if args.design is not None and not 1 <= args.design <= args.budget:
+        raise QlabError(f"--design must be 1..{args.budget} (the budget), got {args.design}")
     if not args.targets.is_file():
         raise QlabError(f"--targets: no file {args.targets}")
     free = [_free(f) for f in args.free]
