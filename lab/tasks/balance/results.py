@@ -21,7 +21,8 @@ path                               content
 ``/runs/<i>/q``                    (297, 3) float64 learned QN
 ``/runs/<i>/q_total``              (297, 3) float64 QT = QN + QF (the test's table)
 ``/runs/<i>/q_failure``            (297, 3) float64 QF (two-mode only)
-``/trace/<key>``                   one recorded test trial (optional), attrs ``run``, ``push``
+``/runs/<i>/trace/<key>``          a recorded test trial (optional), attrs ``push`` (JSON),
+                                   ``failed``, ``ticks``; keys as ``TrialResult.trace``
 =================================  ===========================================================
 """
 
@@ -39,7 +40,14 @@ from lab import __version__
 from lab.errors import QlabError
 from lab.formats import h5io
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "write_balance_results", "read_balance_results", "content_digest"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "write_balance_results",
+    "read_balance_results",
+    "merge_balance_results",
+    "content_digest",
+]
 
 FORMAT = "qlab-balance-results"
 FORMAT_VERSION = 1
@@ -48,16 +56,28 @@ _ARRAYS = ("learning_failures", "learning_ticks", "test_ticks", "test_failed", "
 _ATTRS = ("learner", "seed", "successes", "longer_than_100", "seconds", "sim_seconds")
 
 
+def _trace_arrays(tr: dict) -> dict:
+    return {k: v for k, v in sorted(tr.items()) if isinstance(v, np.ndarray) and v.ndim >= 1 and v.size}
+
+
 def content_digest(runs: list[dict]) -> str:
-    """SHA-256 of the runs' content (arrays' bytes, learner, seed and counts; not the timings)."""
+    """SHA-256 of the runs' content (arrays' bytes, learner, seed, counts, traces; not the timings)."""
     h = hashlib.sha256()
+
+    def add(k, v):
+        a = np.ascontiguousarray(v)
+        h.update(k.encode() + a.dtype.str.encode() + str(a.shape).encode() + a.tobytes())
+
     for r in runs:
         h.update(json.dumps([r["learner"], int(r["seed"]), int(r["successes"]), int(r["longer_than_100"])]).encode())
         for k in _ARRAYS:
-            v = r.get(k)
-            if v is not None:
-                a = np.ascontiguousarray(v)
-                h.update(k.encode() + a.dtype.str.encode() + str(a.shape).encode() + a.tobytes())
+            if r.get(k) is not None:
+                add(k, r[k])
+        tr = r.get("trace")
+        if tr is not None:
+            h.update(json.dumps([tr["push"], bool(tr["failed"]), int(tr["ticks"])], sort_keys=True).encode())
+            for k, v in _trace_arrays(tr).items():
+                add("trace/" + k, v)
     return h.hexdigest()
 
 
@@ -65,7 +85,6 @@ def write_balance_results(path: str | os.PathLike, runs: list[dict], config: dic
     """Write ``runs`` (from :func:`lab.tasks.balance.learning.run_many`) to ``path`` atomically."""
     if not runs:
         raise QlabError("no runs to write")
-    trace = next(((i, r["trace"]) for i, r in enumerate(runs) if r.get("trace") is not None), None)
 
     def compose(f):
         f.attrs["format"] = FORMAT
@@ -85,15 +104,13 @@ def write_balance_results(path: str | os.PathLike, runs: list[dict], config: dic
             for k in _ARRAYS:
                 if r.get(k) is not None:
                     h5io.create_dataset(rg, k, np.asarray(r[k]))
-        if trace is not None:
-            i, tr = trace
-            tg = f.create_group("trace")
-            tg.attrs["run"] = i
-            tg.attrs["push"] = json.dumps(tr["push"])
-            tg.attrs["failed"] = bool(tr["failed"])
-            tg.attrs["ticks"] = int(tr["ticks"])
-            for k, v in tr.items():
-                if isinstance(v, np.ndarray) and v.ndim >= 1 and v.size:
+            tr = r.get("trace")
+            if tr is not None:
+                tg = rg.create_group("trace")
+                tg.attrs["push"] = json.dumps(tr["push"], sort_keys=True)
+                tg.attrs["failed"] = bool(tr["failed"])
+                tg.attrs["ticks"] = int(tr["ticks"])
+                for k, v in _trace_arrays(tr).items():
                     h5io.create_dataset(tg, k, v)
 
     return h5io.atomic_write(path, compose)
@@ -101,6 +118,8 @@ def write_balance_results(path: str | os.PathLike, runs: list[dict], config: dic
 
 def read_balance_results(path: str | os.PathLike, *, verify: bool = True) -> dict:
     """Read a balance-results file: {"config", "command", "content_sha256", "runs", "trace"}.
+
+    ``trace`` is the first run's recorded test trial (each run's own is ``runs[i]["trace"]``).
 
     Args:
         path: the file.
@@ -120,17 +139,16 @@ def read_balance_results(path: str | os.PathLike, *, verify: bool = True) -> dic
             r["test_reasons"] = json.loads(h5io.plain(rg.attrs["test_reasons"]))
             for k in _ARRAYS:
                 r[k] = rg[k][()] if k in rg else None
+            r["trace"] = None
+            if "trace" in rg:
+                tg = rg["trace"]
+                r["trace"] = {k: tg[k][()] for k in tg} | {
+                    "push": json.loads(h5io.plain(tg.attrs["push"])),
+                    "failed": bool(tg.attrs["failed"]),
+                    "ticks": int(tg.attrs["ticks"]),
+                }
             runs.append(r)
-        trace = None
-        if "trace" in f:
-            tg = f["trace"]
-            trace = {k: tg[k][()] for k in tg}
-            trace |= {
-                "push": json.loads(h5io.plain(tg.attrs["push"])),
-                "run": int(tg.attrs["run"]),
-                "failed": bool(tg.attrs["failed"]),
-                "ticks": int(tg.attrs["ticks"]),
-            }
+        trace = next((r["trace"] for r in runs if r["trace"] is not None), None)
         out = {
             "config": json.loads(h5io.plain(f.attrs["config"])),
             "command": h5io.plain(f.attrs["command"]),
@@ -146,3 +164,29 @@ def read_balance_results(path: str | os.PathLike, *, verify: bool = True) -> dic
     if verify and content_digest(runs) != out["content_sha256"]:
         raise QlabError(f"{path}: {LABEL} content does not match its fingerprint (content_sha256)")
     return out
+
+
+def merge_balance_results(paths: list[str | os.PathLike], out: str | os.PathLike, command: str) -> Path:
+    """Merge results files of the same settings into one, runs in the order ``qlab balance`` makes.
+
+    The order is learner (q, then two-mode) then seed, as one ``qlab balance --runs N`` call
+    writes them; since a run depends only on its settings and seed, the merged content (and so
+    its ``content_sha256``) is that of the single call.
+
+    Raises:
+        QlabError: no files, files with different settings, or a (learner, seed) run twice.
+    """
+    if not paths:
+        raise QlabError("nothing to merge")
+    parts = [read_balance_results(p) for p in paths]
+    config = parts[0]["config"]
+    for p, part in zip(paths, parts, strict=True):
+        if part["config"] != config:
+            raise QlabError(f"{p}: other settings than {paths[0]}; only runs of the same settings merge")
+    runs = [r for part in parts for r in part["runs"]]
+    order = {"q": 0, "two-mode": 1}
+    runs.sort(key=lambda r: (order.get(r["learner"], 9), int(r["seed"])))
+    keys = [(r["learner"], int(r["seed"])) for r in runs]
+    if len(set(keys)) != len(keys):
+        raise QlabError("a (learner, seed) run appears twice in the files to merge")
+    return write_balance_results(out, runs, config, command)
