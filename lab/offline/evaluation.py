@@ -31,11 +31,11 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from lab import paper
 from lab.errors import QlabError
+from lab.offline.compiled import kernel
 from lab.offline.learners import LearningRun
 from lab.offline.mdp import TabularMDP
 
@@ -75,7 +75,7 @@ def greedy_actions(mdp: TabularMDP, q: np.ndarray) -> np.ndarray:
     return g
 
 
-@numba.njit(cache=True)
+@kernel(signature=("none", ("i8[:, :]", "f8[:, :]", "i8[:, :]", "i8", "i8", "i8[:, :]", "i8[:]", "f8[:]", "f8[:]")))
 def _forms(eff, phys, greedy, start, n_travel, out_ids, out_len, out_mean, out_travel):
     n_e, n_s = greedy.shape
     seen = np.full(n_s, -1, dtype=np.int64)

@@ -1,21 +1,21 @@
 """Exact references that judge every learning result against the truth of its own MDP.
 
 - :func:`value_iteration`: the optimal action values Q* for any discount 0 <= gamma < 1
-  (the fixed point Q-learning converges to, seed 001 section 2).
+  (the fixed point Q-learning converges to, [Hara] section 2).
 - :func:`max_mean_cycle`: the cycle of the posture graph with the largest mean reward per step
   (Karp 1978, "A characterization of the minimum cycle mean in a digraph"), i.e. the best
-  travel per step any periodic motion (motion form, seed 001 4.2) can get.
-- :func:`convergence_ratio`: seed 000 section 2.2's convergence ratio Q / Q*.
+  travel per step any periodic motion (motion form, [Hara] 4.2) can get.
+- :func:`convergence_ratio`: [Park 2004] section 2.2's convergence ratio Q / Q*.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from lab.errors import QlabError
+from lab.offline.compiled import kernel
 from lab.offline.mdp import TabularMDP
 
 __all__ = ["Cycle", "value_iteration", "max_mean_cycle", "karp", "convergence_ratio"]
@@ -101,7 +101,7 @@ class Cycle:
     mean: float
 
 
-@numba.njit(cache=True)
+@kernel(signature=(("f8", "i8[:]", "i8[:]"), ("i8[:, :]", "f8[:, :]", "b1[:, :]")))
 def _karp(nxt, w, ok):
     n, n_a = w.shape
     d = np.full((n + 1, n), -np.inf)
@@ -208,7 +208,7 @@ def max_mean_cycle(mdp: TabularMDP, weight: str | np.ndarray = "physical") -> Cy
 
 
 def convergence_ratio(mdp: TabularMDP, q: np.ndarray, q_star: np.ndarray) -> float:
-    """Seed 000's convergence ratio: Q / Q* per state-action, averaged.
+    """[Park 2004]'s convergence ratio: Q / Q* per state-action, averaged.
 
     The average runs over valid actions of non-terminal states with Q* != 0 (Q* = 0 carries no
     ratio); 1.0 means Q has reached Q* everywhere.

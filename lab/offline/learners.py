@@ -26,10 +26,10 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
-import numba
 import numpy as np
 
 from lab.errors import QlabError
+from lab.offline.compiled import kernel
 from lab.offline.mdp import TabularMDP
 from lab.paper import learning_defaults
 from lab.seeding import seed_sequence
@@ -213,12 +213,12 @@ def seed_state(seed) -> np.ndarray:
     return state
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rotl(x, k):
     return (x << k) | (x >> (_U64(64) - k))
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _next_u64(st):
     s0 = st[0]
     s1 = st[1]
@@ -239,13 +239,13 @@ def _next_u64(st):
     return result
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _below(st, n):
     """Uniform integer in [0, n) for 1 <= n < 2**32."""
     return np.int64(((_next_u64(st) >> _U64(32)) * _U64(n)) >> _U64(32))
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _uniform(st):
     return np.float64(_next_u64(st) >> _U64(11)) * (1.0 / 9007199254740992.0)
 
@@ -268,7 +268,20 @@ def _uniform(st):
 #   record = (ev_step, ev_trial, ev_greedy, ev_acc, traj_s, traj_a)      outputs, in place
 
 
-@numba.njit(cache=True)
+_KERNEL_SIGNATURE = (
+    ("i8", "i8", "i8", "i8"),
+    (
+        ("i8[:, :]", "f8[:, :]", "b1[:, :]", "b1[:, :]", "i8[:, :]", "i8[:]", "i8[:]"),  # model
+        ("f8",) * 7,  # params
+        ("i8",) * 8,  # counts
+        "u8[:]",  # random state
+        ("f8[:, :]", "i8[:, :]", "f8[:, :]"),  # table
+        ("i8[:]", "i8[:]", "i4[:, :]", "f8[:]", "i8[:]", "i8[:]"),  # record
+    ),
+)
+
+
+@kernel()
 def _rescan(q, acts, n_act, s, qmax, qarg):
     best = q[s, acts[s, 0]]
     besta = acts[s, 0]
@@ -281,13 +294,13 @@ def _rescan(q, acts, n_act, s, qmax, qarg):
     qarg[s] = besta
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _act_random(st, acts, na, s):
     """[Hara] 4.1's random action policy."""
     return acts[s, _below(st, na)]
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _act_egreedy(st, acts, na, s, greedy, epsilon):
     """e-greedy; ``greedy`` is the row's incremental argmax (ties: lowest id)."""
     if _uniform(st) < epsilon:
@@ -295,7 +308,7 @@ def _act_egreedy(st, acts, na, s, greedy, epsilon):
     return greedy
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _two_mode_weight(kf, wf, s, b, trials, p_min, eta, p_cap):
     """exp(QF / tau) = 1 - pF of one state-action ([Park 2004] eq. (2)-(5), the ramp reading)."""
     if kf[s, b] < 0:
@@ -306,7 +319,7 @@ def _two_mode_weight(kf, wf, s, b, trials, p_min, eta, p_cap):
     return 1.0 - (p_min + (pmax - p_min) * wf[s, b])
 
 
-@numba.njit(cache=True)
+@kernel()
 def _act_boltzmann(st, q, qmax, acts, na, s, tau, probs, two_mode, kf, wf, trials, p_min, eta, p_cap):
     """Boltzmann over QN, or over QT = QN + QF for two-mode ([Park 2004] eq. (1))."""
     m = qmax[s]
@@ -325,13 +338,13 @@ def _act_boltzmann(st, q, qmax, acts, na, s, tau, probs, two_mode, kf, wf, trial
     return acts[s, na - 1]
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _q_update(old, target, alpha):
     """[Hara] eq. (1): Q <- Q + alpha (target - Q)."""
     return old + alpha * (target - old)
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _row_max(new, a, qmax, qarg):
     """A row's (maximum, lowest argmax, needs a rescan) after its entry a became ``new``.
 
@@ -344,7 +357,7 @@ def _row_max(new, a, qmax, qarg):
     return qmax, qarg, a == qarg
 
 
-@numba.njit(cache=True)
+@kernel()
 def _two_mode_record(kf, wf, tr_s, tr_a, tr_n, c, trial_mark):
     """Record the failure trace: the last c + 1 state-actions get the ramp position (c - i) / c.
 
@@ -358,7 +371,7 @@ def _two_mode_record(kf, wf, tr_s, tr_a, tr_n, c, trial_mark):
         wf[tr_s[idx], tr_a[idx]] = (c - i) / c
 
 
-@numba.njit(cache=True)
+@kernel()
 def _snapshot(record, n_ev, steps, trials, acc, qarg):
     ev_step, ev_trial, ev_greedy, ev_acc = record[0], record[1], record[2], record[3]
     ev_step[n_ev] = steps
@@ -369,7 +382,7 @@ def _snapshot(record, n_ev, steps, trials, acc, qarg):
     return n_ev + 1
 
 
-@numba.njit(cache=True)
+@kernel(signature=_KERNEL_SIGNATURE)
 def _kernel(model, params, counts, st, table, record):
     nxt, rew, done, fail, acts, n_act, starts = model
     alpha, gamma, epsilon, tau, p_min, eta, p_cap = params

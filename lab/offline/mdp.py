@@ -29,7 +29,7 @@ DEFAULT_REWARD = "rx"
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr = np.array(arr, copy=True)
+    arr = np.array(arr, copy=True, order="C")  # one memory layout for every kernel
     arr.setflags(write=False)
     return arr
 
