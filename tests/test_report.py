@@ -21,7 +21,14 @@ def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     cache = tmp_path_factory.mktemp("cache")
     proc = run_cli(
-        "reproduce", "--quick", "--out", out, "--quiet", prog="analysis.cli", timeout=900, env={"QLAB_CACHE": str(cache)}
+        "reproduce",
+        "--quick",
+        "--out",
+        out,
+        "--quiet",
+        prog="analysis.cli",
+        timeout=900,
+        env={"QLAB_CACHE": str(cache)},
     )
     assert proc.returncode == 0, proc.stderr
     return out, proc

@@ -75,3 +75,35 @@ def list_databases(*, db_dir: str | os.PathLike | None = None) -> list[tuple[str
         if folder is not None and folder.is_dir():
             out += [(where, p.stem) for p in sorted(folder.glob("*.h5"))]
     return out
+
+
+def describe(path: str | os.PathLike) -> dict:
+    """One line's worth of a database from its root attributes (no full read): robot, terrain, repeats, provenance.
+
+    An unreadable file is described, not raised: ``{"error": "..."}``.
+    """
+    import h5py
+
+    p = Path(path)
+    try:
+        with h5py.File(p, "r") as f:
+            a = f.attrs
+
+            def get(k, default=None):
+                v = a.get(k, default)
+                return v.decode() if isinstance(v, bytes) else (v.item() if hasattr(v, "item") else v)
+
+            if get("format") != "qlab-reward-db":
+                return {"error": "not a qlab reward database"}
+            return {
+                "robot": get("robot"),
+                "terrain": get("terrain"),
+                "n_states": int(get("n_states", 0)),
+                "n_repeats": int(get("n_repeats", 0)),
+                "complete": bool(get("complete", False)),
+                "created_utc": get("created_utc"),
+                "qlab_version": get("qlab_version"),
+                "format_version": int(get("format_version", 0)),
+            }
+    except OSError as exc:
+        return {"error": f"unreadable ({str(exc).splitlines()[0][:80]})"}

@@ -1,0 +1,81 @@
+"""``qlab list``: the robots, terrains and databases qlab knows, one line each."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+EXAMPLE = """\
+examples:
+  qlab list                       # robots, terrains, shipped and user databases
+  qlab list --db-dir my_dbs/      # also the databases in a folder of yours
+  QLAB_DB_DIR=~/qlab-dbs qlab list --json
+
+A database listed here can be given to every verb by its name, e.g. qlab learn caterpillar-flat.
+Lookup order for a name: --db-dir, then $QLAB_DB_DIR, then the shipped databases.
+"""
+
+
+def register(sub) -> None:
+    """Add the ``list`` verb."""
+    p = sub.add_parser(
+        "list",
+        help="list robots, terrains and databases (shipped, $QLAB_DB_DIR, --db-dir)",
+        description="List the robots and terrains that ship with qlab and every database found by name.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--db-dir", type=Path, default=None, help="a folder of your own databases")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the verb."""
+    from lab.errors import QlabError
+    from lab.formats.catalog import describe, list_databases, shipped_dir, user_dir
+    from lab.robots import builtin_robots, load_robot
+    from lab.terrains import load_terrain, terrain_names
+
+    if args.db_dir is not None and not args.db_dir.is_dir():
+        raise QlabError(f"--db-dir {args.db_dir} is not a folder")
+    robots = []
+    for name in builtin_robots():
+        try:
+            spec = load_robot(name)
+            robots.append({"name": name, "postures": spec.n_postures, "summary": spec.summary})
+        except QlabError as exc:
+            robots.append({"name": name, "error": str(exc)})
+    terrains = []
+    for name in terrain_names():
+        t = load_terrain(name)
+        terrains.append({"name": name, "slope_deg": getattr(t, "slope_deg", None)})
+    folders = {"dir": args.db_dir, "user": user_dir(), "shipped": shipped_dir()}
+    dbs = []
+    for where, name in list_databases(db_dir=args.db_dir):
+        d = describe(Path(folders[where]) / f"{name}.h5")
+        dbs.append({"name": name, "where": where, **d})
+    if args.json:
+        print(json.dumps({"robots": robots, "terrains": terrains, "databases": dbs}, indent=1))
+        return 0
+    print("robots:")
+    for r in robots:
+        print(f"  {r['name']:<14} " + (f"{r['postures']} postures  {r['summary']}" if "error" not in r else r["error"]))
+    print("terrains:")
+    for t in terrains:
+        slope = t["slope_deg"]
+        print(f"  {t['name']:<14} " + (f"{slope:+g} deg slope" if slope is not None else ""))
+    print("databases:")
+    if not dbs:
+        print("  (none found)")
+    for d in dbs:
+        if "error" in d:
+            print(f"  {d['name']:<22} {d['where']:<8} {d['error']}")
+            continue
+        state = "complete" if d["complete"] else "INCOMPLETE"
+        print(
+            f"  {d['name']:<22} {d['where']:<8} {d['robot']} on {d['terrain']}, {d['n_states']} postures, "
+            f"{d['n_repeats']} repeats, {state}, built {d['created_utc']} with qlab {d['qlab_version']}"
+        )
+    return 0
