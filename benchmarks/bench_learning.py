@@ -1,8 +1,10 @@
 """Off-line learning throughput: compiled loop vs a plain-Python loop of the same algorithm.
 
 Starfish-sized problem (81 postures, 81 actions, T[s, a] = a), random-policy Q-learning
-(seed 001 eq. (1)), alpha 0.9, gamma 0.9, one core. Both loops draw the same random stream,
+([Hara] eq. (1)), alpha 0.9, gamma 0.9, one core. Both loops draw the same random stream,
 and the benchmark checks that they produce the same Q table bit for bit on a common prefix.
+The compiled loop runs as built (ahead of time after ``python -m lab.offline.compiled``, else
+numba JIT); ``QLAB_KERNELS=jit`` forces the JIT path.
 
     python benchmarks/bench_learning.py [--steps 50000000] [--python-steps 300000]
 """
@@ -15,6 +17,7 @@ import time
 
 import numpy as np
 
+from lab.offline import compiled
 from lab.offline.learners import LearnerConfig, learn, q_learning_python
 from lab.offline.mdp import TabularMDP
 
@@ -57,6 +60,7 @@ def main() -> None:
 
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     print("problem: 81 x 81 (starfish-sized), random policy, alpha 0.9, gamma 0.9, one core")
+    print(f"compiled kernels: {compiled.backend()}")
     print(f"bit-identical Q tables on a {prefix}-step prefix: {same}")
     for label, rate in best.items():
         print(f"compiled loop ({label}): {rate / 1e6:8.1f} M updates/s  ({args.steps} steps)")
