@@ -139,15 +139,19 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
     ref_out = tmp_path / "ref"
     t0 = time.perf_counter()
     (ref,) = build([BuildConfig(str(toml), "flat", repeats=3, segment_length=9, seed=11)], ref_out, progress=False)
-    t_ref = time.perf_counter() - t0 + 1.0  # + interpreter start-up of the CLI
+    t_ref = time.perf_counter() - t0
     out = tmp_path / "killed"
+    ckpt = out / ".inchworm-flat.h5.ckpt"
+    n_units = 27
     rng = np.random.default_rng(5)
     kills, resumed = [], 0
     for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT, signal.SIGKILL):
+        left_to_do = 1.0 - (len(list(ckpt.glob("unit-*.npz"))) if ckpt.exists() else 0) / n_units
         proc = subprocess.Popen(
             _cli_build(toml, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
         )
-        time.sleep(float(rng.uniform(0.25, 0.6)) * t_ref)
+        # a random moment of what is left: start-up (about 1.5 s), pool start, units, publish
+        time.sleep(float(rng.uniform(0.3, 1.5)) + float(rng.uniform(0.1, 0.5)) * left_to_do * t_ref)
         if proc.poll() is not None:
             proc.communicate()
             break
@@ -165,7 +169,6 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
             assert proc.returncode == 130 and err.strip() == "qlab: interrupted", (sig.name, err)
         left = names(out)
         assert all(n.endswith((".ckpt", ".lock")) or ".tmp-" in n for n in left), left
-        ckpt = out / ".inchworm-flat.h5.ckpt"
         resumed = max(resumed, len(list(ckpt.glob("unit-*.npz"))) if ckpt.exists() else 0)
     assert len(kills) >= 2, f"the build finished before most kills ({kills}); lengthen it"
     assert resumed > 0, "no kill left finished units behind: the resume path was not exercised"

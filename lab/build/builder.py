@@ -897,7 +897,7 @@ def _mp_context():
     # forkserver/spawn: workers never inherit a parent's PyBullet or thread state
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["numpy", "lab.build.builder", "lab.sim.world"])
+        ctx.set_forkserver_preload(["lab.build._forkserver_quiet", "numpy", "lab.build.builder", "lab.sim.world"])
         return ctx
     return mp.get_context("spawn")
 
