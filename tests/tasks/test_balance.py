@@ -327,6 +327,80 @@ def test_results_round_trip_and_fingerprint(tmp_path, task):
         read_balance_results(path)
 
 
+def test_per_seed_files_merge_into_the_single_calls_content(tmp_path):
+    from lab.tasks.balance.results import merge_balance_results
+
+    cfgs = [RunConfig(learner=ln, **TINY) for ln in ("q", "q", "two-mode", "two-mode")]
+    whole = write_balance_results(tmp_path / "all.h5", run_many(cfgs, [0, 1, 0, 1], record_test=0), {}, "c")
+    parts = []
+    for s in (1, 0):
+        runs = run_many([RunConfig(learner="q", **TINY), RunConfig(learner="two-mode", **TINY)], [s, s], record_test=0)
+        parts.append(write_balance_results(tmp_path / f"s{s}.h5", runs, {}, "c"))
+    merged = merge_balance_results(parts, tmp_path / "merged.h5", "c")
+    assert read_balance_results(merged)["content_sha256"] == read_balance_results(whole)["content_sha256"]
+    with pytest.raises(QlabError):
+        merge_balance_results([parts[0], parts[0]], tmp_path / "twice.h5", "c")
+
+
+# ------------------------------------------------------------------------------------ analysis
+
+
+def _fake_runs(q, tm, n=80):
+    runs = []
+    for ln, vals in (("q", q), ("two-mode", tm)):
+        for s, v in enumerate(vals):
+            runs.append(
+                {"learner": ln, "seed": s, "successes": v, "longer_than_100": min(n, v + 10),
+                 "learning_failures": np.r_[np.ones(50), np.zeros(50)].astype(np.int8), "test_ticks": np.zeros(n)}
+            )  # fmt: skip
+    return runs
+
+
+def test_claim_holds_on_a_clear_signal_and_fails_on_the_reverse():
+    from analysis.balance import claims
+
+    good = {c.key: c for c in claims(_fake_runs([18, 20, 19, 17, 21], [33, 30, 35, 31, 34]), null=100, bootstrap=50)}
+    c = good["biped.two_mode_more_successes"]
+    assert c.verdict == "reproduced" and c.null_pass_rate <= 0.05 and c.confidence >= 0.9
+    bad = {c.key: c for c in claims(_fake_runs([33, 30, 35, 31, 34], [18, 20, 19, 17, 21]), null=100, bootstrap=50)}
+    assert bad["biped.two_mode_more_successes"].verdict == "not reproduced"
+
+
+def test_claim_null_control_passes_rarely_on_data_without_signal():
+    from analysis.balance import RULES, null_draws, paired
+
+    rng = np.random.default_rng(0)
+    passes = 0
+    for _ in range(100):  # both learners from one distribution: the rule must rarely hold
+        ev = paired(_fake_runs(list(rng.integers(15, 35, 5)), list(rng.integers(15, 35, 5))))
+        passes += RULES["successes"].test(ev).holds
+    assert passes <= 10
+    ev = paired(_fake_runs([18, 20, 19, 17, 21], [33, 30, 35, 31, 34]))
+    rate = np.mean([RULES["successes"].test(d).holds for d in null_draws(ev, 200)])
+    assert rate <= 0.06
+
+
+def test_paired_p_value_by_hand():
+    from analysis.balance import paired_p_value
+
+    assert paired_p_value([1, 1, 1, 1, 1]) == pytest.approx(1 / 32)
+    assert paired_p_value([-1, -1]) == 1.0
+
+
+def test_success_table_plots_and_frames(task):
+    from analysis.balance import plot_learning_curves, plot_successes, success_table, trial_frames
+
+    runs = _fake_runs([18, 20], [30, 34])
+    rows = success_table(runs)
+    assert rows[0]["paper_successes"] == 19 and rows[1]["paper_successes"] == 33
+    assert rows[1]["successes"]["mean"] == 32.0 and rows[1]["successes"]["per_run"] == [30, 34]
+    assert plot_successes(runs).axes and plot_learning_curves(runs).axes
+    tr = task.run_trial(Push(10, 4.0, -1), resist_push, record=True).trace
+    frames = trial_frames({k: v[:12] for k, v in tr.items()}, every=4)
+    assert len(frames) == 3 and frames[0].ndim == 3 and frames[0].dtype == np.uint8
+    assert not np.array_equal(frames[0], frames[-1])
+
+
 # ------------------------------------------------------------------------------------ Gymnasium
 
 
