@@ -23,11 +23,8 @@ from functools import lru_cache
 import numpy as np
 
 from lab import paper
-from lab.offline.evaluation import greedy_actions, motion_form
 from lab.offline.exact import max_mean_cycle
-from lab.offline.learners import LearnerConfig, learn
 from lab.offline.mdp import TabularMDP
-from lab.seeding import spawn
 
 MEASURES = ("dx", "dy", "dyaw")
 
@@ -109,7 +106,7 @@ def cycle_mean(t: Tables, form, measure: str = "dx") -> float:
 def _mdp(t: Tables, weights: dict) -> TabularMDP:
     phys = sum(w * t.mean[m] for m, w in weights.items())
     scale = float(np.nanmax(np.abs(phys))) or 1.0
-    return TabularMDP.target_posture(phys / scale, start=t.home, physical=phys)
+    return TabularMDP.target_posture(phys / scale, start=t.home, physical=phys, robot=t.robot, name=t.name)
 
 
 def best_cycle(t: Tables, measure: str = "dx", weights: dict | None = None) -> tuple[tuple[int, ...], float]:
@@ -155,20 +152,18 @@ def learn_forms(
         weights: measure -> weight, a reward mixing measures (the weighting rule).
         history_every: also record the motion form every this many steps.
     """
-    d = paper.learning_defaults(t.robot)
+    from lab.offline.session import LearningSession
+
     mdp = _mdp(t, weights or {measure: 1.0})
-    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"])
-    res = learn(mdp, cfg, spawn(seed, runs), steps=int(steps or d["steps"]), eval_every=int(history_every))
-    forms, means, hist = [], [], []
-    for run in res:
-        f = motion_form(mdp, greedy_actions(mdp, run.q))
-        forms.append(canon(f))
-        nxt = f[1:] + f[:1]
-        means.append(float(np.mean([mdp.physical[p, q] for p, q in zip(f, nxt, strict=True)])))
-        if history_every:
-            hist.append(tuple(canon(motion_form(mdp, g)) for g in run.eval_greedy))
-    steps_at = tuple(int(s) for s in res[0].eval_step) if history_every else ()
-    return Learned(tuple(forms), tuple(means), tuple(hist), steps_at)
+    n_steps = int(steps or paper.learning_defaults(t.robot)["steps"])
+    session = LearningSession(mdp, steps=n_steps, runs=runs, seed=seed, eval_every=history_every or n_steps)
+    res = session.run()
+    forms = tuple(canon(e.final_form) for e in res.evaluations)
+    means = tuple(float(e.final_mean) for e in res.evaluations)
+    if not history_every:
+        return Learned(forms, means)
+    hist = tuple(tuple(canon(f) for f in e.forms) for e in res.evaluations)
+    return Learned(forms, means, hist, tuple(int(x) for x in res.runs[0].eval_step))
 
 
 @lru_cache(maxsize=8)
