@@ -273,5 +273,8 @@ def summarize(runs: list[dict], block: int = BLOCK) -> dict:
         entry["learning_curve"] = [[int(x) for x in c] for c in curves]
         entry["learning_curve_mean"] = [float(x) for x in curves.mean(axis=0)]
         entry["seconds_mean"] = float(np.mean([r["seconds"] for r in rs]))
+        if all("sim_seconds" in r for r in rs):  # simulated robot time per wall-clock second
+            entry["sim_seconds_mean"] = float(np.mean([r["sim_seconds"] for r in rs]))
+            entry["sim_per_wall_second"] = float(sum(r["sim_seconds"] for r in rs) / sum(r["seconds"] for r in rs))
         out[learner] = entry
     return out
