@@ -43,8 +43,9 @@ maximum mean cycle of the posture graph (Karp), which can be faster.
 n_runs, seed, start, threshold, motion_form, mm_per_step, agreeing_runs, optimum and q_star
 {{motion_form, mm_per_step}}, fraction_on_q_star, fraction_converged, converged_step (the last
 run's, null unless all converged), changed_after_convergence (runs whose form changed after
-their convergence step), updates_per_second, wall_seconds, runs [{{motion_form, mm_per_step,
-on_q_star, converged_step, stable_step, steps, curve {{step, mm_per_step, travel_20}}}}].
+their convergence step), updates_per_second, wall_seconds, kernels (aot or jit), runs
+[{{motion_form, mm_per_step, on_q_star, converged_step, stable_step, steps, curve {{step,
+mm_per_step, travel_20}}}}].
 mm_per_step and travel_20 are in the unit printed (mm or deg).
 --out FILE writes the runs to a results file; it refuses an existing file unless --force,
 and never writes over the database.
@@ -198,7 +199,9 @@ def run(args) -> int:
     if args.out:
         _write(args, db, res)
     if args.json:
-        out = {"database": Path(args.db).name, "terrain": db.terrain, **res.summary(curves=True)}
+        from lab.offline.compiled import backend
+
+        out = {"database": Path(args.db).name, "terrain": db.terrain, **res.summary(curves=True), "kernels": backend()}
         if args.out:
             out["out"] = str(args.out)
         print(json.dumps(out))

@@ -732,9 +732,6 @@ def q_learning_python(
     return np.array(q, dtype=np.float64)
 
 
-# Paper defaults per robot (lab.paper; [Hara] sections 4.1 and 5.1). [Hara] gives
-# no step count for the starfish: 100000 keeps the caterpillar's ~16 visits per transition
-# (10000 steps / 625 transitions) for its 6561 transitions.
 def paper_defaults(robot: str) -> dict:
-    """alpha, gamma, steps and runs of the paper for ``robot`` (see :mod:`lab.paper`)."""
+    """alpha, gamma, steps and runs for ``robot``: [Hara]'s rates, qlab's step counts (:mod:`lab.paper`)."""
     return learning_defaults(robot)
