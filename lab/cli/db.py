@@ -45,8 +45,10 @@ def register(subparsers) -> None:
         "verify",
         help="check a reward database's integrity",
         description=(
-            "Read every dataset (fletcher32 checksums), check the schema and format version,\n"
-            "and recompute counts, means, standard deviations and rewards from the samples.\n"
+            "Read every dataset (fletcher32 checksums), check the format version, the\n"
+            "attributes fingerprint and the schema, and recompute counts, means, standard\n"
+            "deviations and rewards from the samples. Every qlab command runs the same checks\n"
+            "when it opens a database; this verb lists every problem instead of the first.\n"
             "The report goes to stdout; a failed verification ends with one line on stderr."
         ),
         epilog=VERIFY_EXAMPLE,
