@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 
+import lab.cli
 from lab.offline import compiled
 from tests.conftest import REPO
 
@@ -22,6 +23,7 @@ pytestmark = pytest.mark.slow
 
 SCRIPT = r"""
 import sys, numpy as np
+import lab.cli
 from lab.offline import compiled
 from lab.offline.evaluation import evaluate
 from lab.offline.exact import max_mean_cycle
@@ -69,8 +71,15 @@ def _run(tmp_path, mode: str) -> dict:
 def built():
     path = compiled.aot_path()
     if not path.is_file():
-        compiled.build()
+        assert lab.cli.run(["compile"]) == 0
+    assert lab.cli.run(["compile", "--check"]) == 0
     return path
+
+
+def test_compile_help_has_example(capsys):
+    with pytest.raises(SystemExit):
+        lab.cli.run(["compile", "--help"])
+    assert "example:" in capsys.readouterr().out
 
 
 def test_ahead_of_time_equals_jit_bit_for_bit(built, tmp_path):

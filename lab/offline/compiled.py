@@ -7,7 +7,7 @@ Importing numba and starting its compiler costs about 0.5 s of every fresh proce
 ``qlab learn`` needs for a whole session, so the same functions can also be compiled ahead of
 time, once per install, into one extension module that needs no numba at run time::
 
-    python -m lab.offline.compiled          # about 30 s; then qlab learn starts in ~0.3 s
+    qlab compile        # or python -m lab.offline.compiled; 7-20 s, then qlab learn starts in ~0.3 s
 
 The module is stored beside numba's cache (``lab/offline/__pycache__``) under a name that
 hashes the kernels' source, this module, Python's ABI and NumPy's version, so an edited kernel
@@ -115,9 +115,7 @@ def _load_aot():
     path = aot_path()
     if not path.is_file():
         if mode == "aot":
-            raise QlabError(
-                f"QLAB_KERNELS=aot but no build for this source at {path.name}; run python -m lab.offline.compiled"
-            )
+            raise QlabError(f"QLAB_KERNELS=aot but no build for this source at {path.name}; run qlab compile")
         return None
     name = path.name.split(".")[0]
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
