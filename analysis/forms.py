@@ -567,18 +567,14 @@ def learn_histories(
     Returns:
         (database, :class:`lab.offline.mdp.TabularMDP`, list of :class:`RunForms`).
     """
-    from lab.offline.learners import LearnerConfig, learn, paper_defaults
-    from lab.seeding import spawn
+    from lab.offline.session import LearningSession
 
     runs = _check_count("runs", runs, 1)
     seed = _check_count("seed", seed, 0)
     db = _db(db_path)
-    mdp = TabularMDP.from_database(db)
-    d = paper_defaults(db.robot)
-    steps = d["steps"] if steps is None else _check_count("steps", steps, 1)
-    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
-    learned = learn(mdp, cfg, spawn(seed, runs), steps=steps, eval_every=PAPER_EVERY)
-    evals = [evaluate(mdp, r) for r in learned]
+    steps = None if steps is None else _check_count("steps", steps, 1)
+    res = LearningSession(db, steps=steps, runs=runs, seed=seed, eval_every=PAPER_EVERY).run()
+    mdp, learned, evals = res.mdp, res.runs, res.evaluations
     histories = form_history(evals, until=until, every=every)
     return db, mdp, [replace(h, seed=str(r.seed)) for h, r in zip(histories, learned, strict=True)]
 

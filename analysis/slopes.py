@@ -160,27 +160,19 @@ def learn_form(
     Returns:
         A :class:`LearnedForm`.
     """
-    from lab.offline.evaluation import consensus, evaluate
-    from lab.offline.exact import max_mean_cycle
-    from lab.offline.learners import LearnerConfig, learn, paper_defaults
-    from lab.offline.mdp import TabularMDP
-    from lab.seeding import spawn
+    from lab.offline.session import LearningSession
 
     db = _read(db)
     runs = _positive_int("runs", runs)
     steps = _positive_int("steps", steps, allow_none=True)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise QlabError(f"seed must be a non-negative integer, got {seed!r}")
-    defaults = paper_defaults(db.robot)
-    alpha = defaults["alpha"] if alpha is None else alpha
-    gamma = defaults["gamma"] if gamma is None else gamma
-    steps = defaults["steps"] if steps is None else steps
-    mdp = TabularMDP.from_database(db, reward)
-    cfg = LearnerConfig(alpha=alpha, gamma=gamma, policy="random")
-    results = learn(mdp, cfg, spawn(int(seed), runs), steps=steps, eval_every=steps)
-    evals = [evaluate(mdp, r) for r in results]
-    form, mean, agree = consensus(evals)
-    optimum = max_mean_cycle(mdp, "physical")
+    session = LearningSession(db, reward, alpha=alpha, gamma=gamma, steps=steps, runs=runs, seed=int(seed))
+    session.eval_every = session.steps  # only the final form matters here
+    res = session.run()
+    mdp, cfg, evals, optimum = res.mdp, res.config, res.evaluations, res.optimum
+    form, mean, agree = res.consensus_form, res.consensus_mean, res.agreeing_runs
+    steps = res.steps
     return LearnedForm(
         database=Path(db.path).name if db.path is not None else "",
         robot=db.robot,

@@ -352,22 +352,16 @@ def learning_curves(
         "final_mean", "converged_step" (-1: never)}], "optimum": {"form", "mean"} (maximum
         mean cycle, Karp), "q_star": {"form", "mean"} (greedy form of Q* at gamma)}``.
     """
-    from lab.offline.evaluation import evaluate
-    from lab.offline.exact import max_mean_cycle
-    from lab.offline.learners import LearnerConfig, learn, paper_defaults
-    from lab.seeding import spawn
+    from lab.offline.session import LearningSession
 
     runs = QUICK_CURVE_RUNS if quick else _count("runs", runs)
     seed = _count("seed", seed, 0)
     eval_every = _count("eval_every", eval_every)
     db, mdp = _mdp(db_path)
-    d = paper_defaults(db.robot)
-    steps = d["steps"] if steps is None else _count("steps", steps)
-    cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
-    learned = learn(mdp, cfg, spawn(seed, runs), steps=steps, eval_every=eval_every)
-    evals = [evaluate(mdp, r) for r in learned]
-    opt = max_mean_cycle(mdp, "physical")
-    star_form, star_mean = _q_star_form(mdp, d["gamma"])
+    res = LearningSession(db, steps=steps, runs=runs, seed=seed, eval_every=eval_every).run()
+    d = {"alpha": res.config.alpha, "gamma": res.config.gamma}
+    evals, opt = res.evaluations, res.optimum
+    star_form, star_mean = res.q_star_form, res.q_star_mean
     return {
         "database": _db_name(db, db_path),
         "robot": str(db.robot),
