@@ -141,3 +141,16 @@ def test_bad_input():
         P.posture_view("caterpillar", 25)
     with pytest.raises(QlabError, match="unknown view"):
         P.posture_view("caterpillar", 12, view="front")
+
+
+def test_importing_the_analysis_keeps_the_matplotlib_backend():
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('svg'); import analysis.style, analysis.forms, analysis.planar, "
+        "analysis.slopes, analysis.studies, analysis.report; print(matplotlib.get_backend())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "svg"
