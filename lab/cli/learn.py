@@ -146,6 +146,8 @@ def _check_out(out: str, db: str, force: bool) -> None:
         raise QlabError(f"--out {out} is the input database; choose another file")
     if target.is_dir():
         raise QlabError(f"--out {out} is a directory; give a file name")
+    if not target.parent.is_dir():
+        raise QlabError(f"--out {out}: folder {target.parent} does not exist")
     if target.exists() and not force:
         raise QlabError(f"--out {out} exists; add --force to replace it")
 
