@@ -449,6 +449,8 @@ def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, 
     with pytest.raises(QlabError, match="read-only"):
         fbuild([fcfg(toml, repeats=2)], out, force=True)
     assert reward_db.read(new.path).n_repeats == 3
+    (same,) = fbuild([fcfg(toml, repeats=3)], out)  # finished databases on a read-only disk are up to date
+    assert same.skipped
     code, _, err = cli(capsys, "replay", tiny_db, "--motion-form", "0,4", "--gif", small_fs / "x.gif")
     assert "read-only" in one_line_error(code, err)
     code, _, err = cli(capsys, "learn", new.path, "--runs", "1", "--steps", "200", "--out", small_fs / "r.h5")

@@ -313,6 +313,10 @@ def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
 
 
 # ----- lock --------------------------------------------------------------------------------
+class UnwritableFolder(QlabError):
+    """The target's folder refuses writes (read-only, no permission, full): no lock can be taken."""
+
+
 class BuildLock:
     """An exclusive ``fcntl.flock`` on ``.<target name>.lock`` next to a target, for a whole build.
 
@@ -334,7 +338,7 @@ class BuildLock:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
-                raise QlabError(f"cannot build into {self.target.parent}: {h5io.os_error_text(exc)}") from None
+                raise UnwritableFolder(f"cannot build into {self.target.parent}: {h5io.os_error_text(exc)}") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -673,9 +677,15 @@ def build(
     try:
         with _sigterm_as_interrupt():
             for job in jobs:
-                job.lock = BuildLock(job.target).acquire()
+                try:
+                    job.lock = BuildLock(job.target).acquire()
+                except UnwritableFolder:
+                    if restart or not _is_up_to_date(job):
+                        raise
+                    job.skipped = True  # a read-only folder of finished databases: nothing to write
             for job in jobs:
-                _prepare(job, restart=restart, force=force)
+                if job.lock is not None:
+                    _prepare(job, restart=restart, force=force)
             return _run(jobs, executor, workers, progress, unit_fn, created_utc)
     finally:
         for job in jobs:
@@ -707,6 +717,11 @@ def _prepare(job: Job, *, restart: bool, force: bool) -> None:
             job.checkpoint.path(u).unlink(missing_ok=True)
             job.redone += 1
     job.pending = [u for u in range(plan.n_units) if u not in job.results]
+
+
+def _is_up_to_date(job: Job) -> bool:
+    fp = job.config.fingerprint(job.plan.robot.urdf_sha256)
+    return job.target.exists() and _existing(job.target, fp, job.config, job.plan.robot.urdf_sha256) == "same"
 
 
 def _comparable(config: dict, urdf_sha256: str) -> dict:
