@@ -331,6 +331,17 @@ def draw_posture(pv: PostureView, ax, *, offset: float = 0.0) -> None:
         ax.plot(pv.com[0] + offset, pv.com[1], marker="+", color="white", ms=4, mew=1.0)
 
 
+def strip_pitch(robot, forms, *, view: str | None = None, rest: bool = True) -> float:
+    """One picture pitch (mm) wide enough for every posture of ``forms``: strips drawn with it share a scale."""
+    spec = _spec(robot)
+    widths = [
+        (v.extent[1] - v.extent[0])
+        for f in forms
+        for v in (posture_view(spec, int(p), view=view, rest=rest) for p in f)
+    ]
+    return max(widths) * 1.15 + 20.0
+
+
 def draw_form_strip(
     robot,
     form: Sequence[int],
@@ -340,6 +351,9 @@ def draw_form_strip(
     view: str | None = None,
     unit: str = "mm",
     rest: bool = True,
+    slots: int | None = None,
+    scale_bar_mm: float | None = 50.0,
+    pitch: float | None = None,
 ) -> Strip:
     """Draw a motion form as a row of posture pictures ([Hara] Fig. 7, 10, 13).
 
@@ -354,6 +368,11 @@ def draw_form_strip(
         view: "side" or "top" (default :func:`default_view`).
         unit: unit written after each travel.
         rest: side view: set each posture down on the ground (see :func:`posture_view`).
+        slots: postures the axis is wide enough for (default ``len(form)``); give every row of
+            a figure the same ``slots`` and the robot is drawn at one scale in all of them.
+        scale_bar_mm: length of a scale bar drawn under the last slot (None: none).
+        pitch: distance between picture centres in mm (default from this form's postures; use
+            :func:`strip_pitch` over all rows of a figure for one scale everywhere).
 
     Returns:
         A :class:`Strip` describing the panels drawn.
@@ -368,8 +387,8 @@ def draw_form_strip(
     if not np.isfinite(travels).all():
         raise QlabError("travels must be finite numbers")
     views = [posture_view(spec, s, view=view, rest=rest) for s in form]
-    widths = [v.extent[1] - v.extent[0] for v in views]
-    pitch = max(widths) * 1.15 + 20.0
+    if pitch is None:
+        pitch = max(v.extent[1] - v.extent[0] for v in views) * 1.15 + 20.0
     ylo = min(v.extent[2] for v in views)
     yhi = max(v.extent[3] for v in views)
     top = yhi + 0.05 * pitch
@@ -403,8 +422,14 @@ def draw_form_strip(
             fontsize=6.5,
             color="#444444",
         )
+    n_slots = max(len(form), int(slots or 0))
+    if scale_bar_mm:
+        x1 = (n_slots - 0.5) * pitch - 0.05 * pitch
+        y = bottom - 0.12 * pitch
+        ax.plot([x1 - scale_bar_mm, x1], [y, y], color="#222222", lw=2, solid_capstyle="butt")
+        ax.text(x1 - scale_bar_mm / 2, y - 0.01 * pitch, f"{scale_bar_mm:g} mm", ha="center", va="top", fontsize=7)
     ax.set_aspect("equal")
-    ax.set_xlim(-pitch / 2, (len(form) - 0.5) * pitch)
+    ax.set_xlim(-pitch / 2, (n_slots - 0.5) * pitch)
     legend_room = 0.1 * pitch if views[0].view == "top" else 0.0
     ax.set_ylim(bottom - 0.16 * pitch - legend_room, top + 0.13 * pitch)
     ax.set_axis_off()

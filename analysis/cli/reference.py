@@ -1,4 +1,7 @@
-"""The command reference (docs/cli.md), generated from the parsers: ``python -m analysis.cli.reference > docs/cli.md``."""
+"""The command reference (docs/cli.md), generated from the parsers.
+
+Regenerate with ``python -m analysis.cli.reference > docs/cli.md``.
+"""
 
 from __future__ import annotations
 
@@ -23,7 +26,10 @@ def render() -> str:
     saved = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "100"
     try:
-        parts = ["# Command reference\n", "Generated from the parsers (`python -m analysis.cli.reference > docs/cli.md`).\n"]
+        parts = [
+            "# Command reference\n",
+            "Generated from the parsers (`python -m analysis.cli.reference > docs/cli.md`).\n",
+        ]
         for prog, parser in (("qlab", lab_parser()), ("qlab-analyze", analyze_parser())):
             for title, text in _helps(parser, prog):
                 parts.append(f"\n## `{title}`\n\n```text\n{text.rstrip()}\n```\n")

@@ -137,7 +137,7 @@ def _learn(t, seed, history=False) -> Learned:
 def build(ctx: Context) -> list[Section]:
     """Advancement (4.1) and motion forms (4.2) of the caterpillar on flat carpet."""
     from analysis.forms import form_travels
-    from analysis.pictures import draw_form_strip
+    from analysis.pictures import draw_form_strip, strip_pitch
     from analysis.studies import learning_curves, plot_learning_curves
     from analysis.style import new_figure
 
@@ -241,8 +241,9 @@ def build(ctx: Context) -> list[Section]:
     top = [f for f in list(names)[:4]]
     db = ctx.dbs["flat"]
     fig, axes = new_figure(10, 2.3 * len(top), nrows=len(top))
+    pitch, slots = strip_pitch(db.robot, top), max(len(f) for f in top)
     for ax, f in zip(np.atleast_1d(axes), top, strict=True):
-        draw_form_strip(db.robot, f, form_travels(db, f), ax)
+        draw_form_strip(db.robot, f, form_travels(db, f), ax, pitch=pitch, slots=slots)
         ax.set_title(f"{names[f]}: {fmt(f)}", fontsize=10, loc="left")
     forms.figures.append(
         (

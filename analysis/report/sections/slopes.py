@@ -141,8 +141,10 @@ def build(ctx: Context) -> Section:
         rows.append(
             [f"{NAMES[ft]} ({ft})", fmt(f)]
             + [f"{ours['speed'][(ft, rt)]:.2f}" for rt in TERRAINS]
-            + [f"{st['table'][ft][rt]['mm_per_step']:.2f}" if fmt(st["forms"][ft]["motion_form"]) == fmt(f) else "-"
-               for rt in TERRAINS]
+            + [
+                f"{st['table'][ft][rt]['mm_per_step']:.2f}" if fmt(st["forms"][ft]["motion_form"]) == fmt(f) else "-"
+                for rt in TERRAINS
+            ]
         )
     s.tables.append(("Every learned form on every terrain (mm per step, whole cycles)", header, rows))
     devs = [

@@ -160,7 +160,7 @@ RULES = [
 def build(ctx: Context) -> list[Section]:
     """+x / +y forms, symmetry, speed; the weighting rule and the heading sweep."""
     from analysis.forms import form_travels
-    from analysis.pictures import draw_form_strip
+    from analysis.pictures import draw_form_strip, strip_pitch
     from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
     from analysis.report.evidence import learn_forms as lf
     from analysis.style import new_figure
@@ -189,9 +189,11 @@ def build(ctx: Context) -> list[Section]:
     a = Section("starfish", f"Starfish: advancing in x and y ({HARA.tag} 5.1, Figs. 13-15)")
     a.claims = [c for c in claims if c.key.startswith("starfish.")]
     db = ctx.dbs["starfish"]
-    fig, axes = new_figure(11, 4.2, ncols=2)
+    pitch = strip_pitch(db.robot, (ours["x_form"], ours["y_form"]))
+    slots = max(len(ours["x_form"]), len(ours["y_form"]))
+    fig, axes = new_figure(8.5, 5.6, nrows=2)
     for ax, (name, form, m) in zip(axes, (("+x", ours["x_form"], "dx"), ("+y", ours["y_form"], "dy")), strict=True):
-        draw_form_strip(db.robot, form, form_travels(db, form, m), ax)
+        draw_form_strip(db.robot, form, form_travels(db, form, m), ax, pitch=pitch, slots=slots)
         ax.set_title(f"{name} form {fmt(form)}", fontsize=10, loc="left")
     a.figures.append(
         (
