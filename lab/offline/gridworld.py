@@ -201,8 +201,8 @@ ITERATIONS = 20
 # difference of 10 changes an action's weight e-fold); the table starts at 0; and the
 # "next-trial" reading of pmax(k) = eta^(k - kf) (lab.offline.learners.LearnerConfig).
 # The paper states no trial cap: max_episode_steps is a safeguard far above any trial's length
-# (the longest trial measured at the defaults is a few thousand steps), and every result
-# reports how many trials it cut, 0 in every measurement so far.
+# (the longest trial measured at the defaults, 20 iterations x 3000 trials of both learners on
+# each layout, was 4103 steps), and every result reports how many trials it cut.
 GRID_DEFAULTS = {
     "alpha": 0.1,
     "gamma": 0.9,
