@@ -107,6 +107,8 @@ def test_session_on_an_mdp_and_two_mode(synth):
         ({"threshold": 0.0}, "threshold"),
         ({"alpha": 0.0}, "alpha"),
         ({"seed": -1}, ">= 0"),
+        ({"colour": "red"}, "unknown learner option"),
+        ({"learner": "sarsa"}, "unknown learner"),
     ],
 )
 def test_session_limits(synth, kwargs, message):

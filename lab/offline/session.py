@@ -335,6 +335,10 @@ class LearningSession:
                 f"{record / 1024**3:.1f} GiB of greedy policies (limit {MAX_RECORD_BYTES / 1024**3:.0f} GiB); "
                 "evaluate less often (eval_every) or run fewer or shorter runs"
             )
+        known = set(LearnerConfig.__dataclass_fields__) - {"learner", "alpha", "gamma", "policy", "epsilon", "tau"}
+        unknown = sorted(set(learner_options) - known)
+        if unknown:
+            raise QlabError(f"unknown learner option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         if policy is None:
             policy = "boltzmann" if learner == "two-mode" else "random"
         self.config = LearnerConfig(
