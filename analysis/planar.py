@@ -275,11 +275,11 @@ def _wrap(a: float) -> float:
     return 180.0 if d == -180.0 else d
 
 
-def _rotated(robot_name: str, form: Sequence[int]) -> tuple[int, ...] | None:
+def _rotated(db, form: Sequence[int]) -> tuple[int, ...] | None:
     """The form turned by +90 degrees (starfish symmetry), rotated to start at its smallest id."""
-    from lab.robots import load_robot
+    from lab.sim.replay import database_robot  # the robot stored in the database, user robots too
 
-    robot = load_robot(robot_name)
+    robot, _ = database_robot(db)
     sym = next((s for s in robot.symmetries if s.displacement == ((0.0, -1.0), (1.0, 0.0))), None)
     if sym is None:
         return None
@@ -389,7 +389,7 @@ def planar_study(
         effective, _ = _effective(a, b, sx, sy)
         res = rep(learned.motion_form, aim)
         cases.append(_case(name, COMBINED, learned, res, aim, effective, w=w, sign=s))
-    rotated = _rotated(db.robot, learned_x.motion_form)
+    rotated = _rotated(db, learned_x.motion_form)
     y_form = tuple(cases[1]["motion_form"])
     return {
         "robot": db.robot,

@@ -627,6 +627,14 @@ def test_database_replays_the_robot_it_was_built_with(tmp_path, capsys):
     assert err.startswith("qlab: warning: the built-in robot 'caterpillar' differs") and "Traceback" not in err
     with pytest.raises(QlabError, match="posture 24 is not a posture id in 0..8"):
         replay(db, (0, 24), steps=2)  # the built-in's postures do not exist for this robot
+    # a user robot no built-in shares a name with, its folder gone: still pictured (as itself)
+    gone = _robot(tmp_path / "gone", name="inchworm")
+    (g,) = fbuild([fcfg(gone, repeats=1, segment_length=81)], tmp_path / "db2")
+    shutil.rmtree(tmp_path / "gone")
+    pictures = tmp_path / "pictures"
+    code, _, err = cli(capsys, "forms", g.path, "--runs", "1", "--steps", "2000", "--out", pictures, analyze=True)
+    assert code == 0, err
+    assert (pictures / "forms-strip.png").stat().st_size > 0
 
 
 def test_replay_bounds_a_stored_absurd_time_step(tiny_db, tmp_path):

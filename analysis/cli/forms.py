@@ -240,7 +240,9 @@ def _figures(out: Path, histories, names, stats, run_index, db, form, effective)
             f"{db.robot} {db.terrain}, {label}{F.format_form(form)} ({effective.mean:.1f} {effective.unit}/step); "
             f"effective action {eff.source}\u2192{eff.target} ({100 * eff.share:.0f}%)"
         )
-        fig = form_strip_figure(db.robot, form, travels, unit=effective.unit, title=title)
+        from lab.sim.replay import database_robot  # the robot stored in the database, user robots too
+
+        fig = form_strip_figure(database_robot(db)[0], form, travels, unit=effective.unit, title=title)
         paths.append(save_figure(fig, out / "forms-strip.png"))
     return paths
 
