@@ -33,9 +33,23 @@ def new_figure(width: float = 6.4, height: float = 4.0, **kw):
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Save ``fig`` to ``path`` (parents created; the format from the suffix)."""
+    """Save ``fig`` to ``path`` (parents created; the format from the suffix), atomically and durably.
+
+    Raises:
+        QlabError: the folder cannot be created or written (read-only, full); an existing file
+            at ``path`` is left as it was.
+    """
+    import io
+
+    from lab.errors import QlabError
+    from lab.formats import h5io
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QlabError(f"cannot write {path}: {h5io.os_error_text(exc)}") from None
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    return path
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
+    return h5io.write_bytes_atomic(path, buf.getvalue(), suffix=path.suffix)

@@ -455,6 +455,22 @@ def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, 
     assert "read-only" in one_line_error(code, err)
     code, _, err = cli(capsys, "learn", new.path, "--runs", "1", "--steps", "200", "--out", small_fs / "r.h5")
     one_line_error(code, err)
+    code, _, err = cli(capsys, "forms", tiny_db, "--runs", "1", "--steps", "200", "--out", small_fs, analyze=True)
+    assert "read-only" in one_line_error(code, err, "qlab-analyze")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc/self/fd")
+@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS])
+def test_figures_and_json_on_a_full_or_read_only_disk(err, tiny_db, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "figures"
+    out.mkdir()
+    (out / "forms.json").write_text("{}")  # what was there before stays
+    for suffix in (".png", ".json"):
+        monkeypatch.setattr(h5io.os, "write", _failing_write(err, suffix))
+        code, _, e = cli(capsys, "forms", tiny_db, "--runs", "1", "--steps", "200", "--out", out, analyze=True)
+        assert "cannot write" in one_line_error(code, e, "qlab-analyze"), suffix
+        monkeypatch.undo()
+        assert (out / "forms.json").read_text() == "{}" and not any(".tmp-" in n for n in names(out))
 
 
 # ----------------------------------------------------------------------------- every reader, every damage

@@ -168,9 +168,9 @@ def run(args) -> int:
     _check_finite(out)
     if args.out:
         path = Path(args.out) / "forms.json"
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(out, indent=1))
-        tmp.replace(path)
+        from lab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
+
+        write_bytes_atomic(path, json.dumps(out, indent=1).encode(), suffix=".json")
         figures.append(path)
     if args.json:
         print(json.dumps(out))

@@ -155,9 +155,9 @@ def _save(folder: Path, out: dict) -> list[Path]:
         S.plot_learning_curves(out["curves"], ax)
         paths.append(save_figure(fig, folder / "studies-curves.png"))
     path = folder / "studies.json"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(path)
+    from lab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
+
+    write_bytes_atomic(path, json.dumps(out, indent=1).encode(), suffix=".json")
     paths.append(path)
     return paths
 
