@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import json
 import os
 import threading
 import time
@@ -17,6 +19,7 @@ examples:
   qlab build caterpillar --terrain flat,uphill,downhill --repeats 16 --workers 2
   qlab build starfish --repeats 4 --scheduler tcp://10.0.0.5:8786
   qlab build --preset paper            # the databases the reproduce report uses
+  qlab build caterpillar --repeats 4 --out my_databases --quiet --json
 
 A killed build resumes from its checkpoint when rerun with the same options; --restart
 discards the checkpoint (and rebuilds databases that are already up to date). An existing
@@ -70,6 +73,7 @@ def register(sub) -> None:
         help="transitions per work unit (part of the config; default: 625)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object: {databases: [...], seconds}")
     p.set_defaults(func=run)
 
 
@@ -117,6 +121,10 @@ def run(args) -> int:
         if client is not None:
             with contextlib.suppress(Exception):
                 client.close(timeout=HANDSHAKE_SECONDS)
+    if args.json:
+        rows = [{**dataclasses.asdict(s), "path": str(s.path)} for s in summaries]
+        print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
+        return 0
     for s in summaries:
         print(s.line())
     built = [s for s in summaries if not s.skipped]
