@@ -4,13 +4,19 @@ Compute functions return plain dicts (JSON-able); plot functions take those dict
 matplotlib Figure (or draw on an ``ax``); claim functions take the dicts and return a verdict
 dict with the keys of the report's claims table (section, claim, paper, ours, verdict, rule).
 
-Typical use (times on 2 cores):
+Typical use (wall times measured on the 2-core machine, shared; a database passed in saves
+about 1-3 s per call)::
 
-- ``learning_study(method="database")``: both behaviours, 300 scenarios each, plus the greedy
-  goal rate in the scene (about 10 s with the database build); ``method="online"`` about 25 s
-  per behaviour more.
-- ``sweep_study(seeds=20)``: Fig. 10 on the database (about 15 s per behaviour).
-- ``lamp_gif(q_tables, path)``: the learned behaviours under subsumption (about 3 s).
+    db = lab.tasks.lamp.backends.build_database(lab.tasks.lamp.scenarios.database_configurations())
+    fig_stage = learning_study(scenarios=300, db=db)      # Figs. 7-9 curves + goal rates, ~15 s
+    learned = learning_study(scenarios=2000, db=db)       # policies for Figs. 4-5 and the GIF, ~20 s
+    sweeps = {b: sweep_study(behaviour=b, seeds=20, db=db) for b in ("person", "light")}  # ~20 + ~35 s
+    plot_learning(fig_stage); plot_sweep(sweeps["person"])  # Figures, ~2 s each
+    lamp_gif(learned["q"], "lamp.gif")                    # the run under subsumption, ~4-7 s
+    claims(fig_stage, sweeps, goal_study=learned)         # 10 verdict dicts, instant
+    methods_study(scenarios=2000, db=db)                  # on-line vs database side by side, ~5 min
+
+Drop the "q" entry (numpy arrays) of a study before writing it as JSON.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from lab.paper import LAMP, LAMP_PARAMS
 
 __all__ = [
     "learning_study",
+    "methods_study",
     "sweep_study",
     "lamp_gif",
     "plot_accumulated_q",
@@ -40,7 +47,6 @@ __all__ = [
 ]
 
 TAG = LAMP.tag
-GOAL_STARTS = [(i, j) for i in range(0, 10, 2) for j in range(0, 10, 2)]  # 25 starts over the posture grid
 
 
 # ---------------------------------------------------------------------- compute
@@ -54,7 +60,7 @@ def _database(seed: int):
 def learning_study(
     *, method: str = "database", scenarios: int = int(LAMP_PARAMS["figure_scenarios"]), seed: int = 0, db=None
 ) -> dict:
-    """Learn both behaviours (Figs. 7-9 curves) and measure the greedy goal rates in the scene.
+    """Learn both behaviours by one method (Figs. 7-9 curves) and measure the greedy goal rates in the scene.
 
     Args:
         method: "database" or "online".
@@ -67,38 +73,27 @@ def learning_study(
         "goal_rate" and "random_goal_rate" (fractions of 25 starts, in the scene)}, "q": {name: Q}}.
         ``q`` holds numpy arrays (drop it before writing JSON).
     """
-    import time
+    from lab.tasks.lamp.study import learn_behaviours
 
-    from lab.errors import QlabError
-    from lab.seeding import make_rng
-    from lab.tasks.lamp.backends import DatabaseBackend, SceneBackend
-    from lab.tasks.lamp.learning import goal_rate, learn
-    from lab.tasks.lamp.rewards import LEARNED
+    out = learn_behaviours(methods=(method,), scenarios=scenarios, seed=seed, db=db)
+    return {
+        "method": method,
+        "scenarios": scenarios,
+        "database_s": out["database_s"],
+        "behaviours": {b: res[method] for b, res in out["behaviours"].items()},
+        "q": {b: qs[method] for b, qs in out["q"].items()},
+    }
 
-    if method not in ("database", "online"):
-        raise QlabError(f"unknown method {method!r}; choose database or online")
-    t0 = time.perf_counter()
-    if method == "database" and db is None:
-        db = _database(seed)
-    db_s = time.perf_counter() - t0 if method == "database" else 0.0
-    out = {"method": method, "scenarios": scenarios, "database_s": db_s, "behaviours": {}, "q": {}}
-    scene = SceneBackend(noise_rng=make_rng(seed + 7))
-    try:
-        for b in LEARNED:
-            noise = make_rng(seed + 1)
-            backend = DatabaseBackend(db, noise_rng=noise) if method == "database" else SceneBackend(noise_rng=noise)
-            try:
-                r = learn(backend, b, scenarios=scenarios, seed=seed)
-            finally:
-                backend.close()
-            d = r.to_dict()
-            d["goal_rate"] = goal_rate(scene, b, r.q, GOAL_STARTS, seed=seed)
-            d["random_goal_rate"] = goal_rate(scene, b, None, GOAL_STARTS, seed=seed)
-            out["behaviours"][b] = d
-            out["q"][b] = r.q
-    finally:
-        scene.close()
-    return out
+
+def methods_study(*, scenarios: int = 2000, seed: int = 0, db=None) -> dict:
+    """The two ways side by side: on-line in PyBullet and from the lamp's database, same seed.
+
+    Returns :func:`lab.tasks.lamp.study.learn_behaviours`'s dict for both methods (per
+    behaviour: both runs with their goal rates in the scene, and "comparison").
+    """
+    from lab.tasks.lamp.study import learn_behaviours
+
+    return learn_behaviours(methods=("online", "database"), scenarios=scenarios, seed=seed, db=db)
 
 
 def sweep_study(
@@ -137,7 +132,7 @@ def _new_ax(ax):
         return ax.figure, ax
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6.4, 3.6))
+    fig = Figure(figsize=(6.4, 3.8), layout="constrained")
     return fig, fig.add_subplot(1, 1, 1)
 
 
@@ -183,6 +178,7 @@ def plot_perturbation(results: Mapping, ax=None):
             ax.axvline(d["converged"], color=line.get_color(), ls=":", lw=1)
         thr = d["threshold"]
     ax.axhline(thr, color="grey", lw=0.8, ls="--", label=f"threshold {thr:g}")
+    ax.set_ylim(bottom=thr / 100)
     ax.set_xlabel("learning scenario (dotted: converged)")
     ax.set_ylabel("|change of accumulated Q| per entry")
     ax.set_title(f"Perturbation (cf. {TAG} Fig. 9)")
@@ -194,24 +190,30 @@ def plot_learning(results: Mapping):
     """Figs. 7-9 side by side in one Figure."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(15, 4))
+    fig = Figure(figsize=(15, 4.2), layout="constrained")
     axes = fig.subplots(1, 3)
     plot_accumulated_q(results, axes[0])
     plot_reward(results, axes[1])
     plot_perturbation(results, axes[2])
-    fig.tight_layout()
     return fig
 
 
 def plot_sweep(sweep: Mapping, ax=None):
-    """Fig. 10: box plot of scenarios to converge per learning rate (censored runs at the cap)."""
+    """Fig. 10: box plot of scenarios to converge per learning rate (censored runs at the cap).
+
+    Under each rate: the mean fraction of 25 starts from which the greedy policy at convergence
+    ends in the goal posture.
+    """
     fig, ax = _new_ax(ax)
     per = sweep["per_alpha"]
     cap = sweep["max_scenarios"]
     data = [[cap if c is None else c for c in p["scenarios"]] for p in per]
     ax.boxplot(data)
-    ax.set_xticks(range(1, len(per) + 1), [f"{p['alpha']:g}" for p in per])
-    ax.set_xlabel("learning rate alpha")
+    labels = [f"{p['alpha']:g}" for p in per]
+    if all("goal_rate_mean" in p for p in per):
+        labels = [f"{lab}\ngoal {p['goal_rate_mean']:.0%}" for lab, p in zip(labels, per, strict=True)]
+    ax.set_xticks(range(1, len(per) + 1), labels)
+    ax.set_xlabel("learning rate alpha (goal: greedy policy at convergence ends at the goal)")
     ax.set_ylabel("scenarios to converge")
     ax.set_title(f"{sweep['behaviour']}: {sweep['seeds']} seeds per rate (cf. {TAG} Fig. 10)")
     return fig
@@ -370,11 +372,26 @@ def claim_goal_postures(d: Mapping) -> dict:
     )
 
 
-def claims(study: Mapping, sweeps: Mapping[str, Mapping] | None = None) -> list[dict]:
-    """Every lamp claim for a :func:`learning_study` dict and optional {behaviour: sweep} dicts."""
+def claims(
+    study: Mapping, sweeps: Mapping[str, Mapping] | None = None, goal_study: Mapping | None = None
+) -> list[dict]:
+    """Every lamp claim.
+
+    Args:
+        study: a :func:`learning_study` dict at the paper's figure stage (300 scenarios): Figs. 7-9.
+        sweeps: {behaviour: :func:`sweep_study` dict}: Fig. 10.
+        goal_study: a :func:`learning_study` dict whose goal rates judge Figs. 4-5 (e.g. 2000
+            scenarios; default: ``study``).
+    """
     out = []
-    for d in _curves(study).values():
-        out += [claim_goal_postures(d), claim_q_stabilises(d), claim_reward_rises(d), claim_perturbation_falls(d)]
+    goals = _curves(goal_study if goal_study is not None else study)
+    for b, d in _curves(study).items():
+        out += [
+            claim_goal_postures(goals[b]),
+            claim_q_stabilises(d),
+            claim_reward_rises(d),
+            claim_perturbation_falls(d),
+        ]
     for s in (sweeps or {}).values():
         out.append(claim_fastest_rate(s))
     return out

@@ -124,6 +124,7 @@ def register(subparsers) -> None:
     )
     sw.add_argument("--seeds", type=int, default=20, help="runs per learning rate (default 20)")
     sw.add_argument("--max-scenarios", type=int, default=1000, help="cap per run (default 1000)")
+    sw.add_argument("--threshold", type=float, default=None, help="perturbation threshold per Q entry (default 0.001)")
     common_learning(sw)
     sw.set_defaults(func=run_sweep)
 
@@ -195,28 +196,10 @@ def run_build(args) -> int:
     return 0
 
 
-def _scene_goal_rate(q, behaviour: str, seed: int, description=None) -> float:
-    from lab.seeding import make_rng
-    from lab.tasks.lamp.backends import SceneBackend
-    from lab.tasks.lamp.learning import goal_rate
-
-    starts = [(i, j) for i in range(0, 10, 2) for j in range(0, 10, 2)]  # 25 starts over the posture grid
-    be = SceneBackend(noise_rng=make_rng(seed + 7), description=description)
-    try:
-        return goal_rate(be, behaviour, q, starts, seed=seed)
-    finally:
-        be.close()
-
-
 def run_learn(args) -> int:
     """Learn, compare, print."""
-    import time
-
-    import numpy as np
-
-    from lab.seeding import make_rng
-    from lab.tasks.lamp.backends import DatabaseBackend, SceneBackend
-    from lab.tasks.lamp.learning import check_alpha, learn, save_q_tables
+    from lab.tasks.lamp.learning import check_alpha, save_q_tables
+    from lab.tasks.lamp.study import learn_behaviours
 
     _check_common(args)
     behaviours = _behaviours(args.behaviour)
@@ -228,55 +211,29 @@ def run_learn(args) -> int:
         raise QlabError(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.out is not None and not args.out.parent.is_dir():
         raise QlabError(f"no folder {args.out.parent} to write {args.out.name} into")
-    db, db_s = None, 0.0
-    if "database" in methods:
-        t0 = time.perf_counter()
-        db = _database(args)
-        db_s = time.perf_counter() - t0
-    out = {"behaviours": {}, "database_s": db_s, "db": str(args.db) if args.db else None}
-    q_out = {}
-    for b in behaviours:
-        res = {}
-        for m in methods:
-            noise = make_rng(args.seed + 1)
-            if m == "online":
-                backend = SceneBackend(noise_rng=noise, description=args.description)
-            else:
-                backend = DatabaseBackend(db, noise_rng=noise)
-            try:
-                r = learn(backend, b, scenarios=args.scenarios, alpha=args.alpha, seed=args.seed, progress=True)
-            finally:
-                backend.close()
-            d = r.to_dict()
-            d["goal_rate_in_scene"] = _scene_goal_rate(r.q, b, args.seed, args.description)
-            d["q"] = r.q
-            res[m] = d
-        if len(methods) == 2:
-            qa, qb = res["online"]["q"], res["database"]["q"]
-            seen = (qa != 0).any(axis=1) & (qb != 0).any(axis=1)
-            agree = float((np.argmax(qa[seen], 1) == np.argmax(qb[seen], 1)).mean()) if seen.any() else float("nan")
-            res["comparison"] = {
-                "greedy_agreement_on_states_both_visited": agree,
-                "states_both_visited": int(seen.sum()),
-                "online_over_database_wall": res["online"]["wall_s"] / max(1e-9, res["database"]["wall_s"] + db_s),
-            }
-        q_out[b] = res[methods[-1]]["q"]
-        out["behaviours"][b] = res
+    db = _database(args) if (args.db is not None and "database" in methods) else None
+    out = learn_behaviours(
+        behaviours,
+        methods,
+        scenarios=args.scenarios,
+        alpha=args.alpha,
+        seed=args.seed,
+        db=db,
+        description=args.description,
+        progress=True,
+    )
+    q = out.pop("q")
+    out["db"] = str(args.db) if args.db else None
     if args.out is not None:
-        save_q_tables(
-            q_out,
-            args.out,
-            {"method": methods[-1], "scenarios": args.scenarios, "alpha": args.alpha, "seed": args.seed},
-        )
+        meta = {"method": methods[-1], "scenarios": args.scenarios, "alpha": args.alpha, "seed": args.seed}
+        save_q_tables({b: q[b][methods[-1]] for b in behaviours}, args.out, meta)
         out["out"] = str(args.out)
-    for b in out["behaviours"].values():
-        for m in methods:
-            b[m].pop("q")
     if args.json:
         print(json.dumps(_finite(out)))
         return 0
-    if db is not None:
-        print(f"lamp database: {'read' if args.db else 'built'} in {db_s:.1f} s")
+    if "database" in methods:
+        where = f"read from {args.db}" if args.db else f"built in {out['database_s']:.1f} s"
+        print(f"lamp database: {where}")
     for b, res in out["behaviours"].items():
         for m in methods:
             d = res[m]
@@ -285,13 +242,13 @@ def run_learn(args) -> int:
             print(
                 f"{b:6s} {m:8s}: {d['scenarios']} scenarios in {d['wall_s']:.1f} s, {conv} "
                 f"(threshold {d['threshold']:g} per Q entry, {d['window']} in a row); reward per tick, last 50 "
-                f"scenarios {sum(late) / len(late):.2f}; greedy reaches the goal from {d['goal_rate_in_scene']:.0%} "
-                "of 25 starts in the scene"
+                f"scenarios {sum(late) / len(late):.2f}; greedy ends at the goal from {d['goal_rate']:.0%} "
+                f"of 25 starts in the scene (random actions: {d['random_goal_rate']:.0%})"
             )
         if "comparison" in res:
             c = res["comparison"]
             print(
-                f"{b:6s} both    : greedy actions agree on {c['greedy_agreement_on_states_both_visited']:.0%} of the "
+                f"{b:6s} both    : greedy actions agree on {c['greedy_agreement']:.0%} of the "
                 f"{c['states_both_visited']} states both visited; on-line took {c['online_over_database_wall']:.1f}x "
                 "the database way's time (build included)"
             )
@@ -325,7 +282,7 @@ def _alphas(text: str) -> list[float]:
 
 def run_sweep(args) -> int:
     """Sweep the learning rate and print scenarios to converge."""
-    from lab.tasks.lamp.learning import sweep
+    from lab.tasks.lamp.learning import THRESHOLD, sweep
 
     _check_common(args)
     behaviour = _behaviours(args.behaviour, allow_all=False)[0]
@@ -334,9 +291,19 @@ def run_sweep(args) -> int:
         raise QlabError(f"--seeds must be >= 1, got {args.seeds}")
     if args.max_scenarios < 21:
         raise QlabError(f"--max-scenarios must be >= 21 (the criterion needs 20 in a row), got {args.max_scenarios}")
+    threshold = THRESHOLD if args.threshold is None else args.threshold
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise QlabError(f"--threshold must be a positive number, got {args.threshold}")
     db = _database(args)
     res = sweep(
-        db, behaviour, alphas=alphas, seeds=args.seeds, max_scenarios=args.max_scenarios, seed=args.seed, progress=True
+        db,
+        behaviour,
+        alphas=alphas,
+        seeds=args.seeds,
+        max_scenarios=args.max_scenarios,
+        threshold=threshold,
+        seed=args.seed,
+        progress=True,
     )
     if args.json:
         print(json.dumps(res))
@@ -345,11 +312,11 @@ def run_sweep(args) -> int:
         f"lamp {behaviour}: scenarios to converge (perturbation < {res['threshold']:g} per Q entry, "
         f"{res['window']} in a row), {args.seeds} seeds, cap {args.max_scenarios}; {res['wall_s']:.1f} s"
     )
-    print("alpha  median     q1     q3    min    max  censored")
+    print("alpha  median     q1     q3    min    max  censored  goal rate at convergence")
     for p in res["per_alpha"]:
         print(
             f"{p['alpha']:5g} {p['median']:7.0f} {p['q1']:6.0f} {p['q3']:6.0f} {p['min']:6.0f} {p['max']:6.0f} "
-            f"{p['censored']:9d}"
+            f"{p['censored']:9d}  {p['goal_rate_mean']:.0%}"
         )
     best = min(res["per_alpha"], key=lambda p: p["median"])
     print(f"fastest median: alpha {best['alpha']:g} (the paper's Fig. 10: 0.5)")

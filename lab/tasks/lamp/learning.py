@@ -39,10 +39,13 @@ __all__ = [
     "goal_rate",
     "sweep",
     "check_alpha",
+    "GOAL_STARTS",
+    "compare_policies",
     "save_q_tables",
     "load_q_tables",
 ]
 
+GOAL_STARTS = tuple((i, j) for i in range(0, 10, 2) for j in range(0, 10, 2))  # 25 starts over the posture grid
 THRESHOLD = 1e-3  # reward units per Q entry between scenarios (qlab's; docs/lamp.md shows the curves)
 DEFAULTS = {k: float(LAMP_PARAMS[k]) for k in ("alpha", "gamma", "epsilon")}
 
@@ -290,6 +293,20 @@ def goal_rate(
     return hits / max(1, len(starts))
 
 
+def compare_policies(q_a: np.ndarray, q_b: np.ndarray) -> dict:
+    """How alike two learned Q tables act: greedy agreement on the states both learned about.
+
+    A state counts as learned about when its Q row is not all zero (the initial value).
+
+    Returns:
+        {"states_both_visited": n, "greedy_agreement": fraction of those with the same greedy action}.
+    """
+    qa, qb = np.asarray(q_a), np.asarray(q_b)
+    seen = (qa != 0).any(axis=1) & (qb != 0).any(axis=1)
+    agree = float((np.argmax(qa[seen], 1) == np.argmax(qb[seen], 1)).mean()) if seen.any() else float("nan")
+    return {"states_both_visited": int(seen.sum()), "greedy_agreement": agree}
+
+
 def sweep(
     db,
     behaviour: str = "person",
@@ -304,11 +321,14 @@ def sweep(
     """Fig. 10 of [Lamp robot]: scenarios to converge per learning rate, many seeds, on the database.
 
     Runs that do not converge within ``max_scenarios`` are censored (counted at
-    ``max_scenarios`` in the statistics and reported).
+    ``max_scenarios`` in the statistics and reported). Each run stops at convergence, as the
+    paper's did; its greedy policy is then judged on the database from 25 starts over the
+    posture grid (``goal_rate``: the fraction ending in the goal posture), since a calm Q table
+    is not yet a good policy.
 
     Returns:
         JSON-able dict: per learning rate the scenarios of every seed, median, quartiles, min,
-        max and censored count; the settings; the wall time (s).
+        max, censored count and the goal rates at convergence; the settings; the wall time (s).
     """
     from tqdm import tqdm
 
@@ -325,7 +345,7 @@ def sweep(
     per = []
     bar = tqdm(total=len(alphas) * seeds, desc="lamp sweep", unit="run", disable=not progress)
     for a in alphas:
-        conv = []
+        conv, goals = [], []
         for k in range(seeds):
             run_seed = int(children[k].generate_state(1)[0])
             backend = DatabaseBackend(db, noise_rng=make_rng(run_seed + 1))
@@ -339,6 +359,8 @@ def sweep(
                 stop_when_converged=True,
             )
             conv.append(res.converged)
+            judge = DatabaseBackend(db, noise_rng=make_rng(run_seed + 2))
+            goals.append(goal_rate(judge, behaviour, res.q, GOAL_STARTS, seed=run_seed))
             bar.update()
         vals = np.asarray([max_scenarios if c is None else c for c in conv], dtype=np.float64)
         q1, med, q3 = np.percentile(vals, [25, 50, 75])
@@ -352,6 +374,8 @@ def sweep(
                 "min": float(vals.min()),
                 "max": float(vals.max()),
                 "censored": int(sum(c is None for c in conv)),
+                "goal_rate": goals,
+                "goal_rate_mean": float(np.mean(goals)),
             }
         )
     bar.close()
