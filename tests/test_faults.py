@@ -145,13 +145,23 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
     n_units = 27
     rng = np.random.default_rng(5)
     kills, resumed = [], 0
-    for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT, signal.SIGKILL):
-        left_to_do = 1.0 - (len(list(ckpt.glob("unit-*.npz"))) if ckpt.exists() else 0) / n_units
+
+    def done() -> int:
+        return len(list(ckpt.glob("unit-*.npz"))) if ckpt.exists() else 0
+
+    # kills 1 and 3 wait for a random number of new units (so the resume path is always exercised),
+    # kills 2 and 4 come at a random time (start-up, pool start, units or publish)
+    for k, sig in enumerate((signal.SIGKILL, signal.SIGTERM, signal.SIGINT, signal.SIGKILL)):
+        left_to_do, target = 1.0 - done() / n_units, done() + int(rng.integers(1, 5))
         proc = subprocess.Popen(
             _cli_build(toml, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
         )
-        # a random moment of what is left: start-up (about 1.5 s), pool start, units, publish
-        time.sleep(float(rng.uniform(0.3, 1.5)) + float(rng.uniform(0.1, 0.5)) * left_to_do * t_ref)
+        if k % 2 == 0:
+            deadline = time.monotonic() + 120
+            while done() < target and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+        else:
+            time.sleep(float(rng.uniform(0.3, 1.5)) + float(rng.uniform(0.1, 0.5)) * left_to_do * t_ref)
         if proc.poll() is not None:
             proc.communicate()
             break
