@@ -110,7 +110,8 @@ def one_line_error(code: int, err: str, prog: str = "qlab") -> str:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert code != 0
     assert len(lines) == 1, err
-    assert lines[0].startswith(f"{prog}: error: ") and "Traceback" not in err, err
+    # "qlab: error: ..." from a verb, "qlab VERB: error: ..." from argument parsing
+    assert lines[0].startswith(prog) and ": error: " in lines[0] and "Traceback" not in err, err
     return lines[0]
 
 
