@@ -201,7 +201,7 @@ def _db_path(db_dir: Path, robot: str, terrain: str) -> Path:
 
 
 def slopes_study(
-    db_dir: str | os.PathLike = "databases",
+    db_dir: str | os.PathLike | None = None,
     *,
     runs: int = 3,
     seed: int = 0,
@@ -213,7 +213,8 @@ def slopes_study(
     """Learn a form per terrain, replay every form on every terrain, and judge ([Hara] 4.3).
 
     Args:
-        db_dir: folder holding ``<robot>-<terrain>.h5`` for every terrain.
+        db_dir: folder holding ``<robot>-<terrain>.h5`` for every terrain (default: the shipped
+            databases).
         runs: learning runs per terrain (the consensus form is replayed).
         seed: root seed of the learning runs (the same for every terrain, as ``qlab learn``).
         steps: learning steps per run (default: the paper's preset).
@@ -225,9 +226,10 @@ def slopes_study(
         The study as a JSON-able dict (see the module docstring for its keys).
     """
     from lab.formats import reward_db
+    from lab.formats.catalog import shipped_dir
     from lab.sim.replay import replay
 
-    db_dir = Path(db_dir)
+    db_dir = Path(db_dir) if db_dir is not None else shipped_dir()
     if not db_dir.is_dir():
         raise QlabError(f"database folder {db_dir} does not exist")
     terrains = tuple(terrains)

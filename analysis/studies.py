@@ -1,19 +1,16 @@
-"""Learning studies: learning rate vs convergence ([Lamp robot] Fig. 10), two-mode vs Q ([Park 2004] Fig. 3), curves.
+"""Learning studies on reward databases: learning rate vs convergence (ours) and learning curves.
 
-Three studies on the off-line simulator, each a data function returning a JSON-able dict of
+Two studies on the off-line simulator, each a data function returning a JSON-able dict of
 finite numbers (no None, no NaN) and a plot function taking an ``Axes``:
 
 - ``alpha_study(db_path, alphas=ALPHAS, runs=20, seed=0, *, gamma=0.8, policy="random",
   epsilon=0.1, steps=None, eval_every=100, threshold=STUDY_THRESHOLD, quick=False) -> dict``
-  and ``plot_alpha_box(study, ax)``. [Lamp robot] 3.1 and Fig. 10: learning steps until the
+  and ``plot_alpha_box(study, ax)``. Ours, after [Lamp robot] 3.1 and Fig. 10 (which measured it
+  on the lamp robot; qlab's lamp sweep is ``qlab lamp sweep``): learning steps until the
   perturbation of the accumulated Q table stays under a threshold 20 evaluation points in a
   row (:func:`lab.offline.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
   runs each (the same 20 seeds for every rate). Also the step from which the motion form
   never changes again (:func:`lab.offline.evaluation.stable_step`), a threshold-free second measure.
-- ``two_mode_study(trials=(300, 1000, 3000), iterations=20, seed=0, *, quick=False) -> dict``
-  and ``plot_two_mode(study, ax)``. [Park 2004] 2.2 and Fig. 3: convergence ratio Q / Q* of
-  Q-learning and two-mode Q-learning on the 17 x 17 grid world
-  (:func:`lab.offline.gridworld.compare_learners`, whose parameters it records).
 - ``learning_curves(db_path, runs=3, seed=0, *, steps=None, eval_every=100, quick=False)
   -> dict`` and ``plot_learning_curves(curves, ax)``. [Hara] Fig. 6 / 14: travel per step of
   the greedy motion form against the learning step, with the exact optimum.
@@ -31,11 +28,12 @@ Choices, stated once:
   lab default (``median_at_default_threshold``) to show this.
 - A run that never meets the criterion within the budget counts as the budget (a lower bound)
   in the statistics and is counted in ``censored``.
-- Grid world parameters (alpha 0.1, gamma 0.9, tau 10, at most 1000 steps a trial) are those of
-  :data:`lab.offline.gridworld.COMPARE_DEFAULTS`; [Park 2004] does not give them for the grid.
 
-Sizes: ``quick=True`` cuts the alpha study to 5 runs, the two-mode study to 5 iterations and
-the curves to 2 runs (each study then runs in well under a second after compilation).
+The two-mode comparison on [Park 2004]'s grid world is :func:`lab.offline.gridworld.study`
+(``qlab gridworld``).
+
+Sizes: ``quick=True`` cuts the alpha study to 5 runs and the curves to 2 runs (each study then
+runs in well under a second after compilation).
 """
 
 from __future__ import annotations
@@ -50,22 +48,17 @@ from lab.errors import QlabError
 
 __all__ = [
     "ALPHAS",
-    "TRIALS",
     "STUDY_THRESHOLD",
     "alpha_study",
-    "two_mode_study",
     "learning_curves",
     "plot_alpha_box",
-    "plot_two_mode",
     "plot_learning_curves",
 ]
 
 ALPHAS = (0.25, 0.5, 0.75, 1.0)  # [Lamp robot] 3.1 Fig. 10
-TRIALS = (300, 1000, 3000)  # [Park 2004] 2.2 Fig. 3
 STUDY_THRESHOLD = 1e-3  # reward units per Q entry between evaluation points (module docstring)
 ALPHA_STEPS = 60_000  # learning steps per run of the alpha study (all random-policy runs converge)
 QUICK_RUNS = 5
-QUICK_ITERATIONS = 5
 QUICK_CURVE_RUNS = 2
 
 
@@ -255,67 +248,6 @@ def plot_alpha_box(study: dict, ax) -> None:
     ax.set_title(
         f"{study['database']}: steps to converge, {study['runs']} runs per alpha "
         f"({study['policy']} policy, gamma {study['gamma']:g}){note}",
-        fontsize=9,
-    )
-    ax.grid(axis="y", alpha=0.3)
-
-
-# ----------------------------------------------------------------------------- two-mode study
-
-
-def two_mode_study(trials: Sequence[int] = TRIALS, iterations: int = 20, seed: int = 0, *, quick: bool = False) -> dict:
-    """Convergence ratio of Q-learning vs two-mode Q-learning ([Park 2004] 2.2 and Fig. 3).
-
-    Args:
-        trials: trial counts ([Park 2004]: 300, 1000, 3000).
-        iterations: independent runs per learner and trial count ([Park 2004]: 20).
-        seed: root seed.
-        quick: 5 iterations instead of ``iterations``.
-
-    Returns:
-        :func:`lab.offline.gridworld.compare_learners`'s dict (``trials``, ``iterations``, ``seed``,
-        ``params``, ``q`` and ``two_mode`` with ``mean`` / ``std`` ratio and mean ``steps`` per
-        trial count) plus ``difference`` (two-mode minus Q mean ratio per trial count) and
-        ``two_mode_better`` (count of trial counts where two-mode's mean ratio is higher).
-    """
-    from lab.offline.gridworld import compare_learners
-
-    iterations = QUICK_ITERATIONS if quick else _count("iterations", iterations)
-    seed = _count("seed", seed, 0)
-    out = compare_learners(tuple(int(t) for t in trials), iterations, seed=seed)
-    diff = [float(t - q) for q, t in zip(out["q"]["mean"], out["two_mode"]["mean"], strict=True)]
-    out["difference"] = diff
-    out["two_mode_better"] = int(sum(d > 0 for d in diff))
-    return out
-
-
-def plot_two_mode(study: dict, ax) -> None:
-    """[Park 2004] Fig. 3: grouped bars of the convergence ratio, mean +/- std over iterations.
-
-    Args:
-        study: from :func:`two_mode_study`.
-        ax: matplotlib Axes.
-    """
-    trials = study["trials"]
-    x = np.arange(len(trials), dtype=float)
-    w = 0.36
-    for dx, key, label, color in ((-w / 2, "q", "Q-learning", "#4c72b0"), (w / 2, "two_mode", "two-mode", "#dd8452")):
-        mean = np.asarray(study[key]["mean"])
-        std = np.asarray(study[key]["std"])
-        ax.bar(x + dx, mean, w, yerr=std, capsize=3, color=color, label=label)
-        for xi, m, s in zip(x + dx, mean, std, strict=True):
-            ax.text(xi, m + s, f"{m:.3f}", ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(x)
-    ax.set_xticklabels([str(t) for t in trials])
-    ax.set_xlabel("trials")
-    ax.set_ylabel("convergence ratio Q / Q*")
-    top = max(np.max(np.add(study[k]["mean"], study[k]["std"])) for k in ("q", "two_mode"))
-    ax.set_ylim(0, top * 1.15)
-    ax.legend(fontsize=8, loc="upper left")
-    p = study["params"]
-    ax.set_title(
-        f"17x17 grid world, {study['iterations']} iterations (alpha {p['alpha']:g}, gamma {p['gamma']:g}, "
-        f"tau {p['tau']:g})",
         fontsize=9,
     )
     ax.grid(axis="y", alpha=0.3)

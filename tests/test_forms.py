@@ -345,7 +345,7 @@ def test_cli_bad_input_is_one_line(results_path, tmp_path):
     junk.write_text("not hdf5")
     assert_one_line_error(run_cli("forms", junk, prog="analysis.cli"))
     assert_one_line_error(run_cli("forms", results_path, "--run", "7", prog="analysis.cli"))
-    assert_one_line_error(run_cli("forms", results_path, "--form", "2,x", prog="analysis.cli"))
+    assert_one_line_error(run_cli("forms", results_path, "--cycle", "2,x", prog="analysis.cli"))
     assert_one_line_error(run_cli("forms", tmp_path / "missing.h5", prog="analysis.cli"))
 
 

@@ -99,7 +99,7 @@ def test_missing_database_folder_or_file_is_one_line(tmp_path):
 def test_cli_smoke(tmp_path):
     png = tmp_path / "s.png"
     proc = run_cli(
-        "slopes", "--db-dir", DATABASES, "--runs", "1", "--steps", "3000", "--replay-steps", "3",
+        "slopes", "--db-dir", DATABASES, "--runs", "1", "--steps", "3000", "--transitions", "3",
         "--figure", png, "--json", prog="analysis.cli",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr

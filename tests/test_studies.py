@@ -87,21 +87,6 @@ def test_alpha_study_quick_and_errors(db_path):
         S.alpha_study(db_path, alphas=(), runs=1)
 
 
-def test_two_mode_study():
-    out = S.two_mode_study(trials=(20, 60), iterations=3, seed=2)
-    assert all_finite(out)
-    json.dumps(out)
-    assert out["trials"] == [20, 60] and out["iterations"] == 3
-    for key in ("q", "two_mode"):
-        assert len(out[key]["mean"]) == len(out[key]["std"]) == 2
-        assert all(0.0 <= m <= 1.0 for m in out[key]["mean"])
-    assert out["difference"] == pytest.approx(np.subtract(out["two_mode"]["mean"], out["q"]["mean"]).tolist())
-    assert out["two_mode_better"] == sum(d > 0 for d in out["difference"])
-    assert S.two_mode_study(trials=(10,), quick=True)["iterations"] == S.QUICK_ITERATIONS
-    with pytest.raises(QlabError):
-        S.two_mode_study(trials=(0,), iterations=1)
-
-
 def test_learning_curves(db_path):
     out = S.learning_curves(db_path, runs=2, seed=0, steps=3000)
     assert all_finite(out)
@@ -122,18 +107,13 @@ def test_plots_render(alpha, db_path, tmp_path):
     assert len(ax.patches) == 2 * 2  # two boxes per alpha
     assert [t.get_text() for t in ax.get_xticklabels()] == ["0.25", "1"]
     p1 = save_figure(fig, tmp_path / "alpha.png")
-    tm = S.two_mode_study(trials=(20, 60), iterations=2)
-    fig, ax = new_figure()
-    S.plot_two_mode(tm, ax)
-    assert len(ax.patches) == 2 * 2  # Q and two-mode bars per trial count
-    p2 = save_figure(fig, tmp_path / "tm.png")
     curves = S.learning_curves(db_path, runs=3, steps=2000)
     fig, ax = new_figure()
     S.plot_learning_curves(curves, ax)
     labels = ax.get_legend_handles_labels()[1]
     assert sum(lab.startswith("run ") for lab in labels) == 3 and any("optimum" in lab for lab in labels)
     p3 = save_figure(fig, tmp_path / "lc.png")
-    for p in (p1, p2, p3):
+    for p in (p1, p3):
         assert p.stat().st_size > 5000
 
 
@@ -145,8 +125,8 @@ def test_cli_quick_json_and_files(db_path, tmp_path, capsys):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     out = json.loads(captured.out)
-    assert set(out) == {"alpha", "two_mode", "curves"} and all_finite(out)
-    for name in ("studies-alpha.png", "studies-two-mode.png", "studies-curves.png"):
+    assert set(out) == {"alpha", "curves"} and all_finite(out)
+    for name in ("studies-alpha.png", "studies-curves.png"):
         assert (out_dir / name).stat().st_size > 5000
     assert json.loads((out_dir / "studies.json").read_text()) == out
 

@@ -6,13 +6,14 @@ import argparse
 import json
 import math
 
+from lab.cli import args as A
 from lab.errors import QlabError
 
 EXAMPLE = """\
 examples:
-  qlab-analyze combine databases/starfish-flat.h5 --w 0.5 --sign + --out starfish-45.h5
+  qlab-analyze combine starfish-flat --w 0.5 --sign + --out starfish-45.h5
   qlab learn starfish-45.h5 --reward combined
-  qlab-analyze combine databases/starfish-flat.h5 --heading 90 --out starfish-90.h5 --name heading90
+  qlab-analyze combine starfish-flat --heading 90 --out starfish-90.h5 --name heading90
 
 [Hara] eq. (4): r_new = w*rx + s*sgn(w)*(1-|w|)*ry with -1 <= w <= 1 and s = +1 or -1
 (w = +0.5, s = + aims at 45 deg; w = -0.5 at 225 deg). w = 0 is refused (sgn(0) = 0 makes the
@@ -35,7 +36,7 @@ def register(sub) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", metavar="DB", help="input reward database (.h5), never modified")
+    p.add_argument("db", metavar="DB", type=A.database, help="input reward database (name or path), never modified")
     how = p.add_mutually_exclusive_group(required=True)
     how.add_argument("--w", type=float, help="weight w in [-1, 1], not 0 ([Hara] eq. (4))")
     how.add_argument("--heading", type=float, metavar="DEG", help="heading form cos(theta)*rx + sin(theta)*ry")

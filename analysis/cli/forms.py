@@ -11,9 +11,9 @@ from lab.errors import QlabError
 
 EXAMPLE = """\
 example:
-  qlab learn databases/caterpillar-flat.h5 --out runs.h5
+  qlab learn caterpillar-flat --out runs.h5
   qlab-analyze forms runs.h5 --out figs/
-  qlab-analyze forms databases/caterpillar-flat.h5 --runs 20 --until 5000 --json
+  qlab-analyze forms caterpillar-flat --runs 20 --until 5000 --json
 
 SOURCE is a results file of 'qlab learn --out' or a reward database. Given a database, the
 runs are learned here first with the paper's parameters for its robot (random action policy;
@@ -24,7 +24,7 @@ The greedy motion form (cycle of the greedy policy from the start posture) is re
 evaluation point (step 0, the untrained table, is skipped); forms are named Type A, B, ... by
 first appearance (--order run: run 0 first, then run 1, ...; --order step: earliest step in any
 run). Reported: each run's changes and final form, every form's frequency (runs and evaluation
-points where it was greedy), and the effective action of the learned form (--form to choose
+points where it was greedy), and the effective action of the learned form (--cycle to choose
 another): each step's mean travel from the database and its share of the travel per cycle.
 The effective action needs the database: given as SOURCE, with --db, or found by the results
 file's database name beside the results file or in ./databases/ (used only if the recorded
@@ -50,13 +50,17 @@ def register(subparsers) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("source", metavar="SOURCE", help="results file (qlab learn --out) or reward database (.h5)")
+    p.add_argument(
+        "source", metavar="SOURCE", help="results file (qlab learn --out), or a reward database by name or path"
+    )
     p.add_argument("--db", help="reward database of a results file (for effective actions and pictures)")
     p.add_argument("--until", type=int, help="last learning step to read ([Hara]: 5000; default: all)")
     p.add_argument("--every", type=int, help="read every this many steps (default: every recorded point)")
     p.add_argument("--order", choices=("run", "step"), default="run", help="naming order (default run)")
     p.add_argument("--run", type=int, default=0, help="run drawn in forms-timeline.png (default 0)")
-    p.add_argument("--form", help="form to analyse, e.g. 2,14,20 (default: the final form most runs reach)")
+    p.add_argument(
+        "--cycle", dest="form", help="motion form to analyse, e.g. 2,14,20 (default: the final form most runs reach)"
+    )
     p.add_argument("--top", type=int, default=10, help="forms listed in the frequency table (default 10)")
     p.add_argument("--runs", type=int, help="database SOURCE: runs to learn (default 3)")
     p.add_argument("--steps", type=int, help="database SOURCE: learning steps per run (default: paper's)")
@@ -82,9 +86,9 @@ def _parse_form(text: str) -> tuple[int, ...]:
     try:
         form = tuple(int(x) for x in text.replace("-", ",").split(",") if x.strip())
     except ValueError:
-        raise QlabError(f"--form must be posture ids separated by commas, e.g. 2,14,20; got {text!r}") from None
+        raise QlabError(f"--cycle must be posture ids separated by commas, e.g. 2,14,20; got {text!r}") from None
     if not form:
-        raise QlabError("--form needs at least one posture id")
+        raise QlabError("--cycle needs at least one posture id")
     return form
 
 
@@ -114,6 +118,10 @@ def run(args) -> int:
     if args.run < 0:
         raise QlabError(f"--run must be >= 0, got {args.run}")
     src = Path(args.source)
+    if not src.is_file():
+        from lab.formats.catalog import find_database
+
+        src = find_database(args.source)  # a database by name
     fmt = _file_format(src)
     db = None
     if fmt == reward_db.FORMAT:
@@ -143,7 +151,7 @@ def run(args) -> int:
     names = F.name_forms(histories, order=args.order)
     summary = F.history_summary(histories, names)
     stats = F.form_frequency(histories, names)
-    if args.form is not None:  # an empty --form is an error, not the default
+    if args.form is not None:  # an empty --cycle is an error, not the default
         form = _parse_form(args.form)
     else:
         form = max(stats, key=lambda s: (s.final_runs, s.mean)).form

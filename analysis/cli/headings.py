@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from lab.cli import args as A
+
 EXAMPLE = """\
 examples:
-  qlab-analyze headings databases/starfish-flat.h5
-  qlab-analyze headings databases/starfish-flat.h5 --trajectories planar.png --polar headings.png --json
+  qlab-analyze headings starfish-flat
+  qlab-analyze headings starfish-flat --trajectories planar.png --polar headings.png --json
 
 Two studies on the starfish database (alpha 0.9, gamma 0.9, random action policy, --runs runs,
 consensus form, each replayed in PyBullet for --replay-steps steps):
@@ -31,7 +33,7 @@ def register(sub) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", metavar="DB", help="starfish reward database (.h5)")
+    p.add_argument("db", metavar="DB", type=A.database, help="starfish reward database: name or path")
     p.add_argument("--runs", type=int, default=3, help="learning runs per reward (default 3)")
     p.add_argument("--steps", type=int, help="learning steps per run (default: the paper preset)")
     p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")

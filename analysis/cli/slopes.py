@@ -5,14 +5,18 @@ from __future__ import annotations
 import argparse
 import json
 
+from lab.cli import args as A
+
 EXAMPLE = """\
 examples:
   qlab-analyze slopes
-  qlab-analyze slopes --db-dir databases --runs 3 --figure slopes.png --json
+  qlab-analyze slopes --runs 3 --figure slopes.png --json
+  qlab-analyze slopes --db-dir my_dbs/     # your own caterpillar-{flat,uphill,downhill}.h5
 
 [Hara] 4.3 (Fig. 10-11): the caterpillar's forms learned on each terrain (alpha 0.9,
 gamma 0.8, random action policy, --runs runs, consensus form; the same as 'qlab learn') are
-replayed in PyBullet on every terrain for --replay-steps steps. The table gives mm per step and
+replayed in PyBullet on every terrain for at least --transitions transitions, rounded up to
+whole cycles. The table gives mm per step and
 the cumulative travel along the slope (+x: up on uphill, down on downhill); the verdict says
 whether each terrain's own form is the best there. --figure: cumulative travel vs step, one
 panel per terrain, one line per form.
@@ -29,12 +33,21 @@ def register(sub) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--db-dir", default="databases", help="folder with <robot>-<terrain>.h5 (default databases)")
+    p.add_argument("--db-dir", default=None, help="folder with <robot>-<terrain>.h5 (default: the shipped databases)")
     p.add_argument("--robot", default="caterpillar", help="robot name in the file names (default caterpillar)")
-    p.add_argument("--runs", type=int, default=3, help="learning runs per terrain (default 3)")
-    p.add_argument("--steps", type=int, help="learning steps per run (default: the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
-    p.add_argument("--replay-steps", type=int, default=20, help="transitions per replay (default 20)")
+    p.add_argument(
+        "--runs", type=A.count("--runs", maximum=10_000), default=3, help="learning runs per terrain (default 3)"
+    )
+    p.add_argument(
+        "--steps", type=A.count("--steps", maximum=100_000_000), help="learning steps per run (default: the paper's)"
+    )
+    p.add_argument("--seed", type=A.seed, default=0, help="root seed (default 0)")
+    p.add_argument(
+        "--transitions",
+        type=A.count("--transitions", maximum=10_000),
+        default=20,
+        help="transitions per replay, rounded up to whole cycles (default 20)",
+    )
     p.add_argument("--figure", metavar="PNG", help="write the cumulative-travel figure here")
     p.add_argument("--json", action="store_true", help="print the study as one JSON object")
     p.set_defaults(func=run)
@@ -44,13 +57,14 @@ def run(args) -> int:
     """Run the verb."""
     from analysis.slopes import format_form, plot_slopes, slopes_study
     from analysis.style import new_figure, save_figure
+    from lab.formats.catalog import shipped_dir
 
     study = slopes_study(
-        args.db_dir,
+        args.db_dir if args.db_dir is not None else shipped_dir(),
         runs=args.runs,
         seed=args.seed,
         steps=args.steps,
-        replay_steps=args.replay_steps,
+        replay_steps=args.transitions,
         robot=args.robot,
     )
     if args.figure:

@@ -1,4 +1,4 @@
-"""``qlab-analyze studies``: learning-rate, two-mode and learning-curve studies (seeds 000-002)."""
+"""``qlab-analyze studies``: the learning-rate study and learning curves on a reward database."""
 
 from __future__ import annotations
 
@@ -7,31 +7,29 @@ import json
 import math
 from pathlib import Path
 
+from lab.cli import args as A
 from lab.errors import QlabError
 
-STUDIES = ("alpha", "two-mode", "curves")
+STUDIES = ("alpha", "curves")
 
 EXAMPLE = """\
 example:
   qlab-analyze studies --out figs/
   qlab-analyze studies alpha --runs 20 --json
-  qlab-analyze studies two-mode --iterations 20
-  qlab-analyze studies curves --db databases/starfish-flat.h5 --quick
+  qlab-analyze studies curves --db starfish-flat --quick
 
-STUDY is alpha, two-mode, curves or all (default all):
-  alpha     [Lamp robot] Fig. 10: steps until the accumulated-Q perturbation stays under
+STUDY is alpha, curves or all (default all). The two-mode comparison of [Park 2004] is
+'qlab gridworld'; the learning-rate sweep the lamp paper measured is 'qlab lamp sweep'.
+  alpha     ours, after [Lamp robot] Fig. 10 (which measured it on the lamp, not on a
+            crawling robot): steps until the accumulated-Q perturbation stays under
             --threshold (default 1e-3 per entry, 20 points in a row) for alpha 0.25, 0.5,
             0.75, 1.0, --runs runs each (default 20, the same seeds for every alpha), gamma
             0.8, random action policy ([Hara]'s; --policy egreedy for [Lamp robot]'s e-greedy
             0.1), 60000 steps per run; also the step from which the motion form stayed fixed.
-  two-mode  [Park 2004] Fig. 3: convergence ratio Q / Q* of Q-learning and two-mode Q-learning
-            on the 17 x 17 grid world after 300, 1000 and 3000 trials, --iterations runs each
-            (default 20).
   curves    [Hara] Fig. 6: travel per step of the greedy form vs learning step, 3 runs with
             the paper's parameters, beside the exact optimum.
---quick: 5 runs / 5 iterations / 2 curves. --out DIR writes studies-alpha.png,
-studies-two-mode.png, studies-curves.png and studies.json; --json prints the same object
-(keys alpha, two_mode, curves: the dicts of analysis.studies).
+--quick: 5 runs / 2 curves. --out DIR writes studies-alpha.png, studies-curves.png and
+studies.json; --json prints the same object (keys alpha, curves).
 """
 
 
@@ -39,24 +37,33 @@ def register(subparsers) -> None:
     """Add the ``studies`` verb."""
     p = subparsers.add_parser(
         "studies",
-        help="learning-rate ([Lamp robot]), two-mode ([Park 2004]) and learning-curve studies",
+        help="learning-rate study and learning curves on a reward database",
         description=(
-            "Run the learning studies of the seed papers on the off-line simulator: steps to "
-            "converge per learning rate, two-mode vs Q-learning convergence ratio, learning curves."
+            "Run learning studies on the off-line simulator: steps to converge per learning rate and "
+            "learning curves beside the exact optimum."
         ),
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("study", nargs="?", default="all", choices=(*STUDIES, "all"), help="which study (default all)")
-    p.add_argument("--db", default="databases/caterpillar-flat.h5", help="reward database (default: caterpillar flat)")
-    p.add_argument("--runs", type=int, help="alpha: runs per learning rate (default 20); curves: runs (default 3)")
-    p.add_argument("--iterations", type=int, default=20, help="two-mode: runs per learner and trial count")
-    p.add_argument("--steps", type=int, help="learning steps per run (alpha default 60000; curves: paper's)")
+    p.add_argument(
+        "--db", type=A.database, default="caterpillar-flat", help="database name or path (default caterpillar-flat)"
+    )
+    p.add_argument(
+        "--runs",
+        type=A.count("--runs", maximum=10_000),
+        help="alpha: runs per learning rate (default 20); curves: runs (default 3)",
+    )
+    p.add_argument(
+        "--steps",
+        type=A.count("--steps", maximum=100_000_000),
+        help="learning steps per run (alpha default 60000; curves: paper's)",
+    )
     p.add_argument("--policy", choices=("random", "egreedy"), default="random", help="alpha: action policy")
     p.add_argument("--epsilon", type=float, default=0.1, help="alpha: e-greedy epsilon (default 0.1)")
     p.add_argument("--gamma", type=float, default=0.8, help="alpha: discount rate (default 0.8)")
     p.add_argument("--threshold", type=float, help="alpha: perturbation threshold (default 1e-3)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--seed", type=A.seed, default=0, help="root seed (default 0)")
     p.add_argument("--quick", action="store_true", help="small sizes, for tests and the quick report")
     p.add_argument("--out", help="folder for the figures and studies.json")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -64,10 +71,6 @@ def register(subparsers) -> None:
 
 
 def _check(args) -> None:
-    for name in ("runs", "iterations", "steps"):
-        v = getattr(args, name)
-        if v is not None and v <= 0:
-            raise QlabError(f"--{name} must be > 0, got {v}")
     for name in ("epsilon", "gamma", "threshold"):
         v = getattr(args, name)
         if v is not None and not math.isfinite(v):
@@ -78,8 +81,6 @@ def _check(args) -> None:
         raise QlabError(f"--gamma must lie in [0, 1), got {args.gamma}")
     if not 0.0 <= args.epsilon <= 1.0:
         raise QlabError(f"--epsilon must lie in [0, 1], got {args.epsilon}")
-    if args.seed < 0:
-        raise QlabError(f"--seed must be >= 0, got {args.seed}")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise QlabError(f"--out {args.out} is a file, not a folder")
 
@@ -101,9 +102,6 @@ def run(args) -> int:
 
     _check(args)
     which = STUDIES if args.study == "all" else (args.study,)
-    needs_db = any(s in which for s in ("alpha", "curves"))
-    if needs_db and not Path(args.db).is_file():
-        raise QlabError(f"{args.db}: no such reward database (pass --db)")
     out: dict = {}
     if "alpha" in which:
         out["alpha"] = S.alpha_study(
@@ -117,8 +115,6 @@ def run(args) -> int:
             threshold=S.STUDY_THRESHOLD if args.threshold is None else args.threshold,
             quick=args.quick,
         )
-    if "two-mode" in which:
-        out["two_mode"] = S.two_mode_study(iterations=args.iterations, seed=args.seed, quick=args.quick)
     if "curves" in which:
         out["curves"] = S.learning_curves(
             args.db,
@@ -146,10 +142,6 @@ def _save(folder: Path, out: dict) -> list[Path]:
         fig, ax = new_figure(7.0, 4.5)
         S.plot_alpha_box(out["alpha"], ax)
         paths.append(save_figure(fig, folder / "studies-alpha.png"))
-    if "two_mode" in out:
-        fig, ax = new_figure(6.4, 4.0)
-        S.plot_two_mode(out["two_mode"], ax)
-        paths.append(save_figure(fig, folder / "studies-two-mode.png"))
     if "curves" in out:
         fig, ax = new_figure(7.0, 4.0)
         S.plot_learning_curves(out["curves"], ax)
@@ -176,15 +168,6 @@ def _print(out: dict, written: list[Path]) -> None:
                 f"  form fixed median {r['stable_median']:7.0f}  at threshold {a['default_threshold']:g}: "
                 f"{r['median_at_default_threshold']:.0f}  final {r['final_mean_median']:.3f} {a['unit']}/step, "
                 f"{r['q_star_runs']}/{a['runs']} in Q*'s form"
-            )
-    if "two_mode" in out:
-        t = out["two_mode"]
-        print(f"two-mode   17x17 grid world, {t['iterations']} iterations, convergence ratio Q / Q* (mean +/- std)")
-        for k, n in enumerate(t["trials"]):
-            q, m = t["q"], t["two_mode"]
-            print(
-                f"  {n:>5d} trials  Q {q['mean'][k]:.4f} +/- {q['std'][k]:.4f}   two-mode {m['mean'][k]:.4f} "
-                f"+/- {m['std'][k]:.4f}   difference {t['difference'][k]:+.4f}"
             )
     if "curves" in out:
         c = out["curves"]

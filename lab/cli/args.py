@@ -1,0 +1,122 @@
+"""Argument types and parent parsers shared by every verb, so one word means one thing everywhere.
+
+Vocabulary (the same in ``qlab`` and ``qlab-analyze``):
+
+- ``DB``: a reward database by name (``caterpillar-flat``, see ``qlab list``) or by path;
+- ``--cycle 2,14,20``: a posture cycle (a motion form), executed round and round;
+- ``--postures 12,2,14``: a posture sequence, executed once in order;
+- ``--steps N``: learning steps (updates) per run; ``--transitions N``: transitions executed
+  in PyBullet; ``--runs N``: independent runs; ``--seed S``: the root seed of everything random;
+- counts accept ``100000``, ``1e5`` or ``100_000``.
+
+Every type raises :class:`argparse.ArgumentTypeError`, which argparse prints as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from pathlib import Path
+
+__all__ = ["count", "seed", "database", "cycle", "sequence", "number", "seed_parent", "json_parent"]
+
+SEED_MAX = 2**63
+
+
+def _integer(text: str, what: str) -> int:
+    t = str(text).strip().replace("_", "")
+    if re.fullmatch(r"[+-]?\d+", t):
+        return int(t)
+    try:
+        v = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+    if not math.isfinite(v) or v != int(v):
+        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}")
+    return int(v)
+
+
+def count(what: str, *, minimum: int = 1, maximum: int = 10**9):
+    """An integer count in [minimum, maximum]; '1e5' reads as 100000."""
+
+    def parse(text: str) -> int:
+        n = _integer(text, what)
+        if not minimum <= n <= maximum:
+            raise argparse.ArgumentTypeError(f"{what} must lie in [{minimum:,}, {maximum:,}], got {n:,}")
+        return n
+
+    return parse
+
+
+def seed(text: str) -> int:
+    """A root seed in [0, 2**63)."""
+    n = _integer(text, "--seed")
+    if not 0 <= n < SEED_MAX:
+        raise argparse.ArgumentTypeError(f"--seed must lie in [0, 2**63), got {n}")
+    return n
+
+
+def number(what: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False):
+    """A finite float in the stated range."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+        if not ok:
+            lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+            raise argparse.ArgumentTypeError(f"{what} must lie in {lb}{lo:g}, {hi:g}{rb}, got {text}")
+        return v
+
+    return parse
+
+
+def database(text: str) -> Path:
+    """A reward database by name or path, resolved to an existing file."""
+    from lab.errors import QlabError
+    from lab.formats.catalog import find_database
+
+    try:
+        return find_database(text)
+    except QlabError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _ids(text: str, what: str) -> tuple[int, ...]:
+    parts = [p.strip() for p in str(text).replace(" ", ",").split(",") if p.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"{what} needs at least one posture id, e.g. 2,14,20")
+    try:
+        ids = tuple(int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} takes posture ids separated by commas, got {text!r}") from None
+    if any(i < 0 for i in ids):
+        raise argparse.ArgumentTypeError(f"{what}: posture ids are >= 0, got {text!r}")
+    return ids
+
+
+def cycle(text: str) -> tuple[int, ...]:
+    """A posture cycle '2,14,20' (ids are checked against the robot where it is known)."""
+    return _ids(text, "--cycle")
+
+
+def sequence(text: str) -> tuple[int, ...]:
+    """A posture sequence '12,2,14,20'."""
+    return _ids(text, "--postures")
+
+
+def seed_parent() -> argparse.ArgumentParser:
+    """``--seed`` with its one meaning."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--seed", type=seed, default=0, help="root seed of everything random (default 0)")
+    return p
+
+
+def json_parent() -> argparse.ArgumentParser:
+    """``--json``: print one JSON object on stdout (nothing else goes to stdout)."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
