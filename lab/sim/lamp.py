@@ -50,6 +50,9 @@ DESK_CENTER_X = DESK_FRONT_X - DESK_SIZE[0] / 2  # the lamp sits 35 cm from the 
 PERSON_BODY = (0.24, 0.40, 1.45)  # m, torso and legs: depth, width, height
 PERSON_HEAD_R = 0.11  # m, head sphere (top of the head at 1.69 m)
 OBJECT_SIZE = (0.08, 0.08, 0.10)  # m, a mug or a small box
+CAMERA_EYE = (0.35, -1.6, 1.2)  # m, side view of the lamp, the desk's front and the person at the desk
+CAMERA_TARGET = (0.35, 0.0, 1.05)
+CAMERA_FOV_DEG = 55.0
 PARKED = (-20.0, 0.0, -5.0)  # m, where absent bodies are kept (far below the floor, out of every beam)
 
 _LIGHT_ON_RGBA = (1.0, 0.95, 0.45, 1.0)
@@ -497,18 +500,45 @@ class LampScene:
         return float(math.hypot(*self.object_xy_cm))
 
     # ------------------------------------------------------------------ render
-    def render(self, width: int = 320, height: int = 240) -> np.ndarray:
-        """(H, W, 3) uint8 RGB side view of the scene (the person walks in from the right)."""
+    def _camera(self, width: int, height: int) -> tuple:
         c = self._c
         view = c.computeViewMatrix(
-            cameraEyePosition=(0.5, -1.9, 1.2), cameraTargetPosition=(0.5, 0.0, 1.0), cameraUpVector=(0, 0, 1)
+            cameraEyePosition=CAMERA_EYE, cameraTargetPosition=CAMERA_TARGET, cameraUpVector=(0, 0, 1)
         )
-        proj = c.computeProjectionMatrixFOV(fov=45, aspect=width / height, nearVal=0.1, farVal=10.0)
-        img = c.getCameraImage(
+        proj = c.computeProjectionMatrixFOV(fov=CAMERA_FOV_DEG, aspect=width / height, nearVal=0.1, farVal=10.0)
+        return view, proj
+
+    def render(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """(H, W, 3) uint8 RGB side view of the lamp and the desk (the person walks in from the right)."""
+        view, proj = self._camera(width, height)
+        img = self._c.getCameraImage(
             width, height, view, proj, renderer=pybullet.ER_TINY_RENDERER, lightDirection=(0.3, -1.0, 1.0)
         )
         rgb = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
         return np.ascontiguousarray(rgb)
+
+    def project(self, points, width: int = 320, height: int = 240) -> np.ndarray:
+        """(N, 2) pixel coordinates (x right, y down) of world points (m) in :meth:`render`'s image."""
+        view, proj = self._camera(width, height)
+        v = np.asarray(view, dtype=np.float64).reshape(4, 4).T
+        pr = np.asarray(proj, dtype=np.float64).reshape(4, 4).T
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        h = np.c_[pts, np.ones(len(pts))] @ (pr @ v).T
+        ndc = h[:, :2] / h[:, 3:4]
+        return np.c_[(ndc[:, 0] + 1) / 2 * width, (1 - ndc[:, 1]) / 2 * height]
+
+    def beam_points(self, length_m: float) -> np.ndarray:
+        """(3, 3) world points: the sensor, and the ends of the beam cone's upper and lower edge at ``length_m``."""
+        pos, rot = self.sensor_pose()
+        t = math.radians(self.description.cone_half_angle_deg)
+        ax, up = rot[:, 0], rot[:, 2]
+        return np.array(
+            [
+                pos,
+                pos + length_m * (math.cos(t) * ax + math.sin(t) * up),
+                pos + length_m * (math.cos(t) * ax - math.sin(t) * up),
+            ]
+        )
 
     def close(self) -> None:
         """Disconnect the scene's client."""

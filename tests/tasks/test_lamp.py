@@ -421,3 +421,43 @@ def test_plots_return_figures(db):
     assert len(fig.axes) == 3
     fig = plot_sweep(_sweep([200, 100, 150, 300]))
     assert fig.axes
+
+
+def test_render_and_beam_projection(scene):
+    scene.set_posture(81.0, 9.0)
+    img = scene.render(160, 120)
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8 and img.std() > 0
+    px = scene.project(scene.beam_points(0.3), 160, 120)
+    assert px.shape == (3, 2) and np.all(np.isfinite(px))
+    assert px[1:, 1].mean() > px[0, 1]  # the beam points down: its ends lie lower in the image
+
+
+def test_study_database_only_and_claims(db):
+    from analysis.lamp import claims
+    from lab.tasks.lamp.study import learn_behaviours
+
+    out = learn_behaviours(["light"], ["database"], scenarios=40, db=db)
+    d = out["behaviours"]["light"]["database"]
+    assert 0.0 <= d["goal_rate"] <= 1.0 and d["random_goal_rate"] <= 0.2
+    assert out["q"]["light"]["database"].shape == (1000, 6)
+    json.dumps(d)
+    verdicts = claims({"behaviours": {"light": d}})
+    assert [c["section"].split()[0:2] for c in verdicts] == [["[Lamp", "robot]"]] * 4
+    assert all(c["verdict"] in ("reproduced", "partly", "not reproduced") for c in verdicts)
+    with pytest.raises(QlabError):
+        learn_behaviours(["light"], ["telepathy"], scenarios=1, db=db)
+
+
+def test_sweep_is_deterministic_and_judges_convergence(db):
+    from lab.tasks.lamp.learning import sweep
+
+    a = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
+    b = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
+    a.pop("wall_s"), b.pop("wall_s")
+    assert a == b
+    assert [p["alpha"] for p in a["per_alpha"]] == [0.5, 1.0]
+    for p in a["per_alpha"]:
+        assert len(p["scenarios"]) == 2 and len(p["goal_rate"]) == 2
+        assert p["censored"] == sum(c is None for c in p["scenarios"])
+    with pytest.raises(QlabError):
+        sweep(db, "person", alphas=(1.5,), seeds=1)

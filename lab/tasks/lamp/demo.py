@@ -18,14 +18,27 @@ from lab.tasks.lamp.scenarios import Timeline, demo_timeline
 
 __all__ = ["run_demo", "label_frame"]
 
+BEAM_DRAWN_M = 0.35  # m, length of the beam cone drawn on frames
 _LAYER_RGB = {"ready": (90, 90, 90), "person": (30, 90, 200), "light": (200, 140, 0), "stop": (190, 30, 30)}
 
 
-def label_frame(frame: np.ndarray, rec: TickRecord) -> np.ndarray:
-    """The frame with the tick's winning layer, its action, the sonar reading and the light written on it."""
+def label_frame(frame: np.ndarray, rec: TickRecord, beam_px: np.ndarray | None = None) -> np.ndarray:
+    """The frame with the tick's winning layer, its action, the sonar reading and the light written on it.
+
+    ``beam_px``: (3, 2) pixels of the sensor and of its beam cone's edges (see
+    :meth:`lab.sim.lamp.LampScene.beam_points`); the cone is drawn, yellow when the light is on.
+    """
     from PIL import Image, ImageDraw
 
-    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8)).convert("RGBA")
+    if beam_px is not None:
+        overlay = Image.new("RGBA", img.size, (0, 0, 0, 0))
+        od = ImageDraw.Draw(overlay)
+        poly = [tuple(float(v) for v in p) for p in beam_px]
+        fill = (255, 220, 60, 110) if rec.light else (60, 160, 90, 60)
+        od.polygon(poly, fill=fill, outline=(255, 190, 0, 200) if rec.light else (40, 120, 60, 160))
+        img = Image.alpha_composite(img, overlay)
+    img = img.convert("RGB")
     d = ImageDraw.Draw(img)
     d.rectangle((0, 0, img.width, 30), fill=(255, 255, 255))
     sonar = "no echo" if rec.distance_cm is None else f"{rec.distance_cm:.0f} cm"
@@ -70,7 +83,9 @@ def run_demo(
 
     def observer(rec: TickRecord) -> None:
         if render:
-            frames.append(label_frame(backend.scene.render(*size), rec))
+            scene = backend.scene
+            beam = scene.project(scene.beam_points(BEAM_DRAWN_M), *size)
+            frames.append(label_frame(scene.render(*size), rec, beam))
         bar.update()
 
     try:
