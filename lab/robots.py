@@ -1,7 +1,7 @@
 """Robots as data: a URDF plus a ``robot.toml`` beside it, loaded into a validated spec.
 
 The spec derives everything else from the description file (STYLE.md practice 2): the posture
-table (id <-> joint angles, SPEC.md section 3), the held joints, the servo limits and the
+table (id <-> joint angles, docs/postures.md), the held joints, the servo limits and the
 symmetry maps. Adding a robot needs a folder with a URDF and a ``robot.toml``; no code.
 
 Example:
@@ -134,7 +134,7 @@ class RobotSpec:
     measured_point: str = MEASURED_POINT_COM  # "com" (centre of mass) or a link whose origin is tracked
     calibration: Path | None = None  # the calibration record the servo numbers come from, if any
 
-    # ----- posture ids (SPEC.md section 3) -------------------------------------------------
+    # ----- posture ids (docs/postures.md) --------------------------------------------------
     @property
     def n_postures(self) -> int:
         """Number of postures S (product of the grid sizes)."""

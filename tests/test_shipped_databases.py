@@ -37,7 +37,7 @@ def test_shipped_database_matches_current_robot(path: Path):
         "rebuild with `qlab build --preset paper --restart`"
     )
     assert np.array_equal(db.postures, robot.posture_table)
-    assert db.complete and db.n_repeats == (16 if db.robot == "caterpillar" else 4)
+    assert db.complete and db.n_repeats == 16  # the paper preset: 16 repeats for every robot and terrain
 
 
 @pytest.mark.slow
@@ -59,3 +59,35 @@ def test_reexecuting_transitions_reproduces_samples(path: Path):
         assert np.array_equal(db.samples["steps"][r, res["start"], res["target"]], res["steps"])
         checked += len(res["dx"])
     assert checked == 20
+
+
+STARFISH = REPO / "databases" / "starfish-flat.h5"
+
+
+def test_starfish_database_is_symmetric_under_the_90_degree_turn():
+    """A transition and its image under rotate_90 moved the robot alike: dx, dy >= 0.99, dyaw >= 0.95."""
+    from lab.calibration import _rotation_correlations
+
+    corr = _rotation_correlations(reward_db.read(STARFISH), "rotate_90")
+    assert corr["dx"] >= 0.99 and corr["dy"] >= 0.99, corr
+    assert corr["dyaw"] >= 0.95, corr
+
+
+def test_symmetry_check_fails_on_data_without_the_symmetry():
+    """The same check on a starfish table whose images are shuffled: the correlations collapse."""
+    from lab.calibration import _rotation_correlations
+
+    db = reward_db.read(STARFISH)
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(db.n_states)
+    shuffled = type("DB", (), {"robot": db.robot, "mean": {k: db.mean[k][np.ix_(perm, perm)] for k in ("dx", "dy", "dyaw")}})
+    corr = _rotation_correlations(shuffled, "rotate_90")
+    assert corr["dyaw"] < 0.5 and min(corr["dx"], corr["dy"]) < 0.9, corr
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_database_cites_the_calibration_record(path: Path):
+    db = reward_db.read(path)
+    robot = load_robot(db.robot)
+    assert robot.calibration is not None
+    assert db.robot_files[robot.calibration.name] == robot.calibration.read_bytes()

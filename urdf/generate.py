@@ -14,7 +14,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-# AI-Motor (Megarobotics AI-1001) servo module, SPEC.md section 3: box 52 x 32 x 38 mm, 45 g,
+# AI-Motor (Megarobotics AI-1001) servo module ([Hara] Fig. 1-2): box 52 x 32 x 38 mm, 45 g,
 # stall torque ~10 kgf*cm = 0.98 N*m, no-load speed 0.2 s / 60 deg at the rated supply.
 SERVO = (0.052, 0.032, 0.038)  # m (length along the chain, width, height)
 SERVO_MASS = 0.045  # kg

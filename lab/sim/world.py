@@ -1,10 +1,10 @@
 """A PyBullet world: one DIRECT client, one terrain, one robot, and the transition executor.
 
-This is the only layer that touches PyBullet (SPEC.md section 2). The builder asks a world to
+This is the only layer that touches PyBullet (with lab.tasks). The builder asks a world to
 settle the robot and execute transitions and gets small :class:`TransitionResult` records back
 (STYLE.md practice 4). A world is built once and reused for many transitions.
 
-Measurement (SPEC.md section 5): from a settled posture, every actuated joint is commanded to
+Measurement (docs/postures.md): from a settled posture, every actuated joint is commanded to
 the target posture with position control limited to the servo's stall torque and no-load speed;
 the world steps until the joints are within tolerance and the body is at rest (or a time cap)
 and reports, in the robot's heading frame at the start of the transition, the travel of the
@@ -103,7 +103,7 @@ class WorldConfig:
 
 @dataclass(frozen=True, slots=True)
 class TransitionResult:
-    """What one transition did to the robot (SPEC.md section 5), heading frame at its start."""
+    """What one transition did to the robot, in its heading frame at the start of the transition."""
 
     start: int  # posture id before
     target: int  # posture id commanded
