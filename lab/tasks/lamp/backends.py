@@ -257,7 +257,7 @@ def build_database(
         raise QlabError(f"repeats must be an integer >= 1, got {repeats!r}")
     if not configurations:
         raise QlabError("build_database needs at least one scene configuration")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     own = scene is None
     scene = scene if scene is not None else LampScene(description)
     rng = make_rng(seed)
@@ -303,6 +303,7 @@ def build_database(
             "seed": seed,
             "execute_s": t_exec,
             "total_s": time.perf_counter() - t0,
+            "total_cpu_s": time.process_time() - c0,
         }
     finally:
         if own:

@@ -101,6 +101,7 @@ class LearningResult:
         converged: scenario of convergence (1-based), None if not within the run.
         threshold: perturbation threshold; window: points in a row.
         wall_s: wall time of the run (s).
+        cpu_s: CPU time of the process during the run (s; the fair figure on a shared machine).
     """
 
     behaviour: str
@@ -118,6 +119,7 @@ class LearningResult:
     threshold: float
     window: int
     wall_s: float
+    cpu_s: float = float("nan")
 
     @property
     def scenarios(self) -> int:
@@ -143,6 +145,7 @@ class LearningResult:
             "threshold": self.threshold,
             "window": self.window,
             "wall_s": self.wall_s,
+            "cpu_s": self.cpu_s,
             "accumulated": self.accumulated.tolist(),
             "perturbation": [None if not np.isfinite(x) else float(x) for x in self.perturbation],
             "reward": self.reward.tolist(),
@@ -198,7 +201,7 @@ def learn(
     acc, rew, at_goal = [], [], []
     pert = []
     conv = None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(
         total=scenarios,
         desc=f"learn {behaviour} ({backend.method})",
@@ -252,6 +255,7 @@ def learn(
         threshold=float(threshold),
         window=int(window),
         wall_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - c0,
     )
 
 
@@ -340,7 +344,7 @@ def sweep(
         raise QlabError("the sweep needs at least one learning rate")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise QlabError(f"seeds must be an integer >= 1, got {seeds!r}")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     children = spawn(seed, seeds)
     per = []
     bar = tqdm(total=len(alphas) * seeds, desc="lamp sweep", unit="run", disable=not progress)
@@ -390,6 +394,7 @@ def sweep(
         "epsilon": DEFAULTS["epsilon"],
         "per_alpha": per,
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
     }
 
 

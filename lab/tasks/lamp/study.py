@@ -46,10 +46,11 @@ def learn_behaviours(
         progress: progress bars on stderr.
 
     Returns:
-        {"database_s": build time (s, 0 if given or unused), "behaviours": {b: {method: the
-        run's ``to_dict()`` plus "goal_rate" and "random_goal_rate" (fractions of 25 starts in
-        the scene), "comparison" (both methods): compare_policies plus
-        "online_over_database_wall"}}, "q": {b: {method: (1000, 6) Q}}}.
+        {"database_s", "database_cpu_s": build wall and CPU time (s, 0 if given or unused),
+        "behaviours": {b: {method: the run's ``to_dict()`` plus "goal_rate" and
+        "random_goal_rate" (fractions of 25 starts in the scene), "comparison" (both methods):
+        compare_policies plus
+        "online_over_database_wall" and "_cpu" (build included)}}, "q": {b: {method: (1000, 6) Q}}}.
     """
     from lab.tasks.lamp.backends import DatabaseBackend, SceneBackend, build_database
     from lab.tasks.lamp.scenarios import database_configurations
@@ -60,12 +61,12 @@ def learn_behaviours(
     for m in methods:
         if m not in METHODS:
             raise QlabError(f"unknown method {m!r}; choose one of {', '.join(METHODS)}")
-    db_s = 0.0
+    db_s = db_cpu = 0.0
     if "database" in methods and db is None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         db = build_database(database_configurations(), seed=seed, description=description, progress=progress)
-        db_s = time.perf_counter() - t0
-    out = {"database_s": db_s, "behaviours": {}, "q": {}}
+        db_s, db_cpu = time.perf_counter() - t0, time.process_time() - c0
+    out = {"database_s": db_s, "database_cpu_s": db_cpu, "behaviours": {}, "q": {}}
     judge = SceneBackend(noise_rng=make_rng(seed + 7), description=description)
     try:
         for b in behaviours:
@@ -88,6 +89,7 @@ def learn_behaviours(
                 res["comparison"] = {
                     **compare_policies(qs["online"], qs["database"]),
                     "online_over_database_wall": res["online"]["wall_s"] / max(1e-9, res["database"]["wall_s"] + db_s),
+                    "online_over_database_cpu": res["online"]["cpu_s"] / max(1e-9, res["database"]["cpu_s"] + db_cpu),
                 }
             out["behaviours"][b] = res
             out["q"][b] = qs
