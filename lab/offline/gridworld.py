@@ -28,6 +28,14 @@ State id = 17 * row + col. Actions: 0 north (row - 1), 1 south, 2 east (col + 1)
 action that would leave the grid does not exist, so edge cells have 3 actions (corners 2).
 Entering the success state gives +100, entering a fail state -100 (a failure), every other
 step 0; success and fail states are terminal.
+
+Two further layouts of the same kind (:data:`LAYOUTS`: "bars", "scatter") test whether a
+finding depends on the drawing. The comparison of [Park 2004] Fig. 3 lives here too, once, for
+the CLI, the studies and the report: :func:`compare` (one layout: convergence ratio per trial
+count of Q-learning and two-mode Q-learning, with the spread over iterations, the trials cut by
+the safeguard cap, and Q-learning at two-mode's update counts), :func:`study` (several layouts)
+and :func:`better_learner` (the one rule for "which learner is better"). Every parameter the
+paper leaves open has its default in :data:`GRID_DEFAULTS`.
 """
 
 from __future__ import annotations
