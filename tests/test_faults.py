@@ -332,6 +332,22 @@ def test_damaged_and_swapped_checkpoint_units_are_redone(tmp_path, toml):
     assert s.path.read_bytes() == ref.path.read_bytes()
 
 
+def _dying_unit(config_dict, unit, limit=None):
+    if unit == 5:
+        os._exit(3)  # a worker killed mid-unit (out of memory, kill -9 of one process)
+    return fake_unit(config_dict, unit, limit)
+
+
+def test_a_worker_that_dies_is_one_line_and_the_build_resumes(tmp_path, toml):
+    out = tmp_path / "out"
+    with pytest.raises(QlabError, match="a worker process of the inchworm-flat.h5 build died") as exc:
+        build([fcfg(toml)], out, workers=2, progress=False, unit_fn=_dying_unit, created_utc=CREATED)
+    assert "\n" not in str(exc.value) and "inchworm-flat.h5" not in names(out)
+    (ref,) = fbuild([fcfg(toml)], tmp_path / "ref")
+    (s,) = fbuild([fcfg(toml)], out)
+    assert names(out) == ["inchworm-flat.h5"] and s.path.read_bytes() == ref.path.read_bytes()
+
+
 def test_checkpoint_unit_of_the_wrong_tour_position_is_refused(tmp_path, toml):
     cfg = fcfg(toml)
     plan = make_plan(cfg)
