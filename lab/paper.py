@@ -77,10 +77,10 @@ def cite(key: str) -> str:
 # and none for the starfish): enough for >= 95 % of runs to end on the greedy cycle of Q* (the
 # exact solution of the problem they learn) and for the convergence criterion to fire within the
 # budget. Measured over 40 runs on the shipped databases: the caterpillar is on Q*'s cycle in
-# 97.5 % of runs at 10000 steps and converges (threshold 3e-4 per update) by a median 22700 and
-# 95th percentile 25000-28000 steps; the starfish is on it in 17-47 % of runs at 100000 steps,
-# 100 % at 300000, and converges by a median 324000-354000 and 95th percentile 363000-396000
-# steps (rewards rx and ry). The docs' learning page has the commands.
+# 97.5-100 % of runs at 10000 steps and converges (threshold 3e-4 per update) by a median of
+# 21100-24200 and a 95th percentile of 25100-28700 steps; the starfish is on it in 17-47 % of
+# runs at 100000 steps, 100 % at 300000, and converges by a median of 323700-353800 and a 95th
+# percentile of 362600-396100 steps (rewards rx and ry). The docs' learning page has the commands.
 LEARNING = MappingProxyType(
     {
         "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 40000, "runs": 3}),
