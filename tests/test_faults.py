@@ -659,6 +659,13 @@ def test_results_file_is_checked_like_a_database(tiny_db, tmp_path, capsys):
         dst.write_bytes(bytes(data))
 
     cases["flipped byte"] = (flipped_q, "is corrupt")
+    cases["newer version"] = (_edit("format_version", np.int64(3)), "upgrade qlab")
+    old = tmp_path / "v1.h5"  # a version-1 file (no checksums required, no fingerprint) is still read
+    shutil.copy(res, old)
+    with h5py.File(old, "r+") as f:
+        del f.attrs[h5io.DIGEST_ATTR]
+        f.attrs["format_version"] = np.int64(1)
+    assert read_results(old).runs[0].q.shape == read_results(res).runs[0].q.shape
     for kind, (make, fragment) in cases.items():
         bad = tmp_path / f"{kind.replace(' ', '_')}.h5"
         make(res, bad)
