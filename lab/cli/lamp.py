@@ -97,7 +97,13 @@ def register(subparsers) -> None:
         q.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
         q.add_argument("--json", action="store_true", help="print one JSON object")
 
-    b = _parser(sub, "build", "build the lamp's reward database", "Build the lamp's reward database.", BUILD_EXAMPLE)
+    b = _parser(
+        sub,
+        "build",
+        "build the lamp's reward database",
+        "Build the lamp's reward database: every (posture, action) executed in the scene, the sonar read everywhere.",
+        BUILD_EXAMPLE,
+    )
     b.add_argument("--out", type=Path, required=True, help="the .npz file to write")
     b.add_argument("--repeats", type=int, default=10, help="noisy sonar readings per posture (default 10)")
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
@@ -107,7 +113,12 @@ def register(subparsers) -> None:
     b.set_defaults(func=run_build)
 
     lrn = _parser(
-        sub, "learn", "learn the lamp's behaviours", "Learn the lamp's behaviours by Q-learning.", LEARN_EXAMPLE
+        sub,
+        "learn",
+        "learn the lamp's behaviours",
+        "Learn the lamp's behaviours by Q-learning ([Lamp robot] 3-1: alpha 0.5, gamma 0.5, epsilon 0.1) "
+        "and judge them in the scene.",
+        LEARN_EXAMPLE,
     )
     lrn.add_argument("--behaviour", default="person", help="person, light or all (default person)")
     lrn.add_argument("--method", default="database", help="online, database or both (default database)")
@@ -117,10 +128,19 @@ def register(subparsers) -> None:
     common_learning(lrn)
     lrn.set_defaults(func=run_learn)
 
-    sw = _parser(sub, "sweep", "scenarios to converge per learning rate", "The learning-rate sweep.", SWEEP_EXAMPLE)
+    sw = _parser(
+        sub,
+        "sweep",
+        "scenarios to converge per learning rate",
+        "Scenarios to converge per learning rate, several seeds each, learned on the lamp's reward database "
+        "([Lamp robot] Fig. 10).",
+        SWEEP_EXAMPLE,
+    )
     sw.add_argument("--behaviour", default="person", help="person or light (default person)")
     sw.add_argument(
-        "--alphas", default=",".join(f"{a:g}" for a in LAMP_PARAMS["learning_rates"]), help="learning rates"
+        "--alphas",
+        default=",".join(f"{a:g}" for a in LAMP_PARAMS["learning_rates"]),
+        help="comma-separated learning rates in (0, 1] (default 0.25,0.5,0.75,1)",
     )
     sw.add_argument("--seeds", type=int, default=20, help="runs per learning rate (default 20)")
     sw.add_argument("--max-scenarios", type=int, default=1000, help="cap per run (default 1000)")
@@ -128,7 +148,13 @@ def register(subparsers) -> None:
     common_learning(sw)
     sw.set_defaults(func=run_sweep)
 
-    r = _parser(sub, "run", "run the learned behaviours under subsumption", "Run the scripted scene.", RUN_EXAMPLE)
+    r = _parser(
+        sub,
+        "run",
+        "run the learned behaviours under subsumption",
+        "Run the learned behaviours under the subsumption coordinator in the scripted scene, tick by tick.",
+        RUN_EXAMPLE,
+    )
     r.add_argument("--q", type=Path, help="Q tables from 'qlab lamp learn --behaviour all --out'")
     r.add_argument("--gif", type=Path, help="write an animated GIF of the run (winning layer on every frame)")
     common_learning(r)
