@@ -86,7 +86,8 @@ def test_better_learner_rule():
     # a difference inside the spread is no verdict (this is the test that must be able to fail)
     v = better_learner(q, [0.31, 0.28, 0.32, 0.30])
     assert v["better"] == "neither" and abs(v["z"]) < 2
-    assert better_learner([0.3], [0.9])["better"] == "neither"  # one iteration: spread unknown
+    one = better_learner([0.3], [0.9])
+    assert one["better"] == "neither" and one["z"] is None and one["se"] is None  # one iteration: spread unknown
     v = better_learner(q, [0.35] * 4)
     assert v["two_mode_ahead"] == 1.0 and v["relative"] == pytest.approx(0.05 / 0.30)
 
@@ -146,6 +147,11 @@ def test_cli_gridworld_json(capsys):
             assert lay[key]["cut"] == [0, 0]
         assert lay["q"]["mean"][1] > lay["q"]["mean"][0]  # more trials, closer to Q*
         assert len(lay["per_trial"]) == len(lay["per_update"]) == 2
+
+
+def test_cli_gridworld_json_is_strict_with_one_iteration(capsys):
+    assert lab.cli.run(["gridworld", "--trials", "5", "--iterations", "1", "--layouts", "bars", "--json"]) == 0
+    json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
 
 
 def test_cli_gridworld_human(capsys):

@@ -244,7 +244,8 @@ def better_learner(q_ratios, two_mode_ratios, *, z: float = BETTER_Z) -> dict:
         ``{"better": "two-mode" | "q" | "neither", "difference": mean two-mode - mean Q,
         "relative": difference / mean Q, "se": its standard error, "z": difference / se,
         "two_mode_ahead": share of iterations i where two-mode's ratio beats Q's}``. With fewer
-        than 2 iterations on either side the spread is unknown and ``better`` is "neither".
+        than 2 iterations on either side the spread is unknown: ``better`` is "neither" and
+        ``se`` and ``z`` are None (as is any value that is not finite).
     """
     a = np.asarray(q_ratios, dtype=np.float64)
     b = np.asarray(two_mode_ratios, dtype=np.float64)
@@ -264,12 +265,16 @@ def better_learner(q_ratios, two_mode_ratios, *, z: float = BETTER_Z) -> dict:
         zval = diff / se
         better = "two-mode" if zval > z else ("q" if zval < -z else "neither")
     n = min(a.size, b.size)
+
+    def finite(x: float) -> float | None:  # JSON has no NaN or infinity: unknown is null
+        return float(x) if np.isfinite(x) else None
+
     return {
         "better": better,
         "difference": diff,
-        "relative": diff / float(a.mean()) if a.mean() != 0 else float("nan"),
-        "se": se,
-        "z": float(zval),
+        "relative": finite(diff / float(a.mean())) if a.mean() != 0 else None,
+        "se": finite(se),
+        "z": finite(zval),
         "two_mode_ahead": float(np.mean(b[:n] > a[:n])),
     }
 
