@@ -243,7 +243,7 @@ class SessionResult:
             "fraction_converged": self.fraction_converged,
             "converged_step": self.converged_step,
             "changed_after_convergence": int(self.changed_after_convergence.sum()),
-            "updates_per_second": self.updates_per_second,
+            "updates_per_second": self.updates_per_second if math.isfinite(self.updates_per_second) else None,
             "wall_seconds": self.wall_seconds,
             "runs": runs,
         }
