@@ -247,7 +247,10 @@ def run(args) -> int:
         f"converged  {cs} (threshold {res.threshold:g} per update, 20 points in a row); "
         f"form changed after convergence in {late} run(s)"
     )
-    print(f"speed      {res.updates_per_second / 1e6:.1f} M updates/s")
+    from lab.offline.compiled import backend
+
+    how = "ahead-of-time kernels" if backend() == "aot" else "numba JIT kernels (qlab compile starts faster)"
+    print(f"speed      {res.updates_per_second / 1e6:.1f} M updates/s, {how}")
     if args.out:
         print(f"wrote      {args.out}")
     return 0
