@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -69,6 +70,8 @@ def _run(tmp_path, mode: str) -> dict:
 
 @pytest.fixture(scope="module")
 def built():
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler on this machine: the ahead-of-time build needs one (the JIT path does not)")
     path = compiled.aot_path()
     if not path.is_file():
         assert lab.cli.run(["compile"]) == 0
