@@ -166,3 +166,25 @@ def test_offline_simulator_never_imports_pybullet():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "ok"
+
+
+def test_arrays_are_c_ordered_for_the_kernels(cat_db):
+    mdp = TabularMDP.from_database(cat_db)
+    for name in ("next_state", "reward", "failure", "valid", "physical"):
+        assert getattr(mdp, name).flags.c_contiguous, name
+
+
+def test_to_arrays_shapes_and_invalid_actions():
+    valid = np.array([[True, False], [True, True], [True, True]])
+    mdp = tiny(valid=valid)
+    arrays = mdp.to_arrays()
+    assert arrays.P.shape == (3, 2, 3) and arrays.R.shape == (3, 2) and arrays.absorbing is None
+    np.testing.assert_allclose(arrays.P.sum(axis=2), 1.0)
+    assert arrays.P[0, 1, 0] == 1.0  # an invalid action is a self-loop ...
+    assert arrays.R[0, 1] == arrays.invalid_reward < mdp.reward[valid].min() - 1e5  # ... far below every reward
+    assert arrays.by_action().shape == (2, 3, 3)
+    sparse = mdp.to_arrays(sparse=True)
+    np.testing.assert_array_equal(sparse.P.toarray().reshape(3, 2, 3), arrays.P)
+    assert [m.shape for m in sparse.by_action()] == [(3, 3), (3, 3)]
+    with pytest.raises(QlabError, match="finite"):
+        mdp.to_arrays(invalid_reward=float("-inf"))
