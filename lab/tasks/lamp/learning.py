@@ -5,8 +5,10 @@ scenario is repeated; after every scenario the accumulated Q table (the sum of t
 1000 x 6 Q entries) is recorded (Fig. 7), the reward is followed every 10 scenarios (Fig. 8),
 and the perturbation of the accumulated Q table between scenarios (Fig. 9) judges convergence:
 converged when it stays under a threshold 20 times in a row. The criterion is the one the
-off-line learners use (:func:`lab.offline.evaluation.convergence_step`), with the
-perturbation per Q entry as defined there; the threshold is qlab's (:data:`THRESHOLD`).
+off-line learners use (:func:`lab.offline.evaluation.convergence_step`). The lamp's evaluation
+point is the scenario (every scenario has the same 40 ticks), and its perturbation is the change
+per Q entry, so the threshold (:data:`THRESHOLD`, qlab's: the paper gives none) reads the same for
+any table size; the off-line learners divide by the updates between their points instead.
 
 The agent is :class:`lab.offline.agents.QAgent`; the loop drives it tick by tick on a backend
 (:mod:`.backends`), the same loop on-line (PyBullet) and off-line (the lamp's database).
@@ -72,7 +74,7 @@ def state_of(obs) -> int:
 
 
 def perturbation(accumulated: np.ndarray) -> np.ndarray:
-    """(n,) |A_i - A_(i-1)| per Q entry (NaN at the first scenario), as the off-line evaluation defines it."""
+    """(n,) |A_i - A_(i-1)| / 6000: the accumulated Q table's change per Q entry (NaN at the first scenario)."""
     acc = np.asarray(accumulated, dtype=np.float64)
     out = np.full(acc.size, np.nan)
     out[1:] = np.abs(np.diff(acc)) / (N_STATES * N_ACTIONS)
