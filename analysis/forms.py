@@ -700,7 +700,7 @@ def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0",
     ax.set_ylabel("greedy motion form")
     ax.grid(axis="x", alpha=0.3)
     final = history.final_form
-    ax.set_title(f"run {history.run}: motion form during learning (final: Type {names[final]})", fontsize=9)
+    ax.set_title(f"run {history.run + 1}: motion form during learning (final: Type {names[final]})", fontsize=9)
 
 
 def plot_timeline_runs(histories: Sequence[RunForms], names: dict, ax, *, top: int = 8) -> None:
@@ -746,7 +746,7 @@ def plot_timeline_runs(histories: Sequence[RunForms], names: dict, ax, *, top: i
         handles.append(Patch(color=other, label=f"{len(stats) - top} other forms"))
     ax.legend(handles=handles, fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.set_yticks(range(len(histories)))
-    ax.set_yticklabels([f"run {h.run}" for h in histories], fontsize=7)
+    ax.set_yticklabels([f"run {h.run + 1}" for h in histories], fontsize=7)
     ax.set_ylim(len(histories) - 0.5, -0.5)
     last = max(h.steps[-1] for h in histories)
     ax.set_xlim(0, last * 1.01)
