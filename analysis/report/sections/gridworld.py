@@ -58,6 +58,40 @@ def _resampled(ev, rng) -> dict:
     return {k: (rng.choice(q, len(q)), rng.choice(tm, len(tm))) for k, (q, tm) in ev.items()}
 
 
+def plot_comparison(st: dict):
+    """Grouped bars: per layout and trial count, Q-learning, two-mode and Q at equal updates."""
+    from analysis.style import new_figure
+
+    layouts = list(st["layouts"])
+    fig, axes = new_figure(4.0 * len(layouts), 3.8, ncols=len(layouts), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, lay in zip(axes, layouts, strict=True):
+        r = st["layouts"][lay]
+        x = np.arange(len(r["trials"]))
+        bars = [("q", "Q-learning", "#4c72b0", None), ("two_mode", "two-mode", "#c44e52", None)]
+        if "q_equal_updates" in r:
+            bars.append(("q_equal_updates", "Q, equal updates", "white", "#4c72b0"))
+        w = 0.8 / len(bars)
+        for k, (key, label, color, edge) in enumerate(bars):
+            ax.bar(
+                x + (k - (len(bars) - 1) / 2) * w,
+                r[key]["mean"],
+                w,
+                yerr=r[key]["std"],
+                color=color,
+                edgecolor=edge or color,
+                label=label,
+                capsize=2,
+            )
+        ax.set_xticks(x, [str(t) for t in r["trials"]])
+        ax.set_xlabel("trials")
+        ax.set_title(f"layout {lay}", fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("convergence ratio Q / Q*")
+    axes[0].legend(fontsize=8)
+    return fig
+
+
 @SECTIONS.add("gridworld", order=60)
 def build(ctx: Context) -> Section:
     """Run the comparison on three layouts and judge the paper's claim."""
@@ -108,6 +142,14 @@ def build(ctx: Context) -> Section:
                 "trial length two-mode / Q",
             ],
             rows,
+        )
+    )
+    fig = plot_comparison(st)
+    s.figures.append(
+        (
+            ctx.figure("gridworld_ratios.png", fig),
+            f"Convergence ratio Q / Q* after 300, 1000 and 3000 trials, mean and standard deviation over {iterations} "
+            "iterations, per layout; open bars: Q-learning given as many updates as two-mode made.",
         )
     )
     cut = sum(sum(r[k]["cut"][i] for k in ("q", "two_mode")) for r in st["layouts"].values() for i in range(3))
