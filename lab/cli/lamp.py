@@ -57,6 +57,8 @@ action, the sonar reading (cm), the servo angles and the light. Without --q the 
 are first learned on the lamp's reward database (2000 scenarios each, about 10 s).
 """
 
+RUN_LEARNING_SCENARIOS = 2000  # enough for both greedy behaviours to reach their goal from every start (docs/lamp.md)
+
 BUILD_EXAMPLE = """\
 example:
   qlab lamp build --out lamp-db.npz --repeats 10
@@ -369,7 +371,11 @@ def run_run(args) -> int:
         db = _database(args)
         q = {
             b: learn(
-                DatabaseBackend(db, noise_rng=make_rng(args.seed + 1)), b, scenarios=1000, seed=args.seed, progress=True
+                DatabaseBackend(db, noise_rng=make_rng(args.seed + 1)),
+                b,
+                scenarios=RUN_LEARNING_SCENARIOS,
+                seed=args.seed,
+                progress=True,
             ).q
             for b in LEARNED
         }
