@@ -999,3 +999,61 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
         wall_seconds=time.perf_counter() - t_start,
         redone_units=job.redone,
     )
+
+
+# ----- hook for the adaptive build ---------------------------------------------------------
+def run_walk(config_dict: dict, walk, session: int) -> dict:
+    """Execute an arbitrary walk of postures as one work unit (the adaptive build's unit).
+
+    The same world, rig perturbation, settle-in, failure handling and rebase policy as
+    :func:`run_unit`: the robot settles at ``walk[0]`` and executes ``walk[1:]`` in order;
+    ``session`` plays the part of the repeat index (it seeds the rig perturbation), so a walk's
+    result depends only on the config, the walk and the session.
+
+    Args:
+        config_dict: :meth:`BuildConfig.to_dict` of the build.
+        walk: posture ids, at least two.
+        session: rig session index (>= 0).
+
+    Returns:
+        The arrays of :func:`run_unit` (``unit`` holds ``session``).
+    """
+    from lab.sim.world import World
+
+    t0 = time.perf_counter()
+    config = BuildConfig.from_dict(config_dict)
+    plan = make_plan(config)
+    tour = np.asarray(walk, dtype=np.int64)
+    if tour.ndim != 1 or tour.size < 2 or tour.min() < 0 or tour.max() >= plan.n_states:
+        raise QlabError(f"a walk needs at least two posture ids in 0..{plan.n_states - 1}")
+    n = tour.size - 1
+    out = {k: np.empty(n, dtype=np.float64) for k in ("dx", "dy", "dyaw", "tilt")}
+    out["start"] = tour[:-1].astype(np.int32)
+    out["target"] = tour[1:].astype(np.int32)
+    out["steps"] = np.empty(n, dtype=np.int32)
+    out["flags"] = np.empty(n, dtype=np.int32)
+    pol = config.rebase
+    rebases = 0
+    with World(plan.robot, config.terrain, config.world_config(), repeat_perturbation(plan, int(session))) as world:
+        world.settle(int(tour[0]))
+        for i in range(n):
+            rec = world.execute(int(tour[i + 1]))
+            out["dx"][i], out["dy"][i], out["dyaw"][i], out["tilt"][i] = rec.dx, rec.dy, rec.dyaw, rec.tilt
+            out["steps"][i], out["flags"][i] = rec.steps, rec.flags
+            if rec.failed:
+                world.settle(rec.target)
+                rebases += 1
+                continue
+            com = world.center_of_mass()
+            if (
+                (pol.every and (i + 1) % pol.every == 0)
+                or float(np.hypot(com[0], com[1])) > pol.distance_m
+                or abs(world.heading_deg()) > pol.yaw_deg
+            ):
+                world.rebase()
+                rebases += 1
+        out["sim_steps"] = np.int64(world.total_steps)
+    out["rebases"] = np.int64(rebases)
+    out["unit"] = np.int64(session)
+    out["wall_seconds"] = np.float64(time.perf_counter() - t0)
+    return out
