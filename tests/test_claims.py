@@ -180,3 +180,23 @@ def test_gridworld_rule_passes_and_fails():
     # the null (labels shuffled) almost never passes on clearly separated arms either
     null = [gridworld._shuffled(ahead, rng) for _ in range(50)]
     assert sum(gridworld.RULE.test(n).holds for n in null) == 0
+
+
+def test_fast_q_star_form_equals_value_iteration_on_shipped_and_null_tables():
+    from analysis.report.evidence import _mdp, q_star_form, tables_of
+    from lab import paper
+    from lab.formats import reward_db
+    from lab.formats.catalog import find_database
+    from lab.offline.evaluation import form_mean, greedy_actions, motion_form
+    from lab.offline.exact import value_iteration
+
+    rng = np.random.default_rng(1)
+    for name in ("caterpillar-flat", "caterpillar-uphill", "starfish-flat"):
+        t = tables_of(reward_db.read(find_database(name)))
+        for tt in (t, permuted(t, rng), bootstrap(t, rng)):
+            for m in ("dx", "dy"):
+                mdp = _mdp(tt, {m: 1.0})
+                g = greedy_actions(mdp, value_iteration(mdp, paper.learning_defaults(tt.robot)["gamma"]))
+                form, mean = q_star_form(tt, m)
+                assert form == canon(motion_form(mdp, g)), (name, m)
+                assert mean == pytest.approx(form_mean(mdp, g), abs=1e-9)

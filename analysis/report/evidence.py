@@ -181,3 +181,55 @@ def rotated(form, robot: str) -> tuple[int, ...] | None:
     """``form`` under the robot's 90-degree rotation of postures (None if it has none)."""
     m = _rotate_map(robot)
     return None if m is None else canon(int(m[s]) for s in form)
+
+
+def _policy_iteration(r: np.ndarray, gamma: float) -> np.ndarray:
+    """Greedy policy of Q* for the action-is-the-next-posture problem (exact, Howard's policy iteration).
+
+    Q(s, a) = r[s, a] + gamma V(a): policy evaluation is one (S, S) linear solve, and a handful of
+    improvements reach the optimum. Equal to :func:`lab.offline.exact.value_iteration`'s greedy
+    policy (a test checks it on the shipped databases); specialised only for speed, because the
+    null and bootstrap draws solve the same problem hundreds of times.
+    """
+    n = r.shape[0]
+    v = np.zeros(n)
+    for _ in range(60):  # a warm start for the policy: value iteration sweeps are cheap here
+        v = (r + gamma * v[None, :]).max(axis=1)
+    pi = np.argmax(r + gamma * v[None, :], axis=1)
+    eye = np.eye(n)
+    for _ in range(200):
+        p = np.zeros((n, n))
+        p[np.arange(n), pi] = 1.0
+        v = np.linalg.solve(eye - gamma * p, r[np.arange(n), pi])
+        q = r + gamma * v[None, :]
+        best = np.argmax(q, axis=1)
+        gain = q[np.arange(n), best] - q[np.arange(n), pi]
+        improve = gain > 1e-12 * (1.0 + np.abs(q).max())
+        if not improve.any():
+            return pi
+        pi = np.where(improve, best, pi)
+    return pi
+
+
+def q_star_form(t: Tables, measure: str = "dx", *, weights: dict | None = None) -> tuple[tuple[int, ...], float]:
+    """The greedy cycle of the exact Q* at the paper's gamma: the form learning converges to.
+
+    Used where a claim is about the learned form of a table and learning it 400 times for the
+    null and bootstrap draws would cost minutes: the same procedure (Q*'s greedy cycle) is applied
+    to our table and to every draw. How often learning itself ends there is measured on the real
+    databases (``qlab learn`` reports it).
+
+    Returns:
+        (cycle in canonical rotation, its mean physical reward per step).
+    """
+    phys = sum(w * t.mean[m] for m, w in (weights or {measure: 1.0}).items())
+    scale = float(np.nanmax(np.abs(phys))) or 1.0
+    pi = _policy_iteration(phys / scale, paper.learning_defaults(t.robot)["gamma"])
+    seen, s, path = {}, t.home, []
+    while s not in seen:
+        seen[s] = len(path)
+        path.append(s)
+        s = int(pi[s])
+    cyc = path[seen[s] :]
+    nxt = cyc[1:] + cyc[:1]
+    return canon(cyc), float(np.mean([phys[p, q] for p, q in zip(cyc, nxt, strict=True)]))

@@ -1,6 +1,7 @@
 """[Hara] 4.3: forms learned on flat, uphill and downhill carpet, each judged on each terrain.
 
-Rules, on the databases (mean travel over whole cycles) with the learned consensus forms:
+Rules, on the databases (mean travel over whole cycles) with the form learning converges to on
+each terrain (the greedy cycle of Q* at the paper's gamma; the same procedure for every draw):
 
 - ``three_forms``: flat, uphill and downhill learn three different forms;
 - ``ascending_best_uphill``: uphill, the form learned uphill travels further per step than both
@@ -19,7 +20,7 @@ import numpy as np
 
 from analysis.report import SECTIONS, Context, Section
 from analysis.report.claims import Outcome, Rule, rng_stream
-from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, learn_forms
+from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, q_star_form
 from lab.offline.evaluation import format_form as fmt
 from lab.paper import HARA
 
@@ -28,9 +29,9 @@ NAMES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
 NULL = "no slope effect: each terrain's table is a bootstrap resample of the flat database"
 
 
-def evidence(tables: dict, seed: int) -> dict:
-    """Learned consensus form per terrain and every form's mm/step (whole cycles) on every terrain."""
-    forms = {tr: learn_forms(tables[tr], "dx", runs=3, seed=seed).consensus for tr in TERRAINS}
+def evidence(tables: dict, seed: int = 0) -> dict:
+    """The form learning converges to per terrain (Q*'s greedy cycle) and every form's mm/step on every terrain."""
+    forms = {tr: q_star_form(tables[tr], "dx")[0] for tr in TERRAINS}
     speed = {(ft, rt): cycle_mean(tables[rt], forms[ft]) for ft in TERRAINS for rt in TERRAINS}
     return {"forms": forms, "speed": speed}
 
@@ -66,7 +67,8 @@ RULES = {
         f"{HARA.tag} 4.3",
         "each environment yields its own optimal form",
         "3 different forms",
-        "holds if flat, uphill and downhill learn 3 different consensus forms (3 runs each)",
+        "holds if flat, uphill and downhill give 3 different forms (Q*'s greedy cycles at the paper's gamma, which "
+        "learning converges to)",
         _t_three,
         NULL,
     ),

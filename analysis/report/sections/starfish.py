@@ -21,7 +21,7 @@ import numpy as np
 
 from analysis.report import SECTIONS, Context, Section
 from analysis.report.claims import Outcome, Rule, graded, rng_stream
-from analysis.report.evidence import bootstrap, learn_forms, permuted, rotated
+from analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
 from lab.offline.evaluation import format_form as fmt
 from lab.paper import HARA, HARA_RESULTS
 
@@ -59,23 +59,16 @@ def aim_of(t, w: float) -> tuple[dict, float]:
     return weights, math.degrees(math.atan2(b / sy, a / sx)) % 360.0
 
 
-def evidence(star, cat_mm: float, seed: int) -> dict:
-    """Learned +x, +y and weighting-rule forms on a starfish table."""
-    lx = learn_forms(star, "dx", runs=3, seed=seed)
-    ly = learn_forms(star, "dy", runs=3, seed=seed)
-    ev = {
-        "x_form": lx.consensus,
-        "y_form": ly.consensus,
-        "x_mm": lx.means[lx.forms.index(lx.consensus)],
-        "y_mm": ly.means[ly.forms.index(ly.consensus)],
-        "rotated_x": rotated(lx.consensus, star.robot),
-        "cat_mm": cat_mm,
-    }
+def evidence(star, cat_mm: float, seed: int = 0) -> dict:
+    """+x, +y and weighting-rule forms of a starfish table: the greedy cycles of Q* (what learning converges to)."""
+    fx, mx = q_star_form(star, "dx")
+    fy, my = q_star_form(star, "dy")
+    ev = {"x_form": fx, "y_form": fy, "x_mm": mx, "y_mm": my, "rotated_x": rotated(fx, star.robot), "cat_mm": cat_mm}
     for w in WEIGHTS:
         weights, aim = aim_of(star, w)
-        lw = learn_forms(star, weights=weights, runs=3, seed=seed)
-        x, y, d = dead_reckoned(star, lw.consensus)
-        ev[f"w{w:+g}"] = {"form": lw.consensus, "aim": aim, "direction": d, "error": _wrap(d - aim)}
+        fw, _ = q_star_form(star, weights=weights)
+        x, y, d = dead_reckoned(star, fw)
+        ev[f"w{w:+g}"] = {"form": fw, "aim": aim, "direction": d, "error": _wrap(d - aim)}
     return ev
 
 
@@ -109,7 +102,8 @@ RULES = [
         f"{HARA.tag} 5.1",
         "the +y form is the +x form turned by 90 degrees",
         "same form, rotated",
-        "holds if the consensus +y form equals the consensus +x form under the robot's rotate_90 posture map",
+        "holds if the +y form equals the +x form under the robot's rotate_90 posture map (forms: Q*'s greedy cycles "
+        "at the paper's gamma, which learning converges to)",
         _t_rot,
         NULL,
     ),
@@ -118,7 +112,7 @@ RULES = [
         f"{HARA.tag} 5.1",
         "x and y performance almost the same",
         "Fig. 14: same curves",
-        "holds if +x and +y travel per step differ by at most 10 % (database means of the learned forms)",
+        "holds if +x and +y travel per step differ by at most 10 % (database means of Q*'s greedy cycles)",
         _t_same,
         NULL,
     ),
@@ -127,7 +121,8 @@ RULES = [
         f"{HARA.tag} 5.1",
         "starfish travel per step",
         "about 9.0 mm/step",
-        "holds within 25 % of 9.0 mm/step, partly within 50 % (+x consensus form, database means, whole cycles)",
+        "holds within 25 % of 9.0 mm/step, partly within 50 % (+x form = Q*'s greedy cycle, database means, whole "
+        "cycles)",
         graded(lambda ev: ev["x_mm"], HARA_RESULTS["starfish_mm_per_step"], 0.25, unit="mm/step"),
         NULL,
     ),
@@ -136,7 +131,7 @@ RULES = [
         f"{HARA.tag} 5.1",
         "the starfish is twice as fast as the caterpillar",
         "9.0 / 4.3 = 2.1x",
-        "holds within 20 % of 2.1, partly within 40 % (learned forms on the flat databases)",
+        "holds within 20 % of 2.1, partly within 40 % (Q*'s greedy cycles on the two flat databases)",
         graded(lambda ev: ev["x_mm"] / ev["cat_mm"], HARA_RESULTS["starfish_over_caterpillar"], 0.20, unit="x"),
         NULL,
     ),
@@ -146,8 +141,8 @@ RULES = [
             f"{HARA.tag} 5.2",
             f"the weighting rule with w = {w:+g} steers towards its aim",
             "roughly there (Fig. 16: 45 and 225 deg aimed)",
-            "holds if the learned form's dead-reckoned heading (database means, whole cycles, >= 20 steps) is within "
-            "15 deg of the scale-corrected aim, partly within 30 deg",
+            "holds if the form's dead-reckoned heading (Q*'s greedy cycle of the weighted reward; database means, "
+            "whole cycles, >= 20 steps) is within 15 deg of the scale-corrected aim, partly within 30 deg",
             _t_heading(w),
             NULL,
         )
@@ -162,26 +157,22 @@ def build(ctx: Context) -> list[Section]:
     from analysis.forms import form_travels
     from analysis.pictures import draw_form_strip, strip_pitch
     from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
-    from analysis.report.evidence import learn_forms as lf
     from analysis.style import new_figure
 
     star, cat = ctx.tables["starfish"], ctx.tables["flat"]
-    lc = lf(cat, "dx", runs=3, seed=ctx.seed)
-    cat_mm = lc.means[lc.forms.index(lc.consensus)]
-    ours = evidence(star, cat_mm, ctx.seed)
+    cat_mm = q_star_form(cat, "dx")[1]
+    ours = evidence(star, cat_mm)
     ctx.progress("starfish: null controls and bootstrap")
 
     def nulls(n):
         rng = rng_stream(ctx.seed, "starfish:null")
-        return [evidence(permuted(star, rng), cat_mm, i) for i in range(n)]
+        return [evidence(permuted(star, rng), cat_mm) for _ in range(n)]
 
     def boots(n):
         rng = rng_stream(ctx.seed, "starfish:boot")
         out = []
-        for i in range(n):
-            c = bootstrap(cat, rng)
-            lcb = lf(c, "dx", runs=3, seed=i)
-            out.append(evidence(bootstrap(star, rng), lcb.means[lcb.forms.index(lcb.consensus)], i))
+        for _ in range(n):
+            out.append(evidence(bootstrap(star, rng), q_star_form(bootstrap(cat, rng), "dx")[1]))
         return out
 
     claims = ctx.judge_all(RULES, ours, depends=["starfish", "flat"], null=nulls, bootstrap=boots)
@@ -220,9 +211,10 @@ def build(ctx: Context) -> list[Section]:
         )
     )
     a.text = (
-        f"+x form {fmt(ours['x_form'])} at {ours['x_mm']:.2f} mm/step, +y form {fmt(ours['y_form'])} at "
-        f"{ours['y_mm']:.2f} mm/step (database means); the caterpillar's learned form makes {cat_mm:.2f} mm/step, "
-        f"a ratio of {ours['x_mm'] / cat_mm:.2f}."
+        f"The forms learning converges to (Q*'s greedy cycles at the paper's gamma): +x {fmt(ours['x_form'])} at "
+        f"{ours['x_mm']:.2f} mm/step, +y {fmt(ours['y_form'])} at {ours['y_mm']:.2f} mm/step (database means); the "
+        f"caterpillar's makes {cat_mm:.2f} mm/step, a ratio of {ours['x_mm'] / cat_mm:.2f}. The replay table below "
+        "learns with the paper's parameters and executes the learned forms in PyBullet."
     )
     a.data = {k: (list(v) if isinstance(v, tuple) else v) for k, v in ours.items() if not k.startswith("w")}
     a.data["replay"] = {k: v for k, v in st.items() if k != "cases"} | {"cases": st["cases"]}
