@@ -6,6 +6,7 @@ import base64
 import html
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,8 @@ CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1180px;margin:2em auto;padding:0 1em;
 color:#222;line-height:1.45} h1{font-size:1.6em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;margin:1em 0;font-size:.9em;width:100%;table-layout:auto}
-td,th{border:1px solid #ccc;padding:.3em .5em;vertical-align:top;overflow-wrap:anywhere}
+td,th{border:1px solid #ccc;padding:.3em .5em;vertical-align:top;overflow-wrap:break-word}
+table.claims td:first-child{white-space:nowrap} table.claims td:nth-child(5),table.claims td:nth-child(6){width:5.5em}
 th{background:#f3f3f3;text-align:left} caption{caption-side:top;text-align:left;font-weight:600;padding:.3em 0}
 figure{margin:1em 0} img{max-width:100%;border:1px solid #eee} figcaption{font-size:.9em;color:#555}
 .v-reproduced{background:#e6f4e6} .v-partly{background:#fff6d6} .v-differs,.v-not{background:#fbe3e3}
@@ -61,7 +63,7 @@ def _img_tag(path: Path, caption: str) -> str:
 def _table(caption: str, header: list[str], rows: list[list[str]]) -> str:
     def cell(c):
         s = str(c)
-        num = s.replace(".", "", 1).replace("-", "", 1).replace("+", "", 1).replace(" %", "").strip().isdigit()
+        num = re.fullmatch(r"[+-]?\d+(\.\d+)?( %)?", s.strip()) is not None
         return f"<td class='num'>{_e(s)}</td>" if num else f"<td>{_e(s)}</td>"
 
     head = "".join(f"<th>{_e(h)}</th>" for h in header)

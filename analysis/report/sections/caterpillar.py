@@ -20,9 +20,10 @@ from analysis.report import SECTIONS, Context, Section
 from analysis.report.claims import Outcome, Rule, graded, rng_stream
 from analysis.report.evidence import Learned, best_cycle, bootstrap, canon, learn_forms, permuted
 from lab.offline.evaluation import format_form as fmt
-from lab.paper import HARA, HARA_RESULTS
+from lab.paper import HARA, HARA_RESULTS, learning_defaults
 
 TYPE_D = canon(HARA_RESULTS["type_d_form"])
+_STEPS = learning_defaults("caterpillar")["steps"]
 PUSH = ((14, 20), (14, 21))
 EARLY, LATE = 800, 4800
 NULL_PERMUTED = "rewards permuted among the 625 transitions (each transition keeps its dx, dy, dyaw)"
@@ -85,7 +86,7 @@ RULES = {
         f"{HARA.tag} 4.1-4.2",
         "Q-learning converges to the optimal form, Type D",
         "3 of 3 runs",
-        "holds if every run (paper's alpha 0.9, gamma 0.8, random actions, 10000 steps) ends in 2-14-20",
+        f"holds if every run (paper's alpha 0.9, gamma 0.8, random actions, {_STEPS:,} steps) ends in 2-14-20",
         _t_learns_type_d,
         NULL_PERMUTED,
     ),
@@ -186,8 +187,8 @@ def build(ctx: Context) -> list[Section]:
     adv.figures.append(
         (
             ctx.figure("advancement_curves.png", fig),
-            "Travel per step of the greedy motion form during learning (database means), runs 1-3; dashed: the "
-            "exact optimum (maximum mean cycle).",
+            f"Travel per step of the greedy motion form during learning (database means), runs 1-{len(cur['runs'])}; "
+            "dashed: the exact optimum (maximum mean cycle); dotted: the greedy cycle of Q*.",
         )
     )
     best_form, best_mean = best_cycle(t, "dx")
@@ -204,7 +205,7 @@ def build(ctx: Context) -> list[Section]:
     }
     adv.text = (
         f"Off-line Q-learning on the flat caterpillar database (alpha {cur['alpha']:g}, gamma {cur['gamma']:g}, "
-        f"random actions, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} mm/step. The best "
+        f"random actions, {_STEPS:,} steps, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} mm/step. The best "
         f"periodic motion the database allows (Karp's maximum mean cycle) is {fmt(best_form)} at {best_mean:.2f} "
         f"mm/step; the greedy cycle of the exact Q* at gamma {cur['gamma']:g} is {fmt(cur['q_star']['form'])} at "
         f"{cur['q_star']['mean']:.2f} mm/step. The paper's Type D is {fmt(TYPE_D)} "
