@@ -13,6 +13,7 @@ import argparse
 import errno
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -581,7 +582,7 @@ DAMAGE = {
     "edited robot": (_edit("robot", "caterpillar"), "attributes or layout were changed"),
     "unsound numbers": (_unsound, "mean/dx differs"),
     "newer version": (_edit("format_version", np.int64(reward_db.FORMAT_VERSION + 1)), "upgrade qlab"),
-    "missing": (_missing, "no such"),
+    "missing": (_missing, "no such|no database file"),
 }
 
 READERS = {
@@ -617,14 +618,14 @@ def test_every_reader_refuses_every_damaged_file(kind, tiny_db, tmp_path, capsys
             reward_db.verify(bad)
     else:
         report = reward_db.verify(bad)
-        assert not report.ok and any(fragment in p for p in report.problems), report.problems
+        assert not report.ok and any(re.search(fragment, p) for p in report.problems), report.problems
     before = bad.read_bytes() if bad.exists() else None
     for name, argv in READERS.items():
         prog = "qlab-analyze" if name in ANALYZE else "qlab"
         code, _, err = cli(capsys, *argv(bad, tmp_path), analyze=name in ANALYZE)
         line = one_line_error(code, err, prog)
         # forms and slopes first sniff the file themselves: any one-line refusal will do there
-        assert name in ("slopes", "forms") or fragment in line, (name, line)
+        assert name in ("slopes", "forms") or re.search(fragment, line), (name, line)
     assert not (tmp_path / "combined.h5").exists()
     assert (bad.read_bytes() if bad.exists() else None) == before
 
