@@ -205,8 +205,9 @@ def build(ctx: Context) -> list[Section]:
     }
     adv.text = (
         f"Off-line Q-learning on the flat caterpillar database (alpha {cur['alpha']:g}, gamma {cur['gamma']:g}, "
-        f"random actions, {_STEPS:,} steps, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} mm/step. The best "
-        f"periodic motion the database allows (Karp's maximum mean cycle) is {fmt(best_form)} at {best_mean:.2f} "
+        f"random actions, {_STEPS:,} steps, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} "
+        "mm/step. The best periodic motion the database allows (Karp's maximum mean cycle) is "
+        f"{fmt(best_form)} at {best_mean:.2f} "
         f"mm/step; the greedy cycle of the exact Q* at gamma {cur['gamma']:g} is {fmt(cur['q_star']['form'])} at "
         f"{cur['q_star']['mean']:.2f} mm/step. The paper's Type D is {fmt(TYPE_D)} "
         f"({np.mean([t.mean['dx'][p, q] for p, q in zip(TYPE_D, TYPE_D[1:] + TYPE_D[:1], strict=True)]):.2f} "
