@@ -119,8 +119,11 @@ class AdaptiveConfig:
 
 # ----- physical bound ----------------------------------------------------------------------
 def joint_reach_mm(robot) -> np.ndarray:
-    """r_j (mm) of every enabled joint (in posture order): the largest distance from its axis
-    point to any corner of any link's bounding box, over all postures (PyBullet, no physics)."""
+    """The reach r_j (mm) of every enabled joint, in posture order.
+
+    r_j is the largest distance from the joint's axis point to any corner of any link's
+    bounding box, over all postures (PyBullet, joints set directly, no physics).
+    """
     from lab.sim.world import World
 
     enabled = list(robot.order)
@@ -303,7 +306,8 @@ class AdaptiveResult:
         verdict = "certified" if c.certified else "NOT certified"
         return (
             f"{where}{verdict} ({self.stop}): cycle {cyc}, {c.incumbent_mean:.3f} mm/step "
-            f"(lower {c.lower:.3f}, best possible {c.upper:.3f}; tolerance {c.tolerance:g}, confidence {c.confidence:g}); "
+            f"(lower {c.lower:.3f}, best possible {c.upper:.3f}; "
+            f"tolerance {c.tolerance:g}, confidence {c.confidence:g}); "
             f"{self.executions} executions of {self.measured_transitions}/{self.n_states**2} transitions "
             f"in {self.batches} batches, {self.wall_seconds:.1f} s"
         )
@@ -576,7 +580,8 @@ def adaptive_build(
                     res = fut.result()
                 except cf.BrokenExecutor:
                     raise QlabError(
-                        f"a worker process of the {target.name} build died; completed units are checkpointed, rerun to resume"
+                        f"a worker process of the {target.name} build died; "
+                        "completed units are checkpointed, rerun to resume"
                     ) from None
                 except Exception as exc:
                     for f in futures:
@@ -593,7 +598,7 @@ def adaptive_build(
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=acfg.budget or robot.n_postures**2, unit="tr", desc="adaptive build", dynamic_ncols=True)
+            bar = tqdm(total=acfg.budget, unit="tr", desc="adaptive build", dynamic_ncols=True)  # no total: open-ended
         try:
             result, meas = run_loop(robot.n_postures, bound, execute, acfg, progress=bar)
         finally:

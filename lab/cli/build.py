@@ -20,6 +20,7 @@ examples:
   qlab build starfish --repeats 4 --scheduler tcp://10.0.0.5:8786
   qlab build --preset paper            # the databases the reproduce report uses
   qlab build caterpillar --repeats 4 --out my_databases --quiet --json
+  qlab build caterpillar --adaptive --tolerance 0.1 --out my_databases   # certified best gait, few executions
 
 A killed build resumes from its checkpoint when rerun with the same options; --restart
 discards the checkpoint (and rebuilds databases that are already up to date). An existing
@@ -72,6 +73,20 @@ def register(sub) -> None:
         metavar="N",
         help="transitions per work unit (part of the config; default: 625)",
     )
+    a = p.add_argument_group("adaptive build (measure only what can change the best gait)")
+    a.add_argument(
+        "--adaptive",
+        action="store_true",
+        help="execute transitions in batches until the best cycle is certified (see --tolerance, --confidence)",
+    )
+    a.add_argument(
+        "--tolerance", type=float, default=0.02, help="relative tolerance of the certificate (default: 0.02)"
+    )
+    a.add_argument(
+        "--confidence", type=float, default=0.95, help="simultaneous confidence of the bounds (default: 0.95)"
+    )
+    a.add_argument("--budget", type=int, default=None, metavar="N", help="at most N transition executions")
+    a.add_argument("--max-repeats", type=int, default=64, metavar="N", help="executions per transition at most (64)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object: {databases: [...], seconds}")
     p.set_defaults(func=run)
@@ -97,6 +112,8 @@ def run(args) -> int:
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
         raise QlabError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     noise = NoiseConfig(enabled=not args.no_noise)
+    if args.adaptive:
+        return run_adaptive(args, specs, noise)
     configs = [
         BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise)
         for r, t, n in specs
@@ -132,6 +149,49 @@ def run(args) -> int:
         n = sum(s.transitions for s in built)
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
+    return 0
+
+
+def run_adaptive(args, specs, noise) -> int:
+    """``--adaptive``: one certified adaptive build per terrain (same workers, Dask, checkpoints, locks)."""
+    from lab.build.adaptive import AdaptiveConfig, adaptive_build
+    from lab.build.builder import BuildConfig
+
+    if args.preset:
+        raise QlabError("--adaptive builds one ROBOT; it does not take --preset")
+    acfg = AdaptiveConfig(
+        tolerance=args.tolerance, confidence=args.confidence, budget=args.budget, max_repeats=args.max_repeats
+    )
+    configs = [
+        BuildConfig(robot=r, terrain=t, repeats=1, seed=args.seed, segment_length=args.segment_length, noise=noise)
+        for r, t, _ in specs
+    ]
+    client = connect_scheduler(args.scheduler) if args.scheduler else None
+    t0 = time.perf_counter()
+    results = []
+    try:
+        for config in configs:
+            results.append(
+                adaptive_build(
+                    config,
+                    args.out,
+                    acfg,
+                    executor=None if client is None else client.get_executor(),
+                    workers=args.workers or os.cpu_count(),
+                    restart=args.restart,
+                    force=args.force,
+                    progress=not args.quiet,
+                )
+            )
+    finally:
+        if client is not None:
+            with contextlib.suppress(Exception):
+                client.close(timeout=HANDSHAKE_SECONDS)
+    if args.json:
+        print(json.dumps({"databases": [r.record() for r in results], "seconds": time.perf_counter() - t0}))
+        return 0
+    for r in results:
+        print(r.line())
     return 0
 
 

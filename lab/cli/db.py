@@ -97,13 +97,29 @@ def format_summary(s: dict) -> list[str]:
     rows.append(("created", f"{p['created_utc']} (format version {p['format_version']})"))
     rows.append(("versions", ", ".join(f"{k} {v}" for k, v in p["versions"].items())))
     rows.append(("config", ", ".join(f"{k}={v}" for k, v in p["config"].items()) or "{}"))
+    cert = s.get("certificate")
+    if cert:  # written by an adaptive build
+        cyc = "-".join(map(str, cert.get("cycle") or [])) or "none"
+        rows.append(
+            (
+                "certificate",
+                f"{'certified' if cert.get('certified') else 'NOT certified'}: cycle {cyc},"
+                f" mean {_fmt(cert.get('mean'))},"
+                f" bounds {_fmt(cert.get('lower'))} .. {_fmt(cert.get('upper'))} mm/step (tolerance"
+                f" {cert.get('tolerance')}, confidence {cert.get('confidence')}); {cert.get('executions')} executions"
+                f" of {cert.get('measured_transitions')}/{cert.get('transitions')} transitions ({cert.get('stop')})",
+            )
+        )
     width = max(len(label) for label, _ in rows) + 2
     return [f"{label:<{width}}{text}" for label, text in rows]
 
 
 def run_show(args: argparse.Namespace) -> int:
     """Print the summary of ``args.db``."""
-    s = reward_db.summary(reward_db.read(args.db))
+    db = reward_db.read(args.db)
+    s = reward_db.summary(db)
+    if isinstance(db.attrs.get("certificate"), str):  # an adaptive build's certificate
+        s["certificate"] = json.loads(db.attrs["certificate"])
     if args.json:
         print(json.dumps(s, indent=2))
     else:
