@@ -461,3 +461,15 @@ def test_sweep_is_deterministic_and_judges_convergence(db):
         assert p["censored"] == sum(c is None for c in p["scenarios"])
     with pytest.raises(QlabError):
         sweep(db, "person", alphas=(1.5,), seeds=1)
+
+
+def test_claim_goal_postures_passes_and_fails():
+    from analysis.lamp import claim_goal_postures
+
+    def d(g, r):
+        return {"behaviour": "person", "goal_rate": g, "random_goal_rate": r}
+
+    assert claim_goal_postures(d(0.96, 0.0))["verdict"] == "reproduced"
+    assert claim_goal_postures(d(0.6, 0.0))["verdict"] == "partly"
+    assert claim_goal_postures(d(0.3, 0.0))["verdict"] == "not reproduced"
+    assert claim_goal_postures(d(0.96, 0.5))["verdict"] == "not reproduced"  # a random policy would do it too
