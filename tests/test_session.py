@@ -77,6 +77,10 @@ def test_session_defaults_and_summary(synth):
     assert out["fraction_on_q_star"] == np.mean([r["on_q_star"] for r in out["runs"]])
     assert out["q_star"]["motion_form"] == list(res.q_star_form)
     assert out["optimum"]["motion_form"] == list(res.optimum.states)
+    assert out["q_star_is_optimum"] == (out["q_star"]["motion_form"] == out["optimum"]["motion_form"])
+    assert out["fraction_on_optimum"] == np.mean(
+        [r["motion_form"] == out["optimum"]["motion_form"] for r in out["runs"]]
+    )
     assert res.runs[0].steps == 3000 and len(res.evaluations) == 2
 
 

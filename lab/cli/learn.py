@@ -41,7 +41,8 @@ references: Q*'s greedy cycle at the session's gamma (what learning converges to
 maximum mean cycle of the posture graph (Karp), which can be faster.
 --json keys: database, robot, terrain, reward, unit, learner, policy, alpha, gamma, steps,
 n_runs, seed, start, threshold, motion_form, mm_per_step, agreeing_runs, optimum and q_star
-{{motion_form, mm_per_step}}, fraction_on_q_star, fraction_converged, converged_step (the last
+{{motion_form, mm_per_step}}, fraction_on_q_star, fraction_on_optimum (Karp's cycle),
+q_star_is_optimum, fraction_converged, converged_step (the last
 run's, null unless all converged), changed_after_convergence (runs whose form changed after
 their convergence step), updates_per_second, wall_seconds, kernels (aot or jit), runs
 [{{motion_form, mm_per_step, on_q_star, converged_step, stable_step, steps, curve {{step,

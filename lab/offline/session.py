@@ -240,6 +240,8 @@ class SessionResult:
             "optimum": {"motion_form": list(self.optimum.states), "mm_per_step": self.optimum.mean},
             "q_star": {"motion_form": list(self.q_star_form), "mm_per_step": self.q_star_mean},
             "fraction_on_q_star": self.fraction_on_q_star,
+            "fraction_on_optimum": float(self.on_optimum.mean()),
+            "q_star_is_optimum": self.q_star_form == tuple(self.optimum.states),
             "fraction_converged": self.fraction_converged,
             "converged_step": self.converged_step,
             "changed_after_convergence": int(self.changed_after_convergence.sum()),
