@@ -64,6 +64,7 @@ def test_verdict_words():
     assert judge(r, 1, null=[1] * 5 + [0] * 95).verdict == "reproduced"
     assert judge(r, 1, null=[0] * 100, bootstrap=[1] * 80 + [0] * 20).verdict == "partly"
     assert judge(r, 0, null=[0] * 100).verdict == "not reproduced"
+    assert judge(r, 0, null=[1] * 50 + [0] * 50).verdict == "not reproduced"  # fails on ours: the null cannot save it
     g = Rule("g", "[x]", "c", "p", "rule", graded(lambda ev: ev, 4.3, 0.25))
     assert judge(g, 4.4).verdict == "reproduced"
     assert judge(g, 6.0).verdict == "partly"
@@ -200,3 +201,21 @@ def test_fast_q_star_form_equals_value_iteration_on_shipped_and_null_tables():
                 form, mean = q_star_form(tt, m)
                 assert form == canon(motion_form(mdp, g)), (name, m)
                 assert mean == pytest.approx(form_mean(mdp, g), abs=1e-9)
+
+
+def test_lamp_rules_pass_and_fail():
+    from analysis.report.sections import lamp
+
+    rules = lamp._rules("person")
+    fast = {"cap": 1000, "runs": {0.25: [200] * 5, 0.5: [100] * 5, 0.75: [150] * 5, 1.0: [300] * 5}}
+    slow = {"cap": 1000, "runs": {0.25: [100] * 5, 0.5: [200] * 5, 0.75: [150] * 5, 1.0: [300] * 5}}
+    close = {"cap": 1000, "runs": {0.25: [105] * 5, 0.5: [100] * 5, 0.75: [150] * 5, 1.0: [300] * 5}}
+    assert rules["fastest"].test(fast).holds
+    assert not rules["fastest"].test(slow).holds
+    assert not rules["fastest"].test(close).holds  # lowest, but not by 10 %
+    assert rules["goal"].test(0.9).holds and not rules["goal"].test(0.3).holds
+    assert rules["rises"].test([0.0, 0.1, 0.2, 1.0, 1.2, 1.5]).holds
+    assert not rules["rises"].test([1.0, 1.0, 1.0, 1.1, 1.0, 1.0]).holds
+    rng = np.random.default_rng(0)
+    shuffled = [lamp._shuffled(fast, rng) for _ in range(200)]
+    assert sum(rules["fastest"].test(x).holds for x in shuffled) < 200  # the null can fail it

@@ -6,8 +6,9 @@ A :class:`Rule` is a function from evidence (whatever its section measures) to a
 1. on our data: the outcome;
 2. on ``null`` draws, evidence of the same shape that carries no signal (rewards permuted among
    transitions, terrains made exchangeable, learner labels shuffled): the **null pass rate**. A
-   rule that passes on more than :data:`NULL_MAX` of null draws could not have failed, so it
-   can never give "reproduced" — its verdict is "uninformative";
+   rule that passes on more than :data:`NULL_MAX` of null draws could not have failed, so where
+   it holds it can never give "reproduced" — its verdict is "uninformative" (where it does not
+   hold, our data contradict the claim whatever the null says);
 3. on ``bootstrap`` draws, our evidence resampled over its repeats (or runs): the
    **confidence**, the fraction of resamples in which the rule still holds. "reproduced" needs
    at least :data:`CONFIDENCE_MIN`.
@@ -46,8 +47,8 @@ VERDICTS = {
     "falls in its second, wider tolerance band (stated in the rule)",
     "differs": "a graded rule's value falls outside both tolerance bands: our number is a different number",
     "not reproduced": "the rule does not hold on our data",
-    "uninformative": "the rule passes on more than 5 % of null draws, so it could not have failed; whatever our data "
-    "say, it does not test the claim",
+    "uninformative": "the rule holds on our data but also on more than 5 % of null draws: it could hardly have "
+    "failed, so its holding says little about the claim",
 }
 
 
@@ -149,8 +150,8 @@ def judge(
     out = rule.test(evidence)
     null_rate, n_null = _rate(rule, null)
     conf, n_boot = _rate(rule, bootstrap)
-    if null_rate is not None and null_rate > NULL_MAX:
-        verdict = "uninformative"
+    if out.holds and null_rate is not None and null_rate > NULL_MAX:
+        verdict = "uninformative"  # it holds, but it would have held on data without signal too
     elif out.holds:
         verdict = "reproduced" if conf is None or conf >= CONFIDENCE_MIN else "partly"
     elif out.partly:

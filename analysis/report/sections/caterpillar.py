@@ -141,6 +141,7 @@ def build(ctx: Context) -> list[Section]:
     from analysis.pictures import draw_form_strip, strip_pitch
     from analysis.studies import learning_curves, plot_learning_curves
     from analysis.style import new_figure
+    from lab.sim.replay import database_robot
 
     t = ctx.tables["flat"]
     ours = _learn(t, ctx.seed, history=True)
@@ -242,10 +243,11 @@ def build(ctx: Context) -> list[Section]:
     )
     top = [f for f in list(names)[:4]]
     db = ctx.dbs["flat"]
+    robot = database_robot(db)[0]  # the robot the database was built with
     fig, axes = new_figure(10, 2.3 * len(top), nrows=len(top))
-    pitch, slots = strip_pitch(db.robot, top), max(len(f) for f in top)
+    pitch, slots = strip_pitch(robot, top), max(len(f) for f in top)
     for ax, f in zip(np.atleast_1d(axes), top, strict=True):
-        draw_form_strip(db.robot, f, form_travels(db, f), ax, pitch=pitch, slots=slots)
+        draw_form_strip(robot, f, form_travels(db, f), ax, pitch=pitch, slots=slots)
         ax.set_title(f"{names[f]}: {fmt(f)}", fontsize=10, loc="left")
     forms.figures.append(
         (

@@ -158,6 +158,7 @@ def build(ctx: Context) -> list[Section]:
     from analysis.pictures import draw_form_strip, strip_pitch
     from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
     from analysis.style import new_figure
+    from lab.sim.replay import database_robot
 
     star, cat = ctx.tables["starfish"], ctx.tables["flat"]
     cat_mm = q_star_form(cat, "dx")[1]
@@ -180,11 +181,12 @@ def build(ctx: Context) -> list[Section]:
     a = Section("starfish", f"Starfish: advancing in x and y ({HARA.tag} 5.1, Figs. 13-15)")
     a.claims = [c for c in claims if c.key.startswith("starfish.")]
     db = ctx.dbs["starfish"]
-    pitch = strip_pitch(db.robot, (ours["x_form"], ours["y_form"]))
+    robot = database_robot(db)[0]  # the robot the database was built with
+    pitch = strip_pitch(robot, (ours["x_form"], ours["y_form"]))
     slots = max(len(ours["x_form"]), len(ours["y_form"]))
     fig, axes = new_figure(8.5, 5.6, nrows=2)
     for ax, (name, form, m) in zip(axes, (("+x", ours["x_form"], "dx"), ("+y", ours["y_form"], "dy")), strict=True):
-        draw_form_strip(db.robot, form, form_travels(db, form, m), ax, pitch=pitch, slots=slots)
+        draw_form_strip(robot, form, form_travels(db, form, m), ax, pitch=pitch, slots=slots)
         ax.set_title(f"{name} form {fmt(form)}", fontsize=10, loc="left")
     a.figures.append(
         (

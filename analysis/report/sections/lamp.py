@@ -1,0 +1,204 @@
+"""[Lamp robot]: behaviours learned by Q-learning, coordinated by subsumption; the learning-rate sweep.
+
+Rules:
+
+- ``fastest_0.5`` (per behaviour, Fig. 10): alpha 0.5 has the lowest median number of scenarios
+  to converge of 0.25, 0.5, 0.75 and 1.0, at least 10 % below every other rate's median. Null
+  model: the learning-rate labels shuffled among the runs (every rate equally fast); bootstrap:
+  the seeds resampled.
+- ``goal`` (per behaviour, Figs. 4-5): run greedily in the scene from 25 starts, the learned
+  behaviour ends in its goal posture (light on, for the light) from at least 80 % of them. Null
+  model: the same rule on a random policy's goal rate.
+- ``reward_rises`` (per behaviour, Fig. 8): the mean reward per tick of the latter half of the
+  10-scenario blocks exceeds the first fifth's by at least 0.5. Null model: the blocks in random
+  order (a curve without a trend).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from analysis.report import SECTIONS, Context, Section
+from analysis.report.claims import Outcome, Rule, judge, rng_stream
+from lab.paper import LAMP, LAMP_PARAMS
+
+BEHAVIOURS = ("person", "light")
+TARGET = float(LAMP_PARAMS["fastest_learning_rate"])
+
+
+def _medians(ev: dict) -> dict[float, float]:
+    cap = ev["cap"]
+    return {a: float(np.median([cap if c is None else c for c in runs])) for a, runs in ev["runs"].items()}
+
+
+def _t_fastest(ev: dict) -> Outcome:
+    med = _medians(ev)
+    best = min(med, key=med.get)
+    others = [m for a, m in med.items() if a != TARGET]
+    holds = TARGET in med and best == TARGET and all(med[TARGET] <= 0.9 * m for m in others)
+    txt = f"fastest median at alpha {best:g}; " + ", ".join(f"{a:g}: {m:.0f}" for a, m in med.items())
+    return Outcome(holds, txt + " scenarios")
+
+
+def _t_goal(rate: float) -> Outcome:
+    return Outcome(rate >= 0.8, f"goal reached from {rate:.0%} of 25 starts", rate, partly=rate >= 0.5)
+
+
+def _t_rises(blocks) -> Outcome:
+    r = np.asarray(blocks, dtype=np.float64)
+    first, late = float(r[: max(1, r.size // 5)].mean()), float(r[r.size // 2 :].mean())
+    return Outcome(late - first >= 0.5, f"{first:.2f} in the first fifth, {late:.2f} in the latter half (per tick)")
+
+
+def _rules(b: str) -> dict[str, Rule]:
+    what = "faces the person" if b == "person" else "faces the desk and lights it"
+    return {
+        "fastest": Rule(
+            f"lamp.fastest_0.5.{b}",
+            f"{LAMP.tag} 4, Fig. 10",
+            f"convergence is fastest at a learning rate of 0.5 ({b} behaviour)",
+            "alpha 0.5 fastest of 0.25, 0.5, 0.75, 1.0",
+            "holds if alpha 0.5 has the lowest median scenarios to converge (perturbation of the accumulated Q "
+            "table under the threshold 20 scenarios in a row), at least 10 % below every other rate's",
+            _t_fastest,
+            "learning-rate labels shuffled among the runs",
+        ),
+        "goal": Rule(
+            f"lamp.goal.{b}",
+            f"{LAMP.tag} 3-1, Figs. 4-5",
+            f"after learning, the lamp {what}",
+            "shown in simulation",
+            "holds if, run greedily in the scene from 25 starts over the posture grid, the behaviour ends in its goal "
+            "posture from at least 80 % of them, partly from 50 %",
+            lambda rate: _t_goal(float(rate)),
+            "the same rule on a random policy",
+        ),
+        "rises": Rule(
+            f"lamp.reward_rises.{b}",
+            f"{LAMP.tag} 4, Fig. 8",
+            f"the reward grows while learning ({b} behaviour)",
+            "rises to about 2.0",
+            "holds if the mean reward per tick of the latter half of the 10-scenario blocks exceeds the first fifth's "
+            "by at least 0.5",
+            _t_rises,
+            "the 10-scenario blocks in random order",
+        ),
+    }
+
+
+def _sweep_evidence(sweep: dict) -> dict:
+    return {"cap": sweep["max_scenarios"], "runs": {p["alpha"]: list(p["scenarios"]) for p in sweep["per_alpha"]}}
+
+
+def _shuffled(ev: dict, rng) -> dict:
+    alphas = list(ev["runs"])
+    pool = [c for a in alphas for c in ev["runs"][a]]
+    order = rng.permutation(len(pool))
+    n = len(ev["runs"][alphas[0]])
+    return {"cap": ev["cap"], "runs": {a: [pool[j] for j in order[k * n : (k + 1) * n]] for k, a in enumerate(alphas)}}
+
+
+def _resampled(ev: dict, rng) -> dict:
+    n = len(next(iter(ev["runs"].values())))
+    pick = rng.integers(0, n, size=n)
+    return {"cap": ev["cap"], "runs": {a: [runs[j] for j in pick] for a, runs in ev["runs"].items()}}
+
+
+@SECTIONS.add("lamp", order=70)
+def build(ctx: Context) -> Section:
+    """Learn both behaviours (Figs. 7-9), sweep the learning rate (Fig. 10), judge the claims."""
+    from analysis import lamp as L
+    from lab.tasks.lamp.backends import build_database
+    from lab.tasks.lamp.scenarios import database_configurations
+
+    db = build_database(database_configurations(), seed=ctx.seed)
+    figure_stage = L.learning_study(scenarios=int(LAMP_PARAMS["figure_scenarios"]), seed=ctx.seed, db=db)
+    learned = L.learning_study(scenarios=500 if ctx.quick else 2000, seed=ctx.seed, db=db)
+    seeds = 6 if ctx.quick else 20
+    sweeps = {b: L.sweep_study(behaviour=b, seeds=seeds, seed=ctx.seed, db=db) for b in BEHAVIOURS}
+    s = Section("lamp", f"The lamp robot: behaviours, subsumption and the learning rate ({LAMP.tag})")
+    for b in BEHAVIOURS:
+        rules = _rules(b)
+        ev = _sweep_evidence(sweeps[b])
+        rn, rb = rng_stream(ctx.seed, f"lamp:{b}:null"), rng_stream(ctx.seed, f"lamp:{b}:boot")
+        s.claims.append(
+            judge(
+                rules["fastest"],
+                ev,
+                null=[_shuffled(ev, rn) for _ in range(ctx.draws)],
+                bootstrap=[_resampled(ev, rb) for _ in range(ctx.draws)],
+            )
+        )
+        d = learned["behaviours"][b]
+        s.claims.append(judge(rules["goal"], d["goal_rate"], null=[d["random_goal_rate"]]))
+        blocks = np.asarray(figure_stage["behaviours"][b]["reward_per_10"], dtype=np.float64)
+        rr = rng_stream(ctx.seed, f"lamp:{b}:rises")
+        s.claims.append(judge(rules["rises"], blocks, null=[rr.permutation(blocks) for _ in range(ctx.draws)]))
+    fig = L.plot_learning(figure_stage)
+    s.figures.append(
+        (
+            ctx.figure("lamp_learning.png", fig),
+            f"Accumulated Q table, reward per 10 scenarios and perturbation during {LAMP_PARAMS['figure_scenarios']} "
+            "learning scenarios of each behaviour (Figs. 7-9), learned from the lamp's reward database.",
+        )
+    )
+    for b in BEHAVIOURS:
+        fig = L.plot_sweep(sweeps[b])
+        s.figures.append(
+            (
+                ctx.figure(f"lamp_sweep_{b}.png", fig),
+                f"Scenarios to converge per learning rate, {seeds} seeds each ({b} behaviour; Fig. 10).",
+            )
+        )
+    if not ctx.quick:
+        gif = L.lamp_gif(learned["q"], ctx.out / "lamp_subsumption.gif", seed=ctx.seed)
+        s.figures.append(
+            (
+                "lamp_subsumption.gif",
+                "The learned behaviours under subsumption in the scene: a person walks in and the lamp turns; an "
+                "object is set down and the light comes on (the winning layer is shown per tick).",
+            )
+        )
+        s.data["subsumption_winners"] = gif["winners"]
+    rows = []
+    for b in BEHAVIOURS:
+        for p in sweeps[b]["per_alpha"]:
+            rows.append(
+                [
+                    b,
+                    f"{p['alpha']:g}",
+                    f"{p['median']:.0f}",
+                    f"{p['q1']:.0f}-{p['q3']:.0f}",
+                    str(p["censored"]),
+                    f"{100 * p['goal_rate_mean']:.0f} %",
+                ]
+            )
+    s.tables.append(
+        (
+            f"Scenarios to converge per learning rate ({seeds} seeds, threshold "
+            f"{sweeps['person']['threshold']:g} per Q entry, 20 in a row)",
+            [
+                "behaviour",
+                "alpha",
+                "median",
+                "interquartile range",
+                "runs not converged",
+                "goal reached at convergence",
+            ],
+            rows,
+        )
+    )
+    s.text = (
+        "The lamp's two learned behaviours each have their own Q table (1000 states: shoulder, head and distance in "
+        "10 bins each; actions servo up or down and light on or off; alpha 0.5, gamma 0.5, epsilon 0.1), learned "
+        "off-line from the lamp's reward database of every (posture, action) outcome in the scene. The sweep is the "
+        "paper's experiment on the paper's robot; the convergence criterion is the one the off-line learners use."
+    )
+    s.data.update(
+        {
+            "sweeps": sweeps,
+            "figure_stage": {k: v for k, v in figure_stage.items() if k != "q"},
+            "learned": {k: v for k, v in learned.items() if k != "q"},
+        }
+    )
+    return s
