@@ -29,8 +29,10 @@ import hashlib
 import importlib.machinery
 import importlib.util
 import os
+import shutil
 import sys
 import sysconfig
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -250,7 +252,8 @@ def build(path: Path | None = None) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     name = target.name.split(".")[0]
     cc = CC(name)
-    cc.output_dir = str(target.parent)
+    staging = Path(tempfile.mkdtemp(prefix=".qlab-build-", dir=target.parent))  # readers never see half a file
+    cc.output_dir = str(staging)
     cc.verbose = False
     for module_name in _MODULES:
         for k in _registry.get(module_name, []):
@@ -259,12 +262,13 @@ def build(path: Path | None = None) -> Path:
             ret, args = k.signature
             sig = _numba_type(ret)(*[_numba_type(a) for a in args])
             cc.export(_export_name(k), sig)(k.py_func)
-    if not cc._exported_functions:
-        raise RuntimeError("no entry-point kernels registered")
-    cc.compile()
-    built = target.parent / f"{name}{sysconfig.get_config_var('EXT_SUFFIX')}"
-    if built != target:
-        built.replace(target)
+    try:
+        if not cc._exported_functions:
+            raise RuntimeError("no entry-point kernels registered")
+        cc.compile()
+        (staging / f"{name}{sysconfig.get_config_var('EXT_SUFFIX')}").replace(target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     if path is None:  # builds of older sources are never loaded again
         for old in target.parent.glob("qlab_kernels_*"):
             if old != target:
