@@ -49,7 +49,8 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise QlabError(f"cannot write {path}: {h5io.os_error_text(exc)}") from None
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:  # a figure with its own layout (constrained) keeps it
+        fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
     return h5io.write_bytes_atomic(path, buf.getvalue(), suffix=path.suffix)
