@@ -13,7 +13,8 @@ Typical use (the full runs take minutes per run, so the report reads the shipped
     res = load_results()                      # databases/biped-balance.h5, fingerprint checked
     table = success_table(res["runs"])        # rows beside Table 1 of [Park 2004]
     fig = plot_successes(res["runs"]); fig2 = plot_learning_curves(res["runs"])
-    frames = trial_frames(res["trace"]); write_trial_gif(res["trace"], "balance.gif")
+    trace = pick_trace(res["runs"])           # a recorded test trial (a success if there is one)
+    frames = trial_frames(trace); write_trial_gif(trace, "balance.gif")
     results = claims(res["runs"])             # list of ClaimResult
 """
 
@@ -38,6 +39,7 @@ __all__ = [
     "plot_successes",
     "plot_learning_curves",
     "trial_frames",
+    "pick_trace",
     "write_trial_gif",
     "paired_p_value",
     "RULES",
@@ -52,7 +54,7 @@ PRESET_COMMAND = (
     "qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs 5 --workers 2 "
     "--out databases/biped-balance.h5"
 )
-PRESET_SHA256 = ""  # content fingerprint of the shipped preset (set when the preset is rebuilt)
+PRESET_SHA256 = "f57ff13f8dd86bee4d74d1a7d072735853fbb2640c52910f4fff788e772c4c3a"  # content of the shipped preset
 LEARNER_NAMES = {"q": "Q-learning", "two-mode": "two-mode Q-learning"}
 COLORS = {"q": "#4c72b0", "two-mode": "#c44e52"}
 
@@ -292,6 +294,23 @@ def trial_frames(
         frames.append(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
     plt.close(fig)
     return frames
+
+
+def pick_trace(runs: Sequence[Mapping], prefer: str = "two-mode") -> Mapping | None:
+    """A recorded test trial to show (a success if there is one; None if nothing was recorded).
+
+    The first success of the ``prefer`` learner, else any learner's first success, else the
+    longest recorded trial; the trace gets the run's ``learner`` and ``seed``.
+    """
+    recorded = [r for r in runs if r.get("trace") is not None]
+    if not recorded:
+        return None
+    order = [r for r in recorded if r["learner"] == prefer] + [r for r in recorded if r["learner"] != prefer]
+    for r in order:
+        if not r["trace"]["failed"]:
+            return r["trace"] | {"learner": r["learner"], "seed": r["seed"]}
+    r = max(recorded, key=lambda r: r["trace"]["ticks"])
+    return r["trace"] | {"learner": r["learner"], "seed": r["seed"]}
 
 
 def _zmp(f: np.ndarray, p: np.ndarray) -> np.ndarray:

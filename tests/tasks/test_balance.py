@@ -356,6 +356,25 @@ def _fake_runs(q, tm, n=80):
     return runs
 
 
+def test_shipped_preset_matches_its_fingerprint_and_settings():
+    from analysis.balance import PRESET_COMMAND, load_results, success_table
+
+    res = load_results()  # recomputes the content fingerprint and compares it with the pinned one
+    assert res["command"] == PRESET_COMMAND
+    assert len(res["runs"]) == 10 and {r["learner"] for r in res["runs"]} == {"q", "two-mode"}
+    for r in res["runs"]:
+        assert r["learning_failures"].size == 800 and r["test_ticks"].size == 80 and r["trace"] is not None
+        assert r["successes"] == int((r["test_failed"] == 0).sum())
+    assert res["config"]["alpha"] == 0.1 and res["config"]["c"] == 4 and res["config"]["tau"] == 10.0
+    assert [row["runs"] for row in success_table(res["runs"])] == [5, 5]
+    from analysis.balance import pick_trace
+
+    tr = pick_trace(res["runs"])
+    assert tr is not None and (not tr["failed"] or all(r["trace"]["failed"] for r in res["runs"]))
+    with pytest.raises(QlabError):
+        load_results(expect_sha256="0" * 64)
+
+
 def test_claim_holds_on_a_clear_signal_and_fails_on_the_reverse():
     from analysis.balance import claims
 
