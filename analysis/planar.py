@@ -72,6 +72,7 @@ import numpy as np
 from analysis.slopes import format_form, learn_form
 from analysis.style import LABELS
 from lab.errors import QlabError
+from lab.units import wrap_deg
 
 __all__ = [
     "COMBINED",
@@ -269,12 +270,6 @@ def write_database(
 # ----------------------------------------------------------------------------- studies
 
 
-def _wrap(a: float) -> float:
-    """Angle difference in (-180, 180] degrees."""
-    d = (a + 180.0) % 360.0 - 180.0
-    return 180.0 if d == -180.0 else d
-
-
 def _rotated(db, form: Sequence[int]) -> tuple[int, ...] | None:
     """The form turned by +90 degrees (starfish symmetry), rotated to start at its smallest id."""
     from lab.sim.replay import database_robot  # the robot stored in the database, user robots too
@@ -325,7 +320,7 @@ def _case(name, reward, learned, res, aimed, effective, *, w=None, sign=None) ->
         "travel_mm": {"x": x, "y": y},
         "direction_deg": res.direction_deg,
         "predicted_direction_deg": pdir,
-        "error_deg": _wrap(res.direction_deg - aimed),
+        "error_deg": wrap_deg(res.direction_deg - aimed),
         "completed_steps": res.completed_steps,
         "failure": res.failure,
         "trajectory": [[float(p[0]), float(p[1])] for p in res.trajectory],
@@ -398,7 +393,7 @@ def planar_study(
         "replay_steps": int(replay_steps),
         "learning": _learning(learned_x),
         "scales": {"rx": sx, "ry": sy},
-        "scale_effect_deg": {c["name"]: _wrap(c["effective_aim_deg"] - c["aimed_deg"]) for c in cases},
+        "scale_effect_deg": {c["name"]: wrap_deg(c["effective_aim_deg"] - c["aimed_deg"]) for c in cases},
         "cases": cases,
         "y_form_is_rotated_x_form": bool(rotated is not None and rotated == y_form),
         "rotated_x_form": None if rotated is None else list(rotated),
@@ -459,7 +454,7 @@ def heading_sweep(
                 "predicted_mm_per_step": learned.mm_per_step,
                 "direction_deg": res.direction_deg,
                 "predicted_direction_deg": res.predicted_direction_deg,
-                "error_deg": _wrap(res.direction_deg - aim),
+                "error_deg": wrap_deg(res.direction_deg - aim),
                 "speed_mm_per_step": math.hypot(x, y) / k,
                 "mm_per_step": res.mm_per_step,
                 "travel_mm": {"x": x, "y": y},

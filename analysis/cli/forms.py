@@ -203,7 +203,9 @@ def _matches(db, res, measure: str) -> bool:
 
 def _measure(mdp_name: str) -> str:
     reward = mdp_name.rsplit(":", 1)[-1] if ":" in mdp_name else "rx"
-    return {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}.get(reward, "dx")
+    from lab.units import REWARD_MEASURE
+
+    return REWARD_MEASURE.get(reward, "dx")
 
 
 def _check_finite(obj) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 from lab import paper
 from lab.offline.exact import max_mean_cycle
 from lab.offline.mdp import TabularMDP
+from lab.units import home_posture
 
 MEASURES = ("dx", "dy", "dyaw")
 
@@ -56,7 +57,7 @@ class Tables:
 def tables_of(db) -> Tables:
     """The :class:`Tables` of a loaded reward database."""
     postures = np.asarray(db.postures, dtype=np.float64)
-    home = int(np.argmin(np.abs(postures).sum(axis=1)))
+    home = home_posture(postures)
     mean = {m: np.asarray(db.mean[m], dtype=np.float64) for m in MEASURES}
     samples = {m: np.asarray(db.samples[m], dtype=np.float64) for m in MEASURES}
     return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples)

@@ -25,8 +25,6 @@ from lab.offline.mdp import DEFAULT_REWARD, TabularMDP
 
 __all__ = ["TabularEnv", "DatabaseEnv", "q_learning_env", "register_envs"]
 
-_MEASURE = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}
-
 
 class TabularEnv(gym.Env):
     """A Gymnasium view of a :class:`lab.offline.mdp.TabularMDP` (robot database or grid world).

@@ -15,9 +15,8 @@ from lab.errors import QlabError
 from lab.offline.mdp import DEFAULT_REWARD
 from lab.robots import load_robot
 from lab.sim.world import World, WorldConfig
-
-_MEASURE = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}
-
+from lab.units import REWARD_MEASURE as _MEASURE  # noqa: E402
+from lab.units import home_posture  # noqa: E402
 
 
 class OnlineEnv(gym.Env):
@@ -102,7 +101,7 @@ class OnlineEnv(gym.Env):
         table = self.robot.posture_table
         postures = np.asarray(table() if callable(table) else table, dtype=np.float64)
         n = postures.shape[0]
-        self.start = int(np.argmin(np.abs(postures).sum(axis=1))) if start is None else int(start)
+        self.start = home_posture(postures) if start is None else int(start)
         if not 0 <= self.start < n:
             raise QlabError(f"start posture {self.start} not in [0, {n})")
         self.rebase_every = int(rebase_every)

@@ -24,6 +24,7 @@ from analysis.report.claims import Outcome, Rule, graded, rng_stream
 from analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
 from lab.offline.evaluation import format_form as fmt
 from lab.paper import HARA, HARA_RESULTS
+from lab.units import wrap_deg
 
 NULL = "starfish rewards permuted among the 6561 transitions (each keeps its dx, dy, dyaw)"
 WEIGHTS = (0.5, -0.5)
@@ -41,10 +42,6 @@ def dead_reckoned(t, form, min_steps: int = 20) -> tuple[float, float, float]:
         dx, dy = t.mean["dx"][p, q], t.mean["dy"][p, q]
         x, y, yaw = x + c * dx - s * dy, y + s * dx + c * dy, yaw + t.mean["dyaw"][p, q]
     return x, y, math.degrees(math.atan2(y, x)) % 360.0
-
-
-def _wrap(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 def aim_of(t, w: float) -> tuple[dict, float]:
@@ -68,7 +65,7 @@ def evidence(star, cat_mm: float, seed: int = 0) -> dict:
         weights, aim = aim_of(star, w)
         fw, _ = q_star_form(star, weights=weights)
         x, y, d = dead_reckoned(star, fw)
-        ev[f"w{w:+g}"] = {"form": fw, "aim": aim, "direction": d, "error": _wrap(d - aim)}
+        ev[f"w{w:+g}"] = {"form": fw, "aim": aim, "direction": d, "error": wrap_deg(d - aim)}
     return ev
 
 
