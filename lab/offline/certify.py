@@ -83,7 +83,7 @@ def normal_quantile(p: float) -> float:
 
 
 def bonferroni_z(confidence: float, n_intervals: int) -> float:
-    """z of ``n_intervals`` two-sided normal intervals that hold together with ``confidence``."""
+    """The normal quantile of ``n_intervals`` two-sided normal intervals that hold together with ``confidence``."""
     if not (isinstance(confidence, float | int) and 0.0 < confidence < 1.0):
         raise QlabError(f"confidence must lie in (0, 1), got {confidence!r}")
     m = max(1, int(n_intervals))
