@@ -422,6 +422,7 @@ def calibrate(
     world_config=None,
     sensitivity_step: float = 0.2,
     progress=None,
+    partial: str | Path | None = None,
 ) -> dict:
     """Fit the free parameters of ``targets`` and return the calibration record (a JSON-able dict).
 
@@ -436,6 +437,8 @@ def calibrate(
         sensitivity_step: each parameter is moved by this fraction of its range either side of the
             fitted value for the sensitivity table (0 = no table).
         progress: optional callable ``progress(n_done, best_loss)`` after each evaluation.
+        partial: if given, the search history so far is written there after every evaluation
+            (a killed search keeps what it measured).
 
     Raises:
         QlabError: a budget too small for the design, unknown robot or terrain.
@@ -475,6 +478,8 @@ def calibrate(
             history.append(ev)
             if progress is not None:
                 progress(len(history), history_best()["loss"])
+            if partial is not None:
+                write_record({"format": RECORD_FORMAT, "partial": True, "history": history}, partial)
             return ev["loss"]
 
         def history_best() -> dict:
@@ -564,6 +569,37 @@ def sensitivity(targets, robot, terrain, best: dict, *, world_config, pool, seed
     return rows
 
 
+def sensitivity_study(targets: Targets, record: dict, *, step: float = 0.2, workers: int = 2, seed: int = 0) -> dict:
+    """The sensitivity table around a record's fitted values, as its own JSON-able document.
+
+    The same rows as ``calibrate(..., sensitivity_step=step)`` writes into a record, for a record
+    fitted without them (the table is an analysis of the fitted model, not part of the fit).
+    """
+    from lab.robots import load_robot
+    from lab.sim.world import WorldConfig
+    from lab.terrains import load_terrain
+
+    robot, terrain = load_robot(targets.robot), load_terrain(targets.terrain)
+    world_config = WorldConfig(**record["world"]) if record.get("world") else WorldConfig()
+    best = {"values": record["fitted"], "best_mm_per_step": record.get("best_mm_per_step")}
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        rows = sensitivity(targets, robot, terrain, best, world_config=world_config, pool=pool, seed=seed, step=step)
+    return {
+        "format": "qlab-calibration-sensitivity",
+        "robot": robot.name,
+        "terrain": terrain.name,
+        "fitted": record["fitted"],
+        "step": step,
+        "rows": rows,
+        "seconds": time.perf_counter() - t0,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+SENSITIVITY_FILE = "sensitivity.json"
+
+
 # ----- records --------------------------------------------------------------------------------
 def record_path(robot: str | RobotSpec) -> Path:
     """Where ``robot``'s calibration record lives (its ``robot.toml`` ``calibration`` key, or beside it)."""
@@ -571,11 +607,24 @@ def record_path(robot: str | RobotSpec) -> Path:
     return spec.calibration if spec.calibration is not None else spec.urdf_path.parent / RECORD_FILE
 
 
+def _jsonable(v):
+    """``v`` with every non-finite float (a failed evaluation's model value) as None."""
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float | np.floating):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
 def write_record(record: dict, path: str | Path) -> Path:
-    """Write a record as JSON (atomically: a temporary file renamed into place)."""
+    """Write a record as JSON (atomically: a temporary file renamed into place); NaN is written as null."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(_jsonable(record), indent=1, allow_nan=False) + "\n")
     tmp.replace(path)
     return path
 
@@ -590,7 +639,8 @@ def load_record(robot: str | RobotSpec) -> dict:
     (name -> value), ``residuals`` (per target: label, model, want, residual), ``sensitivity``
     (per parameter: the values tried and the optimum at each), ``history`` (every evaluation),
     ``search_seconds``, ``at_range_edge``; and ``held_out`` (list of claims: claim, paper, ours,
-    unit, verdict) when ``held_out.json`` exists beside the record.
+    unit, holds) when ``held_out.json`` exists beside the record. A sensitivity table computed
+    after the fit (``sensitivity.json`` beside the record) fills ``sensitivity``.
 
     Raises:
         QlabError: the robot has no record, or the file is not a calibration record.
@@ -604,6 +654,12 @@ def load_record(robot: str | RobotSpec) -> dict:
         raise QlabError(f"{path.name} is not valid JSON: {exc}") from None
     if rec.get("format") != RECORD_FORMAT or rec.get("format_version") != RECORD_VERSION:
         raise QlabError(f"{path.name} is not a version-{RECORD_VERSION} calibration record")
+    sens = path.with_name(SENSITIVITY_FILE)
+    if not rec.get("sensitivity") and sens.is_file():
+        try:
+            rec["sensitivity"] = json.loads(sens.read_text())["rows"]
+        except (ValueError, KeyError) as exc:
+            raise QlabError(f"{sens.name} is malformed: {exc}") from None
     held = path.with_name(HELD_OUT_FILE)
     if held.is_file():
         try:

@@ -53,6 +53,12 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the design and the tours (default: 0)")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity table")
     p.add_argument("--out", type=Path, default=Path("calibration.json"), help="record file (default: calibration.json)")
+    p.add_argument(
+        "--sensitivity-of",
+        type=Path,
+        metavar="RECORD",
+        help="no search: write the sensitivity table around RECORD's fitted values to --out",
+    )
     p.add_argument("--json", action="store_true", help="print the fitted values and residuals as JSON")
     p.set_defaults(func=run)
 
@@ -83,6 +89,8 @@ def run(args) -> int:
         raise QlabError(f"{args.targets.name} is for robot {targets.robot!r}, not {robot.name!r}")
     if not args.out.parent.is_dir():
         raise QlabError(f"--out: folder {args.out.parent} does not exist")
+    if args.sensitivity_of is not None:
+        return _sensitivity_only(args, targets)
     bar = tqdm(total=args.budget, desc="calibrate", unit="eval", file=sys.stderr)
 
     def progress(n: int, best: float) -> None:
@@ -98,10 +106,12 @@ def run(args) -> int:
             workers=args.workers,
             sensitivity_step=0.0 if args.no_sensitivity else 0.2,
             progress=progress,
+            partial=args.out.with_name(args.out.name + ".partial"),
         )
     finally:
         bar.close()
     write_record(record, args.out)
+    args.out.with_name(args.out.name + ".partial").unlink(missing_ok=True)
     if args.json:
         keys = ("robot", "terrain", "fitted", "residuals", "loss", "best_cycle", "best_mm_per_step", "at_range_edge")
         print(json.dumps({k: record[k] for k in keys} | {"record": str(args.out)}))
@@ -117,4 +127,25 @@ def run(args) -> int:
     if record.get("best_cycle"):
         print(f"  best cycle {'-'.join(map(str, record['best_cycle']))} at {record['best_mm_per_step']:.2f} mm/step")
     print(f"record written to {args.out}")
+    return 0
+
+
+def _sensitivity_only(args, targets) -> int:
+    from lab.calibration import sensitivity_study, write_record
+
+    try:
+        record = json.loads(args.sensitivity_of.read_text())
+        record["fitted"]
+    except (OSError, ValueError, KeyError):
+        raise QlabError(f"--sensitivity-of: {args.sensitivity_of} is not a calibration record") from None
+    print(f"sensitivity of {len(targets.free)} parameters around {args.sensitivity_of.name}", file=sys.stderr)
+    doc = sensitivity_study(targets, record, workers=args.workers, seed=args.seed)
+    write_record(doc, args.out)
+    if args.json:
+        print(json.dumps(doc["rows"]))
+    else:
+        for row in doc["rows"]:
+            pts = ", ".join(f"{p['value']:.4g}: best {p['best_mm_per_step']}" for p in row["points"])
+            print(f"  {row['parameter']:26s} fitted {row['fitted']:.4g}  {pts}")
+        print(f"sensitivity written to {args.out}")
     return 0
