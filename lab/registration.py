@@ -9,8 +9,10 @@ Ids:
     another database by name or path);
     ``qlab/<Robot><Terrain>Online-v0``: the same robot and terrain executed in PyBullet, rewards
     normalised by the shipped database's scale;
-    ``qlab/Database-v0`` and ``qlab/Online-v0``: generic, ``db=`` / ``robot=`` required.
-Every id is truncated by Gymnasium's ``TimeLimit`` (:data:`EPISODE_STEPS` steps).
+    ``qlab/Database-v0`` and ``qlab/Online-v0``: generic, ``db=`` / ``robot=`` required;
+    ``qlab/Balance-v0``: the biped under a push ([Park 2004]); ``qlab/Lamp-v0``: the lamp's scene.
+The crawling robots' ids are truncated by Gymnasium's ``TimeLimit`` (:data:`EPISODE_STEPS` steps);
+a balance trial ends itself after 4 s, the lamp's scene after 400 ticks.
 """
 
 from __future__ import annotations
@@ -25,7 +27,11 @@ SHIPPED = {
     "CaterpillarDownhill": ("caterpillar", "downhill"),
     "StarfishFlat": ("starfish", "flat"),
 }
-EXTRA: dict[str, tuple[str, dict, int]] = {}  # id -> (entry point, kwargs, max_episode_steps), added by tasks
+# The other papers' tasks: id -> (entry point, kwargs, max_episode_steps).
+EXTRA: dict[str, tuple[str, dict, int | None]] = {
+    "qlab/Balance-v0": ("lab.tasks.balance.env:BalanceEnv", {}, None),  # a trial ends itself after 200 ticks (4 s)
+    "qlab/Lamp-v0": ("lab.tasks.lamp.env:LampEnv", {}, 400),
+}
 
 
 def _ids() -> dict[str, tuple[str, dict, int | None]]:

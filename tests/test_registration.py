@@ -14,7 +14,7 @@ from lab.registration import ENV_IDS, register_envs
 
 register_envs()
 ONLINE = [i for i in ENV_IDS if "Online" in i]
-OFFLINE = [i for i in ENV_IDS if "Online" not in i]
+OFFLINE = [i for i in ENV_IDS if "Online" not in i]  # databases, and the biped's and lamp's tasks (fast)
 GENERIC_KW = {"qlab/Database-v0": {"db": "caterpillar-flat"}, "qlab/Online-v0": {"db": "caterpillar-flat"}}
 
 
@@ -23,7 +23,9 @@ def test_offline_ids_pass_check_env_ten_times(env_id):
     env = gym.make(env_id, **GENERIC_KW.get(env_id, {}))
     for _ in range(10):
         check_env(env.unwrapped, skip_render_check=True)
-    assert env.spec.max_episode_steps is not None  # truncation through TimeLimit
+    if env_id != "qlab/Balance-v0":  # a balance trial ends itself after 200 ticks
+        assert env.spec.max_episode_steps is not None  # truncation through TimeLimit
+    env.close()
 
 
 @pytest.mark.slow
