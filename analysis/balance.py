@@ -10,7 +10,7 @@ bootstrap over seeds.
 
 Typical use (the full runs take minutes per run, so the report reads the shipped preset):
 
-    res = load_results()                      # databases/biped-balance.h5, fingerprint checked
+    res = load_results()                      # databases/presets/biped-balance.h5, fingerprint checked
     table = success_table(res["runs"])        # rows beside Table 1 of [Park 2004]
     fig = plot_successes(res["runs"]); fig2 = plot_learning_curves(res["runs"])
     trace = pick_trace(res["runs"])           # a recorded test trial (a success if there is one)
@@ -49,10 +49,10 @@ __all__ = [
 ]
 
 TAG = PARK.tag
-PRESET_PATH = Path(__file__).resolve().parents[1] / "databases" / "biped-balance.h5"
+PRESET_PATH = Path(__file__).resolve().parents[1] / "databases" / "presets" / "biped-balance.h5"
 PRESET_COMMAND = (
     "qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs 5 --workers 2 "
-    "--out databases/biped-balance.h5"
+    "--out databases/presets/biped-balance.h5"
 )
 PRESET_SHA256 = "f57ff13f8dd86bee4d74d1a7d072735853fbb2640c52910f4fff788e772c4c3a"  # content of the shipped preset
 LEARNER_NAMES = {"q": "Q-learning", "two-mode": "two-mode Q-learning"}
