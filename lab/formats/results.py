@@ -167,9 +167,12 @@ def write_results(
             g.attrs["steps"] = run.steps
             g.attrs["trials"] = run.trials
             g.attrs["seconds"] = run.seconds
+            unit = mdp.unit or "reward"
             h5io.create_dataset(g, "q", run.q)
+            _doc(g["q"], "reward", "final Q table [state, action] (QN for two-mode)")
             if run.q_failure is not None:
                 h5io.create_dataset(g, "q_failure", run.q_failure)
+                _doc(g["q_failure"], "reward", "two-mode failure values QF = tau ln(1 - pF) [state, action]")
             c = g.create_group("curve")
             for key, values in (
                 ("step", ev.steps),
@@ -180,13 +183,31 @@ def write_results(
                 ("perturbation", ev.perturbation),
             ):
                 h5io.create_dataset(c, key, values)
+                _doc(c[key], *_CURVE_DOCS[key](unit))
             forms = np.full((len(ev.forms), mdp.n_states), -1, dtype=np.int32)
             for k, form in enumerate(ev.forms):
                 forms[k, : len(form)] = form
             h5io.create_dataset(g, "forms", forms)
+            _doc(g["forms"], "posture id", "motion form at each evaluation point, padded with -1")
             h5io.create_dataset(g, "greedy", run.eval_greedy.astype(np.int32))
+            _doc(g["greedy"], "action", "greedy action of every state at each evaluation point (-1: terminal)")
 
     return h5io.atomic_write(path, compose)
+
+
+_CURVE_DOCS = {
+    "step": lambda u: ("learning steps", "learning step of each evaluation point"),
+    "trial": lambda u: ("trials", "trials completed at each evaluation point"),
+    "mean": lambda u: (f"{u} per step", "travel per step of the greedy motion form at each evaluation point"),
+    "travel": lambda u: (u, "cumulative travel of the first greedy steps at each evaluation point"),
+    "accumulated": lambda u: ("reward", "accumulated Q table (sum of every valid entry) at each evaluation point"),
+    "perturbation": lambda u: ("reward per entry", "change of the accumulated Q table per entry since the last point"),
+}
+
+
+def _doc(dataset, units: str, description: str) -> None:
+    dataset.attrs["units"] = units
+    dataset.attrs["description"] = description
 
 
 def read_results(path: str | os.PathLike) -> Results:

@@ -288,8 +288,34 @@ def _utc_now() -> str:
 
 
 def _create(group: h5py.Group, name: str, data: np.ndarray, chunks: tuple[int, ...]) -> None:
-    """Create one checksummed, compressed dataset (no timestamps: byte-reproducible)."""
+    """Create one checksummed, compressed dataset (no timestamps: byte-reproducible) with its units and meaning."""
     h5io.create_dataset(group, name, data, chunks)
+    path = f"{group.name.rstrip('/')}/{name}".lstrip("/")
+    units, description = DATASET_DOCS.get(path, DATASET_DOCS.get(path.split("/")[0] + "/*", ("", "")))
+    group[name].attrs["units"] = units
+    group[name].attrs["description"] = description
+
+
+_FRAME = "in the robot's heading frame at the start of the transition"
+# dataset path -> (units, one-line description); h5dump -H alone explains the file
+DATASET_DOCS = {
+    "postures": ("deg", "joint angles of each posture id, one column per joint (attr joints names them)"),
+    "samples/dx": ("mm", f"forward travel of every repeat [repeat, from, to], {_FRAME}; NaN: not executed or failed"),
+    "samples/dy": ("mm", f"leftward travel of every repeat [repeat, from, to], {_FRAME}; NaN: not executed or failed"),
+    "samples/dyaw": ("deg", "heading change (counter-clockwise) of every repeat [repeat, from, to]; NaN: not executed"),
+    "samples/tilt": ("deg", "largest body tilt during the transition, every repeat [repeat, from, to]"),
+    "samples/steps": ("simulation steps", "simulation steps the transition used, every repeat [repeat, from, to]"),
+    "samples/failed": ("1", "1 where the transition blew up or flipped the robot (its numbers are NaN)"),
+    "mean/dx": ("mm", f"mean forward travel of each transition [from, to] over its repeats, {_FRAME}"),
+    "mean/dy": ("mm", f"mean leftward travel of each transition [from, to] over its repeats, {_FRAME}"),
+    "mean/dyaw": ("deg", "mean heading change (counter-clockwise) of each transition [from, to]"),
+    "std/dx": ("mm", "sample standard deviation (ddof 1) of dx over the repeats; NaN where count < 2"),
+    "std/dy": ("mm", "sample standard deviation (ddof 1) of dy over the repeats; NaN where count < 2"),
+    "std/dyaw": ("deg", "sample standard deviation (ddof 1) of dyaw over the repeats; NaN where count < 2"),
+    "count": ("repeats", "repeats of each transition [from, to] that contributed to its mean"),
+    "reward/*": ("1", "normalised reward [from, to] in [-1, 1]: mean / max |mean| (attr scale: what 1.0 stands for)"),
+    "robot_files/*": ("bytes", "one of the robot's description files as built, byte for byte"),
+}
 
 
 def _check_extra(name: str, extra: ExtraReward | Mapping, n_states: int) -> ExtraReward:
@@ -449,6 +475,14 @@ def write(
             raise ValueError(f"extra attr {key!r} would replace a schema attr")
         more_attrs[str(key)] = _attr_value(value)
     files = _check_robot_files(robot_files)
+    joint_names = None
+    if files and ROBOT_DESCRIPTION in files:
+        import tomllib
+
+        try:
+            joint_names = list(tomllib.loads(files[ROBOT_DESCRIPTION].decode())["postures"]["order"])
+        except (KeyError, TypeError, ValueError, UnicodeDecodeError):
+            joint_names = None
     if terrain_spec is not None:
         try:
             more_attrs["terrain_spec"] = json.dumps(dict(terrain_spec), sort_keys=True, allow_nan=False)
@@ -478,6 +512,8 @@ def write(
         for key, value in more_attrs.items():
             f.attrs[key] = value
         _create(f, "postures", postures, postures.shape)
+        if joint_names:
+            f["postures"].attrs["joints"] = json.dumps(list(joint_names))
         g = f.create_group("samples")
         for k in MEASURES:
             _create(g, k, arrays[k], cube_chunks)
@@ -496,6 +532,7 @@ def write(
             d.attrs["unit"] = stats["reward_unit"][rname]
             d.attrs["source"] = f"mean/{measure}"
             d.attrs["description"] = _REWARD_DESCRIPTIONS[rname]
+            d.attrs["units"] = f"1 = {stats['scale'][rname]:.6g} {stats['reward_unit'][rname]}"
         for name, extra in extras.items():
             _create(g, name, extra.values, square)
             d = g[name]
@@ -503,10 +540,11 @@ def write(
             d.attrs["unit"] = extra.unit
             d.attrs["source"] = extra.source
             d.attrs["description"] = extra.description
+            d.attrs["units"] = f"1 = {extra.scale:.6g} {extra.unit}"
         if files:
             g = f.create_group(ROBOT_FILES)
             for name, data in sorted(files.items()):
-                h5io.create_dataset(g, name, np.frombuffer(data, dtype=np.uint8), (len(data),))
+                _create(g, name, np.frombuffer(data, dtype=np.uint8), (len(data),))
 
     if not path.parent.is_dir():
         try:
@@ -1021,3 +1059,44 @@ def summary(db: RewardDatabase) -> dict:
             "config": _config_summary(attrs.get("config", {})),
         },
     }
+
+
+def upgrade(path: str | os.PathLike) -> Path:
+    """Re-publish a database with this qlab's writer: the same samples, config and provenance.
+
+    For format upgrades that add metadata (units and descriptions on every dataset): the file is
+    read and verified, then written again atomically through :func:`write` with every root
+    attribute carried over (the fingerprint is recomputed). Its measurements do not change.
+    """
+    path = Path(path)
+    db = read(path)
+    a = db.attrs
+    extra = {k: v for k, v in a.items() if k not in _RESERVED_ATTRS and k not in VERSION_ATTRS}
+    extra_rewards = {
+        name: ExtraReward(
+            db.reward[name],
+            db.scale[name],
+            db.reward_unit.get(name, ""),
+            db.reward_info.get(name, {}).get("source", ""),
+            db.reward_info.get(name, {}).get("description", ""),
+        )
+        for name in db.reward
+        if name not in REWARDS
+    }
+    spec = a.get("terrain_spec")
+    return write(
+        path,
+        robot=db.robot,
+        terrain=db.terrain,
+        postures=db.postures,
+        samples={**db.samples, "failed": db.samples["failed"]},
+        config=a["config"],
+        seed=int(a["seed"]),
+        urdf_sha256=str(a["urdf_sha256"]),
+        complete=bool(a["complete"]),
+        extra_rewards=extra_rewards or None,
+        extra_attrs=extra,
+        created_utc=str(a["created_utc"]),
+        robot_files=db.robot_files or None,
+        terrain_spec=spec if isinstance(spec, dict) else None,
+    )
