@@ -54,8 +54,9 @@ def build(ctx: Context) -> Section:
             "Failures per block of 50 learning trials (mean over seeds, band: min-max).",
         )
     )
-    if not ctx.quick and res.get("trace"):
-        B.write_trial_gif(res["trace"], ctx.out / "biped_trial.gif")
+    trace = B.pick_trace(runs) if hasattr(B, "pick_trace") else res.get("trace")
+    if not ctx.quick and trace:
+        B.write_trial_gif(trace, ctx.out / "biped_trial.gif")
         s.figures.append(
             (
                 "biped_trial.gif",
