@@ -1,4 +1,4 @@
-"""Random Euler tours of the complete posture graph (seed 001, section 3.3: execute every transition).
+"""Random Euler tours of the complete posture graph ([Hara], section 3.3: execute every transition).
 
 The transitions of a robot with S postures form the complete directed graph with self-loops:
 every node has in-degree = out-degree = S, so it is Eulerian. One closed walk of S*S transitions
