@@ -101,7 +101,7 @@ def test_strip_panels_and_png(tmp_path):
     texts = [t.get_text() for t in ax.texts]
     assert [t for t in texts if t.isdigit()] == [str(s) for s in form]  # the id over each picture
     assert sum("mm" in t for t in texts) == 5  # the travel under each
-    assert "+26.3 mm\n\u2192 4" in texts
+    assert "+26.3 mm\n\u2192 20" in texts
     assert sum(isinstance(p, Polygon) for p in ax.patches) == 5 * 5  # five boxes per posture
     path = save_figure(fig, tmp_path / "strip.png")
     assert path.stat().st_size > 5000
