@@ -514,6 +514,9 @@ def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
     calibration = None
     if "calibration" in d:
         calibration = (folder / d["calibration"]).resolve()
+        flat = folder / Path(d["calibration"]).name  # a database's robot_files hold every file side by side
+        if d["calibration"] and not calibration.is_file() and flat.is_file():
+            calibration = flat.resolve()
         if not d["calibration"] or not calibration.is_file():
             raise QlabError(f"{where}: calibration record {d['calibration']!r} not found beside it")
 

@@ -91,3 +91,13 @@ def test_shipped_database_cites_the_calibration_record(path: Path):
     robot = load_robot(db.robot)
     assert robot.calibration is not None
     assert db.robot_files[robot.calibration.name] == robot.calibration.read_bytes()
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_robot_files_of_a_shipped_database_load_on_their_own(path: Path, tmp_path):
+    """The files a database stores, written side by side, are the robot it was built with."""
+    db = reward_db.read(path)
+    for name, data in db.robot_files.items():
+        (tmp_path / name).write_bytes(data)
+    spec = load_robot(tmp_path)
+    assert spec.urdf_sha256 == db.attrs["urdf_sha256"] and spec.calibration.parent == tmp_path.resolve()
