@@ -80,7 +80,9 @@ def test_symmetry_check_fails_on_data_without_the_symmetry():
     db = reward_db.read(STARFISH)
     rng = np.random.default_rng(0)
     perm = rng.permutation(db.n_states)
-    shuffled = type("DB", (), {"robot": db.robot, "mean": {k: db.mean[k][np.ix_(perm, perm)] for k in ("dx", "dy", "dyaw")}})
+    shuffled = type(
+        "DB", (), {"robot": db.robot, "mean": {k: db.mean[k][np.ix_(perm, perm)] for k in ("dx", "dy", "dyaw")}}
+    )
     corr = _rotation_correlations(shuffled, "rotate_90")
     assert corr["dyaw"] < 0.5 and min(corr["dx"], corr["dy"]) < 0.9, corr
 
