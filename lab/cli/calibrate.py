@@ -11,7 +11,7 @@ from lab.errors import QlabError
 
 EXAMPLE = """\
 examples:
-  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 4 --out /tmp/cal.json
+  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 4 --no-sensitivity --out cal.json
   qlab calibrate caterpillar --targets rig.csv --free servo.dead_band_deg=0:6 --budget 20
   qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 30 --workers 2 --json
 
