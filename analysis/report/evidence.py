@@ -8,8 +8,8 @@ every transition, and the repeats it came from). Three ways to draw evidence:
   together), so the scale and the distribution of travels are the database's own;
 - :func:`bootstrap`: whole repeats (each one a random Euler tour over every transition) drawn
   with replacement and averaged again: how sure the repeats make us;
-- :func:`exchangeable`: the null model for terrain claims, "the slope changes nothing": every
-  terrain's table is a bootstrap resample of the flat database.
+- :func:`exchangeable`: the null model for terrain claims, "the slope changes nothing": the
+  terrains' repeats pooled and dealt out again without replacement (a permutation test).
 
 Learning and cycles on tables use the library's own learner and exact references, so the report
 and ``qlab learn`` cannot disagree.
@@ -80,12 +80,50 @@ def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
     for m in mean:  # a transition that only failed in the drawn repeats keeps its full mean
         bad = ~np.isfinite(mean[m])
         mean[m][bad] = t.mean[m][bad]
-    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, t.samples)
+    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, {m: a[pick] for m, a in t.samples.items()})
 
 
-def exchangeable(flat: Tables, names, rng: np.random.Generator) -> dict:
-    """Null draw for terrain claims: every terrain's table is a bootstrap resample of ``flat``."""
-    return {n: bootstrap(flat, rng) for n in names}
+def halves(t: Tables) -> tuple[Tables, Tables]:
+    """The table of the even repeats and the table of the odd ones: learn on one, judge on the other.
+
+    Judging a form on the table it was chosen on favours it (the winner's curse: a form picked as
+    best on noisy means looks best there by construction); independent halves remove that.
+    """
+    out = []
+    for part in (slice(0, None, 2), slice(1, None, 2)):
+        with np.errstate(invalid="ignore"):
+            mean = {m: np.nanmean(a[part], axis=0) for m, a in t.samples.items()}
+        for m in mean:
+            bad = ~np.isfinite(mean[m])
+            mean[m][bad] = t.mean[m][bad]
+        out.append(Tables(t.name, t.robot, t.home, mean, {m: a[part] for m, a in t.samples.items()}))
+    return out[0], out[1]
+
+
+def exchangeable(tables: dict, rng: np.random.Generator) -> dict:
+    """Null draw for terrain claims, "the slope changes nothing": the terrains' repeats pooled and dealt out again.
+
+    Every repeat of every terrain goes into one pool; each terrain gets as many repeats as it had,
+    drawn without replacement, so no repeat is in two tables (a permutation test over terrain
+    labels). Under the null hypothesis the terrains are exchangeable and this is exact.
+    """
+    names = list(tables)
+    pool = {m: np.concatenate([tables[n].samples[m] for n in names]) for m in MEASURES}
+    sizes = [tables[n].samples["dx"].shape[0] for n in names]
+    order = rng.permutation(sum(sizes))
+    out, start = {}, 0
+    for n, k in zip(names, sizes, strict=True):
+        idx = order[start : start + k]
+        start += k
+        samples = {m: pool[m][idx] for m in MEASURES}
+        with np.errstate(invalid="ignore"):
+            mean = {m: np.nanmean(a, axis=0) for m, a in samples.items()}
+        for m in mean:
+            bad = ~np.isfinite(mean[m])
+            mean[m][bad] = tables[n].mean[m][bad]
+        t = tables[n]
+        out[n] = Tables(t.name + ":exchanged", t.robot, t.home, mean, samples)
+    return out
 
 
 def canon(form) -> tuple[int, ...]:

@@ -9,9 +9,11 @@ each terrain (the greedy cycle of Q* at the paper's gamma; the same procedure fo
 - ``descending_best_downhill``: likewise downhill;
 - ``descending_slips_uphill``: the downhill form travels backwards uphill.
 
-Null model "the slope changes nothing": every terrain's table is a bootstrap resample of the
-flat database, so forms differ only by noise. The PyBullet replays (whole cycles, at least 20
-steps) are shown beside the rule as a check of the databases' predictions.
+Forms are chosen on the even repeats of each database and judged on the odd ones (no winner's
+curse). Null model "the slope changes nothing": the three databases' repeats pooled and dealt out
+to the terrains again at random, so forms differ only by noise (a permutation test). The
+PyBullet replays (whole cycles, at least 20 steps) are shown beside the rule as a check of the
+databases' predictions.
 """
 
 from __future__ import annotations
@@ -20,19 +22,27 @@ import numpy as np
 
 from analysis.report import SECTIONS, Context, Section
 from analysis.report.claims import Outcome, Rule, rng_stream
-from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, q_star_form
+from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, halves, q_star_form
 from lab.offline.evaluation import format_form as fmt
 from lab.paper import HARA
 
 TERRAINS = ("flat", "uphill", "downhill")
+MARGIN = 0.10  # the own form must lead by this fraction of the runner-up's travel
 NAMES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
-NULL = "no slope effect: each terrain's table is a bootstrap resample of the flat database"
+NULL = "no slope effect: the three databases' repeats pooled and dealt out to the terrains again at random"
 
 
-def evidence(tables: dict, seed: int = 0) -> dict:
-    """The form learning converges to per terrain (Q*'s greedy cycle) and every form's mm/step on every terrain."""
-    forms = {tr: q_star_form(tables[tr], "dx")[0] for tr in TERRAINS}
-    speed = {(ft, rt): cycle_mean(tables[rt], forms[ft]) for ft in TERRAINS for rt in TERRAINS}
+def evidence(tables: dict, seed: int = 0, *, split: bool = True) -> dict:
+    """The form learning converges to per terrain (Q*'s greedy cycle) and every form's mm/step on every terrain.
+
+    With ``split`` the forms are chosen on the even repeats of each terrain and judged on the odd
+    ones, so a terrain's own form gets no advantage from being picked on the same noise.
+    """
+    pick, judge_on = {}, {}
+    for tr in TERRAINS:
+        pick[tr], judge_on[tr] = halves(tables[tr]) if split else (tables[tr], tables[tr])
+    forms = {tr: q_star_form(pick[tr], "dx")[0] for tr in TERRAINS}
+    speed = {(ft, rt): cycle_mean(judge_on[rt], forms[ft]) for ft in TERRAINS for rt in TERRAINS}
     return {"forms": forms, "speed": speed}
 
 
@@ -48,7 +58,7 @@ def _own_best(terrain: str):
         others = {ft: sp[(ft, terrain)] for ft in TERRAINS if ft != terrain}
         best_other = max(others.values())
         return Outcome(
-            own > best_other,
+            own > best_other + MARGIN * abs(best_other),
             f"{NAMES[terrain]} form {own:.2f} mm/step on {terrain}; others "
             + ", ".join(f"{NAMES[k]} {v:.2f}" for k, v in others.items()),
         )
@@ -77,8 +87,8 @@ RULES = {
         f"{HARA.tag} 4.3",
         "the ascending form is best uphill",
         "best of 3 in Fig. 11a",
-        "holds if, on the uphill database over whole cycles, the form learned uphill travels further per step than "
-        "the forms learned on flat and downhill",
+        "holds if, on the uphill database (odd repeats, whole cycles), the form learned uphill (on the even repeats) "
+        "travels at least 10 % further per step than the forms learned on flat and downhill",
         _own_best("uphill"),
         NULL,
     ),
@@ -87,8 +97,8 @@ RULES = {
         f"{HARA.tag} 4.3",
         "the descending form is best downhill",
         "best of 3 in Fig. 11b",
-        "holds if, on the downhill database over whole cycles, the form learned downhill travels further per step "
-        "than the forms learned on flat and uphill",
+        "holds if, on the downhill database (odd repeats, whole cycles), the form learned downhill (on the even "
+        "repeats) travels at least 10 % further per step than the forms learned on flat and uphill",
         _own_best("downhill"),
         NULL,
     ),
@@ -117,7 +127,7 @@ def build(ctx: Context) -> Section:
 
     def nulls(n):
         rng = rng_stream(ctx.seed, "slopes:null")
-        return [evidence(exchangeable(tables["flat"], TERRAINS, rng), i) for i in range(n)]
+        return [evidence(exchangeable(tables, rng), i) for i in range(n)]
 
     def boots(n):
         rng = rng_stream(ctx.seed, "slopes:boot")
@@ -148,7 +158,13 @@ def build(ctx: Context) -> Section:
                 for rt in TERRAINS
             ]
         )
-    s.tables.append(("Every learned form on every terrain (mm per step, whole cycles)", header, rows))
+    s.tables.append(
+        (
+            "Every form on every terrain (mm per step, whole cycles; forms from the even repeats, judged on the odd)",
+            header,
+            rows,
+        )
+    )
     devs = [
         abs(c["mm_per_step"] - c["predicted_mm_per_step"]) / abs(c["predicted_mm_per_step"])
         for row in st["table"].values()
