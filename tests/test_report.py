@@ -65,7 +65,10 @@ def test_summary_claims_carry_their_controls(report):
     summary = json.loads((out / "summary.json").read_text())
     assert all(math.isfinite(v) for v in _numbers(summary))
     assert set(summary["verdict_words"]) == set(VERDICTS)
-    assert len(summary["claims"]) >= 15
+    assert len(summary["claims"]) >= 20
+    assert {c["key"].split(".")[0] for c in summary["claims"]} >= {
+        "caterpillar", "slopes", "starfish", "weighting", "gridworld", "biped", "lamp"
+    }
     for c in summary["claims"]:
         for k in ("rule", "ours", "paper", "null_pass_rate", "confidence", "verdict", "source"):
             assert k in c, (c["key"], k)
@@ -87,7 +90,7 @@ def test_no_internal_names_in_the_report(report):
 
 
 def test_sections_are_registered():
-    assert list(SECTIONS)[:3] == ["caterpillar", "slopes", "starfish"]
+    assert {"calibration", "caterpillar", "slopes", "starfish", "gridworld", "biped", "lamp"} <= set(SECTIONS)
 
 
 def test_finite_json_rejects_nan():

@@ -6,7 +6,7 @@ add its name to ``MODULES``. Nothing else changes.
 
 from importlib import import_module
 
-MODULES = ["caterpillar", "slopes", "starfish", "gridworld", "biped", "lamp"]
+MODULES = ["calibration", "caterpillar", "slopes", "starfish", "gridworld", "biped", "lamp"]
 
 for _name in MODULES:
     import_module(f"{__name__}.{_name}")

@@ -1,0 +1,100 @@
+"""The calibrated robots: what was fitted to the paper's caterpillar, and what was held out.
+
+Read from the calibration record that the robot files carry (``qlab calibrate`` wrote it): the
+targets with their residuals, the fitted parameters (and which sit at the edge of their range),
+how much each parameter moves the optimum, and every held-out claim with our number beside the
+paper's. Nothing here is judged again: the held-out claims that the report's rules test are in
+the sections above, on the databases built from these robots.
+"""
+
+from __future__ import annotations
+
+from analysis.report import SECTIONS, Context, Section
+from lab.paper import HARA
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    if isinstance(v, list | tuple):
+        return "-".join(str(x) for x in v)
+    return str(v)
+
+
+@SECTIONS.add("calibration", order=5)
+def build(ctx: Context) -> Section:
+    """Targets and residuals, fitted values, sensitivity, held-out claims."""
+    from lab.calibration import load_record
+
+    rec = load_record("caterpillar")
+    s = Section("calibration", f"The calibrated robots: fitted on the caterpillar, the rest held out ({HARA.tag})")
+    edge = set(rec.get("at_range_edge", []))
+    free = {f["name"]: f for f in rec["free"]}
+    s.tables.append(
+        (
+            "Fitted targets (caterpillar on flat carpet)",
+            ["target", "paper", "model", "residual"],
+            [
+                [r["target"], _fmt(r.get("want", r.get("best"))), _fmt(r["model"]), f"{r['residual']:.3f}"]
+                for r in rec["residuals"]
+            ],
+        )
+    )
+    s.tables.append(
+        (
+            "Fitted parameters (the starfish uses the same servo and carpet)",
+            ["parameter", "fitted", "unit", "range", "at the edge of its range"],
+            [
+                [
+                    name,
+                    f"{value:.4g}",
+                    free.get(name, {}).get("unit", ""),
+                    f"{free.get(name, {}).get('low', '')} - {free.get(name, {}).get('high', '')}",
+                    "yes" if name in edge else "no",
+                ]
+                for name, value in rec["fitted"].items()
+            ],
+        )
+    )
+    s.tables.append(
+        (
+            "Sensitivity: the best cycle's travel when one parameter moves to the ends of its probe",
+            ["parameter", "fitted", "probe values", "best cycles there", "optimum change"],
+            [
+                [
+                    p["parameter"],
+                    f"{p['fitted']:.3g} {p.get('unit', '')}",
+                    ", ".join(f"{pt['value']:.3g}" for pt in p["points"]),
+                    ", ".join(_fmt(pt["best_cycle"]) for pt in p["points"]),
+                    ", ".join(f"{c:+.1f} %" for c in p["optimum_change_pct"]),
+                ]
+                for p in rec["sensitivity"]
+            ],
+        )
+    )
+    s.tables.append(
+        (
+            "Every claim beside the paper's number (fitted ones marked; the others were held out of the fit)",
+            ["claim", "paper", "ours", "fitted or held out"],
+            [
+                [
+                    h["claim"],
+                    _fmt(h["paper"]) + (f" {h['unit']}" if h.get("unit") not in ("cycle", "form", None) else ""),
+                    _fmt(h["ours"]) + (f" {h['unit']}" if h.get("unit") not in ("cycle", "form", None) else ""),
+                    "fitted" if h.get("fitted") else "held out",
+                ]
+                for h in rec.get("held_out", [])
+            ],
+        )
+    )
+    s.text = (
+        f"Calibration: {rec['method']} ({rec['evaluations']} evaluations, {rec['search_seconds'] / 60:.0f} min). The "
+        "free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
+        "friction) and the servo's dead band; everything else of the robots is their geometry. Only the "
+        "caterpillar on flat carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the "
+        f"starfish and the learning claims are predictions. The best cycle of the fitted model is "
+        f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step."
+        + (f" At the edge of its range: {', '.join(sorted(edge))}." if edge else "")
+    )
+    s.data = {k: v for k, v in rec.items() if k not in ("history", "world")}
+    return s
