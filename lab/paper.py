@@ -76,15 +76,14 @@ def cite(key: str) -> str:
 # actions, alpha 0.9, gamma 0.9). Step counts are qlab's ([Hara] gives 10000 for the caterpillar
 # and none for the starfish): enough for >= 95 % of runs to end on the greedy cycle of Q* (the
 # exact solution of the problem they learn) and for the convergence criterion to fire within the
-# budget. Measured over 40 runs on the shipped databases: the caterpillar is on Q*'s cycle in
-# 97.5-100 % of runs at 10000 steps and converges (threshold 3e-4 per update) by a median of
-# 21100-24200 and a 95th percentile of 25100-28700 steps; the starfish is on it in 17-47 % of
-# runs at 100000 steps, 100 % at 300000, and converges by a median of 323700-353800 and a 95th
-# percentile of 362600-396100 steps (rewards rx and ry). The docs' learning page has the commands.
+# budget. Measured over 40 runs (seeds 0 and 1) on the shipped databases of 14 Dec 2026: every
+# run ends on Q*'s cycle; the caterpillar converges (threshold 1e-4 per update) by a median of
+# 21100-26800 and at most 38200 steps, the starfish by a median of 470600-483400 and at most
+# 621400 steps (rewards rx and ry). The docs' learning page has the commands.
 LEARNING = MappingProxyType(
     {
-        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 40000, "runs": 3}),
-        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 500000, "runs": 3}),
+        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 60000, "runs": 3}),
+        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 800000, "runs": 3}),
     }
 )
 GENERIC_LEARNING = MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3})

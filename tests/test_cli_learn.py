@@ -11,7 +11,7 @@ import pytest
 import lab.cli
 from lab import paper
 from lab.formats.results import read_results
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import REPO, assert_one_line_error, run_cli
 from tests.test_mdp import write_synthetic
 
 
@@ -160,6 +160,16 @@ def test_refuses_database_that_fails_verification(tampered, capsys):
     assert code != 0 and len(err) == 1 and "failed verification" in err[0]
 
 
+def test_out_never_writes_over_a_database_given_by_name(capsys):
+    shipped = sorted((REPO / "databases").glob("*.h5"))[0]
+    before = shipped.read_bytes()
+    argv = ["learn", shipped.stem, "--steps", "100", "--runs", "1", "--out", str(shipped), "--force"]
+    code = lab.cli.run(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "input database" in err[0]
+    assert shipped.read_bytes() == before
+
+
 def test_steps_in_exponent_notation(db_path, capsys):
     assert run_json(capsys, db_path, "--steps", "2e3", "--runs", "1")["steps"] == 2000
 
@@ -191,7 +201,7 @@ def test_help_has_example(capsys):
     with pytest.raises(SystemExit):
         lab.cli.run(["learn", "--help"])
     text = capsys.readouterr().out
-    assert "example:" in text and "qlab learn databases/" in text
+    assert "example:" in text and "\n  qlab learn " in text
 
 
 def test_curve_reaches_optimum(db_path, capsys):

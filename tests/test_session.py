@@ -29,7 +29,7 @@ RUNS = 40  # runs per shipped case: a fraction of 0.95 is then at most 2 runs of
 MIN_ON_Q_STAR = 0.95
 # Tolerance of the convergence criterion against the greedy cycle's stability, as a share of
 # the step budget: the reported step may follow the cycle's last change by at most this much
-# (the criterion is conservative: measured 0.27-0.68 of the budget), and it may precede it in
+# (the criterion is conservative: measured at most 0.58 of the budget), and it may precede it in
 # at most 5 % of the runs.
 MAX_LAG = 0.75
 MAX_EARLY = 0.05

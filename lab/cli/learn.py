@@ -20,13 +20,13 @@ MAX_RUNS = 10_000  # = lab.offline.session.MAX_RUNS
 
 EXAMPLE = f"""\
 example:
-  qlab learn databases/caterpillar-flat.h5
-  qlab learn databases/starfish-flat.h5 --reward ry --runs 5 --json
-  qlab learn databases/caterpillar-uphill.h5 --steps 1e5 --out runs.h5
+  qlab learn caterpillar-flat
+  qlab learn starfish-flat --reward ry --runs 5 --json
+  qlab learn caterpillar-uphill --steps 1e5 --out runs.h5
 
 Defaults for the database's robot: [Hara]'s alpha and gamma (caterpillar 0.9 / 0.8,
-starfish 0.9 / 0.9), random action policy, 3 runs; qlab's step counts (caterpillar 40000,
-starfish 500000), with which >= 95 % of runs end on the exact solution. Run i uses child i
+starfish 0.9 / 0.9), random action policy, 3 runs; qlab's step counts (caterpillar 60000,
+starfish 800000), with which >= 95 % of runs end on the exact solution. Run i uses child i
 of --seed. Limits: --steps at most {MAX_STEPS:,} per run, --runs at most {MAX_RUNS:,}, and the
 evaluation record (runs x steps / eval-every x postures x 4 bytes) at most 2 GiB,
 and runs x steps at most 10,000,000,000.
@@ -80,7 +80,7 @@ def register(subparsers) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", metavar="DB", help="reward database file (.h5)")
+    p.add_argument("db", metavar="DB", help="reward database by name (see qlab list) or path")
     p.add_argument("--reward", default="rx", help="reward name: rx, ry, ryaw or an extra one")
     p.add_argument("--alpha", type=float, help="learning rate in (0, 1] (default: the paper's)")
     p.add_argument("--gamma", type=float, help="discount rate in [0, 1) (default: the paper's)")
@@ -101,7 +101,7 @@ def register(subparsers) -> None:
         "--threshold",
         type=float,
         default=None,
-        help="convergence threshold: net change of the accumulated Q table per update (default 3e-4)",
+        help="convergence threshold: net change of the accumulated Q table per update (default 1e-4)",
     )
     p.add_argument("--start", type=int, help="start posture id (default: all joints at 0)")
     p.add_argument(
@@ -153,24 +153,30 @@ def _check_out(out: str, db: str, force: bool) -> None:
         raise QlabError(f"--out {out} exists; add --force to replace it")
 
 
-def _load(path: str):
+def _database(arg: str) -> Path:
+    """The database file a DB argument names: a path, or a name found by the catalog."""
+    from lab.formats.catalog import find_database
+
+    return Path(arg) if Path(arg).exists() else find_database(arg)
+
+
+def _load(path: Path):
     from lab.formats import reward_db
 
-    p = Path(path)
-    if not p.exists():
-        raise QlabError(f"{path}: no such file")
     try:
-        return reward_db.read(p)
+        return reward_db.read(path)
     except QlabError as exc:
-        raise QlabError(f"{path} failed verification: {str(exc).removeprefix(f'{p}: ')}") from None
+        raise QlabError(f"{path} failed verification: {str(exc).removeprefix(f'{path}: ')}") from None
 
 
 def run(args) -> int:
     """Learn, evaluate, compare with the exact references and print."""
     _check_numbers(args)
-    if args.out:
-        _check_out(args.out, args.db, args.force)
-    db = _load(args.db)
+    path = _database(args.db)
+    if args.out:  # checked against the file the name resolved to, so a name cannot hide the input
+        _check_out(args.out, str(path), args.force)
+    db = _load(path)
+    args.db = str(path)
     from lab.offline.session import LearningSession
 
     session = LearningSession(

@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 CONVERGENCE_WINDOW = paper.CONVERGENCE_WINDOW  # consecutive points under the threshold ([Lamp robot] 3.1)
-DEFAULT_THRESHOLD = 3e-4  # net change of the accumulated Q table per update, reward units
+DEFAULT_THRESHOLD = 1e-4  # net change of the accumulated Q table per update, reward units
 TRAVEL_STEPS = 20  # [Hara] Fig. 11: cumulative travel over 20 steps
 
 

@@ -23,8 +23,8 @@ Steps of :meth:`LearningSession.run`:
    (:func:`lab.offline.exact.value_iteration`) with its greedy cycle from the start posture,
    which is what learning converges to, and the maximum mean cycle (Karp,
    :func:`lab.offline.exact.max_mean_cycle`), the best travel per step any periodic motion
-   gets. The two differ when discounting prefers a cycle that is reached sooner (on today's
-   flat caterpillar database 11.58 vs 11.87 mm per step).
+   gets. The two differ when discounting prefers a cycle that is reached sooner (the docs'
+   learning page lists where they do on the shipped databases).
 
 Budgets are bounded (:data:`MAX_STEPS`, :data:`MAX_RUNS`, :data:`MAX_TOTAL_UPDATES`,
 :data:`MAX_RECORD_BYTES`) so that a
