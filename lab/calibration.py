@@ -823,6 +823,16 @@ def held_out_claims(databases: str | Path, *, n_boot: int = 200, seed: int = 0) 
             "unit": "ratio",
         }
     )
+    heading = _cycle_heading(dbs["starfish-flat"], star["cycle"])
+    claims.append(
+        {
+            "claim": "the starfish's best +x cycle moves along +x (5.1, Fig. 15)",
+            "paper": 0.0,
+            "ours": heading,
+            "unit": "deg",
+            "holds": abs((heading + 180.0) % 360.0 - 180.0) <= 22.5,
+        }
+    )
     corr = _rotation_correlations(dbs["starfish-flat"], "rotate_90")
     claims.append(
         {
@@ -864,7 +874,12 @@ def _weighting_rule_heading(db, w: float, s: int) -> float:
     rx, ry = np.asarray(db.reward["rx"]), np.asarray(db.reward["ry"])
     r = w * rx + s * math.copysign(1.0, w) * (1.0 - abs(w)) * ry
     cyc, _ = best_cycle(r)
-    c = list(cyc)
+    return _cycle_heading(db, cyc)
+
+
+def _cycle_heading(db, cycle) -> float:
+    """Direction (deg, counter-clockwise from +x) of the summed mean travel of a cycle's steps."""
+    c = list(cycle)
     steps = list(zip(c, c[1:] + c[:1], strict=True))
     dx = sum(db.mean["dx"][a, b] for a, b in steps)
     dy = sum(db.mean["dy"][a, b] for a, b in steps)
