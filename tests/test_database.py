@@ -470,7 +470,7 @@ def test_cli_show_and_verify_good(db_path: Path, tmp_path: Path):
     out = run_cli("verify", str(db_path), "--json", cwd=tmp_path)
     assert out.returncode == 0 and json.loads(out.stdout)["ok"] is True
     out = run_cli("verify", "--help", cwd=tmp_path)
-    assert out.returncode == 0 and "qlab verify databases/" in out.stdout
+    assert out.returncode == 0 and "qlab verify caterpillar-flat" in out.stdout
 
 
 @pytest.mark.parametrize("kind", ["truncated", "flipped", "newer", "not_hdf5", "missing"])
@@ -479,10 +479,10 @@ def test_cli_damaged_one_line_error(db_path: Path, tmp_path: Path, verb: str, ki
     make, fragment = DAMAGE[kind]
     bad = make(db_path, tmp_path / f"{kind}.h5")
     out = run_cli(verb, str(bad), cwd=tmp_path)
-    assert out.returncode == 1
+    assert out.returncode == (2 if kind == "missing" else 1)  # a missing file is refused by argument parsing
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1, out.stderr
-    assert lines[0].startswith("qlab: error: ") and fragment in lines[0]
+    assert lines[0].startswith("qlab") and ": error: " in lines[0] and fragment in lines[0]
     assert "Traceback" not in out.stderr + out.stdout
 
 

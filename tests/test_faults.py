@@ -589,7 +589,7 @@ READERS = {
     "show": lambda db, tmp: ("show", db),
     "verify": lambda db, tmp: ("verify", db),
     "learn": lambda db, tmp: ("learn", db, "--runs", "1", "--steps", "100"),
-    "replay": lambda db, tmp: ("replay", db, FORM, "0,4", "--steps", "2"),
+    "replay": lambda db, tmp: ("replay", db, FORM, "0,4", "--transitions", "2"),
     "forms": lambda db, tmp: ("forms", db),
     "combine": lambda db, tmp: ("combine", db, "--w", "0.5", "--out", tmp / "combined.h5"),
     "headings": lambda db, tmp: ("headings", db, "--no-sweep", "--runs", "1"),
@@ -693,7 +693,7 @@ def test_database_replays_the_robot_it_was_built_with(tmp_path, capsys):
     res = replay(db, (0, 8), steps=2)
     assert res.robot == "caterpillar" and res.completed_steps == 2
     assert any("built-in robot 'caterpillar' differs" in w for w in res.warnings)
-    code, out, err = cli(capsys, "replay", s.path, FORM, "0,8", "--steps", "2")
+    code, out, err = cli(capsys, "replay", s.path, FORM, "0,8", "--transitions", "2")
     assert code == 0, err
     assert err.startswith("qlab: warning: the built-in robot 'caterpillar' differs") and "Traceback" not in err
     with pytest.raises(QlabError, match="posture 24 is not a posture id in 0..8"):
@@ -759,10 +759,10 @@ def test_absurd_numbers_are_refused_before_any_work(tiny_db, tmp_path, toml, cap
         assert not out.exists(), args
     replay_cases = {
         ("--along", "1e308"): "--along must be a number of degrees in -360..360",
-        ("--steps", "1000000"): "steps must be an integer in 1..10000",
+        ("--transitions", "1000000"): "transitions must be an integer in 1..10000",
         ("--gif", tmp_path / "no" / "x.gif"): "does not exist",
         ("--gif", tmp_path): "is a folder",
-        ("--gif", tmp_path / "x.gif", "--steps", "10000", "--gif-size", "2048x2048"): "GiB of frames",
+        ("--gif", tmp_path / "x.gif", "--transitions", "10000", "--gif-size", "2048x2048"): "GiB of frames",
     }
     for args, fragment in replay_cases.items():
         code, _, err = cli(capsys, "replay", tiny_db, FORM, "0,4", *args)

@@ -118,7 +118,7 @@ def test_render_config_and_gif_validation(tmp_path):
 
 
 def test_cli_json_keys():
-    proc = run_cli("replay", CATERPILLAR_FLAT, "--motion-form", "22,1,19,20,9", "--steps", "4", "--json")
+    proc = run_cli("replay", CATERPILLAR_FLAT, "--cycle", "22,1,19,20,9", "--transitions", "4", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     for key in ("mm_per_step", "predicted_mm_per_step", "travel_mm", "trajectory", "relative_error"):
@@ -134,7 +134,7 @@ def test_cli_gif_is_a_readable_animation(tmp_path):
     from PIL import Image
 
     gif = tmp_path / "replay.gif"
-    args = ["replay", CATERPILLAR_FLAT, "--motion-form", "22,1", "--steps", "2", "--gif", gif, "--gif-size", "64x48"]
+    args = ["replay", CATERPILLAR_FLAT, "--cycle", "22,1", "--transitions", "2", "--gif", gif, "--gif-size", "64x48"]
     proc = run_cli(*args, "--per-step")
     assert proc.returncode == 0, proc.stderr
     with Image.open(gif) as im:
@@ -153,11 +153,11 @@ def test_cli_gif_is_a_readable_animation(tmp_path):
 @pytest.mark.parametrize(
     "args",
     [
-        ["--motion-form", "2,99"],
-        ["--motion-form", "2,x"],
-        ["--motion-form", "2", "--terrain", "moon"],
-        ["--motion-form", "2", "--steps", "0"],
-        ["--motion-form", "2", "--gif", "x.gif", "--gif-size", "big"],
+        ["--cycle", "2,99"],
+        ["--cycle", "2,x"],
+        ["--cycle", "2", "--terrain", "moon"],
+        ["--cycle", "2", "--transitions", "0"],
+        ["--cycle", "2", "--gif", "x.gif", "--gif-size", "big"],
     ],
 )
 def test_cli_errors_are_one_line(args, tmp_path):
@@ -167,7 +167,7 @@ def test_cli_errors_are_one_line(args, tmp_path):
 
 
 def test_cli_missing_database_is_one_line(tmp_path):
-    assert_one_line_error(run_cli("replay", tmp_path / "none.h5", "--motion-form", "2"))
+    assert_one_line_error(run_cli("replay", tmp_path / "none.h5", "--cycle", "2"))
 
 
 def test_realtime_render_records_motion_without_changing_it():

@@ -15,7 +15,20 @@ from lab import __version__
 from lab.errors import QlabError
 
 # Verb modules, in the order they appear in ``qlab --help``.
-VERB_MODULES = ["catalog", "execute", "build", "db", "export", "learn", "compile", "gridworld", "replay", "lamp", "calibrate", "balance"]
+VERB_MODULES = [
+    "catalog",
+    "execute",
+    "build",
+    "db",
+    "export",
+    "learn",
+    "compile",
+    "gridworld",
+    "replay",
+    "lamp",
+    "calibrate",
+    "balance",
+]
 
 
 class _Parser(argparse.ArgumentParser):

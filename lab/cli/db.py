@@ -4,21 +4,21 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from lab.cli import args as A
 from lab.errors import QlabError
 from lab.formats import reward_db
 
 SHOW_EXAMPLE = """\
 example:
-  qlab show databases/caterpillar-flat.h5
-  qlab show databases/starfish-uphill.h5 --json
+  qlab show caterpillar-flat
+  qlab show starfish-flat --json
 """
 
 VERIFY_EXAMPLE = """\
 example:
-  qlab verify databases/caterpillar-flat.h5
-  qlab verify databases/starfish-flat.h5 --json
+  qlab verify caterpillar-flat
+  qlab verify starfish-flat --json
 
 exit status: 0 if the database is sound, 1 otherwise.
 """
@@ -37,7 +37,7 @@ def register(subparsers) -> None:
         epilog=SHOW_EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    show.add_argument("db", metavar="DB", type=Path, help="reward database (.h5)")
+    show.add_argument("db", metavar="DB", type=A.database, help="reward database by name or path")
     show.add_argument("--json", action="store_true", help="print the summary as JSON")
     show.set_defaults(func=run_show)
 
@@ -54,7 +54,7 @@ def register(subparsers) -> None:
         epilog=VERIFY_EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    verify.add_argument("db", metavar="DB", type=Path, help="reward database (.h5)")
+    verify.add_argument("db", metavar="DB", type=A.database, help="reward database by name or path")
     verify.add_argument("--json", action="store_true", help="print the report as JSON")
     verify.set_defaults(func=run_verify)
 

@@ -1,4 +1,4 @@
-"""``qlab replay DB --motion-form 2,14,20``: execute a learned motion form in PyBullet again."""
+"""``qlab replay DB --cycle 2,14,20``: execute a learned motion form in PyBullet again."""
 
 from __future__ import annotations
 
@@ -10,14 +10,15 @@ import os
 import sys
 from pathlib import Path
 
+from lab.cli import args as A
 from lab.errors import QlabError
 from lab.formats import h5io
 
 EXAMPLE = """\
 examples:
-  qlab replay databases/caterpillar-flat.h5 --motion-form 2,14,20
-  qlab replay databases/caterpillar-flat.h5 --motion-form 2,14,20 --terrain uphill --json
-  qlab replay databases/starfish-flat.h5 --motion-form 73,52,64,35 --steps 20 --gif starfish.gif
+  qlab replay caterpillar-flat --cycle 2,14,20
+  qlab replay caterpillar-flat --cycle 2,14,20 --terrain uphill --json
+  qlab replay starfish-flat --cycle 73,52,64,35 --transitions 20 --gif starfish.gif
 
 The robot is settled in the form's first posture on the database's terrain (or --terrain) and
 the form's postures are commanded cyclically for --steps transitions, with the database's world
@@ -46,10 +47,16 @@ def register(sub) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", metavar="DB", help="reward database file (.h5): robot, terrain, world settings, prediction")
-    p.add_argument("--motion-form", required=True, help="comma-separated posture ids of the cycle, e.g. 2,14,20")
+    p.add_argument(
+        "db", metavar="DB", type=A.database, help="reward database by name or path: robot, terrain, world, prediction"
+    )
+    p.add_argument(
+        "--cycle", dest="motion_form", required=True, help="the motion form: posture ids of the cycle, e.g. 2,14,20"
+    )
     p.add_argument("--terrain", help="terrain to replay on (default: the database's)")
-    p.add_argument("--steps", type=int, default=20, help="transitions to execute (default 20, [Hara] Fig. 11)")
+    p.add_argument(
+        "--transitions", dest="steps", type=int, default=20, help="transitions to execute (default 20, [Hara] Fig. 11)"
+    )
     p.add_argument(
         "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
     )
@@ -99,7 +106,7 @@ def run(args) -> int:
     from lab.formats import reward_db
     from lab.sim.replay import RenderConfig, replay, write_gif
 
-    form = parse_ids(args.motion_form, "motion-form")
+    form = parse_ids(args.motion_form, "cycle")
     if not (math.isfinite(args.along) and abs(args.along) <= 360.0):
         raise QlabError(f"--along must be a number of degrees in -360..360, got {args.along:g}")
     render = None

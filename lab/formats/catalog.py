@@ -50,7 +50,7 @@ def find_database(arg: str | os.PathLike, *, db_dir: str | os.PathLike | None = 
     p = Path(s).expanduser()
     if _looks_like_path(s) or p.is_file():
         if not p.is_file():
-            raise QlabError(f"no database file {s}")
+            raise QlabError(f"{s}: no such file")
         return p
     folders = [Path(db_dir)] if db_dir is not None else []
     if user_dir() is not None:

@@ -466,7 +466,7 @@ def replay(
         QlabError: a bad form, step count, direction or database; a settle that fails.
     """
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or not 1 <= steps <= MAX_STEPS:
-        raise QlabError(f"steps must be an integer in 1..{MAX_STEPS}, got {steps!r}")
+        raise QlabError(f"transitions must be an integer in 1..{MAX_STEPS}, got {steps!r}")
     steps = int(steps)
     if not (isinstance(along_deg, int | float) and math.isfinite(along_deg) and abs(along_deg) <= MAX_ALONG_DEG):
         raise QlabError(f"along_deg must be a number of degrees in -360..360, got {along_deg!r}")
