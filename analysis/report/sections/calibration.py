@@ -14,6 +14,8 @@ from lab.paper import HARA
 
 
 def _fmt(v) -> str:
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items())
     if isinstance(v, float):
         return f"{v:.3g}"
     if isinstance(v, list | tuple):
@@ -35,7 +37,12 @@ def build(ctx: Context) -> Section:
             "Fitted targets (caterpillar on flat carpet)",
             ["target", "paper", "model", "residual"],
             [
-                [r["target"], _fmt(r.get("want", r.get("best"))), _fmt(r["model"]), f"{r['residual']:.3f}"]
+                [
+                    r["target"],
+                    _fmt(r["want"]) if "want" in r else "the best cycle",
+                    _fmt(r["model"]) + (f" (best cycle: {_fmt(r['best'])})" if "best" in r else ""),
+                    f"{r['residual']:.3f}",
+                ]
                 for r in rec["residuals"]
             ],
         )
@@ -48,7 +55,7 @@ def build(ctx: Context) -> Section:
                 [
                     name,
                     f"{value:.4g}",
-                    free.get(name, {}).get("unit", ""),
+                    {"1": "-", "": "-"}.get(free.get(name, {}).get("unit", ""), free.get(name, {}).get("unit", "")),
                     f"{free.get(name, {}).get('low', '')} - {free.get(name, {}).get('high', '')}",
                     "yes" if name in edge else "no",
                 ]
