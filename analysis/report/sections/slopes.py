@@ -145,22 +145,29 @@ def build(ctx: Context) -> Section:
             "least 20 steps), one panel per terrain.",
         )
     )
-    header = ["form (learned on)", "motion form"] + [f"{t}: database mm/step" for t in TERRAINS]
-    header += [f"{t}: replayed mm/step" for t in TERRAINS]
+    header = ["form (learned on)", "motion form"] + [f"{t}: mm/step" for t in TERRAINS]
+    rows = [
+        [f"{NAMES[ft]} ({ft})", fmt(ours["forms"][ft])] + [f"{ours['speed'][(ft, rt)]:.2f}" for rt in TERRAINS]
+        for ft in TERRAINS
+    ]
+    s.tables.append(
+        (
+            "The rules' evidence: forms from the even repeats, judged on the odd (database means, whole cycles)",
+            header,
+            rows,
+        )
+    )
     rows = []
     for ft in TERRAINS:
-        f = ours["forms"][ft]
+        f = st["forms"][ft]["motion_form"]
+        cells = [st["table"][ft][rt] for rt in TERRAINS]
         rows.append(
             [f"{NAMES[ft]} ({ft})", fmt(f)]
-            + [f"{ours['speed'][(ft, rt)]:.2f}" for rt in TERRAINS]
-            + [
-                f"{st['table'][ft][rt]['mm_per_step']:.2f}" if fmt(st["forms"][ft]["motion_form"]) == fmt(f) else "-"
-                for rt in TERRAINS
-            ]
+            + [f"{c['mm_per_step']:.2f} (database {c['predicted_mm_per_step']:.2f})" for c in cells]
         )
     s.tables.append(
         (
-            "Every form on every terrain (mm per step, whole cycles; forms from the even repeats, judged on the odd)",
+            "Forms learned with the paper's parameters on each full database, replayed in PyBullet on every terrain",
             header,
             rows,
         )
@@ -173,8 +180,7 @@ def build(ctx: Context) -> Section:
     ]
     s.text = (
         "The rules judge the databases over whole cycles; the replays execute each learned form again in PyBullet "
-        f"and differ from the database's prediction for the same sequence by up to {100 * max(devs):.0f} % "
-        "(a '-' marks a replayed form that differs from the rule's because the replay study learned with fewer runs)."
+        f"and differ from the database's prediction for the same sequence by up to {100 * max(devs):.0f} %."
     )
     s.data = {
         "forms": {t: list(f) for t, f in ours["forms"].items()},
