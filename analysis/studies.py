@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 ALPHAS = (0.25, 0.5, 0.75, 1.0)  # [Lamp robot] 3.1 Fig. 10
-STUDY_THRESHOLD = 1e-3  # reward units per Q entry between evaluation points (module docstring)
+STUDY_THRESHOLD = 1e-4  # net change of the accumulated Q table per update (the learners' default criterion)
 ALPHA_STEPS = 60_000  # learning steps per run of the alpha study (all random-policy runs converge)
 QUICK_RUNS = 5
 QUICK_CURVE_RUNS = 2

@@ -100,7 +100,8 @@ def test_strip_panels_and_png(tmp_path):
     assert np.all(np.diff(strip.centers) > 0)
     texts = [t.get_text() for t in ax.texts]
     assert [t for t in texts if t.isdigit()] == [str(s) for s in form]  # the id over each picture
-    assert sum("mm" in t for t in texts) == 5  # the travel under each
+    assert sum("mm\n" in t for t in texts) == 5  # the travel under each
+    assert "50 mm" in texts  # the scale bar
     assert "+26.3 mm\n\u2192 20" in texts
     assert sum(isinstance(p, Polygon) for p in ax.patches) == 5 * 5  # five boxes per posture
     path = save_figure(fig, tmp_path / "strip.png")

@@ -105,4 +105,5 @@ def test_cli_smoke(tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert set(out["verdicts"]) == set(TERRAINS) and png.exists()
-    assert len(out["table"]["flat"]["uphill"]["cumulative_mm"]) == 4
+    n = len(out["forms"]["flat"]["motion_form"])
+    assert len(out["table"]["flat"]["uphill"]["cumulative_mm"]) == -(-3 // n) * n + 1  # whole cycles, >= 3 steps

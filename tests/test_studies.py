@@ -37,7 +37,7 @@ def all_finite(obj) -> bool:
 
 @pytest.fixture(scope="module")
 def alpha(db_path):
-    return S.alpha_study(db_path, alphas=(0.25, 1.0), runs=4, seed=1, steps=20000)
+    return S.alpha_study(db_path, alphas=(0.25, 1.0), runs=4, seed=1, steps=60000)
 
 
 def test_alpha_study_numbers(alpha):
