@@ -35,8 +35,8 @@ PARK = Paper(
     key="park",
     tag="[Park 2004]",
     citation=(
-        "Kui-Hong Park, Jun Jo and Jong-Hwan Kim, \"Stabilization of Biped Robot based on Two mode "
-        "Q-learning\", 2nd International Conference on Autonomous Robots and Agents (ICARA), "
+        'Kui-Hong Park, Jun Jo and Jong-Hwan Kim, "Stabilization of Biped Robot based on Two mode '
+        'Q-learning", 2nd International Conference on Autonomous Robots and Agents (ICARA), '
         "Palmerston North, New Zealand, December 2004."
     ),
     topic="two-mode Q-learning with failure Q values; the grid world; the HSR-IV biped's balance",
@@ -46,9 +46,9 @@ HARA = Paper(
     tag="[Hara]",
     citation=(
         "Hara et al., book chapter on Q-learning of a caterpillar-shaped and a starfish-shaped robot "
-        "with an off-line reward-database simulator (sections \"Analysis of robotic advancement "
-        "motions generated in Q-learning\" and \"Acquisition of robotic planar motion by "
-        "Q-learning\"); the text gives no title line."
+        'with an off-line reward-database simulator (sections "Analysis of robotic advancement '
+        'motions generated in Q-learning" and "Acquisition of robotic planar motion by '
+        'Q-learning"); the text gives no title line.'
     ),
     topic="the reward-database method; caterpillar and starfish robots; motion forms; slopes; weighting rule",
 )
@@ -56,7 +56,7 @@ LAMP = Paper(
     key="lamp",
     tag="[Lamp robot]",
     citation=(
-        "\"Multi Behavior Learning of Lamp Robot based on Q-learning\", Korean journal paper with an "
+        '"Multi Behavior Learning of Lamp Robot based on Q-learning", Korean journal paper with an '
         "English abstract; the authors are not given in the text."
     ),
     topic="behaviours learned by Q-learning and coordinated by subsumption; the convergence criterion; "

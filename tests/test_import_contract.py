@@ -99,5 +99,7 @@ def test_contract_catches_a_forbidden_import(tmp_path, where, line):
 
 
 def test_nothing_imports_benchmarks_from_tests():
-    hits = [p.name for p in (ROOT / "tests").rglob("*.py") if any(_starts(n, "benchmarks") for n in imported_modules(p))]
+    hits = [
+        p.name for p in (ROOT / "tests").rglob("*.py") if any(_starts(n, "benchmarks") for n in imported_modules(p))
+    ]
     assert hits == []

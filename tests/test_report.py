@@ -67,7 +67,13 @@ def test_summary_claims_carry_their_controls(report):
     assert set(summary["verdict_words"]) == set(VERDICTS)
     assert len(summary["claims"]) >= 20
     assert {c["key"].split(".")[0] for c in summary["claims"]} >= {
-        "caterpillar", "slopes", "starfish", "weighting", "gridworld", "biped", "lamp"
+        "caterpillar",
+        "slopes",
+        "starfish",
+        "weighting",
+        "gridworld",
+        "biped",
+        "lamp",
     }
     for c in summary["claims"]:
         for k in ("rule", "ours", "paper", "null_pass_rate", "confidence", "verdict", "source"):
