@@ -1,6 +1,6 @@
 """Robots as data: a URDF plus a ``robot.toml`` beside it, loaded into a validated spec.
 
-The spec derives everything else from the description file (STYLE.md practice 2): the posture
+The spec derives everything else from the description file: the posture
 table (id <-> joint angles, docs/postures.md), the held joints, the servo limits and the
 symmetry maps. Adding a robot needs a folder with a URDF and a ``robot.toml``; no code.
 

@@ -2,7 +2,7 @@
 
 This is the only layer that touches PyBullet (with lab.tasks). The builder asks a world to
 settle the robot and execute transitions and gets small :class:`TransitionResult` records back
-(STYLE.md practice 4). A world is built once and reused for many transitions.
+A world is built once and reused for many transitions.
 
 Measurement (docs/postures.md): from a settled posture, every actuated joint is commanded to
 the target posture with position control limited to the servo's stall torque and no-load speed;
