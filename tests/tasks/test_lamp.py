@@ -454,7 +454,8 @@ def test_sweep_is_deterministic_and_judges_convergence(db):
     a = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
     b = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
     a.pop("wall_s"), b.pop("wall_s")
-    assert a == b
+    timing = ("wall_s", "cpu_s")
+    assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     assert [p["alpha"] for p in a["per_alpha"]] == [0.5, 1.0]
     for p in a["per_alpha"]:
         assert len(p["scenarios"]) == 2 and len(p["goal_rate"]) == 2

@@ -8,7 +8,7 @@ Rules:
   the seeds resampled.
 - ``goal`` (per behaviour, Figs. 4-5): run greedily in the scene from 25 starts, the learned
   behaviour ends in its goal posture (light on, for the light) from at least 80 % of them. Null
-  model: the same rule on a random policy's goal rate.
+  model: policies reaching the goal as often as random actions did (binomial over the 25 starts).
 - ``reward_rises`` (per behaviour, Fig. 8): the mean reward per tick of the latter half of the
   10-scenario blocks exceeds the first fifth's by at least 0.5. Null model: the blocks in random
   order (a curve without a trend).
@@ -71,7 +71,7 @@ def _rules(b: str) -> dict[str, Rule]:
             "holds if, run greedily in the scene from 25 starts over the posture grid, the behaviour ends in its goal "
             "posture from at least 80 % of them, partly from 50 %",
             lambda rate: _t_goal(float(rate)),
-            "the same rule on a random policy",
+            "policies reaching the goal as often as random actions did (binomial over the 25 starts)",
         ),
         "rises": Rule(
             f"lamp.reward_rises.{b}",
@@ -130,7 +130,11 @@ def build(ctx: Context) -> Section:
             )
         )
         d = learned["behaviours"][b]
-        s.claims.append(judge(rules["goal"], d["goal_rate"], null=[d["random_goal_rate"]]))
+        rg = rng_stream(ctx.seed, f"lamp:{b}:goal")
+        random_rate = float(d["random_goal_rate"])
+        # null: a policy that reaches the goal as often as random actions did, from the same 25 starts
+        null = [rg.binomial(25, random_rate) / 25 for _ in range(ctx.draws)]
+        s.claims.append(judge(rules["goal"], d["goal_rate"], null=null))
         blocks = np.asarray(figure_stage["behaviours"][b]["reward_per_10"], dtype=np.float64)
         rr = rng_stream(ctx.seed, f"lamp:{b}:rises")
         s.claims.append(judge(rules["rises"], blocks, null=[rr.permutation(blocks) for _ in range(ctx.draws)]))
