@@ -190,6 +190,15 @@ class Context:
             for r in rules
         ]
 
+    def gif(self, name: str, role: str, form, *, transitions: int = 12) -> str:
+        """Replay ``form`` on database ``role`` in PyBullet, in real time, and write it as a GIF; return its name."""
+        from lab.sim.replay import RenderConfig, replay, write_gif
+
+        cfg = RenderConfig(width=640, height=400, fps=15.0, realtime=True)
+        res = replay(self.dbs[role], tuple(form), steps=transitions, render=cfg)
+        write_gif(res.frames, self.out / name, fps=15.0)
+        return name
+
     def cached(self, key: str, depends: list[str], compute: Callable[[], ClaimResult]) -> ClaimResult:
         """A judged claim from the cache if the databases it depends on are unchanged."""
         if self.cache_dir is None:

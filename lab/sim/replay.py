@@ -132,6 +132,7 @@ class RenderConfig:
     fps: float = 4.0  # frames per second of the GIF
     trail: bool = True  # draw a small marker at the centre after every step
     realtime: bool = False  # frames during the motion, 1/fps s of simulated time apart (else one per step)
+    overlay: bool = True  # write the step, the simulated time and the terrain on every frame
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -488,19 +489,25 @@ def replay(
         yaw = heading
         traj[0] = (0.0, 0.0, yaw)
         poses = [_pose(world)]
+        labels = [(0, 0.0)]  # (transition, simulated seconds) of every recorded pose
+        sim = {"steps": 0}
         observer = None
         if render is not None and render.realtime:
             frame_steps = max(1, int(round(1.0 / (render.fps * cfg.time_step))))
-            clock = {"base": 0, "next": frame_steps}
+            clock = {"base": 0, "next": frame_steps, "k": 1}
 
             def observer(steps_in_transition: int) -> None:
                 # read-only: records where the robot is; never touches the simulation
                 if clock["base"] + steps_in_transition >= clock["next"]:
                     poses.append(_pose(world, at_rest=False))
+                    labels.append((clock["k"], (clock["base"] + steps_in_transition) * cfg.time_step))
                     clock["next"] += frame_steps
 
         for k in range(1, steps + 1):
+            if observer is not None:
+                clock["k"] = k
             rec = world.execute(int(seq[k]), observer=observer)
+            sim["steps"] += rec.steps
             if observer is not None:
                 clock["base"] += rec.steps
             if rec.failed:
@@ -514,11 +521,18 @@ def replay(
             d = (com - com0) * 1000.0  # m -> mm
             traj[k] = (d[0], d[1], yaw)
             poses.append(_pose(world))
+            labels.append((k, sim["steps"] * cfg.time_step))
         completed = len(records)
         traj = traj[: completed + 1]
         if not np.isfinite(traj).all():
             raise QlabError("the simulation diverged during the replay (non-finite centre)")
         frames = _render(world, poses, render) if render is not None else []
+        if render is not None and render.overlay:
+            where = f"{terr.name} ({terr.slope_deg:+g} deg)" if terr.slope_deg else terr.name
+            frames = [
+                _overlay(f, f"step {k}/{steps}  t = {t:5.2f} s  {where}")
+                for f, (k, t) in zip(frames, labels, strict=True)
+            ]
 
     predicted = predict(db, seq, yaw0_deg=traj[0, 2]) if db is not None else None
     return ReplayResult(
@@ -625,6 +639,18 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
         rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (cfg.height, cfg.width, 4))
         frames.append(rgba[:, :, :3].copy())
     return frames
+
+
+def _overlay(frame: np.ndarray, text: str) -> np.ndarray:
+    """The frame with ``text`` in its top-left corner on a light band (Pillow's default font)."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    draw = ImageDraw.Draw(img)
+    box = draw.textbbox((6, 4), text)
+    draw.rectangle((box[0] - 3, box[1] - 2, box[2] + 3, box[3] + 2), fill=(255, 255, 255))
+    draw.text((6, 4), text, fill=(20, 20, 20))
+    return np.asarray(img)
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: float = 4.0) -> Path:

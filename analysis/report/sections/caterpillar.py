@@ -194,6 +194,9 @@ def build(ctx: Context) -> list[Section]:
     )
     best_form, best_mean = best_cycle(t, "dx")
     cons = ours.consensus
+    if not ctx.quick:
+        name = ctx.gif("advancement_motion.gif", "flat", cons)
+        adv.figures.append((name, f"The learned form {fmt(cons)} executed in PyBullet (real time, 12 transitions)."))
     adv.data = {
         "learned_forms": [list(f) for f in ours.forms],
         "learned_mm_per_step": list(ours.means),

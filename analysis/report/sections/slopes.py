@@ -150,6 +150,9 @@ def build(ctx: Context) -> Section:
         [f"{NAMES[ft]} ({ft})", fmt(ours["forms"][ft])] + [f"{ours['speed'][(ft, rt)]:.2f}" for rt in TERRAINS]
         for ft in TERRAINS
     ]
+    if not ctx.quick:
+        name = ctx.gif("slopes_uphill_motion.gif", "uphill", st["forms"]["uphill"]["motion_form"])
+        s.figures.append((name, "The form learned uphill executed on the +5 degree slope in PyBullet (real time)."))
     s.tables.append(
         (
             "The rules' evidence: forms from the even repeats, judged on the odd (database means, whole cycles)",

@@ -193,6 +193,10 @@ def build(ctx: Context) -> list[Section]:
         )
     )
     st = planar_study(ctx.paths["starfish"], runs=2 if ctx.quick else 3, seed=ctx.seed)
+    if not ctx.quick:
+        x_case = next(c for c in st["cases"] if c["name"] == "+x")
+        name = ctx.gif("starfish_motion.gif", "starfish", x_case["motion_form"])
+        a.figures.append((name, f"The +x form {fmt(x_case['motion_form'])} executed in PyBullet (real time)."))
     a.tables.append(
         (
             "Learned forms replayed for 20 steps in PyBullet",
