@@ -436,7 +436,10 @@ def heading_sweep(
     rep = _Replayer(db, replay_steps)
     rows = []
     learned = None
-    for aim in np.arange(0.0, 360.0 - 1e-9, float(step_deg)):
+    from tqdm import tqdm
+
+    aims = np.arange(0.0, 360.0 - 1e-9, float(step_deg))
+    for aim in tqdm(aims, desc="headings", unit="heading", disable=None, leave=False):  # on a terminal only
         aim = float(aim)
         extra = heading_reward(db, aim)
         learned = learn_form(with_reward(db, COMBINED, extra), COMBINED, steps=steps, runs=runs, seed=seed)

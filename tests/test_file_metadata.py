@@ -67,3 +67,14 @@ def test_results_file_documents_every_dataset(tmp_path):
     with h5py.File(out, "r") as f:
         for name, d in _datasets(f):
             assert "units" in d.attrs and d.attrs["description"], name
+
+
+def test_noise_warning_only_for_rewards_below_the_noise():
+    from lab.formats import reward_db
+    from lab.formats.catalog import find_database
+
+    cat = reward_db.read(find_database("caterpillar-flat"))
+    star = reward_db.read(find_database("starfish-flat"))
+    assert "noise" in reward_db.noise_warning(cat, "ry")  # the caterpillar cannot move sideways
+    assert reward_db.noise_warning(cat, "rx") is None
+    assert reward_db.noise_warning(star, "ry") is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from lab.cli import args as A
 
@@ -59,6 +60,13 @@ def run(args) -> int:
     if not (1.0 <= args.step <= 360.0):  # one learned and replayed form per heading: at most 360 of them
         raise QlabError(f"--step must be in 1..360 degrees (at most 360 headings), got {args.step:g}")
     db = reward_db.read(args.db)
+    for reward in ("rx", "ry"):
+        warning = reward_db.noise_warning(db, reward)
+        if warning:
+            print(
+                f"qlab-analyze headings: {warning} (a heading study needs a robot that moves in x and y)",
+                file=sys.stderr,
+            )
     kw = {"runs": args.runs, "seed": args.seed, "steps": args.steps, "replay_steps": args.replay_steps}
     planar = planar_study(db, **kw)
     sweep = None if args.no_sweep else heading_sweep(db, step_deg=args.step, **kw)

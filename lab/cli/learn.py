@@ -177,6 +177,11 @@ def run(args) -> int:
         _check_out(args.out, str(path), args.force)
     db = _load(path)
     args.db = str(path)
+    from lab.formats.reward_db import noise_warning
+
+    warning = noise_warning(db, args.reward)
+    if warning:
+        print(f"qlab learn: {warning}", file=sys.stderr)
     from lab.offline.session import LearningSession
 
     session = LearningSession(

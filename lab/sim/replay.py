@@ -620,7 +620,10 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
         marker = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.004, rgbaColor=[0.95, 0.85, 0.1, 1])
         start = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.007, rgbaColor=[0.1, 0.7, 0.2, 1])
     frames = []
-    for i, (pos, quat, joints, com, at_rest) in enumerate(poses):
+    from tqdm import tqdm
+
+    bar = tqdm(poses, desc="rendering", unit="frame", disable=None, leave=False)  # on a terminal only
+    for i, (pos, quat, joints, com, at_rest) in enumerate(bar):
         c.resetBasePositionAndOrientation(world.body, pos, quat)
         for j in range(n_joints):
             c.resetJointState(world.body, j, joints[j], 0.0)
