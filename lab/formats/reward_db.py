@@ -1103,28 +1103,24 @@ def upgrade(path: str | os.PathLike) -> Path:
 
 
 def noise_warning(db: RewardDatabase, reward: str) -> str | None:
-    """A one-line warning when a reward's scale is below the measurement noise, else None.
+    """A one-line warning when a reward's whole range is below what a rig resolves, else None.
 
     The scale (what 1.0 of the reward stands for) is the largest mean of the measure; when even
-    that is below what a rig resolves (:data:`RESOLUTION`) or within three times the typical
-    spread of one transition over its repeats (the median std), the reward is noise and its
-    "optimum" says nothing about the robot (the caterpillar's ``ry``: 0.11 mm).
+    that is below :data:`RESOLUTION` (about what a camera tracking an LED on the robot tells
+    apart), the reward is measurement noise and its "optimum" says nothing about the robot (the
+    caterpillar's ``ry``: 0.11 mm).
     """
     measure = REWARDS.get(reward)
-    if measure is None or measure not in db.std:
+    if measure is None:
         return None
-    std = np.asarray(db.std[measure], dtype=np.float64)
-    if not np.isfinite(std).any():
-        return None
-    noise = float(np.nanmedian(std))
     scale = float(db.scale[reward])
     unit = UNITS[measure]
     floor = RESOLUTION[unit]
-    if scale >= max(3.0 * noise, floor):
+    if scale >= floor:
         return None
     return (
-        f"warning: reward {reward}: 1.0 stands for {scale:.3g} {unit}, below what a rig resolves ({floor:g} {unit}) "
-        f"or within 3x the spread of a transition over its repeats ({noise:.3g} {unit}); what is learned on it is noise"
+        f"warning: reward {reward}: 1.0 stands for {scale:.3g} {unit}, below what a rig resolves ({floor:g} {unit}); "
+        "what is learned on it is noise"
     )
 
 
