@@ -270,8 +270,6 @@ def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
         unit: unit index.
         limit: execute only the first ``limit`` transitions (to re-check samples).
     """
-    from lab.sim.world import World
-
     t0 = time.perf_counter()
     config = BuildConfig.from_dict(config_dict)
     plan = make_plan(config)
@@ -279,18 +277,29 @@ def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
     if limit is not None:
         b = min(b, a + limit)
     tour = repeat_tour(plan, r)
-    n = b - a
+    return _execute_walk(config, plan, tour[a : b + 1], r, unit, t0)
+
+
+def _execute_walk(config: BuildConfig, plan: Plan, walk: np.ndarray, repeat: int, unit: int, t0: float) -> dict:
+    """Settle at ``walk[0]``, execute ``walk[1:]`` in one world and return the records as arrays.
+
+    The one loop of a work unit (exhaustive tours and adaptive walks alike): the rig perturbation
+    of ``repeat``, a fresh settle after a failed transition, and the rebase policy.
+    """
+    from lab.sim.world import World
+
+    n = walk.size - 1
     out = {k: np.empty(n, dtype=np.float64) for k in ("dx", "dy", "dyaw", "tilt")}
-    out["start"] = tour[a:b].astype(np.int32)
-    out["target"] = tour[a + 1 : b + 1].astype(np.int32)
+    out["start"] = walk[:-1].astype(np.int32)
+    out["target"] = walk[1:].astype(np.int32)
     out["steps"] = np.empty(n, dtype=np.int32)
     out["flags"] = np.empty(n, dtype=np.int32)
     pol = config.rebase
     rebases = 0
-    with World(plan.robot, config.terrain, config.world_config(), repeat_perturbation(plan, r)) as world:
-        world.settle(int(tour[a]))
+    with World(plan.robot, config.terrain, config.world_config(), repeat_perturbation(plan, repeat)) as world:
+        world.settle(int(walk[0]))
         for i in range(n):
-            rec = world.execute(int(tour[a + i + 1]))
+            rec = world.execute(int(walk[i + 1]))
             out["dx"][i], out["dy"][i], out["dyaw"][i], out["tilt"][i] = rec.dx, rec.dy, rec.dyaw, rec.tilt
             out["steps"][i], out["flags"][i] = rec.steps, rec.flags
             if rec.failed:
@@ -1018,42 +1027,10 @@ def run_walk(config_dict: dict, walk, session: int) -> dict:
     Returns:
         The arrays of :func:`run_unit` (``unit`` holds ``session``).
     """
-    from lab.sim.world import World
-
     t0 = time.perf_counter()
     config = BuildConfig.from_dict(config_dict)
     plan = make_plan(config)
     tour = np.asarray(walk, dtype=np.int64)
     if tour.ndim != 1 or tour.size < 2 or tour.min() < 0 or tour.max() >= plan.n_states:
         raise QlabError(f"a walk needs at least two posture ids in 0..{plan.n_states - 1}")
-    n = tour.size - 1
-    out = {k: np.empty(n, dtype=np.float64) for k in ("dx", "dy", "dyaw", "tilt")}
-    out["start"] = tour[:-1].astype(np.int32)
-    out["target"] = tour[1:].astype(np.int32)
-    out["steps"] = np.empty(n, dtype=np.int32)
-    out["flags"] = np.empty(n, dtype=np.int32)
-    pol = config.rebase
-    rebases = 0
-    with World(plan.robot, config.terrain, config.world_config(), repeat_perturbation(plan, int(session))) as world:
-        world.settle(int(tour[0]))
-        for i in range(n):
-            rec = world.execute(int(tour[i + 1]))
-            out["dx"][i], out["dy"][i], out["dyaw"][i], out["tilt"][i] = rec.dx, rec.dy, rec.dyaw, rec.tilt
-            out["steps"][i], out["flags"][i] = rec.steps, rec.flags
-            if rec.failed:
-                world.settle(rec.target)
-                rebases += 1
-                continue
-            com = world.center_of_mass()
-            if (
-                (pol.every and (i + 1) % pol.every == 0)
-                or float(np.hypot(com[0], com[1])) > pol.distance_m
-                or abs(world.heading_deg()) > pol.yaw_deg
-            ):
-                world.rebase()
-                rebases += 1
-        out["sim_steps"] = np.int64(world.total_steps)
-    out["rebases"] = np.int64(rebases)
-    out["unit"] = np.int64(session)
-    out["wall_seconds"] = np.float64(time.perf_counter() - t0)
-    return out
+    return _execute_walk(config, plan, tour, int(session), int(session), t0)
