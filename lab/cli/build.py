@@ -118,13 +118,8 @@ def run(args) -> int:
         BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise)
         for r, t, n in specs
     ]
-    executor = None
-    client = None
-    if args.scheduler:
-        client = connect_scheduler(args.scheduler)
-        executor = client.get_executor()
     t0 = time.perf_counter()
-    try:
+    with scheduler_executor(args.scheduler) as executor:
         summaries = build(
             configs,
             args.out,
@@ -134,10 +129,6 @@ def run(args) -> int:
             force=args.force,
             progress=not args.quiet,
         )
-    finally:
-        if client is not None:
-            with contextlib.suppress(Exception):
-                client.close(timeout=HANDSHAKE_SECONDS)
     if args.json:
         rows = [{**dataclasses.asdict(s), "path": str(s.path)} for s in summaries]
         print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
@@ -166,33 +157,42 @@ def run_adaptive(args, specs, noise) -> int:
         BuildConfig(robot=r, terrain=t, repeats=1, seed=args.seed, segment_length=args.segment_length, noise=noise)
         for r, t, _ in specs
     ]
-    client = connect_scheduler(args.scheduler) if args.scheduler else None
     t0 = time.perf_counter()
     results = []
-    try:
+    with scheduler_executor(args.scheduler) as executor:
         for config in configs:
             results.append(
                 adaptive_build(
                     config,
                     args.out,
                     acfg,
-                    executor=None if client is None else client.get_executor(),
+                    executor=executor,
                     workers=args.workers or os.cpu_count(),
                     restart=args.restart,
                     force=args.force,
                     progress=not args.quiet,
                 )
             )
-    finally:
-        if client is not None:
-            with contextlib.suppress(Exception):
-                client.close(timeout=HANDSHAKE_SECONDS)
     if args.json:
         print(json.dumps({"databases": [r.record() for r in results], "seconds": time.perf_counter() - t0}))
         return 0
     for r in results:
         print(r.line())
     return 0
+
+
+@contextlib.contextmanager
+def scheduler_executor(address: str | None):
+    """The Dask executor of ``--scheduler`` for the length of a build (None: the local workers)."""
+    if not address:
+        yield None
+        return
+    client = connect_scheduler(address)
+    try:
+        yield client.get_executor()
+    finally:
+        with contextlib.suppress(Exception):
+            client.close(timeout=HANDSHAKE_SECONDS)
 
 
 def connect_scheduler(address: str, timeout: float = HANDSHAKE_SECONDS):
