@@ -554,6 +554,38 @@ def write(
     return h5io.atomic_write(path, compose)
 
 
+def _extra_rewards(db: RewardDatabase) -> dict[str, ExtraReward]:
+    """The rewards of ``db`` beyond rx, ry and ryaw, as they are stored (values, scale, unit, source, description)."""
+    out = {}
+    for name, values in db.reward.items():
+        if name in REWARDS:
+            continue
+        info = db.reward_info.get(name, {})
+        out[name] = ExtraReward(
+            values, db.scale[name], db.reward_unit[name], info.get("source", ""), info.get("description", "")
+        )
+    return out
+
+
+def _rewrite(db: RewardDatabase, out: Path, **kwargs) -> Path:
+    """Write ``db``'s samples, config, provenance, robot files and terrain again to ``out`` (``kwargs`` add to them)."""
+    terrain_spec = db.attrs.get("terrain_spec")
+    return write(
+        out,
+        robot=db.robot,
+        terrain=db.terrain,
+        postures=db.postures,
+        samples=db.samples,
+        config=db.attrs["config"],
+        seed=int(db.attrs["seed"]),
+        urdf_sha256=str(db.attrs["urdf_sha256"]),
+        complete=db.complete,
+        robot_files=db.robot_files or None,
+        terrain_spec=terrain_spec if isinstance(terrain_spec, dict) else None,
+        **kwargs,
+    )
+
+
 def write_derived(
     db: RewardDatabase,
     out: str | os.PathLike,
@@ -595,17 +627,9 @@ def write_derived(
     for name in rewards:
         if name in db.reward:
             raise QlabError(f"the database already has a reward {name!r}; choose another name")
-    kept = {}
-    for name, values in db.reward.items():
-        if name in REWARDS:
-            continue
-        info = db.reward_info.get(name, {})
-        kept[name] = ExtraReward(
-            values, db.scale[name], db.reward_unit[name], info.get("source", ""), info.get("description", "")
-        )
+    kept = _extra_rewards(db)
     attrs = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
     previous = attrs.pop("derived", None)
-    terrain_spec = db.attrs.get("terrain_spec")
     derived = {
         "from_database": Path(db.path).name if db.path is not None else "",
         "from_created_utc": db.attrs.get("created_utc", ""),
@@ -619,21 +643,7 @@ def write_derived(
         derived["previous"] = previous
     attrs["derived"] = derived
     try:
-        return write(
-            out,
-            robot=db.robot,
-            terrain=db.terrain,
-            postures=db.postures,
-            samples=db.samples,
-            config=db.attrs["config"],
-            seed=int(db.attrs["seed"]),
-            urdf_sha256=str(db.attrs["urdf_sha256"]),
-            complete=db.complete,
-            extra_rewards={**kept, **rewards},
-            extra_attrs=attrs,
-            robot_files=db.robot_files or None,
-            terrain_spec=terrain_spec if isinstance(terrain_spec, dict) else None,
-        )
+        return _rewrite(db, out, extra_rewards={**kept, **rewards}, extra_attrs=attrs)
     except (ValueError, TypeError) as exc:
         raise QlabError(f"cannot write {out}: {h5io.one_line(exc)}") from None
 
@@ -1070,35 +1080,13 @@ def upgrade(path: str | os.PathLike) -> Path:
     """
     path = Path(path)
     db = read(path)
-    a = db.attrs
-    extra = {k: v for k, v in a.items() if k not in _RESERVED_ATTRS and k not in VERSION_ATTRS}
-    extra_rewards = {
-        name: ExtraReward(
-            db.reward[name],
-            db.scale[name],
-            db.reward_unit.get(name, ""),
-            db.reward_info.get(name, {}).get("source", ""),
-            db.reward_info.get(name, {}).get("description", ""),
-        )
-        for name in db.reward
-        if name not in REWARDS
-    }
-    spec = a.get("terrain_spec")
-    return write(
+    extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
+    return _rewrite(
+        db,
         path,
-        robot=db.robot,
-        terrain=db.terrain,
-        postures=db.postures,
-        samples={**db.samples, "failed": db.samples["failed"]},
-        config=a["config"],
-        seed=int(a["seed"]),
-        urdf_sha256=str(a["urdf_sha256"]),
-        complete=bool(a["complete"]),
-        extra_rewards=extra_rewards or None,
+        extra_rewards=_extra_rewards(db) or None,
         extra_attrs=extra,
-        created_utc=str(a["created_utc"]),
-        robot_files=db.robot_files or None,
-        terrain_spec=spec if isinstance(spec, dict) else None,
+        created_utc=str(db.attrs["created_utc"]),
     )
 
 
