@@ -27,6 +27,7 @@ Conventions (documented once, used everywhere):
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ from lab.offline.learners import LearningRun
 from lab.offline.mdp import TabularMDP
 
 __all__ = [
+    "predict",
     "CONVERGENCE_WINDOW",
     "DEFAULT_THRESHOLD",
     "TRAVEL_STEPS",
@@ -272,3 +274,34 @@ def consensus(evals: Sequence[RunEvaluation]) -> tuple[tuple[int, ...], float, i
     speed = {e.final_form: e.final_mean for e in evals}
     form = max(counts, key=lambda f: (counts[f], speed[f], [-x for x in f]))
     return form, speed[form], counts[form]
+
+
+def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray:
+    """Dead-reckon the database's mean transitions along a posture sequence.
+
+    Args:
+        db: anything with ``mean["dx"]``, ``mean["dy"]``, ``mean["dyaw"]`` as (S, S) arrays (a
+            :class:`lab.formats.reward_db.RewardDatabase`, or a table of means).
+        sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
+        yaw0_deg: heading at the start (deg, counter-clockwise from +x).
+
+    Returns:
+        (len(sequence), 3) float64: x, y (mm, plane frame, relative to the start) and heading
+        (deg) before the first and after each transition.
+    """
+    seq = [int(s) for s in sequence]
+    mdx, mdy, myaw = (np.asarray(db.mean[k], dtype=np.float64) for k in ("dx", "dy", "dyaw"))
+    out = np.zeros((len(seq), 3))
+    x = y = 0.0
+    yaw = float(yaw0_deg)
+    out[0] = (x, y, yaw)
+    for k, (a, b) in enumerate(zip(seq[:-1], seq[1:], strict=True), start=1):
+        dx, dy, dw = mdx[a, b], mdy[a, b], myaw[a, b]
+        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dw)):
+            raise QlabError(f"the database has no measured mean for transition {a} -> {b}")
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        x += c * dx - s * dy
+        y += s * dx + c * dy
+        yaw += dw
+        out[k] = (x, y, yaw)
+    return out

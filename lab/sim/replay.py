@@ -70,6 +70,7 @@ import numpy as np
 
 from lab.errors import QlabError
 from lab.formats import h5io
+from lab.offline.evaluation import predict  # noqa: F401  (the dead reckoning lives off-line)
 from lab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
 from lab.sim.world import World, WorldConfig
 from lab.terrains import Surface, Terrain, load_terrain, terrain_names
@@ -317,36 +318,6 @@ def _check_form(motion_form: Sequence[int], n_states: int) -> tuple[int, ...]:
 def _sequence(form: tuple[int, ...], steps: int) -> np.ndarray:
     """(steps+1,) posture ids: the first posture, then the form cyclically."""
     return np.array([form[k % len(form)] for k in range(steps + 1)], dtype=np.int64)
-
-
-def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray:
-    """Dead-reckon the database's mean transitions along a posture sequence.
-
-    Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase`.
-        sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
-        yaw0_deg: heading at the start (deg, counter-clockwise from +x).
-
-    Returns:
-        (len(sequence), 3) float64: x, y (mm, plane frame, relative to the start) and heading
-        (deg) before the first and after each transition.
-    """
-    seq = [int(s) for s in sequence]
-    mdx, mdy, myaw = (np.asarray(db.mean[k], dtype=np.float64) for k in ("dx", "dy", "dyaw"))
-    out = np.zeros((len(seq), 3))
-    x = y = 0.0
-    yaw = float(yaw0_deg)
-    out[0] = (x, y, yaw)
-    for k, (a, b) in enumerate(zip(seq[:-1], seq[1:], strict=True), start=1):
-        dx, dy, dw = mdx[a, b], mdy[a, b], myaw[a, b]
-        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dw)):
-            raise QlabError(f"the database has no measured mean for transition {a} -> {b}")
-        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
-        x += c * dx - s * dy
-        y += s * dx + c * dy
-        yaw += dw
-        out[k] = (x, y, yaw)
-    return out
 
 
 def database_robot(db) -> tuple[RobotSpec, list[str]]:

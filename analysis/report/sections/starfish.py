@@ -23,6 +23,7 @@ from analysis.report import SECTIONS, Context, Section
 from analysis.report.claims import Outcome, Rule, graded, rng_stream
 from analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
 from lab.offline.evaluation import format_form as fmt
+from lab.offline.evaluation import predict
 from lab.paper import HARA, HARA_RESULTS
 from lab.units import wrap_deg
 
@@ -33,15 +34,9 @@ WEIGHTS = (0.5, -0.5)
 def dead_reckoned(t, form, min_steps: int = 20) -> tuple[float, float, float]:
     """(x, y, direction in degrees) after whole cycles of ``form`` (at least ``min_steps``), from the means."""
     f = tuple(form)
-    nxt = f[1:] + f[:1]
     n = -(-min_steps // len(f)) * len(f)
-    x = y = yaw = 0.0
-    for k in range(n):
-        p, q = f[k % len(f)], nxt[k % len(f)]
-        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
-        dx, dy = t.mean["dx"][p, q], t.mean["dy"][p, q]
-        x, y, yaw = x + c * dx - s * dy, y + s * dx + c * dy, yaw + t.mean["dyaw"][p, q]
-    return x, y, math.degrees(math.atan2(y, x)) % 360.0
+    x, y, _ = predict(t, [f[k % len(f)] for k in range(n + 1)])[-1]
+    return float(x), float(y), math.degrees(math.atan2(y, x)) % 360.0
 
 
 def aim_of(t, w: float) -> tuple[dict, float]:
