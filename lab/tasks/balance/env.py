@@ -108,6 +108,7 @@ class BalanceEnv(gym.Env):
 
 
 def register_envs() -> None:
-    """Register ``qlab/Balance-v0`` with Gymnasium (idempotent)."""
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="lab.tasks.balance.env:BalanceEnv", max_episode_steps=None)
+    """Register ``qlab/Balance-v0`` (with every qlab id: :mod:`lab.registration` holds them all; idempotent)."""
+    from lab.registration import register_envs as register_all
+
+    register_all()

@@ -99,6 +99,7 @@ class LampEnv(gym.Env):
 
 
 def register_lamp_env() -> None:
-    """Register ``qlab/Lamp-v0`` with Gymnasium (idempotent)."""
-    if "qlab/Lamp-v0" not in gym.registry:
-        gym.register(id="qlab/Lamp-v0", entry_point="lab.tasks.lamp.env:LampEnv")
+    """Register ``qlab/Lamp-v0`` (with every qlab id: :mod:`lab.registration` holds them all; idempotent)."""
+    from lab.registration import register_envs as register_all
+
+    register_all()
