@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -106,3 +107,73 @@ def tiny_db(tmp_path_factory) -> Path:
     config = BuildConfig(str(robot / "robot.toml"), "flat", repeats=1, segment_length=81, noise=NoiseConfig(False))
     (summary,) = build([config], root / "db", workers=1, progress=False, created_utc=TINY_DB_CREATED)
     return summary.path
+
+
+# ----------------------------------------------------------------------------- factories
+
+GRID = (-52.0, -26.0, 0.0, 26.0, 52.0)
+
+
+def synthetic_samples(n_grid=5, n_joints=2, repeats=2, seed=0, planted=(2, 14, 20), boost=5.0):
+    """Samples of a caterpillar-shaped database with one planted fast cycle (mm, deg)."""
+    rng = np.random.default_rng(seed)
+    grid = np.linspace(-52.0, 52.0, n_grid)
+    idx = np.stack(np.meshgrid(*[np.arange(n_grid)] * n_joints, indexing="ij"), -1)
+    postures = grid[idx.reshape(-1, n_joints)]
+    s = postures.shape[0]
+    base = {k: rng.normal(0.0, 1.0, (s, s)) for k in ("dx", "dy", "dyaw")}
+    for a, b in zip(planted, planted[1:] + planted[:1], strict=True):
+        base["dx"][a, b] += boost
+    samples = {k: base[k][None] + rng.normal(0.0, 0.05, (repeats, s, s)) for k in base}
+    samples["tilt"] = np.abs(rng.normal(5.0, 1.0, (repeats, s, s)))
+    samples["steps"] = np.full((repeats, s, s), 100, dtype=np.int32)
+    return postures, samples
+
+
+def write_samples(path, postures, samples, robot="caterpillar"):
+    """Write given samples as a flat-terrain database with lab.formats.reward_db.write; its path."""
+    from lab.formats import reward_db
+
+    return reward_db.write(
+        path,
+        robot=robot,
+        terrain="flat",
+        postures=postures,
+        samples=samples,
+        config={"synthetic": True},
+        seed=0,
+        urdf_sha256="0" * 64,
+    )
+
+
+def write_synthetic(path, robot="caterpillar", **kwargs):
+    """Write a small synthetic database (:func:`synthetic_samples`) and return its path."""
+    return write_samples(path, *synthetic_samples(**kwargs), robot=robot)
+
+
+def random_mdp(n_s=6, n_a=3, seed=0):
+    """A strongly connected deterministic MDP: action 0 walks a ring, the others are random."""
+    rng = np.random.default_rng(seed)
+    nxt = rng.integers(0, n_s, (n_s, n_a))
+    nxt[:, 0] = (np.arange(n_s) + 1) % n_s
+    r = rng.uniform(-1, 1, (n_s, n_a))
+    from lab.offline.mdp import TabularMDP
+
+    return TabularMDP(
+        next_state=nxt,
+        reward=r,
+        failure=np.zeros((n_s, n_a), bool),
+        terminal=np.zeros(n_s, bool),
+        start_states=np.array([0]),
+        valid=np.ones((n_s, n_a), bool),
+        physical=r,
+    )
+
+
+def robot_mdp(n=25, seed=1):
+    """A 25-posture target-posture MDP with random rewards (physical travel 5x the reward, mm)."""
+    rng = np.random.default_rng(seed)
+    from lab.offline.mdp import TabularMDP
+
+    r = rng.uniform(-1, 1, (n, n))
+    return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")

@@ -12,8 +12,7 @@ from lab import calibration as C
 from lab.errors import QlabError
 from lab.robots import load_robot
 from lab.terrains import load_terrain
-
-from .conftest import REPO, assert_one_line_error, run_cli
+from tests.conftest import REPO, assert_one_line_error, run_cli
 
 TARGETS = REPO / "urdf" / "caterpillar" / "targets.toml"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from .conftest import REPO
+from tests.conftest import REPO
 
 
 def _blocks(md: str) -> list[str]:

@@ -16,8 +16,7 @@ from lab.offline.evaluation import form_mean, greedy_actions, motion_form
 from lab.offline.exact import convergence_ratio, karp, max_mean_cycle, value_iteration
 from lab.offline.gridworld import LAYOUT, gridworld, parse_layout
 from lab.offline.mdp import TabularMDP
-from tests.test_learners import random_mdp, robot_mdp
-from tests.test_mdp import write_synthetic
+from tests.conftest import random_mdp, robot_mdp, write_synthetic
 
 
 def brute_force_max_mean(n, edges):

@@ -13,8 +13,7 @@ from lab.formats.catalog import find_database
 from lab.formats.export import gym_p, table
 from lab.offline.exact import value_iteration
 from lab.offline.mdp import TabularMDP
-
-from .conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli
 
 
 def test_list_shows_shipped_databases(tmp_path):

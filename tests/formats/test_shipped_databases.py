@@ -10,8 +10,7 @@ import pytest
 from lab.build.builder import BuildConfig, make_plan, run_unit
 from lab.formats import reward_db
 from lab.robots import load_robot
-
-from .conftest import REPO, run_cli
+from tests.conftest import REPO, run_cli
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
 EXPECTED = {"caterpillar-flat.h5", "caterpillar-uphill.h5", "caterpillar-downhill.h5", "starfish-flat.h5"}

@@ -16,8 +16,7 @@ from lab.build.builder import BuildConfig, Checkpoint, build, make_plan, repeat_
 from lab.build.tours import random_euler_tour, tour_pairs
 from lab.errors import QlabError
 from lab.formats import reward_db
-
-from .conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 25, 81])
@@ -218,3 +217,20 @@ def test_cli_build_with_scheduler_address(user_robot_dir, tmp_path):
 
 def test_cli_build_unreachable_scheduler(tmp_path):
     assert_one_line_error(run_cli("build", "caterpillar", "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_progress_bar_moves_per_transition_not_per_unit(user_robot_dir, tmp_path, capfd, workers):
+    """81 transitions in units of 40 (and a last of 1): the bar must show counts inside a unit."""
+    import re
+
+    from lab.build.builder import BuildConfig, NoiseConfig, build
+
+    config = BuildConfig(
+        str(user_robot_dir / "robot.toml"), "flat", repeats=1, segment_length=40, noise=NoiseConfig(False)
+    )
+    build([config], tmp_path / "db", workers=workers, progress=True)
+    err = capfd.readouterr().err
+    shown = {int(m) for m in re.findall(r"(\d+)/81", err)}
+    assert 81 in shown, err
+    assert shown - {0, 40, 80, 81}, f"the bar only moved per unit: {sorted(shown)}"

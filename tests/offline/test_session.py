@@ -20,8 +20,7 @@ from lab.formats import reward_db
 from lab.offline.evaluation import DEFAULT_THRESHOLD, convergence_step
 from lab.offline.mdp import TabularMDP
 from lab.offline.session import MAX_RUNS, MAX_STEPS, LearningSession, parse_count
-from tests.conftest import REPO
-from tests.test_mdp import write_synthetic
+from tests.conftest import REPO, write_synthetic
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
 CASES = [(p, "rx") for p in SHIPPED] + [(p, "ry") for p in SHIPPED if p.name.startswith("starfish")]

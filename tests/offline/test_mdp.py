@@ -11,39 +11,7 @@ import pytest
 from lab.errors import QlabError
 from lab.formats import reward_db
 from lab.offline.mdp import TabularMDP
-
-GRID = (-52.0, -26.0, 0.0, 26.0, 52.0)
-
-
-def synthetic_samples(n_grid=5, n_joints=2, repeats=2, seed=0, planted=(2, 14, 20), boost=5.0):
-    """Samples of a caterpillar-shaped database with one planted fast cycle (mm, deg)."""
-    rng = np.random.default_rng(seed)
-    grid = np.linspace(-52.0, 52.0, n_grid)
-    idx = np.stack(np.meshgrid(*[np.arange(n_grid)] * n_joints, indexing="ij"), -1)
-    postures = grid[idx.reshape(-1, n_joints)]
-    s = postures.shape[0]
-    base = {k: rng.normal(0.0, 1.0, (s, s)) for k in ("dx", "dy", "dyaw")}
-    for a, b in zip(planted, planted[1:] + planted[:1], strict=True):
-        base["dx"][a, b] += boost
-    samples = {k: base[k][None] + rng.normal(0.0, 0.05, (repeats, s, s)) for k in base}
-    samples["tilt"] = np.abs(rng.normal(5.0, 1.0, (repeats, s, s)))
-    samples["steps"] = np.full((repeats, s, s), 100, dtype=np.int32)
-    return postures, samples
-
-
-def write_synthetic(path, robot="caterpillar", **kwargs):
-    """Write a small synthetic database with lab.formats.reward_db.write and return its path."""
-    postures, samples = synthetic_samples(**kwargs)
-    return reward_db.write(
-        path,
-        robot=robot,
-        terrain="flat",
-        postures=postures,
-        samples=samples,
-        config={"synthetic": True},
-        seed=0,
-        urdf_sha256="0" * 64,
-    )
+from tests.conftest import synthetic_samples, write_samples, write_synthetic
 
 
 @pytest.fixture(scope="module")
@@ -101,16 +69,7 @@ def test_failure_threshold(tmp_path):
     for k in ("dx", "dy", "dyaw", "tilt"):
         samples[k][failed] = np.nan
     samples["failed"] = failed
-    path = reward_db.write(
-        tmp_path / "f.h5",
-        robot="caterpillar",
-        terrain="flat",
-        postures=postures,
-        samples=samples,
-        config={},
-        seed=0,
-        urdf_sha256="0" * 64,
-    )
+    path = write_samples(tmp_path / "f.h5", postures, samples)
     db = reward_db.read(path)
     assert not TabularMDP.from_database(db).failure.any()
     mdp = TabularMDP.from_database(db, failure_threshold=0.5)

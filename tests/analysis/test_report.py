@@ -12,8 +12,7 @@ from analysis.report import SECTIONS
 from analysis.report import sections as _sections  # noqa: F401
 from analysis.report.claims import NULL_MAX, VERDICTS
 from analysis.report.html import finite_json
-
-from .conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli
 
 
 @pytest.fixture(scope="module")

@@ -31,8 +31,7 @@ from lab.build.builder import BuildConfig, BuildLock, Checkpoint, build, make_pl
 from lab.errors import QlabError
 from lab.formats import h5io, reward_db
 from lab.formats.results import read_results
-
-from .conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF
+from tests.conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF
 
 CREATED = "2026-01-01T00:00:00Z"
 
@@ -211,7 +210,7 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
 PUBLISH_SCRIPT = """
 import os, signal, sys
 sys.path.insert(0, {repo!r})
-from tests.test_faults import CREATED, fake_unit
+from tests.build.test_faults import CREATED, fake_unit
 from lab.build.builder import BuildConfig, Checkpoint, build
 from lab.formats import h5io
 mode = sys.argv[1]

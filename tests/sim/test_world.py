@@ -14,8 +14,7 @@ import pytest
 from lab.errors import QlabError
 from lab.robots import builtin_robots, load_robot
 from lab.sim.world import World, WorldConfig
-
-from .conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli
 
 ROBOTS = builtin_robots()
 

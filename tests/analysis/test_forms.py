@@ -18,8 +18,7 @@ from lab.offline.exact import max_mean_cycle
 from lab.offline.learners import LearnerConfig, learn
 from lab.offline.mdp import TabularMDP
 from lab.seeding import spawn
-from tests.conftest import assert_one_line_error, run_cli
-from tests.test_mdp import write_synthetic
+from tests.conftest import assert_one_line_error, run_cli, write_synthetic
 
 N = 6  # postures of the hand-made problem
 
@@ -250,21 +249,12 @@ def test_effective_action_errors(learned):
 
 
 def test_effective_action_zero_travel_is_refused(tmp_path):
-    from tests.test_mdp import synthetic_samples
+    from tests.conftest import synthetic_samples, write_samples
 
     postures, samples = synthetic_samples()
     for key in ("dx", "dy", "dyaw"):
         samples[key][:, 12, 12] = 0.0
-    path = reward_db.write(
-        tmp_path / "zero.h5",
-        robot="caterpillar",
-        terrain="flat",
-        postures=postures,
-        samples=samples,
-        config={"synthetic": True},
-        seed=0,
-        urdf_sha256="0" * 64,
-    )
+    path = write_samples(tmp_path / "zero.h5", postures, samples)
     with pytest.raises(QlabError, match="travels nothing"):
         F.effective_actions(path, (12,))
 

@@ -14,6 +14,7 @@ from lab.offline.gridworld import gridworld
 from lab.offline.learners import LearnerConfig, failure_q, learn, learn_grid, q_learning_python
 from lab.offline.mdp import TabularMDP
 from lab.seeding import spawn
+from tests.conftest import random_mdp, robot_mdp
 
 # Golden Q table: the 3-state MDP below, alpha 0.5, gamma 0.8, random policy, 40 steps, seed 7.
 # Pins the random stream (xoshiro256++ from SeedSequence(7)) and the update rule together.
@@ -35,29 +36,6 @@ def tiny_mdp():
         valid=np.ones((3, 2), bool),
         physical=r,
     )
-
-
-def random_mdp(n_s=6, n_a=3, seed=0):
-    """A strongly connected deterministic MDP: action 0 walks a ring, the others are random."""
-    rng = np.random.default_rng(seed)
-    nxt = rng.integers(0, n_s, (n_s, n_a))
-    nxt[:, 0] = (np.arange(n_s) + 1) % n_s
-    r = rng.uniform(-1, 1, (n_s, n_a))
-    return TabularMDP(
-        next_state=nxt,
-        reward=r,
-        failure=np.zeros((n_s, n_a), bool),
-        terminal=np.zeros(n_s, bool),
-        start_states=np.array([0]),
-        valid=np.ones((n_s, n_a), bool),
-        physical=r,
-    )
-
-
-def robot_mdp(n=25, seed=1):
-    rng = np.random.default_rng(seed)
-    r = rng.uniform(-1, 1, (n, n))
-    return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")
 
 
 def test_golden_q_table():

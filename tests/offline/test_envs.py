@@ -11,7 +11,7 @@ from lab.formats import reward_db
 from lab.offline.envs import DatabaseEnv, TabularEnv, q_learning_env, register_envs
 from lab.offline.gridworld import gridworld
 from lab.offline.learners import LearnerConfig, learn
-from tests.test_mdp import write_synthetic
+from tests.conftest import write_synthetic
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,7 @@ import pytest
 
 from analysis.cli import build_parser as analyze_parser
 from lab.cli import build_parser as lab_parser
-
-from .conftest import run_cli
+from tests.conftest import run_cli
 
 
 def _examples():

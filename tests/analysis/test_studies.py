@@ -12,8 +12,7 @@ import analysis.cli
 from analysis import studies as S
 from analysis.style import new_figure, save_figure
 from lab.errors import QlabError
-from tests.conftest import assert_one_line_error, run_cli
-from tests.test_mdp import write_synthetic
+from tests.conftest import assert_one_line_error, run_cli, write_synthetic
 
 
 @pytest.fixture(scope="module")

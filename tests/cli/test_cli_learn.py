@@ -11,8 +11,7 @@ import pytest
 import lab.cli
 from lab import paper
 from lab.formats.results import read_results
-from tests.conftest import REPO, assert_one_line_error, run_cli
-from tests.test_mdp import write_synthetic
+from tests.conftest import REPO, assert_one_line_error, run_cli, write_synthetic
 
 
 @pytest.fixture(scope="module")

@@ -58,8 +58,7 @@ def test_writer_documents_every_dataset(tmp_path):
 
 def test_results_file_documents_every_dataset(tmp_path):
     from lab.formats.catalog import find_database
-
-    from .conftest import run_cli
+    from tests.conftest import run_cli
 
     out = tmp_path / "runs.h5"
     proc = run_cli("learn", str(find_database("caterpillar-flat")), "--runs", "1", "--steps", "2000", "--out", out)
