@@ -146,9 +146,9 @@ class OnlineEnv(gym.Env):
         """An RGB frame (H, W, 3) of the robot in its current pose, or None without a render mode."""
         if self.render_mode != "rgb_array":
             return None
-        from lab.sim.replay import RenderConfig, _pose, _render
+        from lab.sim.replay import RenderConfig, render_poses
 
-        return _render(self.world, [_pose(self.world)], RenderConfig(width=320, height=240))[0]
+        return render_poses(self.world, [self.world.pose()], RenderConfig(width=320, height=240))[0]
 
     def close(self):
         """Release the PyBullet client."""

@@ -72,7 +72,7 @@ from lab.errors import QlabError
 from lab.formats import h5io
 from lab.offline.evaluation import predict  # noqa: F401  (the dead reckoning lives off-line)
 from lab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
-from lab.sim.world import World, WorldConfig
+from lab.sim.world import Pose, World, WorldConfig
 from lab.terrains import Surface, Terrain, load_terrain, terrain_names
 
 __all__ = [
@@ -459,7 +459,7 @@ def replay(
         heading = world.heading_deg()
         yaw = heading
         traj[0] = (0.0, 0.0, yaw)
-        poses = [_pose(world)]
+        poses = [world.pose()]
         labels = [(0, 0.0)]  # (transition, simulated seconds) of every recorded pose
         sim = {"steps": 0}
         observer = None
@@ -470,7 +470,7 @@ def replay(
             def observer(steps_in_transition: int) -> None:
                 # read-only: records where the robot is; never touches the simulation
                 if clock["base"] + steps_in_transition >= clock["next"]:
-                    poses.append(_pose(world, at_rest=False))
+                    poses.append(world.pose(at_rest=False))
                     labels.append((clock["k"], (clock["base"] + steps_in_transition) * cfg.time_step))
                     clock["next"] += frame_steps
 
@@ -491,13 +491,13 @@ def replay(
             heading = new_heading
             d = (com - com0) * 1000.0  # m -> mm
             traj[k] = (d[0], d[1], yaw)
-            poses.append(_pose(world))
+            poses.append(world.pose())
             labels.append((k, sim["steps"] * cfg.time_step))
         completed = len(records)
         traj = traj[: completed + 1]
         if not np.isfinite(traj).all():
             raise QlabError("the simulation diverged during the replay (non-finite centre)")
-        frames = _render(world, poses, render) if render is not None else []
+        frames = render_poses(world, poses, render) if render is not None else []
         if render is not None and render.overlay:
             where = f"{terr.name} ({terr.slope_deg:+g} deg)" if terr.slope_deg else terr.name
             frames = [
@@ -540,18 +540,7 @@ def _check_frame_budget(render: RenderConfig, cfg: WorldConfig, steps: int) -> N
 
 
 # ----- rendering ---------------------------------------------------------------------------
-def _pose(world: World, at_rest: bool = True) -> tuple:
-    """Base pose, joint angles and centre: enough to put the robot back for a frame.
-
-    ``at_rest`` marks the poses after a step (only those get a trail marker).
-    """
-    c = world.client
-    pos, quat = c.getBasePositionAndOrientation(world.body)
-    joints = [s[0] for s in c.getJointStates(world.body, list(range(c.getNumJoints(world.body))))]
-    return pos, quat, joints, world.center_of_mass().copy(), at_rest
-
-
-def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndarray]:
+def render_poses(world: World, poses: list[Pose], cfg: RenderConfig) -> list[np.ndarray]:
     """Render one frame per recorded pose with a fixed camera framing the whole trajectory.
 
     Poses are recorded after every step, and during the motion when ``cfg.realtime``.
@@ -560,10 +549,7 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
     physics step), so rendering never changes what was measured. The camera's up vector is the
     terrain's "up" (against gravity), so a slope looks like a slope.
     """
-    import pybullet
-
-    c = world.client
-    coms = np.array([p[3] for p in poses])
+    coms = np.array([p.com for p in poses])
     lo, hi = coms.min(axis=0), coms.max(axis=0)
     target = (lo + hi) / 2.0
     extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))  # m
@@ -576,42 +562,22 @@ def _render(world: World, poses: list[tuple], cfg: RenderConfig) -> list[np.ndar
     a = math.radians(world.terrain.slope_deg)
     rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
     eye = target + distance * (rot @ eye_dir)
-    view = c.computeViewMatrix(cameraEyePosition=eye.tolist(), cameraTargetPosition=target.tolist(), cameraUpVector=up)
-    proj = c.computeProjectionMatrixFOV(fov=40.0, aspect=cfg.width / cfg.height, nearVal=0.01, farVal=20.0)
-    n_joints = c.getNumJoints(world.body)
     # ground marks every 50 mm so that travel is visible against the plain plane
-    tick = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[0.003, 0.003, 0.0002], rgbaColor=[0.3, 0.24, 0.2, 1])
     half = 0.5 * distance
     gx = np.arange(math.floor((target[0] - half) / 0.05), math.ceil((target[0] + half) / 0.05) + 1) * 0.05
     gy = np.arange(math.floor((target[1] - half) / 0.05), math.ceil((target[1] + half) / 0.05) + 1) * 0.05
     for x in gx:
         for y in gy:
-            c.createMultiBody(baseMass=0, baseVisualShapeIndex=tick, basePosition=[float(x), float(y), 0.0002])
-    if cfg.trail:
-        marker = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.004, rgbaColor=[0.95, 0.85, 0.1, 1])
-        start = c.createVisualShape(pybullet.GEOM_SPHERE, radius=0.007, rgbaColor=[0.1, 0.7, 0.2, 1])
+            world.add_marker("tick", (x, y, 0.0002))
     frames = []
     from tqdm import tqdm
 
     bar = tqdm(poses, desc="rendering", unit="frame", disable=None, leave=False)  # on a terminal only
-    for i, (pos, quat, joints, com, at_rest) in enumerate(bar):
-        c.resetBasePositionAndOrientation(world.body, pos, quat)
-        for j in range(n_joints):
-            c.resetJointState(world.body, j, joints[j], 0.0)
-        if cfg.trail and at_rest:
-            shape = start if i == 0 else marker
-            c.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[com[0], com[1], 0.004])
-        img = c.getCameraImage(
-            cfg.width,
-            cfg.height,
-            viewMatrix=view,
-            projectionMatrix=proj,
-            renderer=pybullet.ER_TINY_RENDERER,
-            shadow=1,
-            lightDirection=[0.4, -0.6, 1.0],
-        )
-        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (cfg.height, cfg.width, 4))
-        frames.append(rgba[:, :, :3].copy())
+    for i, pose in enumerate(bar):
+        world.set_pose(pose)
+        if cfg.trail and pose.at_rest:
+            world.add_marker("start" if i == 0 else "trail", (pose.com[0], pose.com[1], 0.004))
+        frames.append(world.render(cfg.width, cfg.height, eye=eye, target=target, up=up))
     return frames
 
 

@@ -57,6 +57,29 @@ FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "fli
 
 
 @dataclass(frozen=True)
+class Pose:
+    """What a picture of the robot needs (:meth:`World.pose`).
+
+    Base position (m) and quaternion, joint angles (rad, every joint of the body in index order),
+    centre of mass (m), and whether it was taken at rest.
+    """
+
+    position: tuple
+    orientation: tuple
+    joints: tuple
+    com: np.ndarray
+    at_rest: bool = True
+
+
+# marker kinds for World.add_marker: geometry, size (m: half extents or radius), colour
+_MARKERS = {
+    "tick": ("box", [0.003, 0.003, 0.0002], [0.3, 0.24, 0.2, 1]),
+    "trail": ("sphere", 0.004, [0.95, 0.85, 0.1, 1]),
+    "start": ("sphere", 0.007, [0.1, 0.7, 0.2, 1]),
+}
+
+
+@dataclass(frozen=True)
 class WorldConfig:
     """Every physics and measurement setting of a world (part of a database's provenance)."""
 
@@ -264,6 +287,7 @@ class World:
     def _build(self) -> None:
         c, cfg = self._client, self.config
         c.resetSimulation()
+        self._marker_shapes: dict[str, int] = {}  # visual shapes of World.add_marker, by kind
         c.setPhysicsEngineParameter(
             fixedTimeStep=cfg.time_step,
             numSolverIterations=int(cfg.solver_iterations),
@@ -387,8 +411,61 @@ class World:
 
     @property
     def client(self):
-        """The BulletClient (for rendering and tests; the executor API is the methods below)."""
+        """The BulletClient (for tests and the tasks; everything else goes through the methods below)."""
         return self._client
+
+    # ----- poses and pictures ------------------------------------------------------------------
+    def pose(self, at_rest: bool = True) -> Pose:
+        """The robot's whole state for a picture: base pose, every joint angle, centre of mass."""
+        c = self._client
+        pos, quat = c.getBasePositionAndOrientation(self.body)
+        joints = tuple(s[0] for s in c.getJointStates(self.body, list(range(c.getNumJoints(self.body)))))
+        return Pose(tuple(pos), tuple(quat), joints, self.center_of_mass().copy(), at_rest)
+
+    def set_pose(self, pose: Pose) -> None:
+        """Put the robot into ``pose`` at rest, without a physics step (for rendering only)."""
+        c = self._client
+        c.resetBasePositionAndOrientation(self.body, pose.position, pose.orientation)
+        for j, q in enumerate(pose.joints):
+            c.resetJointState(self.body, j, q, 0.0)
+
+    def add_marker(self, kind: str, position) -> None:
+        """A fixed visual marker (no collision): ``"tick"`` (ground mark), ``"trail"`` or ``"start"`` (spheres)."""
+        if kind not in _MARKERS:
+            raise QlabError(f"unknown marker {kind!r}; one of {', '.join(_MARKERS)}")
+        shapes = self._marker_shapes
+        if kind not in shapes:
+            geom, size, rgba = _MARKERS[kind]
+            key = "halfExtents" if geom == "box" else "radius"
+            shapes[kind] = self._client.createVisualShape(
+                pybullet.GEOM_BOX if geom == "box" else pybullet.GEOM_SPHERE, rgbaColor=rgba, **{key: size}
+            )
+        where = [float(v) for v in position]
+        self._client.createMultiBody(baseMass=0, baseVisualShapeIndex=shapes[kind], basePosition=where)
+
+    def render(self, width: int, height: int, *, eye, target, up, fov_deg: float = 40.0) -> np.ndarray:
+        """An RGB picture (height, width, 3, uint8) from a camera at ``eye`` looking at ``target`` (m).
+
+        Bullet's software (tiny) renderer with shadows, so it runs without a screen or GPU.
+        """
+        c = self._client
+        view = c.computeViewMatrix(
+            cameraEyePosition=[float(v) for v in eye],
+            cameraTargetPosition=[float(v) for v in target],
+            cameraUpVector=[float(v) for v in up],
+        )
+        proj = c.computeProjectionMatrixFOV(fov=fov_deg, aspect=width / height, nearVal=0.01, farVal=20.0)
+        img = c.getCameraImage(
+            width,
+            height,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            renderer=pybullet.ER_TINY_RENDERER,
+            shadow=1,
+            lightDirection=[0.4, -0.6, 1.0],
+        )
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+        return rgba[:, :, :3].copy()
 
     # ----- state -----------------------------------------------------------------------------
     def _targets(self, posture_id: int) -> np.ndarray:
