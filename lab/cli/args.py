@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 from pathlib import Path
 
 __all__ = ["count", "seed", "database", "cycle", "sequence", "number", "seed_parent", "json_parent"]
@@ -24,37 +23,29 @@ __all__ = ["count", "seed", "database", "cycle", "sequence", "number", "seed_par
 SEED_MAX = 2**63
 
 
-def _integer(text: str, what: str) -> int:
-    t = str(text).strip().replace("_", "")
-    if re.fullmatch(r"[+-]?\d+", t):
-        return int(t)
+def _counted(text: str, what: str, minimum: int, maximum: int) -> int:
+    from lab.checks import parse_count
+    from lab.errors import QlabError
+
     try:
-        v = float(t)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
-    if not math.isfinite(v) or v != int(v):
-        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}")
-    return int(v)
+        return parse_count(text, what, minimum=minimum, maximum=maximum)
+    except QlabError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"{what} ")) from None  # argparse names it
 
 
 def count(what: str, *, minimum: int = 1, maximum: int = 10**9):
-    """An integer count in [minimum, maximum]; '1e5' reads as 100000."""
+    """An integer count in [minimum, maximum]; '1e5' reads as 100000 (:func:`lab.checks.parse_count`)."""
 
     def parse(text: str) -> int:
-        n = _integer(text, what)
-        if not minimum <= n <= maximum:
-            raise argparse.ArgumentTypeError(f"{what} must lie in [{minimum:,}, {maximum:,}], got {n:,}")
-        return n
+        return _counted(text, what, minimum, maximum)
 
+    parse.__name__ = what.lstrip("-")
     return parse
 
 
 def seed(text: str) -> int:
     """A root seed in [0, 2**63)."""
-    n = _integer(text, "--seed")
-    if not 0 <= n < SEED_MAX:
-        raise argparse.ArgumentTypeError(f"--seed must lie in [0, 2**63), got {n}")
-    return n
+    return _counted(text, "--seed", 0, SEED_MAX - 1)
 
 
 def number(what: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False):

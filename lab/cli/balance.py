@@ -7,6 +7,7 @@ import json
 import shlex
 import sys
 
+from lab.cli.args import count, seed
 from lab.errors import QlabError
 
 EXAMPLE = """\
@@ -40,11 +41,23 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--learner", default="q,two-mode", help="q, two-mode, or both comma-separated (default: q,two-mode)")
-    p.add_argument("--trials", type=int, default=800, help="learning trials per run (default 800)")
-    p.add_argument("--test-trials", type=int, default=80, help="test trials per run (default 80)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first run (default 0)")
-    p.add_argument("--runs", type=int, default=1, help="runs per learner, seeds S, S+1, ... (default 1)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument(
+        "--trials",
+        type=count("--trials", maximum=MAX_TRIALS),
+        default=800,
+        help="learning trials per run (default 800)",
+    )
+    p.add_argument(
+        "--test-trials",
+        type=count("--test-trials", maximum=MAX_TRIALS),
+        default=80,
+        help="test trials per run (default 80)",
+    )
+    p.add_argument("--seed", type=seed, default=0, help="seed of the first run (default 0)")
+    p.add_argument(
+        "--runs", type=count("--runs", maximum=1000), default=1, help="runs per learner, seeds S, S+1, ... (default 1)"
+    )
+    p.add_argument("--workers", type=count("--workers", maximum=64), default=1, help="processes (default 1)")
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
     p.add_argument("--robot", help="folder of another biped (with biped.toml and its URDF); default: the built-in one")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -66,17 +79,6 @@ def _learners(text: str) -> list[str]:
     return out
 
 
-def _check(args) -> None:
-    for name, lo, hi in (("trials", 1, MAX_TRIALS), ("test_trials", 1, MAX_TRIALS), ("runs", 1, 1000)):
-        v = getattr(args, name)
-        if not lo <= v <= hi:
-            raise QlabError(f"--{name.replace('_', '-')} must be in [{lo}, {hi}], got {v}")
-    if args.seed < 0:
-        raise QlabError(f"--seed must be >= 0, got {args.seed}")
-    if not 1 <= args.workers <= 64:
-        raise QlabError(f"--workers must be in [1, 64], got {args.workers}")
-
-
 def run(args) -> int:
     """Run the learners, print the table (or JSON), write the results and the GIF."""
     from dataclasses import replace
@@ -90,7 +92,6 @@ def run(args) -> int:
     from lab.tasks.balance.task import BalanceConfig
 
     learners = _learners(args.learner)
-    _check(args)
     task = BalanceConfig(robot=args.robot)
     if args.robot is not None:
         BipedWorld(task.physics, args.robot).close()  # a broken robot fails here, before any work

@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from lab.cli.args import count, seed
 from lab.errors import QlabError
 
 EXAMPLE = """\
@@ -96,7 +97,7 @@ def register(subparsers) -> None:
     def common_learning(q) -> None:
         lamp_option(q)
         q.add_argument("--db", type=Path, help="a lamp database from 'qlab lamp build' (default: build one)")
-        q.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+        q.add_argument("--seed", type=seed, default=0, help="root seed (default 0)")
         q.add_argument("--json", action="store_true", help="print one JSON object")
 
     b = _parser(
@@ -107,8 +108,13 @@ def register(subparsers) -> None:
         BUILD_EXAMPLE,
     )
     b.add_argument("--out", type=Path, required=True, help="the .npz file to write")
-    b.add_argument("--repeats", type=int, default=10, help="noisy sonar readings per posture (default 10)")
-    b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    b.add_argument(
+        "--repeats",
+        type=count("--repeats", maximum=100_000),
+        default=10,
+        help="noisy sonar readings per posture (default 10)",
+    )
+    b.add_argument("--seed", type=seed, default=0, help="seed of the sensor noise (default 0)")
     b.add_argument("--force", action="store_true", help="overwrite an existing file")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     lamp_option(b)
@@ -124,7 +130,12 @@ def register(subparsers) -> None:
     )
     lrn.add_argument("--behaviour", default="person", help="person, light or all (default person)")
     lrn.add_argument("--method", default="database", help="online, database or both (default database)")
-    lrn.add_argument("--scenarios", type=int, default=int(LAMP_PARAMS["figure_scenarios"]), help="learning scenarios")
+    lrn.add_argument(
+        "--scenarios",
+        type=count("--scenarios", maximum=10**7),
+        default=int(LAMP_PARAMS["figure_scenarios"]),
+        help="learning scenarios",
+    )
     lrn.add_argument("--alpha", type=float, default=float(LAMP_PARAMS["alpha"]), help="learning rate in (0, 1]")
     lrn.add_argument("--out", type=Path, help="write the learned Q tables (.npz) for 'qlab lamp run --q'")
     common_learning(lrn)
@@ -144,8 +155,12 @@ def register(subparsers) -> None:
         default=",".join(f"{a:g}" for a in LAMP_PARAMS["learning_rates"]),
         help="comma-separated learning rates in (0, 1] (default 0.25,0.5,0.75,1)",
     )
-    sw.add_argument("--seeds", type=int, default=20, help="runs per learning rate (default 20)")
-    sw.add_argument("--max-scenarios", type=int, default=1000, help="cap per run (default 1000)")
+    sw.add_argument(
+        "--seeds", type=count("--seeds", maximum=10_000), default=20, help="runs per learning rate (default 20)"
+    )
+    sw.add_argument(
+        "--max-scenarios", type=count("--max-scenarios", maximum=10**7), default=1000, help="cap per run (default 1000)"
+    )
     sw.add_argument("--threshold", type=float, default=None, help="perturbation threshold per Q entry (default 0.001)")
     common_learning(sw)
     sw.set_defaults(func=run_sweep)
@@ -171,8 +186,6 @@ def _no_action(p) -> int:
 def _check_common(args) -> None:
     from lab.sim.lamp import load_lamp_description
 
-    if args.seed < 0:
-        raise QlabError(f"--seed must be >= 0, got {args.seed}")
     args.description = load_lamp_description(args.lamp) if args.lamp is not None else None
 
 
@@ -203,8 +216,6 @@ def run_build(args) -> int:
     from lab.tasks.lamp.scenarios import database_configurations
 
     _check_common(args)
-    if args.repeats < 1:
-        raise QlabError(f"--repeats must be >= 1, got {args.repeats}")
     if args.out.exists() and not args.force:
         raise QlabError(f"{args.out} exists; pass --force to overwrite it")
     if not args.out.parent.is_dir():
@@ -235,8 +246,6 @@ def run_learn(args) -> int:
     if methods is None:
         raise QlabError(f"unknown method {args.method!r}; choose one of online, database, both")
     check_alpha(args.alpha)
-    if args.scenarios < 1:
-        raise QlabError(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.out is not None and not args.out.parent.is_dir():
         raise QlabError(f"no folder {args.out.parent} to write {args.out.name} into")
     db = _database(args) if (args.db is not None and "database" in methods) else None
@@ -315,8 +324,6 @@ def run_sweep(args) -> int:
     _check_common(args)
     behaviour = _behaviours(args.behaviour, allow_all=False)[0]
     alphas = _alphas(args.alphas)
-    if args.seeds < 1:
-        raise QlabError(f"--seeds must be >= 1, got {args.seeds}")
     if args.max_scenarios < 21:
         raise QlabError(f"--max-scenarios must be >= 21 (the criterion needs 20 in a row), got {args.max_scenarios}")
     threshold = THRESHOLD if args.threshold is None else args.threshold

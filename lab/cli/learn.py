@@ -13,6 +13,7 @@ import math
 import sys
 from pathlib import Path
 
+from lab.cli.args import count, seed
 from lab.errors import QlabError
 
 MAX_STEPS = 100_000_000  # = lab.offline.session.MAX_STEPS (kept literal: the parser must not import numba)
@@ -53,19 +54,6 @@ and never writes over the database.
 """
 
 
-def _count_arg(name: str, maximum: int):
-    def parse(text: str) -> int:
-        from lab.offline.session import parse_count
-
-        try:
-            return parse_count(text, name, maximum=maximum)
-        except QlabError as exc:
-            raise argparse.ArgumentTypeError(str(exc).removeprefix(f"{name} ")) from None
-
-    parse.__name__ = name.lstrip("-")
-    return parse
-
-
 def register(subparsers) -> None:
     """Add the ``learn`` verb."""
     p = subparsers.add_parser(
@@ -84,8 +72,10 @@ def register(subparsers) -> None:
     p.add_argument("--reward", default="rx", help="reward name: rx, ry, ryaw or an extra one")
     p.add_argument("--alpha", type=float, help="learning rate in (0, 1] (default: the paper's)")
     p.add_argument("--gamma", type=float, help="discount rate in [0, 1) (default: the paper's)")
-    p.add_argument("--steps", type=_count_arg("--steps", MAX_STEPS), help="learning steps per run, e.g. 100000 or 1e5")
-    p.add_argument("--runs", type=_count_arg("--runs", MAX_RUNS), help="independent runs (default 3)")
+    p.add_argument(
+        "--steps", type=count("--steps", maximum=MAX_STEPS), help="learning steps per run, e.g. 100000 or 1e5"
+    )
+    p.add_argument("--runs", type=count("--runs", maximum=MAX_RUNS), help="independent runs (default 3)")
     p.add_argument(
         "--policy",
         choices=("random", "egreedy", "boltzmann"),
@@ -95,7 +85,7 @@ def register(subparsers) -> None:
     p.add_argument("--epsilon", type=float, default=0.1, help="e-greedy epsilon (default 0.1)")
     p.add_argument("--tau", type=float, default=0.1, help="Boltzmann temperature, reward units (default 0.1)")
     p.add_argument(
-        "--eval-every", type=_count_arg("--eval-every", MAX_STEPS), default=100, help="evaluation interval (steps)"
+        "--eval-every", type=count("--eval-every", maximum=MAX_STEPS), default=100, help="evaluation interval (steps)"
     )
     p.add_argument(
         "--threshold",
@@ -109,7 +99,7 @@ def register(subparsers) -> None:
         type=float,
         help="treat transitions failed in at least this fraction of repeats as failures",
     )
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="root seed (default 0)")
     p.add_argument("--out", help="write the runs (curves, Q tables, forms) to this results file")
     p.add_argument("--force", action="store_true", help="let --out replace an existing file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -125,8 +115,6 @@ def _check_numbers(args) -> None:
         raise QlabError(f"--alpha must lie in (0, 1], got {args.alpha}")
     if args.gamma is not None and not 0.0 <= args.gamma < 1.0:
         raise QlabError(f"--gamma must lie in [0, 1), got {args.gamma}")
-    if args.seed < 0:
-        raise QlabError(f"--seed must be >= 0, got {args.seed}")
     if args.threshold is not None and args.threshold <= 0:
         raise QlabError(f"--threshold must be > 0, got {args.threshold}")
     if args.learner == "two-mode" and args.policy not in (None, "boltzmann"):
@@ -182,8 +170,10 @@ def run(args) -> int:
     warning = noise_warning(db, args.reward)
     if warning:
         print(f"qlab learn: {warning}", file=sys.stderr)
+    from lab.offline import compiled
     from lab.offline.session import LearningSession
 
+    compiled.ensure_built(lambda line: print(f"qlab learn: {line}", file=sys.stderr))
     session = LearningSession(
         db,
         args.reward,

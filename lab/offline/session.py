@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lab.checks import parse_count
 from lab.errors import QlabError
 from lab.offline.mdp import DEFAULT_REWARD, TabularMDP
 
@@ -56,46 +57,6 @@ MAX_STEPS = 100_000_000  # updates per run: 1.5 s per run at the measured ~65 M 
 MAX_RUNS = 10_000  # independent runs per session
 MAX_TOTAL_UPDATES = 10_000_000_000  # over all runs: about 2.5 minutes of learning on one core
 MAX_RECORD_BYTES = 2 * 1024**3  # evaluation record of all runs (greedy policy per point): 2 GiB
-
-
-def _integer_text(value, name: str) -> int:
-    text = str(value).strip().replace("_", "")
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        f = float(text)
-    except ValueError:
-        raise QlabError(f"{name} must be an integer (e.g. 100000 or 1e5), got {value!r}") from None
-    if not math.isfinite(f) or f != math.floor(f):
-        raise QlabError(f"{name} must be a whole number, got {value!r}")
-    return int(f)
-
-
-def parse_count(value, name: str, *, minimum: int = 1, maximum: int | None = None) -> int:
-    """An integer count from an int or a text such as ``"100000"``, ``"1e5"`` or ``"100_000"``.
-
-    Args:
-        value: the count (int, integral float, or text).
-        name: how the message names it (e.g. ``"--steps"``).
-        minimum: smallest allowed value.
-        maximum: largest allowed value (None: unbounded).
-
-    Raises:
-        QlabError: not an integer, or outside [minimum, maximum], in one line.
-    """
-    if isinstance(value, bool):
-        raise QlabError(f"{name} must be an integer, got {value!r}")
-    if isinstance(value, int | np.integer):
-        n = int(value)
-    else:
-        n = _integer_text(value, name)
-    if n < minimum:
-        raise QlabError(f"{name} must be >= {minimum}, got {value!r}")
-    if maximum is not None and n > maximum:
-        raise QlabError(f"{name} must be at most {maximum:,}, got {value!r}")
-    return n
 
 
 @dataclass(frozen=True, eq=False)
