@@ -38,6 +38,7 @@ import concurrent.futures as cf
 import contextlib
 import dataclasses
 import errno
+import functools
 import hashlib
 import io
 import json
@@ -262,6 +263,19 @@ def repeat_perturbation(plan: Plan, repeat: int):
 FIELDS = ("start", "target", "dx", "dy", "dyaw", "tilt", "steps", "flags")
 
 
+# Called after every executed transition, for a live progress bar: in a local worker it adds one
+# to the build's shared counter (set by _worker_init), in an inline build it moves the bar.
+_on_transition = None
+
+
+def _count_into(counter):
+    def tick() -> None:
+        with counter.get_lock():
+            counter.value += 1
+
+    return tick
+
+
 def run_unit(config_dict: dict, unit: int, limit: int | None = None) -> dict:
     """Execute one work unit and return its records as small arrays (runs in a worker).
 
@@ -302,6 +316,8 @@ def _execute_walk(config: BuildConfig, plan: Plan, walk: np.ndarray, repeat: int
             rec = world.execute(int(walk[i + 1]))
             out["dx"][i], out["dy"][i], out["dyaw"][i], out["tilt"][i] = rec.dx, rec.dy, rec.dyaw, rec.tilt
             out["steps"][i], out["flags"][i] = rec.steps, rec.flags
+            if _on_transition is not None:
+                _on_transition()
             if rec.failed:
                 world.settle(rec.target)  # start clean after a blow-up or flip
                 rebases += 1
@@ -773,21 +789,33 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
     already = sum(sum(len(r["dx"]) for r in j.results.values()) for j in jobs if not j.skipped)
     summaries: dict[int, BuildSummary] = {}
     own_pool = executor is None
+    counter = None  # transitions executed by this build's local workers, for the bar
     if own_pool and any(j.pending for j in jobs):
         n = workers or os.cpu_count() or 1
         # one worker runs in this process: no pool start-up, same results
-        executor = (
-            InlineExecutor()
-            if n == 1
-            else cf.ProcessPoolExecutor(
-                max_workers=n, mp_context=_mp_context(), initializer=_worker_init, initargs=(os.getpid(),)
+        if n == 1:
+            executor = InlineExecutor()
+        else:
+            ctx = _mp_context()
+            counter = ctx.Value("q", 0)
+            executor = cf.ProcessPoolExecutor(
+                max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), counter)
             )
-        )
     bar = None
     if progress and total:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=already, unit="tr", desc="build", dynamic_ncols=True, smoothing=0.05)
+    # a local build moves the bar per transition; a cluster's workers report per unit
+    live = bar is not None and own_pool
+    global _on_transition
+    if live and isinstance(executor, InlineExecutor):
+        _on_transition = functools.partial(bar.update, 1)
+
+    def tick() -> None:
+        if live and counter is not None:
+            bar.update(already + counter.value - bar.n)
+
     interrupted = False
     try:
         futures = {}
@@ -799,7 +827,7 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
         for ji, job in enumerate(jobs):
             if not job.skipped and not job.pending:
                 summaries[ji] = _publish(job, created_utc, t_start)
-        finished = executor.run_pending() if isinstance(executor, InlineExecutor) else cf.as_completed(futures)
+        finished = executor.run_pending() if isinstance(executor, InlineExecutor) else _completed(futures, tick)
         for fut in finished:
             ji, u = futures[fut]
             job = jobs[ji]
@@ -821,14 +849,16 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
                 ) from None
             job.checkpoint.save(u, res)
             job.results[u] = res
-            if bar is not None:
+            if bar is not None and not live:
                 bar.update(len(res["dx"]))
+            tick()
             if len(job.results) == job.plan.n_units:
                 summaries[ji] = _publish(job, created_utc, t_start)
     except BaseException:
         interrupted = True
         raise
     finally:
+        _on_transition = None
         if bar is not None:
             bar.close()
         if own_pool and executor is not None:
@@ -867,8 +897,20 @@ def _stop_workers(executor) -> None:
             proc.terminate()
 
 
-def _worker_init(parent_pid: int) -> None:
-    """Runs in every local worker: die with the build, leave Ctrl-C to the build."""
+def _completed(futures, tick, interval: float = 0.25):
+    """Futures as they finish (like ``cf.as_completed``), calling ``tick`` every ``interval`` s meanwhile."""
+    pending = set(futures)
+    while pending:
+        done, pending = cf.wait(pending, timeout=interval, return_when=cf.FIRST_COMPLETED)
+        tick()
+        yield from done
+
+
+def _worker_init(parent_pid: int, counter=None) -> None:
+    """Runs in every local worker: die with the build, leave Ctrl-C to the build, count transitions."""
+    global _on_transition
+    if counter is not None:
+        _on_transition = _count_into(counter)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the build stops its workers; no traceback from each
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent(parent_pid)
