@@ -15,7 +15,8 @@ example:
 The learner loop, the motion-form walks and the exact optimum's recursion are compiled by numba
 the first time they run and cached on disk; every new process still pays about 0.5 s of CPU to
 start numba. After 'qlab compile' (7-20 s) the same kernels run from one prebuilt module and
-'qlab learn' starts without numba. The build is tied to the kernels' source: after an update
+'qlab learn' starts without numba. The first 'qlab learn' without a current build runs this
+itself, once. The build is tied to the kernels' source: after an update
 of qlab the kernels fall back to numba until 'qlab compile' is run again. Both paths give the
 same numbers bit for bit.
 """

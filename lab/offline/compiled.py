@@ -7,7 +7,10 @@ Importing numba and starting its compiler costs about 0.5 s of every fresh proce
 ``qlab learn`` needs for a whole session, so the same functions can also be compiled ahead of
 time, once per install, into one extension module that needs no numba at run time::
 
-    qlab compile        # or python -m lab.offline.compiled; 7-20 s, then qlab learn starts in ~0.3 s
+    qlab compile        # or python -m lab.offline.compiled; 7-20 s, then qlab learn starts in ~0.4 s
+
+``qlab learn`` does this by itself the first time it runs without a current build (once per
+install and per qlab update, announced on stderr), so only its first run pays the compilation.
 
 The module is stored beside numba's cache (``lab/offline/__pycache__``) under a name that
 hashes the kernels' source, this module, Python's ABI and NumPy's version, so an edited kernel
@@ -39,7 +42,7 @@ import numpy as np
 
 from lab.errors import QlabError
 
-__all__ = ["kernel", "aot_path", "aot_available", "backend", "build"]
+__all__ = ["kernel", "aot_path", "aot_available", "backend", "build", "ensure_built"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("learners.py", "evaluation.py", "exact.py", "compiled.py")
@@ -274,6 +277,62 @@ def build(path: Path | None = None) -> Path:
             if old != target:
                 old.unlink(missing_ok=True)
     return target
+
+
+def ensure_built(notify=None) -> bool:
+    """Build the ahead-of-time module for the current source unless one exists: once per install.
+
+    Does nothing under ``QLAB_KERNELS=jit``, when the package directory is read-only, or while
+    another process holds the build lock (that process is building it; this one uses numba).
+    A failed build (no C compiler, say) is not an error: the JIT path still works.
+
+    Args:
+        notify: called with one line before a build starts (e.g. to print it on stderr).
+
+    Returns:
+        Whether this process's kernels now run ahead of time.
+    """
+    global _aot_checked
+    if os.environ.get("QLAB_KERNELS", "").lower() == "jit":
+        return False
+    if aot_available():
+        return True
+    target = aot_path()
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(target.parent / ".qlab-kernels.lock", "w")  # noqa: SIM115  (held for the build)
+    except OSError:
+        return False
+    try:
+        import fcntl
+
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except (ImportError, OSError):
+        lock.close()
+        return False
+    try:
+        if not target.is_file():
+            if notify is not None:
+                notify("compiling the learning kernels for this install, once (about 10 s; QLAB_KERNELS=jit skips it)")
+            try:
+                build()
+            except Exception:  # a missing compiler or linker: numba JIT it is
+                return False
+            finally:
+                _deactivate_jit()
+        _aot_checked = False
+        return aot_available()
+    finally:
+        lock.close()
+
+
+def _deactivate_jit() -> None:
+    """Undo :func:`_activate_jit` (which :func:`build` needs) so kernels resolve again on first call."""
+    for module_name, kernels in _registry.items():
+        namespace = sys.modules[module_name].__dict__
+        for k in kernels:
+            k._impl = None
+            namespace[k.__name__] = k
 
 
 def main() -> None:
