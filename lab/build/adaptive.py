@@ -126,28 +126,8 @@ def joint_reach_mm(robot) -> np.ndarray:
     """
     from lab.sim.world import World
 
-    enabled = list(robot.order)
-    reach = np.zeros(len(enabled))
     with World(robot, "flat") as world:
-        c, body = world.client, world.body
-        names = [j.name for j in robot.joints]
-        idx = {n: world.joint_index[names.index(n)] for n in names}
-        n_links = c.getNumJoints(body)
-        for pid in range(robot.n_postures):
-            target = robot.target_angles(pid)
-            for n in names:
-                c.resetJointState(body, idx[n], math.radians(target[n]), 0.0)
-            corners = []
-            for link in range(-1, n_links):
-                lo, hi = (np.asarray(v) for v in c.getAABB(body, link))
-                corners += [
-                    [(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)
-                ]
-            pts = np.asarray(corners)
-            for k, n in enumerate(enabled):
-                p = np.asarray(c.getLinkState(body, idx[n])[4])  # the joint's frame = its child link frame
-                reach[k] = max(reach[k], float(np.linalg.norm(pts - p, axis=1).max()))
-    return reach * 1000.0
+        return world.reach_mm(list(robot.order))
 
 
 def physical_bound(robot, postures_deg: np.ndarray | None = None, *, slack_mm: float = 1.0) -> tuple[np.ndarray, dict]:
@@ -372,7 +352,8 @@ def run_loop(
     batch = units = 0
     while True:
         mean, std, count, failed = meas.stats()
-        bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed)
+        look = len(history) + 1  # every look spends its share of the error probability
+        bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed, look=look)
         cert = certify(bounds, mean, tolerance=acfg.tolerance)
         history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper})
         if cert.certified:
@@ -615,8 +596,10 @@ def adaptive_build(
             "budget": acfg.budget,
             "max_repeats": acfg.max_repeats,
             "physical_bound": bound_info,
-            "bounds": "two-sided normal intervals mean +/- z s/sqrt(n), simultaneous over the measured "
-            "transitions (Bonferroni); s pooled below 4 repeats; unmeasured transitions at +/- B",
+            "bounds": "two-sided intervals mean +/- q s/sqrt(n), simultaneous over the measured transitions "
+            "(Bonferroni) and over the looks (look k at error (1 - confidence) / (k (k + 1))); q Student's t "
+            "with n - 1 degrees of freedom from 4 repeats, the normal quantile with a pooled spread below; "
+            "unmeasured transitions at +/- B",
         }
         samples = meas.samples()
         try:
@@ -671,6 +654,9 @@ def _skipped(target: Path, n_states: int, record: dict) -> AdaptiveResult:
         num("confidence"),
         bool(record.get("certified")),
         num("z"),
+        look=int(record.get("look") or 1),
+        look_confidence=num("look_confidence"),
+        t_max=num("t_max"),
     )
     return AdaptiveResult(
         cert,

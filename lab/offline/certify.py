@@ -4,14 +4,20 @@ The exact optimum of a reward database is its maximum mean cycle ([Hara] 4.2's m
 are cycles; :func:`lab.offline.exact.karp`). When only some transitions have been executed, and
 those only a few times, the optimum can still be bracketed:
 
-- **Measured transitions** get a two-sided confidence interval ``mean +/- z se`` (normal
-  approximation, ``se = s / sqrt(n)``). All intervals hold *simultaneously* with probability at
-  least ``confidence``: ``z`` is Bonferroni-corrected over the measured transitions,
-  ``z = Phi^-1(1 - (1 - confidence) / (2 m))``. The spread ``s`` is the transition's own sample
-  standard deviation when it has at least :data:`OWN_SPREAD_MIN` repeats, otherwise the larger
-  of its own and the robot's pooled spread (the :data:`POOLED_QUANTILE` quantile of the
-  per-transition standard deviations measured so far): a transition measured once or twice
-  says almost nothing about its own noise.
+- **Measured transitions** get a two-sided confidence interval ``mean +/- q s / sqrt(n)``. All
+  intervals hold *simultaneously* with probability at least the look's confidence: the error
+  probability is Bonferroni-split over the m measured transitions, each interval at level
+  ``1 - a / (2 m)``. A transition with at least :data:`OWN_SPREAD_MIN` repeats uses its own
+  sample standard deviation ``s`` and Student's t quantile with ``n - 1`` degrees of freedom
+  (exact for normal noise); one with fewer uses the larger of its own spread and the robot's
+  pooled spread (the :data:`POOLED_QUANTILE` quantile of the per-transition standard
+  deviations measured so far) with the normal quantile: a transition measured once or twice
+  says almost nothing about its own noise, so the pooled spread is an assumption, stated.
+- **Looks.** A build checks the certificate after every batch and stops at the first success;
+  to keep the stated confidence over any number of looks, look k spends the error probability
+  ``a_k = (1 - confidence) / (k (k + 1))`` (the a_k sum to ``1 - confidence``), so the bounds
+  of every look hold together at ``confidence`` whenever the build stops (an anytime-valid
+  union bound).
 - **Unmeasured transitions** get the deterministic physical bound ``[-B, B]`` of one
   transition's travel (``B`` from the robot's geometry, computed by the caller; the adaptive
   build states its derivation and assumption). Measured intervals are clipped to it.
@@ -46,6 +52,8 @@ from lab.offline.exact import Cycle, karp
 from lab.offline.mdp import TabularMDP
 
 __all__ = [
+    "t_quantile",
+    "look_confidence",
     "Bounds",
     "Certificate",
     "normal_quantile",
@@ -82,6 +90,73 @@ def normal_quantile(p: float) -> float:
     return 0.5 * (lo + hi)
 
 
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the regularized incomplete beta function (modified Lentz)."""
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 400):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        de = d * c
+        h *= de
+        if abs(de - 1.0) < 1e-15:
+            break
+    return h
+
+
+def _betainc(a: float, b: float, x: float) -> float:
+    """I_x(a, b), the regularized incomplete beta function."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    lbt = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(lbt) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(lbt) * _betacf(b, a, 1.0 - x) / b
+
+
+def t_sf(t: float, df: float) -> float:
+    """P(T > t) of Student's t with ``df`` degrees of freedom, t >= 0."""
+    return 0.5 * _betainc(0.5 * df, 0.5, df / (df + t * t))
+
+
+def t_quantile(p: float, df: float) -> float:
+    """The p-quantile of Student's t (p in [0.5, 1)), by bisection on :func:`t_sf`."""
+    lo, hi = 0.0, 1.0
+    while t_sf(hi, df) > 1.0 - p:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if t_sf(mid, df) > 1.0 - p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-10 * max(1.0, hi):
+            break
+    return 0.5 * (lo + hi)
+
+
+def look_confidence(confidence: float, look: int) -> float:
+    """The confidence look ``look`` (1, 2, ...) must use so that all looks hold at ``confidence``."""
+    if not (isinstance(look, int) and look >= 1):
+        raise QlabError(f"look must be an integer >= 1, got {look!r}")
+    return 1.0 - (1.0 - float(confidence)) / (look * (look + 1))
+
+
 def bonferroni_z(confidence: float, n_intervals: int) -> float:
     """The normal quantile of ``n_intervals`` two-sided normal intervals that hold together with ``confidence``."""
     if not (isinstance(confidence, float | int) and 0.0 < confidence < 1.0):
@@ -99,9 +174,12 @@ class Bounds:
         upper: (S, S) upper bounds; +B where unmeasured.
         measured: (S, S) bool, at least one finite sample and no failure.
         allowed: (S, S) bool, may be part of a gait (no failed execution).
-        z: the simultaneous normal quantile used.
+        z: the normal quantile used with the pooled spread (below :data:`OWN_SPREAD_MIN` repeats).
         pooled_std: the pooled spread used below :data:`OWN_SPREAD_MIN` repeats (NaN if none).
-        confidence: the simultaneous confidence of all intervals.
+        confidence: the confidence all looks hold at together.
+        look: which look these bounds are (1 = the first).
+        look_confidence: the simultaneous confidence of this look's intervals.
+        t_max: the largest Student-t quantile used (NaN if none).
     """
 
     lower: np.ndarray
@@ -111,6 +189,9 @@ class Bounds:
     z: float
     pooled_std: float
     confidence: float
+    look: int = 1
+    look_confidence: float = math.nan
+    t_max: float = math.nan
 
     @property
     def width(self) -> np.ndarray:
@@ -126,6 +207,7 @@ def edge_bounds(
     *,
     confidence: float = 0.95,
     failed: np.ndarray | None = None,
+    look: int = 1,
 ) -> Bounds:
     """Simultaneous confidence bounds of every transition's mean (module docstring).
 
@@ -136,6 +218,7 @@ def edge_bounds(
         physical: (S, S) physical bound B >= 0 of one transition's |travel|, same unit.
         confidence: simultaneous confidence of all intervals, in (0, 1).
         failed: (S, S) bool, transitions with a failed execution (not part of any gait).
+        look: the how-many-th look at the data this is (1 for a single, final look).
     """
     mean = np.asarray(mean, dtype=np.float64)
     std = np.asarray(std, dtype=np.float64)
@@ -150,7 +233,9 @@ def edge_bounds(
     allowed = np.ones((n, n), bool) if failed is None else ~np.asarray(failed, dtype=bool)
     measured = (count >= 1) & np.isfinite(mean) & allowed
     m = int(measured.sum())
-    z = bonferroni_z(confidence, m)
+    level = look_confidence(confidence, look)
+    z = bonferroni_z(level, m)
+    p = 1.0 - (1.0 - level) / (2.0 * max(1, m))
     spread_known = measured & (count >= 2) & np.isfinite(std)
     pooled = float(np.quantile(std[spread_known], POOLED_QUANTILE)) if spread_known.any() else math.nan
     s = np.where(spread_known, std, 0.0)
@@ -159,11 +244,17 @@ def edge_bounds(
         half = np.where(measured, np.inf, 0.0)  # no spread known anywhere: the physical bound is all we have
     else:
         s = np.where(few, np.maximum(s, pooled), s)
-        half = z * s / np.sqrt(np.maximum(count, 1))
+        q = np.full(mean.shape, z)
+        own = measured & ~few
+        for n_i in np.unique(count[own]):
+            q[own & (count == n_i)] = t_quantile(p, float(n_i) - 1.0)
+        half = q * s / np.sqrt(np.maximum(count, 1))
     lower = np.where(measured, np.maximum(mean - half, -b), -b)
     upper = np.where(measured, np.minimum(mean + half, b), b)
     lower = np.minimum(lower, upper)  # a mean outside +/-B (the assumption broke) keeps an interval
-    return Bounds(lower, upper, measured, allowed, float(z), pooled, float(confidence))
+    own = measured & ~few & np.isfinite(std)
+    t_max = t_quantile(p, float(count[own].min()) - 1.0) if own.any() else math.nan
+    return Bounds(lower, upper, measured, allowed, float(z), pooled, float(confidence), look, level, t_max)
 
 
 @dataclass(frozen=True)
@@ -194,6 +285,9 @@ class Certificate:
     z: float
     unmeasured_on_challenger: int = 0
     extra: dict = field(default_factory=dict)
+    look: int = 1
+    look_confidence: float = math.nan
+    t_max: float = math.nan
 
     @property
     def gap(self) -> float:
@@ -217,6 +311,9 @@ class Certificate:
             "tolerance": float(self.tolerance),
             "confidence": float(self.confidence),
             "z": float(self.z),
+            "look": int(self.look),
+            "look_confidence": float(self.look_confidence),
+            "t_max": finite(self.t_max),
             "certified": bool(self.certified),
             **self.extra,
         }
@@ -252,7 +349,19 @@ def certify(bounds: Bounds, mean: np.ndarray, *, tolerance: float = 0.02) -> Cer
     ok = bool(incumbent is not None and lower > 0 and upper - lower <= tolerance * lower)
     unmeasured = sum(1 for s, t in _cycle_edges(challenger) if not bounds.measured[s, t])
     return Certificate(
-        incumbent, lower, inc_mean, challenger, upper, float(tolerance), bounds.confidence, ok, bounds.z, unmeasured
+        incumbent,
+        lower,
+        inc_mean,
+        challenger,
+        upper,
+        float(tolerance),
+        bounds.confidence,
+        ok,
+        bounds.z,
+        unmeasured,
+        look=bounds.look,
+        look_confidence=bounds.look_confidence,
+        t_max=bounds.t_max,
     )
 
 

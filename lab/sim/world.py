@@ -443,6 +443,32 @@ class World:
         where = [float(v) for v in position]
         self._client.createMultiBody(baseMass=0, baseVisualShapeIndex=shapes[kind], basePosition=where)
 
+    def reach_mm(self, joints: list[str]) -> np.ndarray:
+        """For each named joint, the largest distance (mm) from its axis to any link's bounding-box corner.
+
+        Over every posture of the robot, with the joints set directly (no physics step); the
+        world is left in the last posture, so settle it again before executing transitions.
+        """
+        c, body = self._client, self.body
+        names = [j.name for j in self.robot.joints]
+        idx = {n: self.joint_index[names.index(n)] for n in names}
+        n_links = c.getNumJoints(body)
+        reach = np.zeros(len(joints))
+        for pid in range(self.robot.n_postures):
+            target = self.robot.target_angles(pid)
+            for n in names:
+                c.resetJointState(body, idx[n], math.radians(target[n]), 0.0)
+            corners = []
+            for link in range(-1, n_links):
+                lo, hi = (np.asarray(v) for v in c.getAABB(body, link))
+                box = (lo, hi)
+                corners += [[box[a][0], box[b][1], box[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)]
+            pts = np.asarray(corners)
+            for k, n in enumerate(joints):
+                axis = np.asarray(c.getLinkState(body, idx[n])[4])  # the joint's frame = its child link's frame
+                reach[k] = max(reach[k], float(np.linalg.norm(pts - axis, axis=1).max()))
+        return reach * 1000.0
+
     def render(self, width: int, height: int, *, eye, target, up, fov_deg: float = 40.0) -> np.ndarray:
         """An RGB picture (height, width, 3, uint8) from a camera at ``eye`` looking at ``target`` (m).
 

@@ -71,8 +71,8 @@ def test_near_tie_stays_refused_even_with_many_repeats_at_a_tight_tolerance():
 
 
 def test_certifies_one_dominant_cycle_early():
-    # one cycle at 10 mm/step, everything else at -5: four repeats are enough at 2 %
-    mean, std, count = graph({(0, 1): 10.0, (1, 0): 10.0}, std=0.02, count=4)
+    # one cycle at 10 mm/step, everything else at -5: eight repeats are enough at 2 %
+    mean, std, count = graph({(0, 1): 10.0, (1, 0): 10.0}, std=0.02, count=8)
     b = edge_bounds(mean, std, count, np.full((S, S), 50.0))
     cert = certify(b, mean, tolerance=0.02)
     assert cert.certified
@@ -85,7 +85,7 @@ def test_certifies_one_dominant_cycle_early():
 
 
 def test_an_unmeasured_transition_within_its_physical_bound_blocks_the_certificate():
-    mean, std, count = graph({(0, 1): 10.0, (1, 0): 10.0}, std=0.02, count=4)
+    mean, std, count = graph({(0, 1): 10.0, (1, 0): 10.0}, std=0.02, count=8)
     mean[2, 3], std[2, 3], count[2, 3] = np.nan, np.nan, 0
     b_big = np.full((S, S), 50.0)  # 2->3 could move 50 mm: a cycle 2-3-2 might average 22 mm/step
     cert = certify(edge_bounds(mean, std, count, b_big), mean, tolerance=0.02)
@@ -188,7 +188,10 @@ def test_replay_against_a_shipped_exhaustive_database():
     opt = karp(np.broadcast_to(np.arange(n), (n, n)), db.mean["dx"], np.ones((n, n), bool)).mean
     inc = res.certificate.incumbent.states
     true_inc = np.mean([db.mean["dx"][s, t] for s, t in zip(inc, inc[1:] + inc[:1], strict=True)])
-    assert true_inc >= (1 - tol) * opt
+    cert = res.certificate
+    assert cert.lower <= true_inc <= opt <= cert.upper  # the bracket holds (the database's means as truth)
+    if cert.certified:
+        assert true_inc >= (1 - tol) * opt
     assert res.executions < n * n * db.n_repeats  # fewer executions than the exhaustive build
     assert meas.executed().max() <= db.n_repeats
 
@@ -285,3 +288,41 @@ def test_measurements_samples_hold_every_execution():
     assert s["dx"][0, 1, 0] == 2.0 and math.isnan(s["dx"][1, 1, 0])
     mean, std, count, failed = m.stats()
     assert mean[0, 1] == 2.0 and count[0, 1] == 2 and count[1, 0] == 1 and math.isnan(std[1, 0])
+
+
+def test_student_t_quantile_matches_tables():
+    from lab.offline.certify import t_quantile
+
+    # two-sided 95 % critical values (any statistics table) and a Bonferroni-extreme one
+    for df, want in ((1, 12.7062), (3, 3.1824), (15, 2.1314), (63, 1.9983), (1000, 1.9623)):
+        assert t_quantile(0.975, df) == pytest.approx(want, abs=1e-4)
+    assert t_quantile(1 - 0.05 / 1250, 15) > normal_quantile(1 - 0.05 / 1250) + 1.0
+
+
+def test_looks_spend_the_error_probability_so_that_all_looks_hold_together():
+    from lab.offline.certify import look_confidence
+
+    alphas = [1 - look_confidence(0.95, k) for k in range(1, 10_001)]
+    assert sum(alphas) == pytest.approx(0.05, rel=1e-3) and sum(alphas) <= 0.05
+    assert alphas == sorted(alphas, reverse=True)
+    # a later look gives wider bounds on the same data
+    mean = np.array([[np.nan, 5.0], [4.0, np.nan]])
+    std = np.array([[np.nan, 1.0], [1.0, np.nan]])
+    count = np.array([[0, 8], [8, 0]])
+    b = np.full((2, 2), 50.0)
+    first, later = edge_bounds(mean, std, count, b, look=1), edge_bounds(mean, std, count, b, look=20)
+    assert (later.width[count > 0] > first.width[count > 0]).all()
+
+
+def test_own_spread_uses_student_t_and_few_repeats_the_pooled_normal():
+    mean = np.full((3, 3), 5.0)
+    std = np.full((3, 3), 1.0)
+    count = np.full((3, 3), 4)
+    count[0, 1] = 2  # fewer than OWN_SPREAD_MIN: pooled spread, normal quantile
+    b = np.full((3, 3), 100.0)
+    bd = edge_bounds(mean, std, count, b)
+    half_own = (bd.upper[1, 2] - bd.lower[1, 2]) / 2
+    assert half_own == pytest.approx(bd.t_max * 1.0 / 2.0)
+    assert bd.t_max > bd.z
+    half_few = (bd.upper[0, 1] - bd.lower[0, 1]) / 2
+    assert half_few == pytest.approx(bd.z * 1.0 / np.sqrt(2))
