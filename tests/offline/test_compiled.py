@@ -113,3 +113,35 @@ def test_stale_or_missing_build_falls_back_to_jit(tmp_path):
     assert proc.stdout.strip() == "jit"
     # the build's name hashes the kernel source: another source, another name
     assert compiled._digest() in compiled.aot_path().name
+
+
+def test_ensure_built_builds_once_and_respects_jit_and_the_lock(monkeypatch, tmp_path):
+    """qlab learn's first run builds the kernels; QLAB_KERNELS=jit or a held lock skip it (no real build here)."""
+    import fcntl
+
+    target = tmp_path / "__pycache__" / "qlab_kernels_test.so"
+    calls = []
+
+    def fake_build(path=None):
+        calls.append(path)
+        target.write_bytes(b"")  # an empty file: present, but it will not load
+        return target
+
+    monkeypatch.setattr(compiled, "aot_path", lambda: target)
+    monkeypatch.setattr(compiled, "build", fake_build)
+    monkeypatch.setattr(compiled, "aot_available", lambda: target.is_file() and calls != [])
+    monkeypatch.setattr(compiled, "_deactivate_jit", lambda: None)
+
+    monkeypatch.setenv("QLAB_KERNELS", "jit")
+    assert compiled.ensure_built() is False and calls == []
+
+    monkeypatch.delenv("QLAB_KERNELS")
+    target.parent.mkdir(parents=True)
+    with open(target.parent / ".qlab-kernels.lock", "w") as held:  # another process is building
+        fcntl.flock(held, fcntl.LOCK_EX)
+        assert compiled.ensure_built() is False and calls == []
+
+    said = []
+    assert compiled.ensure_built(said.append) is True
+    assert len(calls) == 1 and len(said) == 1 and "once" in said[0]
+    assert compiled.ensure_built(said.append) is True and len(calls) == 1  # built already: nothing more
