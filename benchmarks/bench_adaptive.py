@@ -12,7 +12,9 @@ Two measurements:
    the same robot and terrain in PyBullet, one after the other, with their wall times.
 
 Run: ``python benchmarks/bench_adaptive.py`` and
-``python benchmarks/bench_adaptive.py --real caterpillar --repeats 16 --workers 2``.
+``python benchmarks/bench_adaptive.py --real caterpillar --repeats 16 --workers 2``, or against a
+shipped database and its measured build time:
+``python benchmarks/bench_adaptive.py --real caterpillar --against caterpillar-flat --against-seconds 600``.
 """
 
 from __future__ import annotations
@@ -96,16 +98,26 @@ def replay(names, tolerances, seeds, confidence) -> list[dict]:
     return rows
 
 
-def real(robot, terrain, repeats, workers, tolerance, confidence, max_repeats) -> dict:
-    """Both builds in PyBullet, wall times side by side."""
+def real(
+    robot, terrain, repeats, workers, tolerance, confidence, max_repeats, against=None, against_seconds=None
+) -> dict:
+    """Both builds in PyBullet, wall times side by side.
+
+    With ``against`` (a database name or path) the exhaustive build is not run again: that
+    database is the exhaustive one, and ``against_seconds`` its measured build time.
+    """
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        (summary,) = build(
-            [BuildConfig(robot, terrain, repeats=repeats)], Path(tmp) / "exhaustive", workers=workers, progress=False
-        )
-        out["exhaustive_seconds"] = time.perf_counter() - t0
-        db = reward_db.read(summary.path)
+        if against is None:
+            t0 = time.perf_counter()
+            config = BuildConfig(robot, terrain, repeats=repeats)
+            (summary,) = build([config], Path(tmp) / "exhaustive", workers=workers, progress=False)
+            out["exhaustive_seconds"] = time.perf_counter() - t0
+            db = reward_db.read(summary.path)
+        else:
+            db = reward_db.read(find_database(against))
+            out["exhaustive_seconds"] = against_seconds
+            repeats = db.n_repeats
         n = db.n_states
         opt = karp(np.broadcast_to(np.arange(n), (n, n)), db.mean["dx"], np.ones((n, n), bool))
         t0 = time.perf_counter()
@@ -128,7 +140,7 @@ def real(robot, terrain, repeats, workers, tolerance, confidence, max_repeats) -
             adaptive=res.record(),
             adaptive_cycle_on_exhaustive_means=cycle_mean(db.mean["dx"], inc) if inc else None,
             ratio_executions=res.executions / (n * n * repeats),
-            ratio_seconds=out["adaptive_seconds"] / out["exhaustive_seconds"],
+            ratio_seconds=out["adaptive_seconds"] / out["exhaustive_seconds"] if out["exhaustive_seconds"] else None,
         )
     print(json.dumps(out, indent=2))
     return out
@@ -146,10 +158,15 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=16)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--max-repeats", type=int, default=64)
+    p.add_argument("--against", help="with --real: an existing exhaustive database instead of building one")
+    p.add_argument("--against-seconds", type=float, help="with --against: its measured build time (s)")
     p.add_argument("--json", type=Path, help="write the rows as JSON here")
     a = p.parse_args()
     if a.real:
-        rows = real(a.real, a.terrain, a.repeats, a.workers, (a.tolerance or [0.02])[0], a.confidence, a.max_repeats)
+        tol = (a.tolerance or [0.02])[0]
+        rows = real(
+            a.real, a.terrain, a.repeats, a.workers, tol, a.confidence, a.max_repeats, a.against, a.against_seconds
+        )
     else:
         rows = replay(a.db or SHIPPED, a.tolerance or [0.02, 0.05, 0.1], range(a.seeds), a.confidence)
     if a.json:
