@@ -42,9 +42,13 @@ def test_study_is_complete_and_consistent(study):
 
 def test_replay_on_the_own_terrain_matches_its_database_roughly(study):
     # the database predicted the form's travel on its own terrain; PyBullet should agree within 25%
+    # (a form that does not travel, such as standing still, must stand still in PyBullet too)
     for t in TERRAINS:
         cell = study["table"][t][t]
-        assert cell["mm_per_step"] == pytest.approx(cell["predicted_mm_per_step"], rel=0.25), t
+        if abs(cell["predicted_mm_per_step"]) < 1.0:
+            assert abs(cell["mm_per_step"]) < 1.0, t
+        else:
+            assert cell["mm_per_step"] == pytest.approx(cell["predicted_mm_per_step"], rel=0.25), t
 
 
 def test_forms_match_qlab_learn():

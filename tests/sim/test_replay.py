@@ -41,13 +41,6 @@ def flat_replay(flat_db, learned_form):
     return replay(flat_db, learned_form[0], steps=20)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known miss of the calibrated caterpillar: its learned flat form 19-20 replays 16.7 % below the database "
-    "(4.90 vs 5.88 mm/step) because the servo's dead band makes a posture's resting angles depend on the posture it "
-    "came from (up to 14 deg), which a table indexed by posture pairs cannot hold; strict, so a fix shows up as a "
-    "failure to remove this mark",
-)
 def test_learned_form_replays_within_10_percent_of_the_database(flat_replay, learned_form):
     res = flat_replay
     assert res.completed_steps == 20 and res.failure == ""
@@ -59,6 +52,29 @@ def test_learned_form_replays_within_10_percent_of_the_database(flat_replay, lea
     form, mean = learned_form
     if 20 % len(form) == 0:
         assert res.predicted_mm_per_step == pytest.approx(mean, rel=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["caterpillar-uphill", "caterpillar-downhill", "starfish-flat"])
+def test_every_shipped_learned_form_and_optimum_replays_within_10_percent(name):
+    """The replay bar on the other shipped databases: the form qlab learn finds, and Karp's optimum.
+
+    A learned form that does not travel (uphill, the paper's discount learns to stand still) has
+    no relative error worth the name: it must stand still in PyBullet too (under 1 mm/step).
+    """
+    from lab.formats.catalog import find_database
+    from lab.offline.session import LearningSession
+
+    db = reward_db.read(find_database(name))
+    session = LearningSession(db, "rx").run()
+    for form in {session.consensus_form, session.optimum.states}:
+        steps = 20 - 20 % len(form) + len(form) if 20 % len(form) else 20  # whole cycles
+        res = replay(db, form, steps=steps)
+        assert res.completed_steps == steps and res.failure == ""
+        if abs(res.predicted_mm_per_step) < 1.0:
+            assert abs(res.mm_per_step) < 1.0, (name, form, res.mm_per_step)
+        else:
+            assert abs(res.relative_error) < 0.10, (name, form, res.mm_per_step, res.predicted_mm_per_step)
 
 
 def test_trajectory_layout_and_consistency(flat_replay, learned_form):
