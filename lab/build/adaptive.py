@@ -60,7 +60,7 @@ from lab.build import builder
 from lab.errors import QlabError
 from lab.formats import h5io
 from lab.formats import reward_db as dbfile
-from lab.offline.certify import Certificate, certify, edge_bounds, next_cycles
+from lab.offline.certify import OWN_SPREAD_MIN, Certificate, certify, edge_bounds, next_cycles
 
 __all__ = [
     "AdaptiveConfig",
@@ -350,24 +350,30 @@ def run_loop(
     per_batch = acfg.cycles_per_batch or max(16, n_states // 2)
     history = []
     batch = units = 0
+    look, next_look = 1, 1  # a look (a certificate that may stop the build) when executions double
     while True:
         mean, std, count, failed = meas.stats()
-        look = len(history) + 1  # every look spends its share of the error probability
         bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed, look=look)
         cert = certify(bounds, mean, tolerance=acfg.tolerance)
-        history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper})
-        if cert.certified:
-            stop = "certified"
-            break
         left = None if acfg.budget is None else acfg.budget - meas.executions
+        executed = meas.executed()
+        cycles = []
+        stop = ""
         if left is not None and left <= 0:
             stop = "budget"
-            break
-        executed = meas.executed()
-        cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
-        if not cycles:
-            stop = "repeat cap reached on every transition that could change the answer"
-            break
+        else:
+            cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
+            if not cycles:
+                stop = "repeat cap reached on every transition that could change the answer"
+        is_look = meas.executions >= next_look or bool(stop)
+        history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper, "look": is_look})
+        if is_look:
+            if cert.certified:
+                stop = "certified"
+            if stop:
+                break
+            look += 1  # the next look spends the next share of the error probability
+            next_look = max(1, 2 * meas.executions)
         reps = []
         for cyc in cycles:
             edges = list(zip(cyc, cyc[1:] + cyc[:1], strict=True))
@@ -598,7 +604,8 @@ def adaptive_build(
             "physical_bound": bound_info,
             "bounds": "two-sided intervals mean +/- q s/sqrt(n), simultaneous over the measured transitions "
             "(Bonferroni) and over the looks (look k at error (1 - confidence) / (k (k + 1))); q Student's t "
-            "with n - 1 degrees of freedom from 4 repeats, the normal quantile with a pooled spread below; "
+            f"with n - 1 degrees of freedom from {OWN_SPREAD_MIN} repeats, the normal quantile with the larger of "
+            "its own spread and a pooled one (the 90th percentile of all transitions' spreads) below; "
             "unmeasured transitions at +/- B",
         }
         samples = meas.samples()

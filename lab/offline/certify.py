@@ -11,13 +11,16 @@ those only a few times, the optimum can still be bracketed:
   sample standard deviation ``s`` and Student's t quantile with ``n - 1`` degrees of freedom
   (exact for normal noise); one with fewer uses the larger of its own spread and the robot's
   pooled spread (the :data:`POOLED_QUANTILE` quantile of the per-transition standard
-  deviations measured so far) with the normal quantile: a transition measured once or twice
-  says almost nothing about its own noise, so the pooled spread is an assumption, stated.
-- **Looks.** A build checks the certificate after every batch and stops at the first success;
-  to keep the stated confidence over any number of looks, look k spends the error probability
+  deviations measured so far) with the normal quantile. A few repeats say little about a
+  transition's own noise, and Student's t with 3 degrees of freedom at a Bonferroni level of
+  1e-9 is about 1,000: the pooled spread is an assumption (that no transition is much noisier
+  than the robot's 90th percentile), stated in every certificate.
+- **Looks.** A build checks the certificate at *looks* and stops at the first success; to keep
+  the stated confidence over any number of looks, look k spends the error probability
   ``a_k = (1 - confidence) / (k (k + 1))`` (the a_k sum to ``1 - confidence``), so the bounds
   of every look hold together at ``confidence`` whenever the build stops (an anytime-valid
-  union bound).
+  union bound). The adaptive build looks when its executions have doubled since the last look,
+  and at the end, so a build of N executions makes about log2(N / first batch) looks.
 - **Unmeasured transitions** get the deterministic physical bound ``[-B, B]`` of one
   transition's travel (``B`` from the robot's geometry, computed by the caller; the adaptive
   build states its derivation and assumption). Measured intervals are clipped to it.
@@ -66,7 +69,7 @@ __all__ = [
     "POOLED_QUANTILE",
 ]
 
-OWN_SPREAD_MIN = 4  # repeats from which a transition's own sample std is trusted alone
+OWN_SPREAD_MIN = 16  # repeats from which a transition's own sample std (and Student's t) is used alone
 POOLED_QUANTILE = 0.9  # quantile of measured per-transition stds used below OWN_SPREAD_MIN repeats
 
 

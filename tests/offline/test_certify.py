@@ -190,6 +190,10 @@ def test_replay_against_a_shipped_exhaustive_database():
     true_inc = np.mean([db.mean["dx"][s, t] for s, t in zip(inc, inc[1:] + inc[:1], strict=True)])
     cert = res.certificate
     assert cert.lower <= true_inc <= opt <= cert.upper  # the bracket holds (the database's means as truth)
+    # looks only when the executions have doubled (and at the end): each look's share is paid
+    looks = [h["executions"] for h in res.history if h["look"]]
+    assert looks[0] > 0 and all(b >= 2 * a for a, b in zip(looks[:-2], looks[1:-1], strict=True))
+    assert cert.look == len(looks) < len(res.history)
     if cert.certified:
         assert true_inc >= (1 - tol) * opt
     assert res.executions < n * n * db.n_repeats  # fewer executions than the exhaustive build
@@ -315,14 +319,17 @@ def test_looks_spend_the_error_probability_so_that_all_looks_hold_together():
 
 
 def test_own_spread_uses_student_t_and_few_repeats_the_pooled_normal():
+    from lab.offline.certify import OWN_SPREAD_MIN
+
     mean = np.full((3, 3), 5.0)
     std = np.full((3, 3), 1.0)
     count = np.full((3, 3), 4)
+    count[:] = OWN_SPREAD_MIN  # own spread, Student's t
     count[0, 1] = 2  # fewer than OWN_SPREAD_MIN: pooled spread, normal quantile
     b = np.full((3, 3), 100.0)
     bd = edge_bounds(mean, std, count, b)
     half_own = (bd.upper[1, 2] - bd.lower[1, 2]) / 2
-    assert half_own == pytest.approx(bd.t_max * 1.0 / 2.0)
+    assert half_own == pytest.approx(bd.t_max * 1.0 / np.sqrt(OWN_SPREAD_MIN))
     assert bd.t_max > bd.z
     half_few = (bd.upper[0, 1] - bd.lower[0, 1]) / 2
     assert half_few == pytest.approx(bd.z * 1.0 / np.sqrt(2))
