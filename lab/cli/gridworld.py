@@ -44,8 +44,8 @@ per_trial, per_update: [{{better, difference, relative, se, z, two_mode_ahead}}]
 
 
 def _trials(text: str) -> list[int]:
+    from lab.checks import parse_count
     from lab.offline.gridworld import MAX_TRIALS
-    from lab.offline.session import parse_count
 
     return [parse_count(item, "--trials", maximum=MAX_TRIALS) for item in text.split(",")]
 
@@ -94,8 +94,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Run the study and print it."""
+    from lab.checks import parse_count
     from lab.offline.gridworld import MAX_EPISODE_STEPS, MAX_ITERATIONS, check_params, runs_needed, study
-    from lab.offline.session import parse_count
 
     trials = _trials(args.trials)
     iterations = parse_count(args.iterations, "--iterations", maximum=MAX_ITERATIONS)

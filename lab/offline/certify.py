@@ -243,6 +243,7 @@ def edge_bounds(
     pooled = float(np.quantile(std[spread_known], POOLED_QUANTILE)) if spread_known.any() else math.nan
     s = np.where(spread_known, std, 0.0)
     few = measured & (count < OWN_SPREAD_MIN)
+    t_max = math.nan
     if math.isnan(pooled):
         half = np.where(measured, np.inf, 0.0)  # no spread known anywhere: the physical bound is all we have
     else:
@@ -251,12 +252,12 @@ def edge_bounds(
         own = measured & ~few
         for n_i in np.unique(count[own]):
             q[own & (count == n_i)] = t_quantile(p, float(n_i) - 1.0)
+        if own.any():
+            t_max = float(q[own].max())
         half = q * s / np.sqrt(np.maximum(count, 1))
     lower = np.where(measured, np.maximum(mean - half, -b), -b)
     upper = np.where(measured, np.minimum(mean + half, b), b)
     lower = np.minimum(lower, upper)  # a mean outside +/-B (the assumption broke) keeps an interval
-    own = measured & ~few & np.isfinite(std)
-    t_max = t_quantile(p, float(count[own].min()) - 1.0) if own.any() else math.nan
     return Bounds(lower, upper, measured, allowed, float(z), pooled, float(confidence), look, level, t_max)
 
 

@@ -48,7 +48,6 @@ __all__ = [
     "MAX_RUNS",
     "MAX_TOTAL_UPDATES",
     "MAX_RECORD_BYTES",
-    "parse_count",
     "LearningSession",
     "SessionResult",
 ]

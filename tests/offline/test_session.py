@@ -19,7 +19,7 @@ from lab.errors import QlabError
 from lab.formats import reward_db
 from lab.offline.evaluation import DEFAULT_THRESHOLD, convergence_step
 from lab.offline.mdp import TabularMDP
-from lab.offline.session import MAX_RUNS, MAX_STEPS, LearningSession, parse_count
+from lab.offline.session import MAX_RUNS, MAX_STEPS, LearningSession
 from tests.conftest import REPO, write_synthetic
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
@@ -45,23 +45,6 @@ def shipped_results():
     for path, reward in CASES:
         out[(path.name, reward)] = LearningSession(reward_db.read(path), reward, runs=RUNS, seed=0).run()
     return out
-
-
-def test_parse_count():
-    assert parse_count("1e5", "--steps") == 100_000
-    assert parse_count("100_000", "--steps") == 100_000
-    assert parse_count(7, "n") == 7
-    for bad, msg in (
-        ("1.5", "whole number"),
-        ("x", "integer"),
-        ("0", ">= 1"),
-        ("inf", "whole number"),
-        (True, "integer"),
-    ):
-        with pytest.raises(QlabError, match=msg):
-            parse_count(bad, "n")
-    with pytest.raises(QlabError, match="at most 10"):
-        parse_count("1e11", "n", maximum=10)
 
 
 def test_session_defaults_and_summary(synth):
