@@ -61,6 +61,8 @@ PARAMETERS = {
     "servo.dead_band_deg": ("servo", "dead_band_deg", "deg"),
     "servo.stall_torque_nm": ("servo", "stall_torque_nm", "N*m"),
     "servo.no_load_speed_dps": ("servo", "no_load_speed_dps", "deg/s"),
+    "servo.proportional_band_deg": ("servo", "proportional_band_deg", "deg"),
+    "servo.damping_nms": ("servo", "damping_nms", "N*m*s/rad"),
     "carpet.pile_stiffness": ("surface", "pile_stiffness", "N/m"),
     "carpet.pile_damping": ("surface", "pile_damping", "N*s/m"),
     "carpet.lateral_friction": ("surface", "lateral_friction", "1"),
@@ -581,7 +583,10 @@ def sensitivity_study(targets: Targets, record: dict, *, step: float = 0.2, work
 
     robot, terrain = load_robot(targets.robot), load_terrain(targets.terrain)
     world_config = WorldConfig(**record["world"]) if record.get("world") else WorldConfig()
-    best = {"values": record["fitted"], "best_mm_per_step": record.get("best_mm_per_step")}
+    # a parameter the record did not fit is studied around its value in the robot's and terrain's files
+    unfitted = [f.name for f in targets.free if f.name not in record["fitted"]]
+    values = dict(record["fitted"]) | current_values(robot, terrain, unfitted)
+    best = {"values": values, "best_mm_per_step": record.get("best_mm_per_step")}
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
         rows = sensitivity(targets, robot, terrain, best, world_config=world_config, pool=pool, seed=seed, step=step)
@@ -590,6 +595,7 @@ def sensitivity_study(targets: Targets, record: dict, *, step: float = 0.2, work
         "robot": robot.name,
         "terrain": terrain.name,
         "fitted": record["fitted"],
+        "studied_at_file_values": {k: values[k] for k in unfitted},
         "step": step,
         "rows": rows,
         "seconds": time.perf_counter() - t0,

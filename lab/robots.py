@@ -96,12 +96,19 @@ class ServoSpec:
             driving: a joint approaching its target stops this far short of it.
         torque_speed: ``"linear"`` (available torque falls linearly from the stall torque at rest to
             zero at the no-load speed, as for a DC motor) or ``"flat"`` (full torque up to the cap).
+        proportional_band_deg: deg, the servo's finite stiffness under position control: the
+            position error at which its controller gives the stall torque, so a joint under load
+            tau rests ``tau / K`` short of its command, ``K = stall_torque / band``; 0 is rigid.
+        damping_nms: N*m*s/rad, the controller's damping: a joint moving at speed w lags a further
+            ``damping * w / K`` behind its command (used only with a proportional band).
     """
 
     stall_torque_nm: float
     no_load_speed_dps: float
     dead_band_deg: float = 0.0
     torque_speed: str = "linear"
+    proportional_band_deg: float = 0.0
+    damping_nms: float = 0.0
 
     def __post_init__(self):
         for label, v in (
@@ -114,6 +121,12 @@ class ServoSpec:
             raise QlabError(f"servo.dead_band_deg must be a number in [0, 20) deg, got {self.dead_band_deg!r}")
         if self.torque_speed not in TORQUE_SPEED_CURVES:
             raise QlabError(f"servo.torque_speed must be one of {list(TORQUE_SPEED_CURVES)}, got {self.torque_speed!r}")
+        if not (_is_number(self.proportional_band_deg) and 0 <= self.proportional_band_deg <= 30):
+            raise QlabError(
+                f"servo.proportional_band_deg must be a number in [0, 30] deg, got {self.proportional_band_deg!r}"
+            )
+        if not (_is_number(self.damping_nms) and 0 <= self.damping_nms <= 1):
+            raise QlabError(f"servo.damping_nms must be a number in [0, 1] N*m*s/rad, got {self.damping_nms!r}")
 
 
 @dataclass(frozen=True)
@@ -271,6 +284,8 @@ _SERVO_KEYS = {
     "no_load_speed_dps": ("num", True),
     "dead_band_deg": ("num", False),
     "torque_speed": ("str", False),
+    "proportional_band_deg": ("num", False),
+    "damping_nms": ("num", False),
 }
 _JOINT_KEYS = {"name": ("str", True), "enabled": ("bool", False), "hold_deg": ("num", False)}
 _POSTURE_KEYS = {
@@ -534,6 +549,8 @@ def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
             float(servo_d["no_load_speed_dps"]),
             float(servo_d.get("dead_band_deg", 0.0)),
             servo_d.get("torque_speed", "linear"),
+            float(servo_d.get("proportional_band_deg", 0.0)),
+            float(servo_d.get("damping_nms", 0.0)),
         ),
         link_names=tuple(links),
         measured_point=point,

@@ -175,6 +175,16 @@ def _write(user_robot_dir, text):
         ("stall_torque_nm = 0.5", 'stall_torque_nm = "0.5"', "servo.stall_torque_nm must be a finite number"),
         ("stall_torque_nm = 0.5", "stall_torque_nm = true", "servo.stall_torque_nm must be a finite number"),
         (
+            "stall_torque_nm = 0.5",
+            "stall_torque_nm = 0.5\nproportional_band_deg = 45",
+            r"proportional_band_deg must be a number in \[0, 30\]",
+        ),
+        (
+            "stall_torque_nm = 0.5",
+            "stall_torque_nm = 0.5\ndamping_nms = -1",
+            r"damping_nms must be a number in \[0, 1\]",
+        ),
+        (
             '[[joints]]\nname = "a"',
             '[[joints]]\nname = "a"\nenabled = "false"',
             r"joints\[0\].enabled must be true or false",

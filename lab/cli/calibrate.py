@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -14,6 +15,7 @@ examples:
   qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 4 --no-sensitivity --out cal.json
   qlab calibrate caterpillar --targets rig.csv --free servo.dead_band_deg=0:6 --budget 20
   qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 30 --workers 2 --json
+  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --sensitivity-of cal.json --step 0.3 --out s.json
 
 A targets TOML declares the free parameters ([[free]] name, low, high) and the targets
 ([[target]] kind = "cycle_speed" with value in mm/step, or kind = "cycle_is_best"); a CSV holds
@@ -59,6 +61,13 @@ def register(sub) -> None:
         metavar="RECORD",
         help="no search: write the sensitivity table around RECORD's fitted values to --out",
     )
+    p.add_argument(
+        "--step",
+        type=float,
+        default=0.2,
+        metavar="FRACTION",
+        help="the sensitivity table moves each parameter this fraction of its range either side (default: 0.2)",
+    )
     p.add_argument("--json", action="store_true", help="print the fitted values and residuals as JSON")
     p.set_defaults(func=run)
 
@@ -79,6 +88,8 @@ def run(args) -> int:
         raise QlabError(f"--budget must be >= 2 evaluations, got {args.budget}")
     if args.design is not None and not 1 <= args.design <= args.budget:
         raise QlabError(f"--design must be 1..{args.budget} (the budget), got {args.design}")
+    if not (math.isfinite(args.step) and 0 < args.step <= 1):
+        raise QlabError(f"--step must be a fraction of the range in (0, 1], got {args.step}")
     if not args.targets.is_file():
         raise QlabError(f"--targets: no file {args.targets}")
     free = [_free(f) for f in args.free]
@@ -104,7 +115,7 @@ def run(args) -> int:
             design=args.design,
             seed=args.seed,
             workers=args.workers,
-            sensitivity_step=0.0 if args.no_sensitivity else 0.2,
+            sensitivity_step=0.0 if args.no_sensitivity else args.step,
             progress=progress,
             partial=args.out.with_name(args.out.name + ".partial"),
         )
@@ -139,7 +150,7 @@ def _sensitivity_only(args, targets) -> int:
     except (OSError, ValueError, KeyError):
         raise QlabError(f"--sensitivity-of: {args.sensitivity_of} is not a calibration record") from None
     print(f"sensitivity of {len(targets.free)} parameters around {args.sensitivity_of.name}", file=sys.stderr)
-    doc = sensitivity_study(targets, record, workers=args.workers, seed=args.seed)
+    doc = sensitivity_study(targets, record, step=args.step, workers=args.workers, seed=args.seed)
     write_record(doc, args.out)
     if args.json:
         print(json.dumps(doc["rows"]))

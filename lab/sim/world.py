@@ -53,6 +53,9 @@ FLAG_BLOWUP = 2  # non-finite or absurd state: the simulation diverged
 FLAG_FLIPPED = 4  # body tilt beyond WorldConfig.flip_tilt_deg
 FLAG_IMPLAUSIBLE = 8  # a physics fault: speed, joint range or penetration beyond what the robot can do
 FAILED_FLAGS = FLAG_BLOWUP | FLAG_FLIPPED | FLAG_IMPLAUSIBLE
+COMPLIANCE_LAG_S = (
+    0.03  # s, time constant of the compliant servo's set point (World._motor_update; shorter is unstable at 1/480 s)
+)
 FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "flipped", FLAG_IMPLAUSIBLE: "implausible"}
 
 
@@ -353,7 +356,12 @@ class World:
         self._speed = math.radians(servo.no_load_speed_dps)
         self._dead_band = math.radians(servo.dead_band_deg)
         self._torque_speed = servo.torque_speed == "linear"
+        band = math.radians(servo.proportional_band_deg)
+        self._compliance = band / servo.stall_torque_nm if band > 0 else 0.0  # rad per N*m, 1 / K
+        self._servo_damping = servo.damping_nms
         self._motor_targets = [0.0] * len(self.joint_index)
+        self._deflection = [0.0] * len(self.joint_index)  # rad, how far each joint rests short of its command
+        self._compliance_alpha = min(1.0, self.config.time_step / COMPLIANCE_LAG_S)
         self._pile = None
         self._apply_surface()
 
@@ -515,7 +523,7 @@ class World:
                 self.body,
                 j,
                 pybullet.POSITION_CONTROL,
-                targetPosition=q,
+                targetPosition=q - self._deflection[k],
                 force=self._torque if forces is None else forces[k],
                 maxVelocity=self._speed,
                 positionGain=self.config.position_gain,
@@ -561,6 +569,7 @@ class World:
         targets = self._targets(posture_id)
         for j, q in zip(self.joint_index, targets, strict=True):
             c.resetJointState(self.body, j, float(q), 0.0)
+        self._deflection[:] = [0.0] * len(self._deflection)
         self._command(targets)
         lowest = min(c.getAABB(self.body, i)[0][2] for i in range(-1, c.getNumJoints(self.body)))
         pos, _ = c.getBasePositionAndOrientation(self.body)
@@ -596,7 +605,8 @@ class World:
         pile = self._pile.apply if self._pile is not None else None
         if self._pile is not None:
             self._pile.max_depth = 0.0
-        motor = self._motor_update if self._torque_speed else None
+        motor = self._motor_update if self._torque_speed or self._compliance else None
+        deflection = self._deflection  # updated in place by the compliant servo
         steps = 0
         calm = 0
         max_tilt = _tilt_deg(get_pose()[1])
@@ -643,8 +653,8 @@ class World:
                 and ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] < vang2
             )
             if at_rest:
-                for st, q in zip(joints, targets, strict=True):
-                    if abs(st[0] - q) > tol or abs(st[1]) > vj:
+                for st, q, d in zip(joints, targets, deflection, strict=True):
+                    if abs(st[0] - q + d) > tol or abs(st[1]) > vj:
                         at_rest = False
                         break
             calm = calm + 1 if at_rest else 0
@@ -668,7 +678,7 @@ class World:
         raw client: the pile forces and the torque-speed curve are applied step by step here.
         """
         for _ in range(int(n)):
-            if self._torque_speed:
+            if self._torque_speed or self._compliance:
                 self._motor_update()
             self._client.stepSimulation()
             if self._pile is not None:
@@ -676,21 +686,36 @@ class World:
         self.total_steps += int(n)
 
     def _motor_update(self) -> None:
-        """The torque-speed curve: each motor's force limit for the next step from its joint speed."""
+        """The servo for the next step: its torque-speed curve and its finite stiffness.
+
+        Torque-speed: each motor's force limit from its joint speed. Stiffness (a proportional
+        band): a servo that must deliver torque tau holds its joint ``(tau + D w) / K`` short of the
+        command; Bullet's position motor is driven towards that compliant set point, which follows
+        the motor's last applied torque through a first-order lag of :data:`COMPLIANCE_LAG_S`
+        (an explicit spring of this stiffness on links of a few grams would need a far shorter step).
+        """
         cid = self._client._client
         states = pybullet.getJointStates(self.body, self.joint_index, physicsClientId=cid)
         floor = self.config.torque_floor
-        for j, q, st in zip(self.joint_index, self._motor_targets, states, strict=True):
+        comp, damp, lag = self._compliance, self._servo_damping, self._compliance_alpha
+        defl = self._deflection
+        for k, (j, q, st) in enumerate(zip(self.joint_index, self._motor_targets, states, strict=True)):
             # a DC motor driving towards its target at speed w has tau_s (1 - w / w0) left; one that
             # is back-driven (moving away from the target) brakes with up to the stall torque
-            w = st[1] if q >= st[0] else -st[1]
-            frac = 1.0 - w / self._speed if w > 0 else 1.0
+            if self._torque_speed:
+                w = st[1] if q >= st[0] else -st[1]
+                frac = 1.0 - w / self._speed if w > 0 else 1.0
+                force = self._torque * (frac if frac > floor else floor)
+            else:
+                force = self._torque
+            if comp:
+                defl[k] += lag * ((st[3] + damp * st[1]) * comp - defl[k])
             pybullet.setJointMotorControl2(
                 self.body,
                 j,
                 pybullet.POSITION_CONTROL,
-                targetPosition=q,
-                force=self._torque * (frac if frac > floor else floor),
+                targetPosition=q - defl[k],
+                force=force,
                 maxVelocity=self._speed,
                 positionGain=self.config.position_gain,
                 physicsClientId=cid,

@@ -257,6 +257,53 @@ def test_dead_band_stops_a_joint_short_of_its_target():
         assert w.joint_angles_deg()["front"] == pytest.approx(3.0, abs=0.5)
 
 
+def _hang_and_load_front(band_deg: float) -> tuple[float, float]:
+    """Hang the caterpillar, lift its front tip (posture 2), load the tip; return (front angle deg, torque N m)."""
+    import dataclasses
+
+    spec = load_robot("caterpillar")
+    spec = dataclasses.replace(spec, servo=dataclasses.replace(spec.servo, proportional_band_deg=band_deg))
+    with World(spec) as w:
+        w.settle(12)
+        w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
+        w.step(int(1.0 / w.config.time_step))
+        w.execute(2)
+        front = w.joint_index[[j.name for j in w.robot.joints].index("front")]
+        for _ in range(int(1.0 / w.config.time_step)):  # a 3 N load on the tip link, for 1 s
+            w.client.applyExternalForce(w.body, front, [0, 0, -3.0], [0, 0, 0], pybullet.LINK_FRAME)
+            w.step(1)
+        return w.joint_angles_deg()["front"], w.client.getJointState(w.body, front)[3]
+
+
+def test_a_compliant_servo_yields_under_load_by_torque_over_stiffness():
+    rigid, tau = _hang_and_load_front(0.0)
+    assert abs(tau) > 0.02  # the load is carried by the motor
+    for band in (15.0, 30.0):
+        angle, tau = _hang_and_load_front(band)
+        expected = tau * band / load_robot("caterpillar").servo.stall_torque_nm  # deg: tau / K, K = stall / band
+        assert abs(expected) > 0.5
+        assert rigid - angle == pytest.approx(expected, rel=0.1)  # it settles (no oscillation) where a spring would
+
+
+def test_servo_damping_slows_the_approach_but_not_where_it_rests():
+    import dataclasses
+
+    out = []
+    for damping in (0.0, 0.05):
+        spec = load_robot("caterpillar")
+        servo = dataclasses.replace(spec.servo, proportional_band_deg=30.0, damping_nms=damping)
+        with World(dataclasses.replace(spec, servo=servo)) as w:
+            w.settle(12)
+            w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
+            w.step(int(1.0 / w.config.time_step))
+            rec = w.execute(2)
+            out.append((rec.steps, w.joint_angles_deg()["front"], rec.flags))
+    (fast, at_fast, f0), (slow, at_slow, f1) = out
+    assert not f0 and not f1
+    assert slow > 1.3 * fast  # the set point lags (D w / K) near the target, where the speed cap no longer binds
+    assert at_slow == pytest.approx(at_fast, abs=0.5)
+
+
 def test_pile_carries_the_friction_on_carpet():
     with World("caterpillar", "flat") as w:
         assert w.terrain.surface.pile_stiffness > 0 and w._pile is not None
