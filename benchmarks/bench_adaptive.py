@@ -157,7 +157,7 @@ def main() -> None:
     p.add_argument("--terrain", default="flat")
     p.add_argument("--repeats", type=int, default=16)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--max-repeats", type=int, default=64)
+    p.add_argument("--max-repeats", type=int, default=1024)
     p.add_argument("--against", help="with --real: an existing exhaustive database instead of building one")
     p.add_argument("--against-seconds", type=float, help="with --against: its measured build time (s)")
     p.add_argument("--json", type=Path, help="write the rows as JSON here")

@@ -93,7 +93,7 @@ class AdaptiveConfig:
     tolerance: float = 0.02
     confidence: float = 0.95
     budget: int | None = None
-    max_repeats: int = 64
+    max_repeats: int = 1024
     cycles_per_batch: int = 0
     unit_length: int = 200
     slack_mm: float = 1.0
@@ -350,30 +350,23 @@ def run_loop(
     per_batch = acfg.cycles_per_batch or max(16, n_states // 2)
     history = []
     batch = units = 0
-    look, next_look = 1, 1  # a look (a certificate that may stop the build) when executions double
     while True:
         mean, std, count, failed = meas.stats()
-        bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed, look=look)
+        bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed, anytime=True)
         cert = certify(bounds, mean, tolerance=acfg.tolerance)
+        history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper})
+        if cert.certified:  # the bounds hold at any stopping time: the build may stop at any batch
+            stop = "certified"
+            break
         left = None if acfg.budget is None else acfg.budget - meas.executions
-        executed = meas.executed()
-        cycles = []
-        stop = ""
         if left is not None and left <= 0:
             stop = "budget"
-        else:
-            cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
-            if not cycles:
-                stop = "repeat cap reached on every transition that could change the answer"
-        is_look = meas.executions >= next_look or bool(stop)
-        history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper, "look": is_look})
-        if is_look:
-            if cert.certified:
-                stop = "certified"
-            if stop:
-                break
-            look += 1  # the next look spends the next share of the error probability
-            next_look = max(1, 2 * meas.executions)
+            break
+        executed = meas.executed()
+        cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
+        if not cycles:
+            stop = "repeat cap reached on every transition that could change the answer"
+            break
         reps = []
         for cyc in cycles:
             edges = list(zip(cyc, cyc[1:] + cyc[:1], strict=True))
@@ -602,11 +595,11 @@ def adaptive_build(
             "budget": acfg.budget,
             "max_repeats": acfg.max_repeats,
             "physical_bound": bound_info,
-            "bounds": "two-sided intervals mean +/- q s/sqrt(n), simultaneous over the measured transitions "
-            "(Bonferroni) and over the looks (look k at error (1 - confidence) / (k (k + 1))); q Student's t "
-            f"with n - 1 degrees of freedom from {OWN_SPREAD_MIN} repeats, the normal quantile with the larger of "
-            "its own spread and a pooled one (the 90th percentile of all transitions' spreads) below; "
-            "unmeasured transitions at +/- B",
+            "bounds": "two-sided intervals mean +/- q s/sqrt(n), simultaneous over all S^2 transitions and "
+            "every count n (error (1 - confidence) / (S^2 zeta(1.2) n^1.2) at count n: valid whenever the build "
+            f"stopped); q Student's t with n - 1 degrees of freedom from {OWN_SPREAD_MIN} repeats, the normal "
+            "quantile with the larger of its own spread and a pooled one (the 90th percentile of all "
+            "transitions' spreads) below; unmeasured transitions at +/- B",
         }
         samples = meas.samples()
         try:
@@ -661,8 +654,7 @@ def _skipped(target: Path, n_states: int, record: dict) -> AdaptiveResult:
         num("confidence"),
         bool(record.get("certified")),
         num("z"),
-        look=int(record.get("look") or 1),
-        look_confidence=num("look_confidence"),
+        anytime=bool(record.get("anytime")),
         t_max=num("t_max"),
     )
     return AdaptiveResult(

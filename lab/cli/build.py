@@ -86,7 +86,9 @@ def register(sub) -> None:
         "--confidence", type=float, default=0.95, help="simultaneous confidence of the bounds (default: 0.95)"
     )
     a.add_argument("--budget", type=int, default=None, metavar="N", help="at most N transition executions")
-    a.add_argument("--max-repeats", type=int, default=64, metavar="N", help="executions per transition at most (64)")
+    a.add_argument(
+        "--max-repeats", type=int, default=1024, metavar="N", help="executions per transition at most (1024)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object: {databases: [...], seconds}")
     p.set_defaults(func=run)

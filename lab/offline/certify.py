@@ -4,23 +4,26 @@ The exact optimum of a reward database is its maximum mean cycle ([Hara] 4.2's m
 are cycles; :func:`lab.offline.exact.karp`). When only some transitions have been executed, and
 those only a few times, the optimum can still be bracketed:
 
-- **Measured transitions** get a two-sided confidence interval ``mean +/- q s / sqrt(n)``. All
-  intervals hold *simultaneously* with probability at least the look's confidence: the error
-  probability is Bonferroni-split over the m measured transitions, each interval at level
-  ``1 - a / (2 m)``. A transition with at least :data:`OWN_SPREAD_MIN` repeats uses its own
-  sample standard deviation ``s`` and Student's t quantile with ``n - 1`` degrees of freedom
-  (exact for normal noise); one with fewer uses the larger of its own spread and the robot's
-  pooled spread (the :data:`POOLED_QUANTILE` quantile of the per-transition standard
-  deviations measured so far) with the normal quantile. A few repeats say little about a
-  transition's own noise, and Student's t with 3 degrees of freedom at a Bonferroni level of
-  1e-9 is about 1,000: the pooled spread is an assumption (that no transition is much noisier
-  than the robot's 90th percentile), stated in every certificate.
-- **Looks.** A build checks the certificate at *looks* and stops at the first success; to keep
-  the stated confidence over any number of looks, look k spends the error probability
-  ``a_k = (1 - confidence) / (k (k + 1))`` (the a_k sum to ``1 - confidence``), so the bounds
-  of every look hold together at ``confidence`` whenever the build stops (an anytime-valid
-  union bound). The adaptive build looks when its executions have doubled since the last look,
-  and at the end, so a build of N executions makes about log2(N / first batch) looks.
+- **Measured transitions** get a two-sided confidence interval ``mean +/- q s / sqrt(n)``. A
+  transition with at least :data:`OWN_SPREAD_MIN` repeats uses its own sample standard
+  deviation ``s`` and Student's t quantile with ``n - 1`` degrees of freedom (exact for normal
+  noise); one with fewer uses the larger of its own spread and the robot's pooled spread (the
+  :data:`POOLED_QUANTILE` quantile of the per-transition standard deviations measured so far)
+  with the normal quantile. A few repeats say little about a transition's own noise, and
+  Student's t with 3 degrees of freedom at the levels below is about 1,000: the pooled spread is
+  an assumption (that no transition is much noisier than the robot's 90th percentile), stated in
+  every certificate.
+- **Simultaneous, at any stopping time** (``anytime=True``, the adaptive build). A build chooses
+  how often to execute each transition from what it has seen, and stops when the certificate
+  says so, so a transition's count ``n`` is itself random. Its interval at count ``n`` is
+  therefore taken at error ``a / (S^2 zeta(1.2) n^1.2)``, ``a = 1 - confidence``: summed over
+  all ``S^2`` transitions and all counts ``n = 1, 2, ...`` the errors add up to ``a``, so with
+  probability at least ``confidence`` *every* interval holds at *every* count, whatever the
+  build measured and whenever it stopped (a union bound over each transition's sample path: a
+  confidence sequence per transition). The certificate may be checked after every batch.
+- **Fixed counts** (``anytime=False``, a database whose counts were fixed in advance, such as an
+  exhaustive build): Bonferroni over the ``m`` measured transitions, each interval at error
+  ``a / m``.
 - **Unmeasured transitions** get the deterministic physical bound ``[-B, B]`` of one
   transition's travel (``B`` from the robot's geometry, computed by the caller; the adaptive
   build states its derivation and assumption). Measured intervals are clipped to it.
@@ -56,7 +59,7 @@ from lab.offline.mdp import TabularMDP
 
 __all__ = [
     "t_quantile",
-    "look_confidence",
+    "anytime_error",
     "Bounds",
     "Certificate",
     "normal_quantile",
@@ -71,6 +74,8 @@ __all__ = [
 
 OWN_SPREAD_MIN = 16  # repeats from which a transition's own sample std (and Student's t) is used alone
 POOLED_QUANTILE = 0.9  # quantile of measured per-transition stds used below OWN_SPREAD_MIN repeats
+ANYTIME_EXPONENT = 1.2  # the error at count n falls as n ** -1.2 (anytime bounds)
+ZETA_ANYTIME = 5.591582441177751  # zeta(1.2) = sum over n >= 1 of n ** -1.2
 
 
 def normal_quantile(p: float) -> float:
@@ -153,11 +158,13 @@ def t_quantile(p: float, df: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def look_confidence(confidence: float, look: int) -> float:
-    """The confidence look ``look`` (1, 2, ...) must use so that all looks hold at ``confidence``."""
-    if not (isinstance(look, int) and look >= 1):
-        raise QlabError(f"look must be an integer >= 1, got {look!r}")
-    return 1.0 - (1.0 - float(confidence)) / (look * (look + 1))
+def anytime_error(confidence: float, n_transitions: int, count) -> np.ndarray:
+    """Each interval's two-sided error at ``count`` repeats (anytime bounds).
+
+    Over ``n_transitions`` transitions and every count 1, 2, ... the errors sum to ``1 - confidence``.
+    """
+    c = np.maximum(np.asarray(count, dtype=np.float64), 1.0)
+    return (1.0 - float(confidence)) / (max(1, int(n_transitions)) * ZETA_ANYTIME * c**ANYTIME_EXPONENT)
 
 
 def bonferroni_z(confidence: float, n_intervals: int) -> float:
@@ -177,11 +184,11 @@ class Bounds:
         upper: (S, S) upper bounds; +B where unmeasured.
         measured: (S, S) bool, at least one finite sample and no failure.
         allowed: (S, S) bool, may be part of a gait (no failed execution).
-        z: the normal quantile used with the pooled spread (below :data:`OWN_SPREAD_MIN` repeats).
+        z: the largest normal quantile used with the pooled spread (below :data:`OWN_SPREAD_MIN` repeats).
         pooled_std: the pooled spread used below :data:`OWN_SPREAD_MIN` repeats (NaN if none).
-        confidence: the confidence all looks hold at together.
-        look: which look these bounds are (1 = the first).
-        look_confidence: the simultaneous confidence of this look's intervals.
+        confidence: the confidence all intervals hold at together.
+        anytime: the intervals hold at every count (a confidence sequence per transition), not
+            only at counts fixed in advance.
         t_max: the largest Student-t quantile used (NaN if none).
     """
 
@@ -192,8 +199,7 @@ class Bounds:
     z: float
     pooled_std: float
     confidence: float
-    look: int = 1
-    look_confidence: float = math.nan
+    anytime: bool = False
     t_max: float = math.nan
 
     @property
@@ -210,7 +216,7 @@ def edge_bounds(
     *,
     confidence: float = 0.95,
     failed: np.ndarray | None = None,
-    look: int = 1,
+    anytime: bool = False,
 ) -> Bounds:
     """Simultaneous confidence bounds of every transition's mean (module docstring).
 
@@ -221,7 +227,9 @@ def edge_bounds(
         physical: (S, S) physical bound B >= 0 of one transition's |travel|, same unit.
         confidence: simultaneous confidence of all intervals, in (0, 1).
         failed: (S, S) bool, transitions with a failed execution (not part of any gait).
-        look: the how-many-th look at the data this is (1 for a single, final look).
+        anytime: intervals valid at every count and any stopping time (the counts were chosen
+            from the data, as by the adaptive build); False: Bonferroni over the measured
+            transitions, valid when the counts were fixed in advance.
     """
     mean = np.asarray(mean, dtype=np.float64)
     std = np.asarray(std, dtype=np.float64)
@@ -236,29 +244,33 @@ def edge_bounds(
     allowed = np.ones((n, n), bool) if failed is None else ~np.asarray(failed, dtype=bool)
     measured = (count >= 1) & np.isfinite(mean) & allowed
     m = int(measured.sum())
-    level = look_confidence(confidence, look)
-    z = bonferroni_z(level, m)
-    p = 1.0 - (1.0 - level) / (2.0 * max(1, m))
+    if anytime:
+        err = anytime_error(confidence, n * n, count)
+    else:
+        err = np.full(mean.shape, (1.0 - float(confidence)) / max(1, m))
     spread_known = measured & (count >= 2) & np.isfinite(std)
     pooled = float(np.quantile(std[spread_known], POOLED_QUANTILE)) if spread_known.any() else math.nan
     s = np.where(spread_known, std, 0.0)
     few = measured & (count < OWN_SPREAD_MIN)
-    t_max = math.nan
+    own = measured & ~few
+    q = np.zeros(mean.shape)
+    for n_i in np.unique(count[measured]):  # one quantile per count (the error depends on nothing else)
+        sel = measured & (count == n_i)
+        p = 1.0 - float(err[sel][0]) / 2.0
+        q[sel & few] = normal_quantile(p)
+        if n_i >= OWN_SPREAD_MIN:
+            q[sel & own] = t_quantile(p, float(n_i) - 1.0)
+    z = float(q[few].max()) if few.any() else normal_quantile(1.0 - float(err.min() if m else err.max()) / 2.0)
+    t_max = float(q[own].max()) if own.any() else math.nan
     if math.isnan(pooled):
         half = np.where(measured, np.inf, 0.0)  # no spread known anywhere: the physical bound is all we have
     else:
         s = np.where(few, np.maximum(s, pooled), s)
-        q = np.full(mean.shape, z)
-        own = measured & ~few
-        for n_i in np.unique(count[own]):
-            q[own & (count == n_i)] = t_quantile(p, float(n_i) - 1.0)
-        if own.any():
-            t_max = float(q[own].max())
         half = q * s / np.sqrt(np.maximum(count, 1))
     lower = np.where(measured, np.maximum(mean - half, -b), -b)
     upper = np.where(measured, np.minimum(mean + half, b), b)
     lower = np.minimum(lower, upper)  # a mean outside +/-B (the assumption broke) keeps an interval
-    return Bounds(lower, upper, measured, allowed, float(z), pooled, float(confidence), look, level, t_max)
+    return Bounds(lower, upper, measured, allowed, float(z), pooled, float(confidence), bool(anytime), t_max)
 
 
 @dataclass(frozen=True)
@@ -289,8 +301,7 @@ class Certificate:
     z: float
     unmeasured_on_challenger: int = 0
     extra: dict = field(default_factory=dict)
-    look: int = 1
-    look_confidence: float = math.nan
+    anytime: bool = False
     t_max: float = math.nan
 
     @property
@@ -315,8 +326,7 @@ class Certificate:
             "tolerance": float(self.tolerance),
             "confidence": float(self.confidence),
             "z": float(self.z),
-            "look": int(self.look),
-            "look_confidence": float(self.look_confidence),
+            "anytime": bool(self.anytime),
             "t_max": finite(self.t_max),
             "certified": bool(self.certified),
             **self.extra,
@@ -363,8 +373,7 @@ def certify(bounds: Bounds, mean: np.ndarray, *, tolerance: float = 0.02) -> Cer
         ok,
         bounds.z,
         unmeasured,
-        look=bounds.look,
-        look_confidence=bounds.look_confidence,
+        anytime=bounds.anytime,
         t_max=bounds.t_max,
     )
 

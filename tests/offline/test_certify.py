@@ -190,10 +190,10 @@ def test_replay_against_a_shipped_exhaustive_database():
     true_inc = np.mean([db.mean["dx"][s, t] for s, t in zip(inc, inc[1:] + inc[:1], strict=True)])
     cert = res.certificate
     assert cert.lower <= true_inc <= opt <= cert.upper  # the bracket holds (the database's means as truth)
-    # looks only when the executions have doubled (and at the end): each look's share is paid
-    looks = [h["executions"] for h in res.history if h["look"]]
-    assert looks[0] > 0 and all(b >= 2 * a for a, b in zip(looks[:-2], looks[1:-1], strict=True))
-    assert cert.look == len(looks) < len(res.history)
+    # anytime bounds: the build stops at the first batch whose certificate holds, not later
+    assert cert.anytime
+    closed = [h["lower"] > 0 and h["upper"] - h["lower"] <= tol * h["lower"] for h in res.history]
+    assert not any(closed[:-1]) and closed[-1] == cert.certified
     if cert.certified:
         assert true_inc >= (1 - tol) * opt
     assert res.executions < n * n * db.n_repeats  # fewer executions than the exhaustive build
@@ -303,19 +303,48 @@ def test_student_t_quantile_matches_tables():
     assert t_quantile(1 - 0.05 / 1250, 15) > normal_quantile(1 - 0.05 / 1250) + 1.0
 
 
-def test_looks_spend_the_error_probability_so_that_all_looks_hold_together():
-    from lab.offline.certify import look_confidence
+def test_anytime_errors_sum_over_all_transitions_and_counts_to_the_confidence():
+    from lab.offline.certify import ANYTIME_EXPONENT, ZETA_ANYTIME, anytime_error
 
-    alphas = [1 - look_confidence(0.95, k) for k in range(1, 10_001)]
-    assert sum(alphas) == pytest.approx(0.05, rel=1e-3) and sum(alphas) <= 0.05
-    assert alphas == sorted(alphas, reverse=True)
-    # a later look gives wider bounds on the same data
+    # zeta(1.2) by Euler-Maclaurin from N terms: the constant the errors are divided by
+    s, N = ANYTIME_EXPONENT, 10_000
+    k = np.arange(1, N, dtype=np.float64)
+    zeta = (k**-s).sum() + N ** (1 - s) / (s - 1) + N**-s / 2 + s * N ** (-s - 1) / 12
+    assert ZETA_ANYTIME == pytest.approx(zeta, rel=1e-9)
+    S2 = 625
+    total = S2 * anytime_error(0.95, S2, np.arange(1, 10**6 + 1)).sum()
+    assert 0.9 * 0.05 < total <= 0.05  # the tail beyond a million repeats holds the rest
+    # an anytime interval is wider than the fixed-count one, and more so at a higher count
     mean = np.array([[np.nan, 5.0], [4.0, np.nan]])
     std = np.array([[np.nan, 1.0], [1.0, np.nan]])
-    count = np.array([[0, 8], [8, 0]])
     b = np.full((2, 2), 50.0)
-    first, later = edge_bounds(mean, std, count, b, look=1), edge_bounds(mean, std, count, b, look=20)
-    assert (later.width[count > 0] > first.width[count > 0]).all()
+    ratios = []
+    for n in (4, 64):
+        count = np.array([[0, n], [n, 0]])
+        fixed, anytime = edge_bounds(mean, std, count, b), edge_bounds(mean, std, count, b, anytime=True)
+        ratios.append(anytime.width[0, 1] / fixed.width[0, 1])
+    assert 1 < ratios[0] < ratios[1]
+
+
+def test_fixed_count_bounds_checked_at_every_count_fail_and_anytime_bounds_do_not():
+    # 400 transitions of true mean 0 and unit noise, the bounds checked after every repeat up to
+    # 400: "sampling to a foregone conclusion". Fixed-count intervals are crossed in most of 10
+    # such builds; anytime ones (valid at every count) in at most one.
+    S, N = 20, 400
+    ever = {False: 0, True: 0}
+    for seed in range(10):
+        x = np.random.default_rng(seed).normal(0.0, 1.0, (N, S, S))
+        cs, cs2 = np.cumsum(x, 0), np.cumsum(x * x, 0)
+        crossed = {False: False, True: False}
+        for n in range(2, N + 1):
+            m = cs[n - 1] / n
+            sd = np.sqrt((cs2[n - 1] - n * m * m) / (n - 1))
+            for anytime in (False, True):
+                bd = edge_bounds(m, sd, np.full((S, S), n), np.full((S, S), 1e3), anytime=anytime)
+                crossed[anytime] |= bool(((bd.lower > 0) | (bd.upper < 0)).any())
+        for k in ever:
+            ever[k] += crossed[k]
+    assert ever[False] >= 3 and ever[True] <= 1
 
 
 def test_own_spread_uses_student_t_and_few_repeats_the_pooled_normal():
