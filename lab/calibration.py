@@ -524,6 +524,8 @@ def calibrate(
         "measured_transitions": len(targets.transitions),
         "free": [{"name": f.name, "low": f.low, "high": f.high, "unit": PARAMETERS[f.name][2]} for f in free],
         "fitted": best["values"],
+        # every other model parameter at the value the search held it at (e.g. an earlier stage's fit)
+        "fixed": current_values(robot, terrain, [p for p in PARAMETERS if p not in best["values"]]),
         "residuals": best["targets"],
         "loss": best["loss"],
         "best_cycle": best.get("best_cycle"),
