@@ -1,8 +1,8 @@
 """Calibration: fit a robot's free physical parameters to measured targets, and keep the record.
 
 The servo and carpet models (``robot.toml [servo]``, ``terrains.toml [surfaces.carpet]``) have
-parameters no data sheet gives: the servo's dead band, the carpet pile's tangential stiffness and
-damping, its friction. :func:`calibrate` fits the ones a targets file declares free (each with a
+parameters no data sheet gives: the servo's dead band, stiffness (proportional band) and damping,
+the carpet pile's tangential stiffness and damping, its friction. :func:`calibrate` fits the ones a targets file declares free (each with a
 range) to measured targets, and writes a calibration record (targets, fitted values, residuals,
 the search history) that the robot's ``robot.toml`` cites, so every database built from the robot
 cites it too (the record is part of the robot's fingerprint).
@@ -648,7 +648,9 @@ def load_record(robot: str | RobotSpec) -> dict:
     (per parameter: the values tried and the optimum at each), ``history`` (every evaluation),
     ``search_seconds``, ``at_range_edge``; and ``held_out`` (list of claims: claim, paper, ours,
     unit, holds) when ``held_out.json`` exists beside the record. A sensitivity table computed
-    after the fit (``sensitivity.json`` beside the record) fills ``sensitivity``.
+    after the fit (``sensitivity.json`` beside the record) fills ``sensitivity``. A fit made in
+    stages keeps its earlier records beside the last as ``<record>-stage1.json``, ...: they are
+    in ``earlier_stages`` (each with its ``file``), the last record's ``fixed`` holding their values.
 
     Raises:
         QlabError: the robot has no record, or the file is not a calibration record.
@@ -662,6 +664,15 @@ def load_record(robot: str | RobotSpec) -> dict:
         raise QlabError(f"{path.name} is not valid JSON: {exc}") from None
     if rec.get("format") != RECORD_FORMAT or rec.get("format_version") != RECORD_VERSION:
         raise QlabError(f"{path.name} is not a version-{RECORD_VERSION} calibration record")
+    rec["earlier_stages"] = []
+    for stage in sorted(path.parent.glob(f"{path.stem}-stage*.json")):  # a fit in stages: the earlier records
+        try:
+            st = json.loads(stage.read_text())
+        except (OSError, ValueError) as exc:
+            raise QlabError(f"{stage.name} is not valid JSON: {exc}") from None
+        if st.get("format") != RECORD_FORMAT:
+            raise QlabError(f"{stage.name} is not a calibration record")
+        rec["earlier_stages"].append(st | {"file": stage.name})
     sens = path.with_name(SENSITIVITY_FILE)
     if not rec.get("sensitivity") and sens.is_file():
         try:

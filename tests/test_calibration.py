@@ -153,13 +153,35 @@ def test_shipped_record_is_cited_and_its_values_are_the_files_values():
         assert key in rec
     assert rec["robot"] == "caterpillar" and rec["terrain"] == "flat"
     assert len(rec["residuals"]) == len(rec["targets"]) and all(math.isfinite(r["residual"]) for r in rec["residuals"])
-    # the robot and carpet files carry exactly the fitted numbers, for both robots
-    values = C.current_values(robot, load_terrain("flat"), rec["fitted"])
-    assert values == pytest.approx(rec["fitted"], rel=1e-3)
+    # the robot and carpet files carry exactly the fitted numbers of every stage, for both robots
+    fitted = {}
+    for stage in [*rec["earlier_stages"], rec]:
+        fitted |= stage["fitted"]
+    values = C.current_values(robot, load_terrain("flat"), fitted)
+    assert values == pytest.approx(fitted, rel=1e-3)
+    # the last stage held every earlier stage's fit fixed, at the values the files give
+    for stage in rec["earlier_stages"]:
+        assert {k: rec["fixed"][k] for k in stage["fitted"]} == pytest.approx(stage["fitted"], rel=1e-3)
     star = load_robot("starfish")
     assert star.calibration == robot.calibration and star.servo == robot.servo
     for row in rec["sensitivity"]:
-        assert row["parameter"] in rec["fitted"] and len(row["points"]) == 2
+        assert row["parameter"] in fitted and len(row["points"]) == 2
+
+
+def test_a_fit_in_stages_is_read_with_its_earlier_records(tmp_path):
+    import shutil
+
+    d = tmp_path / "cat"
+    shutil.copytree(load_robot("caterpillar").urdf_path.parent, d)
+    for extra in d.glob("calibration-stage*.json"):
+        extra.unlink()
+    assert C.load_record(d)["earlier_stages"] == []
+    shutil.copy(load_robot("caterpillar").urdf_path.parent / "calibration-stage1.json", d)
+    (stage,) = C.load_record(d)["earlier_stages"]
+    assert stage["file"] == "calibration-stage1.json" and "carpet.pile_stiffness" in stage["fitted"]
+    (d / "calibration-stage2.json").write_text("{not json")
+    with pytest.raises(QlabError, match="calibration-stage2.json is not valid JSON"):
+        C.load_record(d)
 
 
 def test_cli_help_and_bad_input(tmp_path):

@@ -19,6 +19,9 @@ Physics beyond Bullet's defaults (every number in ``robot.toml`` or ``terrains.t
 - the servo's dead band: a joint approaching its target stops ``dead_band_deg`` short of it;
 - the servo's torque-speed curve: the position motor's force limit falls linearly from the stall
   torque at rest to zero at the no-load speed;
+- the servo's finite stiffness and damping (``proportional_band_deg``, ``damping_nms``): a joint
+  under a load torque tau rests ``(tau + D w) / K`` short of its command, K = stall torque / band
+  (:meth:`World._motor_update`);
 - a compliant carpet pile: each robot-ground contact point carries a tangential spring-damper
   (``pile_stiffness``, ``pile_damping``) anchored where the contact began, whose force is capped
   by Coulomb friction (``lateral_friction`` times the normal force); beyond the cap the anchor

@@ -29,38 +29,46 @@ def build(ctx: Context) -> Section:
     from lab.calibration import load_record
 
     rec = load_record("caterpillar")
+    stages = [*rec.get("earlier_stages", []), rec]  # a fit in stages: each stage's record, the last one last
     s = Section("calibration", f"The calibrated robots: fitted on the caterpillar, the rest held out ({HARA.tag})")
-    edge = set(rec.get("at_range_edge", []))
-    free = {f["name"]: f for f in rec["free"]}
+    edge = {name for st in stages for name in st.get("at_range_edge", [])}
     s.tables.append(
         (
-            "Fitted targets (caterpillar on flat carpet)",
-            ["target", "paper", "model", "residual"],
+            "Fitted targets (caterpillar on flat carpet), after each stage of the fit",
+            ["stage", "target", "paper", "model", "residual"],
             [
                 [
+                    str(k),
                     r["target"],
                     _fmt(r["want"]) if "want" in r else "the best cycle",
                     _fmt(r["model"]) + (f" (best cycle: {_fmt(r['best'])})" if "best" in r else ""),
                     f"{r['residual']:.3f}",
                 ]
-                for r in rec["residuals"]
+                for k, st in enumerate(stages, 1)
+                for r in st["residuals"]
             ],
         )
     )
-    s.tables.append(
-        (
-            "Fitted parameters (the starfish uses the same servo and carpet)",
-            ["parameter", "fitted", "unit", "range", "at the edge of its range"],
-            [
+    rows = []
+    for k, st in enumerate(stages, 1):
+        free = {f["name"]: f for f in st["free"]}
+        for name, value in st["fitted"].items():
+            unit = free.get(name, {}).get("unit", "")
+            rows.append(
                 [
+                    str(k),
                     name,
                     f"{value:.4g}",
-                    {"1": "-", "": "-"}.get(free.get(name, {}).get("unit", ""), free.get(name, {}).get("unit", "")),
+                    {"1": "-", "": "-"}.get(unit, unit),
                     f"{free.get(name, {}).get('low', '')} - {free.get(name, {}).get('high', '')}",
                     "yes" if name in edge else "no",
                 ]
-                for name, value in rec["fitted"].items()
-            ],
+            )
+    s.tables.append(
+        (
+            "Fitted parameters (the starfish uses the same servo and carpet; a later stage holds the earlier fits)",
+            ["stage", "parameter", "fitted", "unit", "range", "at the edge of its range"],
+            rows,
         )
     )
     s.tables.append(
@@ -94,12 +102,17 @@ def build(ctx: Context) -> Section:
             ],
         )
     )
+    how = "; ".join(
+        f"stage {k}: {', '.join(st['fitted'])} by {st['method']} ({st['evaluations']} evaluations, "
+        f"{st['search_seconds'] / 60:.0f} min)"
+        for k, st in enumerate(stages, 1)
+    )
     s.text = (
-        f"Calibration: {rec['method']} ({rec['evaluations']} evaluations, {rec['search_seconds'] / 60:.0f} min). The "
-        "free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
-        "friction) and the servo's dead band; everything else of the robots is their geometry. Only the "
-        "caterpillar on flat carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the "
-        f"starfish and the learning claims are predictions. The best cycle of the fitted model is "
+        "The free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
+        "friction) and the servo (its dead band, its stiffness as a proportional band, its damping); everything "
+        "else of the robots is their geometry and the servo's catalogue numbers. Only the caterpillar on flat "
+        "carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the starfish and the "
+        f"learning claims are predictions. The fit, in stages: {how}. The best cycle of the fitted model is "
         f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step."
         + (f" At the edge of its range: {', '.join(sorted(edge))}." if edge else "")
     )
