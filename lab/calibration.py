@@ -2,10 +2,11 @@
 
 The servo and carpet models (``robot.toml [servo]``, ``terrains.toml [surfaces.carpet]``) have
 parameters no data sheet gives: the servo's dead band, stiffness (proportional band) and damping,
-the carpet pile's tangential stiffness and damping, its friction. :func:`calibrate` fits the ones a targets file declares free (each with a
-range) to measured targets, and writes a calibration record (targets, fitted values, residuals,
-the search history) that the robot's ``robot.toml`` cites, so every database built from the robot
-cites it too (the record is part of the robot's fingerprint).
+the carpet pile's tangential stiffness and damping, its friction. :func:`calibrate` fits the ones
+a targets file declares free (each with a range) to measured targets, and writes a calibration
+record (targets, fitted values, residuals, the search history) that the robot's ``robot.toml``
+cites, so every database built from the robot cites it too (the record is part of the robot's
+fingerprint).
 
 Targets (TOML) are quantities measured on the real robot, e.g. from [Hara] 4.1-4.2::
 
