@@ -196,3 +196,7 @@ def test_cli_help_and_bad_input(tmp_path):
     csv.write_text("from,to,dx,dy,dyaw\n12,2,1,0,0\n")
     assert_one_line_error(run_cli("calibrate", "caterpillar", "--targets", csv, "--free", "servo.dead_band_deg"))
     assert_one_line_error(run_cli("calibrate", "caterpillar", "--targets", TARGETS, "--budget", "1"))
+    for step in ("0", "1.5", "nan"):
+        proc = run_cli("calibrate", "caterpillar", "--targets", TARGETS, "--step", step)
+        assert_one_line_error(proc)
+        assert "--step" in proc.stderr
