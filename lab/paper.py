@@ -76,10 +76,10 @@ def cite(key: str) -> str:
 # actions, alpha 0.9, gamma 0.9). Step counts are qlab's ([Hara] gives 10000 for the caterpillar
 # and none for the starfish): enough for >= 95 % of runs to end on the greedy cycle of Q* (the
 # exact solution of the problem they learn) and for the convergence criterion to fire within the
-# budget. Measured over 40 runs (seeds 0 and 1) on the shipped databases of 18 Dec 2026: every
-# run ends on Q*'s cycle; the caterpillar converges (threshold 5e-5 per update) by a median of
-# 24700-26400 and at most 36600 steps, the starfish by a median of 554800-568100 and at most
-# 683700 steps (rewards rx and ry). The docs' learning page has the commands.
+# budget. Measured over 40 runs (seeds 0 and 1) on the shipped databases of 14 Dec 2026: every
+# run ends on Q*'s cycle; the caterpillar converges (threshold 1e-4 per update) by a median of
+# 21100-26800 and at most 38200 steps, the starfish by a median of 470600-483400 and at most
+# 621400 steps (rewards rx and ry). The docs' learning page has the commands.
 LEARNING = MappingProxyType(
     {
         "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 60000, "runs": 3}),

@@ -176,9 +176,13 @@ def test_a_fit_in_stages_is_read_with_its_earlier_records(tmp_path):
     for extra in d.glob("calibration-stage*.json"):
         extra.unlink()
     assert C.load_record(d)["earlier_stages"] == []
-    shutil.copy(load_robot("caterpillar").urdf_path.parent / "calibration-stage1.json", d)
-    (stage,) = C.load_record(d)["earlier_stages"]
+    # a fit in two stages: the shipped record as stage 1, a later record (here the compliant-servo fit) last
+    shutil.copy(d / "calibration.json", d / "calibration-stage1.json")
+    shutil.copy(d / "calibration-compliant.json", d / "calibration.json")
+    rec = C.load_record(d)
+    (stage,) = rec["earlier_stages"]
     assert stage["file"] == "calibration-stage1.json" and "carpet.pile_stiffness" in stage["fitted"]
+    assert "servo.proportional_band_deg" in rec["fitted"] and rec["fixed"]["carpet.pile_stiffness"] == 50.0
     (d / "calibration-stage2.json").write_text("{not json")
     with pytest.raises(QlabError, match="calibration-stage2.json is not valid JSON"):
         C.load_record(d)

@@ -91,7 +91,7 @@ def register(subparsers) -> None:
         "--threshold",
         type=float,
         default=None,
-        help="convergence threshold: net change of the accumulated Q table per update (default 5e-5)",
+        help="convergence threshold: net change of the accumulated Q table per update (default 1e-4)",
     )
     p.add_argument("--start", type=int, help="start posture id (default: all joints at 0)")
     p.add_argument(

@@ -22,7 +22,7 @@ Conventions (documented once, used everywhere):
 - :data:`DEFAULT_THRESHOLD` was chosen so that the criterion agrees with the greedy policy's
   stability: on every shipped database and reward, over 40 runs with the paper's alpha and
   gamma, the motion form no longer changed after the reported step in >= 95 % of runs (see
-  the docs' learning page for the measurement; ``tests/offline/test_session.py`` re-checks it).
+  the docs' learning page for the measurement; ``tests/test_session.py`` re-checks it).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 CONVERGENCE_WINDOW = paper.CONVERGENCE_WINDOW  # consecutive points under the threshold ([Lamp robot] 3.1)
-DEFAULT_THRESHOLD = 5e-5  # net change of the accumulated Q table per update, reward units
+DEFAULT_THRESHOLD = 1e-4  # net change of the accumulated Q table per update, reward units
 TRAVEL_STEPS = 20  # [Hara] Fig. 11: cumulative travel over 20 steps
 
 

@@ -54,28 +54,9 @@ def test_learned_form_replays_within_10_percent_of_the_database(flat_replay, lea
         assert res.predicted_mm_per_step == pytest.approx(mean, rel=0.01)
 
 
-_UPHILL_OPTIMUM_MISS = (
-    "the uphill optimum 3-14-20 (1.16 mm/step) replays at 1.55 (+34 %): its reset 20 -> 3 spreads 1.1 mm over the "
-    "database's 16 perturbed rigs and the replay is one clean rig, 1 mm/step of difference per lap on a gait this "
-    "slow (docs/calibration.md, the replay bar)"
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("name", "which"),
-    [
-        ("caterpillar-uphill", "learned"),
-        pytest.param(
-            "caterpillar-uphill", "optimum", marks=pytest.mark.xfail(strict=True, reason=_UPHILL_OPTIMUM_MISS)
-        ),
-        ("caterpillar-downhill", "learned"),
-        ("caterpillar-downhill", "optimum"),
-        ("starfish-flat", "learned"),
-        ("starfish-flat", "optimum"),
-    ],
-)
-def test_every_shipped_learned_form_and_optimum_replays_within_10_percent(name, which):
+@pytest.mark.parametrize("name", ["caterpillar-uphill", "caterpillar-downhill", "starfish-flat"])
+def test_every_shipped_learned_form_and_optimum_replays_within_10_percent(name):
     """The replay bar on the other shipped databases: the form qlab learn finds, and Karp's optimum.
 
     A learned form that does not travel (uphill, the paper's discount learns to stand still) has
@@ -86,14 +67,14 @@ def test_every_shipped_learned_form_and_optimum_replays_within_10_percent(name, 
 
     db = reward_db.read(find_database(name))
     session = LearningSession(db, "rx").run()
-    form = session.consensus_form if which == "learned" else session.optimum.states
-    steps = 20 - 20 % len(form) + len(form) if 20 % len(form) else 20  # whole cycles
-    res = replay(db, form, steps=steps)
-    assert res.completed_steps == steps and res.failure == ""
-    if abs(res.predicted_mm_per_step) < 1.0:
-        assert abs(res.mm_per_step) < 1.0, (name, form, res.mm_per_step)
-    else:
-        assert abs(res.relative_error) < 0.10, (name, form, res.mm_per_step, res.predicted_mm_per_step)
+    for form in {session.consensus_form, session.optimum.states}:
+        steps = 20 - 20 % len(form) + len(form) if 20 % len(form) else 20  # whole cycles
+        res = replay(db, form, steps=steps)
+        assert res.completed_steps == steps and res.failure == ""
+        if abs(res.predicted_mm_per_step) < 1.0:
+            assert abs(res.mm_per_step) < 1.0, (name, form, res.mm_per_step)
+        else:
+            assert abs(res.relative_error) < 0.10, (name, form, res.mm_per_step, res.predicted_mm_per_step)
 
 
 def test_trajectory_layout_and_consistency(flat_replay, learned_form):

@@ -109,8 +109,9 @@ def build(ctx: Context) -> Section:
     )
     s.text = (
         "The free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
-        "friction) and the servo (its dead band, its stiffness as a proportional band, its damping); everything "
-        "else of the robots is their geometry and the servo's catalogue numbers. Only the caterpillar on flat "
+        "friction) and the servo's dead band; everything else of the robots is their geometry and the servo's "
+        "catalogue numbers (a compliant servo was fitted too and is not shipped: on the slopes it lets a resting "
+        "robot creep; the calibration page of the docs has its numbers). Only the caterpillar on flat "
         "carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the starfish and the "
         f"learning claims are predictions. The fit, in stages: {how}. The best cycle of the fitted model is "
         f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step."
