@@ -103,7 +103,8 @@ def build(ctx: Context) -> Section:
         )
     )
     how = "; ".join(
-        f"stage {k}: {', '.join(st['fitted'])} by {st['method']} ({st['evaluations']} evaluations, "
+        (f"stage {k}: " if len(stages) > 1 else "")
+        + f"{', '.join(st['fitted'])} by {st['method']} ({st['evaluations']} evaluations, "
         f"{st['search_seconds'] / 60:.0f} min)"
         for k, st in enumerate(stages, 1)
     )
@@ -113,7 +114,8 @@ def build(ctx: Context) -> Section:
         "catalogue numbers (a compliant servo was fitted too and is not shipped: on the slopes it lets a resting "
         "robot creep; the calibration page of the docs has its numbers). Only the caterpillar on flat "
         "carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the starfish and the "
-        f"learning claims are predictions. The fit, in stages: {how}. The best cycle of the fitted model is "
+        f"learning claims are predictions. The fit{', in stages' if len(stages) > 1 else ''}: {how}. The best "
+        "cycle of the fitted model is "
         f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step."
         + (f" At the edge of its range: {', '.join(sorted(edge))}." if edge else "")
     )
