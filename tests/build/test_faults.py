@@ -193,6 +193,8 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             pytest.fail(f"after {sig.name} a worker kept the build's stdout open")
+        if proc.returncode == 0 and names(out) == ["inchworm-flat.h5"]:
+            break  # it finished between the poll above and the signal: nothing was killed (a race, not a fault)
         kills.append(sig.name)
         if sig != signal.SIGKILL:
             assert proc.returncode == 130 and err.strip() == "qlab: interrupted", (sig.name, err)
