@@ -529,13 +529,18 @@ def _truncated(src, dst):
     dst.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
 
 
-def _flipped(src, dst):
-    with h5py.File(src) as f:
-        info = f["samples/dx"].id.get_chunk_info(0)
-        offset = info.byte_offset + info.size // 2
-    data = bytearray(src.read_bytes())
-    data[offset] ^= 0xFF
-    dst.write_bytes(bytes(data))
+def _flip_byte(dataset: str):
+    """A damage that flips one byte in the middle of ``dataset``'s first chunk."""
+
+    def flip(src, dst):
+        with h5py.File(src) as f:
+            info = f[dataset].id.get_chunk_info(0)
+            offset = info.byte_offset + info.size // 2
+        data = bytearray(src.read_bytes())
+        data[offset] ^= 0xFF
+        dst.write_bytes(bytes(data))
+
+    return flip
 
 
 def _zero(src, dst):
@@ -575,7 +580,7 @@ def _missing(src, dst):
 
 DAMAGE = {
     "truncated": (_truncated, "truncated"),
-    "flipped byte": (_flipped, "samples/dx' is corrupt"),
+    "flipped byte": (_flip_byte("samples/dx"), "samples/dx' is corrupt"),
     "zero bytes": (_zero, "not an HDF5 file"),
     "not HDF5": (_text, "not an HDF5 file"),
     "another format": (_other_format, "is not a qlab reward database"),
@@ -652,15 +657,7 @@ def test_results_file_is_checked_like_a_database(tiny_db, tmp_path, capsys):
 
     cases["no config attr"] = (no_config, "lacks root attr(s) config")
 
-    def flipped_q(src, dst):
-        with h5py.File(src) as f:
-            info = f["runs/000/q"].id.get_chunk_info(0)
-            offset = info.byte_offset + info.size // 2
-        data = bytearray(src.read_bytes())
-        data[offset] ^= 0xFF
-        dst.write_bytes(bytes(data))
-
-    cases["flipped byte"] = (flipped_q, "is corrupt")
+    cases["flipped byte"] = (_flip_byte("runs/000/q"), "is corrupt")
     cases["newer version"] = (_edit("format_version", np.int64(3)), "upgrade qlab")
     old = tmp_path / "v1.h5"  # a version-1 file (no checksums required, no fingerprint) is still read
     shutil.copy(res, old)
