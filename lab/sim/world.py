@@ -56,9 +56,8 @@ FLAG_BLOWUP = 2  # non-finite or absurd state: the simulation diverged
 FLAG_FLIPPED = 4  # body tilt beyond WorldConfig.flip_tilt_deg
 FLAG_IMPLAUSIBLE = 8  # a physics fault: speed, joint range or penetration beyond what the robot can do
 FAILED_FLAGS = FLAG_BLOWUP | FLAG_FLIPPED | FLAG_IMPLAUSIBLE
-COMPLIANCE_LAG_S = (
-    0.03  # s, time constant of the compliant servo's set point (World._motor_update; shorter is unstable at 1/480 s)
-)
+# s, time constant of the compliant servo's set point (World._motor_update); shorter is unstable at 1/480 s
+COMPLIANCE_LAG_S = 0.03
 FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "flipped", FLAG_IMPLAUSIBLE: "implausible"}
 
 
