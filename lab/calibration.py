@@ -64,6 +64,7 @@ PARAMETERS = {
     "servo.no_load_speed_dps": ("servo", "no_load_speed_dps", "deg/s"),
     "servo.proportional_band_deg": ("servo", "proportional_band_deg", "deg"),
     "servo.damping_nms": ("servo", "damping_nms", "N*m*s/rad"),
+    "servo.rotor_inertia_kgm2": ("servo", "rotor_inertia_kgm2", "kg*m^2"),
     "carpet.pile_stiffness": ("surface", "pile_stiffness", "N/m"),
     "carpet.pile_damping": ("surface", "pile_damping", "N*s/m"),
     "carpet.lateral_friction": ("surface", "lateral_friction", "1"),

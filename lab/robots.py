@@ -99,8 +99,11 @@ class ServoSpec:
         proportional_band_deg: deg, the servo's finite stiffness under position control: the
             position error at which its controller gives the stall torque, so a joint under load
             tau rests ``tau / K`` short of its command, ``K = stall_torque / band``; 0 is rigid.
-        damping_nms: N*m*s/rad, the controller's damping: a joint moving at speed w lags a further
-            ``damping * w / K`` behind its command (used only with a proportional band).
+        rotor_inertia_kgm2: kg*m^2, the motor's rotor inertia reflected through the gears (rotor
+            inertia times the gear ratio squared): the inertia of the servo's elastic deflection
+            (used only with a proportional band).
+        damping_nms: N*m*s/rad, the damping of the servo's elastic deflection: it resists the rate
+            at which a loaded joint yields or recovers (used only with a proportional band).
     """
 
     stall_torque_nm: float
@@ -109,6 +112,7 @@ class ServoSpec:
     torque_speed: str = "linear"
     proportional_band_deg: float = 0.0
     damping_nms: float = 0.0
+    rotor_inertia_kgm2: float = 3e-3
 
     def __post_init__(self):
         for label, v in (
@@ -127,6 +131,10 @@ class ServoSpec:
             )
         if not (_is_number(self.damping_nms) and 0 <= self.damping_nms <= 1):
             raise QlabError(f"servo.damping_nms must be a number in [0, 1] N*m*s/rad, got {self.damping_nms!r}")
+        if not (_is_number(self.rotor_inertia_kgm2) and 1e-4 <= self.rotor_inertia_kgm2 <= 0.1):
+            raise QlabError(
+                f"servo.rotor_inertia_kgm2 must be a number in [1e-4, 0.1] kg*m^2, got {self.rotor_inertia_kgm2!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -286,6 +294,7 @@ _SERVO_KEYS = {
     "torque_speed": ("str", False),
     "proportional_band_deg": ("num", False),
     "damping_nms": ("num", False),
+    "rotor_inertia_kgm2": ("num", False),
 }
 _JOINT_KEYS = {"name": ("str", True), "enabled": ("bool", False), "hold_deg": ("num", False)}
 _POSTURE_KEYS = {
@@ -551,6 +560,7 @@ def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
             servo_d.get("torque_speed", "linear"),
             float(servo_d.get("proportional_band_deg", 0.0)),
             float(servo_d.get("damping_nms", 0.0)),
+            float(servo_d.get("rotor_inertia_kgm2", ServoSpec.rotor_inertia_kgm2)),
         ),
         link_names=tuple(links),
         measured_point=point,

@@ -173,19 +173,19 @@ def test_a_fit_in_stages_is_read_with_its_earlier_records(tmp_path):
 
     d = tmp_path / "cat"
     shutil.copytree(load_robot("caterpillar").urdf_path.parent, d)
-    for extra in d.glob("calibration-stage*.json"):
-        extra.unlink()
-    assert C.load_record(d)["earlier_stages"] == []
-    # a fit in two stages: the shipped record as stage 1, a later record (here the compliant-servo fit) last
-    shutil.copy(d / "calibration.json", d / "calibration-stage1.json")
-    shutil.copy(d / "calibration-compliant.json", d / "calibration.json")
+    # the shipped fit is in two stages: the carpet and dead band, then the servo's stiffness
     rec = C.load_record(d)
     (stage,) = rec["earlier_stages"]
     assert stage["file"] == "calibration-stage1.json" and "carpet.pile_stiffness" in stage["fitted"]
-    assert "servo.proportional_band_deg" in rec["fitted"] and rec["fixed"]["carpet.pile_stiffness"] == 50.0
+    assert "servo.proportional_band_deg" in rec["fitted"]
+    for name, value in stage["fitted"].items():  # the last stage held the first one's values fixed
+        assert rec["fixed"][name] == pytest.approx(value, rel=1e-5)
     (d / "calibration-stage2.json").write_text("{not json")
     with pytest.raises(QlabError, match="calibration-stage2.json is not valid JSON"):
         C.load_record(d)
+    for extra in d.glob("calibration-stage*.json"):
+        extra.unlink()
+    assert C.load_record(d)["earlier_stages"] == []
 
 
 def test_cli_help_and_bad_input(tmp_path):

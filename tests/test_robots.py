@@ -185,6 +185,16 @@ def _write(user_robot_dir, text):
             r"damping_nms must be a number in \[0, 1\]",
         ),
         (
+            "stall_torque_nm = 0.5",
+            "stall_torque_nm = 0.5\nrotor_inertia_kgm2 = 0",
+            r"rotor_inertia_kgm2 must be a number in \[1e-4, 0.1\]",
+        ),
+        (
+            "stall_torque_nm = 0.5",
+            "stall_torque_nm = 0.5\nrotor_inertia_kgm2 = nan",
+            r"rotor_inertia_kgm2 must be a finite number",
+        ),
+        (
             '[[joints]]\nname = "a"',
             '[[joints]]\nname = "a"\nenabled = "false"',
             r"joints\[0\].enabled must be true or false",

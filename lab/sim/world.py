@@ -19,8 +19,10 @@ Physics beyond Bullet's defaults (every number in ``robot.toml`` or ``terrains.t
 - the servo's dead band: a joint approaching its target stops ``dead_band_deg`` short of it;
 - the servo's torque-speed curve: the position motor's force limit falls linearly from the stall
   torque at rest to zero at the no-load speed;
-- the servo's finite stiffness and damping (``proportional_band_deg``, ``damping_nms``): a joint
-  under a load torque tau rests ``(tau + D w) / K`` short of its command, K = stall torque / band
+- the servo's finite stiffness (``proportional_band_deg``, K = stall torque / band), the inertia
+  of its rotor reflected through the gears (``rotor_inertia_kgm2``, J) and its damping
+  (``damping_nms``, D): a joint under a load torque tau yields by a deflection e with
+  ``J e'' + D e' + K e = tau``, so it rests ``tau / K`` short of its command
   (:meth:`World._motor_update`);
 - a compliant carpet pile: each robot-ground contact point carries a tangential spring-damper
   (``pile_stiffness``, ``pile_damping``) anchored where the contact began, whose force is capped
@@ -56,8 +58,6 @@ FLAG_BLOWUP = 2  # non-finite or absurd state: the simulation diverged
 FLAG_FLIPPED = 4  # body tilt beyond WorldConfig.flip_tilt_deg
 FLAG_IMPLAUSIBLE = 8  # a physics fault: speed, joint range or penetration beyond what the robot can do
 FAILED_FLAGS = FLAG_BLOWUP | FLAG_FLIPPED | FLAG_IMPLAUSIBLE
-# s, time constant of the compliant servo's set point (World._motor_update); shorter is unstable at 1/480 s
-COMPLIANCE_LAG_S = 0.03
 FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_BLOWUP: "blowup", FLAG_FLIPPED: "flipped", FLAG_IMPLAUSIBLE: "implausible"}
 
 
@@ -363,7 +363,8 @@ class World:
         self._servo_damping = servo.damping_nms
         self._motor_targets = [0.0] * len(self.joint_index)
         self._deflection = [0.0] * len(self.joint_index)  # rad, how far each joint rests short of its command
-        self._compliance_alpha = min(1.0, self.config.time_step / COMPLIANCE_LAG_S)
+        self._deflection_rate = [0.0] * len(self.joint_index)  # rad/s
+        self._rotor_inertia = servo.rotor_inertia_kgm2
         self._pile = None
         self._apply_surface()
 
@@ -509,10 +510,15 @@ class World:
         return np.radians([t[j.name] for j in self.robot.joints]) + self._offsets
 
     def _servo_targets(self, targets: np.ndarray) -> np.ndarray:
-        """Where the servos stop: ``dead_band`` short of each target on the side they approach from."""
+        """Where the servos stop: ``dead_band`` short of each target on the side they approach from.
+
+        The side is judged from where the servo's output would be without load (the joint angle
+        plus its elastic deflection), so re-commanding the posture a loaded servo holds moves nothing.
+        """
         if self._dead_band <= 0:
             return np.asarray(targets, dtype=float)
         q = np.array([s[0] for s in self._client.getJointStates(self.body, self.joint_index)])
+        q = q + np.asarray(self._deflection)
         err = np.asarray(targets) - q
         stop = np.where(np.abs(err) > self._dead_band, np.asarray(targets) - np.sign(err) * self._dead_band, q)
         return stop
@@ -572,6 +578,7 @@ class World:
         for j, q in zip(self.joint_index, targets, strict=True):
             c.resetJointState(self.body, j, float(q), 0.0)
         self._deflection[:] = [0.0] * len(self._deflection)
+        self._deflection_rate[:] = [0.0] * len(self._deflection)
         self._command(targets)
         lowest = min(c.getAABB(self.body, i)[0][2] for i in range(-1, c.getNumJoints(self.body)))
         pos, _ = c.getBasePositionAndOrientation(self.body)
@@ -690,17 +697,23 @@ class World:
     def _motor_update(self) -> None:
         """The servo for the next step: its torque-speed curve and its finite stiffness.
 
-        Torque-speed: each motor's force limit from its joint speed. Stiffness (a proportional
-        band): a servo that must deliver torque tau holds its joint ``(tau + D w) / K`` short of the
-        command; Bullet's position motor is driven towards that compliant set point, which follows
-        the motor's last applied torque through a first-order lag of :data:`COMPLIANCE_LAG_S`
-        (an explicit spring of this stiffness on links of a few grams would need a far shorter step).
+        Torque-speed: each motor's force limit from its joint speed. Stiffness: a servo whose
+        controller gives its stall torque at a position error of one proportional band has stiffness
+        ``K = stall / band``; its rotor, reflected through the gears, adds inertia J, and its
+        damping D resists changes of the deflection. The deflection e (how far the joint is held
+        short of its command) follows ``J e'' + D e' + K e = tau`` under the torque tau the motor
+        applied on the last step, integrated semi-implicitly; Bullet's stiff position motor is
+        driven to the command minus e. At rest e = tau / K. (A spring of this stiffness acting on
+        links of a few grams directly would need a far shorter step; with J below about
+        3e-3 kg m^2 the set point and Bullet's motor sustain an oscillation at 1/480 s.)
         """
         cid = self._client._client
         states = pybullet.getJointStates(self.body, self.joint_index, physicsClientId=cid)
         floor = self.config.torque_floor
-        comp, damp, lag = self._compliance, self._servo_damping, self._compliance_alpha
-        defl = self._deflection
+        comp, damp = self._compliance, self._servo_damping
+        h = self.config.time_step
+        stiff, h_over_j = (1.0 / comp if comp else 0.0), h / self._rotor_inertia
+        defl, rate = self._deflection, self._deflection_rate
         for k, (j, q, st) in enumerate(zip(self.joint_index, self._motor_targets, states, strict=True)):
             # a DC motor driving towards its target at speed w has tau_s (1 - w / w0) left; one that
             # is back-driven (moving away from the target) brakes with up to the stall torque
@@ -711,7 +724,8 @@ class World:
             else:
                 force = self._torque
             if comp:
-                defl[k] += lag * ((st[3] + damp * st[1]) * comp - defl[k])
+                rate[k] += h_over_j * (st[3] - damp * rate[k] - stiff * defl[k])
+                defl[k] += h * rate[k]
             pybullet.setJointMotorControl2(
                 self.body,
                 j,

@@ -285,23 +285,34 @@ def test_a_compliant_servo_yields_under_load_by_torque_over_stiffness():
         assert rigid - angle == pytest.approx(expected, rel=0.1)  # it settles (no oscillation) where a spring would
 
 
-def test_servo_damping_slows_the_approach_but_not_where_it_rests():
+def _sag_under_a_sudden_load(damping: float) -> np.ndarray:
+    """Hang the caterpillar, lift its front tip, then hang 3 N on it: the tip's sag (deg) step by step."""
     import dataclasses
 
-    out = []
-    for damping in (0.0, 0.05):
-        spec = load_robot("caterpillar")
-        servo = dataclasses.replace(spec.servo, proportional_band_deg=30.0, damping_nms=damping)
-        with World(dataclasses.replace(spec, servo=servo)) as w:
-            w.settle(12)
-            w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
-            w.step(int(1.0 / w.config.time_step))
-            rec = w.execute(2)
-            out.append((rec.steps, w.joint_angles_deg()["front"], rec.flags))
-    (fast, at_fast, f0), (slow, at_slow, f1) = out
-    assert not f0 and not f1
-    assert slow > 1.3 * fast  # the set point lags (D w / K) near the target, where the speed cap no longer binds
-    assert at_slow == pytest.approx(at_fast, abs=0.5)
+    spec = load_robot("caterpillar")
+    servo = dataclasses.replace(spec.servo, proportional_band_deg=30.0, damping_nms=damping)
+    with World(dataclasses.replace(spec, servo=servo)) as w:
+        w.settle(12)
+        w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
+        w.step(int(1.0 / w.config.time_step))
+        assert not w.execute(2).flags
+        before = w.joint_angles_deg()["front"]
+        front = w.joint_index[[j.name for j in w.robot.joints].index("front")]
+        sag = []
+        for _ in range(int(1.0 / w.config.time_step)):
+            w.client.applyExternalForce(w.body, front, [0, 0, -3.0], [0, 0, 0], pybullet.LINK_FRAME)
+            w.step(1)
+            sag.append(before - w.joint_angles_deg()["front"])
+        return np.array(sag)
+
+
+def test_servo_damping_stops_the_deflection_ringing_but_not_where_it_rests():
+    light, heavy = _sag_under_a_sudden_load(0.02), _sag_under_a_sudden_load(0.2)
+    assert heavy[-1] > 1.0  # the tip sags a degree or more under the load
+    assert light.max() - light[-1] > 0.3 * light[-1]  # lightly damped: the rotor's inertia overshoots
+    assert heavy.max() - heavy[-1] < 0.05 * heavy[-1]  # near critical damping: no overshoot
+    assert heavy[-96:].std() < 0.01  # and at rest
+    assert light[-1] == pytest.approx(heavy[-1], abs=0.2)  # both rest at tau / K
 
 
 def test_pile_carries_the_friction_on_carpet():
