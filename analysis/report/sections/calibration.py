@@ -110,9 +110,10 @@ def build(ctx: Context) -> Section:
     )
     s.text = (
         "The free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
-        "friction) and the servo's dead band; everything else of the robots is their geometry and the servo's "
-        "catalogue numbers (a compliant servo was fitted too and is not shipped: on the slopes it lets a resting "
-        "robot creep; the calibration page of the docs has its numbers). Only the caterpillar on flat "
+        "friction), the servo's dead band, and the servo's finite stiffness and damping under load; everything "
+        "else of the robots is their geometry, the servo's catalogue numbers and an estimate of its rotor's "
+        "inertia reflected through the gears (the calibration page of the docs gives each number's source and "
+        "range). Only the caterpillar on flat "
         "carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the starfish and the "
         f"learning claims are predictions. The fit{', in stages' if len(stages) > 1 else ''}: {how}. The best "
         "cycle of the fitted model is "
