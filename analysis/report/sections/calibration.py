@@ -78,7 +78,7 @@ def build(ctx: Context) -> Section:
             [
                 [
                     p["parameter"],
-                    f"{p['fitted']:.3g} {p.get('unit', '')}",
+                    f"{p['fitted']:.3g} {p.get('unit', '') if p.get('unit') != '1' else ''}".rstrip(),
                     ", ".join(f"{pt['value']:.3g}" for pt in p["points"]),
                     ", ".join(_fmt(pt["best_cycle"]) for pt in p["points"]),
                     ", ".join(f"{c:+.1f} %" for c in p["optimum_change_pct"]),
