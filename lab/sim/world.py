@@ -704,8 +704,8 @@ class World:
         short of its command) follows ``J e'' + D e' + K e = tau`` under the torque tau the motor
         applied on the last step, integrated semi-implicitly; Bullet's stiff position motor is
         driven to the command minus e. At rest e = tau / K. (A spring of this stiffness acting on
-        links of a few grams directly would need a far shorter step; with J below about
-        3e-3 kg m^2 the set point and Bullet's motor sustain an oscillation at 1/480 s.)
+        links of a few grams directly would need a far shorter step; with J of 3e-4 kg m^2 or
+        less the set point and Bullet's motor sustain an oscillation at 1/480 s.)
         """
         cid = self._client._client
         states = pybullet.getJointStates(self.body, self.joint_index, physicsClientId=cid)
