@@ -177,3 +177,16 @@ def robot_mdp(n=25, seed=1):
 
     r = rng.uniform(-1, 1, (n, n))
     return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")
+
+
+def flip_byte(src: Path, dst: Path, dataset: str = "mean/dx") -> Path:
+    """Copy the HDF5 file src to dst with one byte flipped inside ``dataset``'s first stored chunk."""
+    import h5py
+
+    with h5py.File(src) as f:
+        info = f[dataset].id.get_chunk_info(0)
+        offset = info.byte_offset + info.size // 2
+    data = bytearray(src.read_bytes())
+    data[offset] ^= 0xFF
+    dst.write_bytes(bytes(data))
+    return dst

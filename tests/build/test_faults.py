@@ -31,7 +31,7 @@ from lab.build.builder import BuildConfig, BuildLock, Checkpoint, build, make_pl
 from lab.errors import QlabError
 from lab.formats import h5io, reward_db
 from lab.formats.results import read_results
-from tests.conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF
+from tests.conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF, flip_byte
 
 CREATED = "2026-01-01T00:00:00Z"
 
@@ -531,16 +531,7 @@ def _truncated(src, dst):
 
 def _flip_byte(dataset: str):
     """A damage that flips one byte in the middle of ``dataset``'s first chunk."""
-
-    def flip(src, dst):
-        with h5py.File(src) as f:
-            info = f[dataset].id.get_chunk_info(0)
-            offset = info.byte_offset + info.size // 2
-        data = bytearray(src.read_bytes())
-        data[offset] ^= 0xFF
-        dst.write_bytes(bytes(data))
-
-    return flip
+    return lambda src, dst: flip_byte(src, dst, dataset)
 
 
 def _zero(src, dst):

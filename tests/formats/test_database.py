@@ -16,6 +16,7 @@ import pytest
 
 from lab.errors import QlabError
 from lab.formats import h5io, reward_db
+from tests.conftest import flip_byte
 
 S, R, J = 25, 2, 2  # tiny caterpillar-sized database
 SHA = hashlib.sha256(b"tiny urdf").hexdigest()
@@ -280,17 +281,6 @@ def test_failed_write_leaves_target_untouched(tmp_path: Path, monkeypatch):
 def truncate(src: Path, dst: Path) -> Path:
     data = src.read_bytes()
     dst.write_bytes(data[: len(data) // 2])
-    return dst
-
-
-def flip_byte(src: Path, dst: Path, dataset: str = "mean/dx") -> Path:
-    """Copy src to dst with one byte flipped inside ``dataset``'s stored (chunked) data."""
-    with h5py.File(src) as f:
-        info = f[dataset].id.get_chunk_info(0)
-        offset = info.byte_offset + info.size // 2
-    data = bytearray(src.read_bytes())
-    data[offset] ^= 0xFF
-    dst.write_bytes(bytes(data))
     return dst
 
 
