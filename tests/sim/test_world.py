@@ -257,40 +257,17 @@ def test_dead_band_stops_a_joint_short_of_its_target():
         assert w.joint_angles_deg()["front"] == pytest.approx(3.0, abs=0.5)
 
 
-def _hang_and_load_front(band_deg: float) -> tuple[float, float]:
-    """Hang the caterpillar, lift its front tip (posture 2), load the tip; return (front angle deg, torque N m)."""
+def _hang_and_load_front(band_deg: float, damping: float | None = None) -> tuple[float, np.ndarray, float]:
+    """Hang the caterpillar, lift its front tip (posture 2), then hang 3 N on the tip for 1 s.
+
+    ``damping`` None keeps the shipped servo's. Returns the front angle before the load (deg), the
+    angle after every step under it (deg) and the front motor's torque at the end (N m).
+    """
     import dataclasses
 
     spec = load_robot("caterpillar")
-    spec = dataclasses.replace(spec, servo=dataclasses.replace(spec.servo, proportional_band_deg=band_deg))
-    with World(spec) as w:
-        w.settle(12)
-        w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
-        w.step(int(1.0 / w.config.time_step))
-        w.execute(2)
-        front = w.joint_index[[j.name for j in w.robot.joints].index("front")]
-        for _ in range(int(1.0 / w.config.time_step)):  # a 3 N load on the tip link, for 1 s
-            w.client.applyExternalForce(w.body, front, [0, 0, -3.0], [0, 0, 0], pybullet.LINK_FRAME)
-            w.step(1)
-        return w.joint_angles_deg()["front"], w.client.getJointState(w.body, front)[3]
-
-
-def test_a_compliant_servo_yields_under_load_by_torque_over_stiffness():
-    rigid, tau = _hang_and_load_front(0.0)
-    assert abs(tau) > 0.02  # the load is carried by the motor
-    for band in (15.0, 30.0):
-        angle, tau = _hang_and_load_front(band)
-        expected = tau * band / load_robot("caterpillar").servo.stall_torque_nm  # deg: tau / K, K = stall / band
-        assert abs(expected) > 0.5
-        assert rigid - angle == pytest.approx(expected, rel=0.1)  # it settles (no oscillation) where a spring would
-
-
-def _sag_under_a_sudden_load(damping: float) -> np.ndarray:
-    """Hang the caterpillar, lift its front tip, then hang 3 N on it: the tip's sag (deg) step by step."""
-    import dataclasses
-
-    spec = load_robot("caterpillar")
-    servo = dataclasses.replace(spec.servo, proportional_band_deg=30.0, damping_nms=damping)
+    damping = spec.servo.damping_nms if damping is None else damping
+    servo = dataclasses.replace(spec.servo, proportional_band_deg=band_deg, damping_nms=damping)
     with World(dataclasses.replace(spec, servo=servo)) as w:
         w.settle(12)
         w.client.createConstraint(w.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])
@@ -298,16 +275,28 @@ def _sag_under_a_sudden_load(damping: float) -> np.ndarray:
         assert not w.execute(2).flags
         before = w.joint_angles_deg()["front"]
         front = w.joint_index[[j.name for j in w.robot.joints].index("front")]
-        sag = []
+        angles = []
         for _ in range(int(1.0 / w.config.time_step)):
             w.client.applyExternalForce(w.body, front, [0, 0, -3.0], [0, 0, 0], pybullet.LINK_FRAME)
             w.step(1)
-            sag.append(before - w.joint_angles_deg()["front"])
-        return np.array(sag)
+            angles.append(w.joint_angles_deg()["front"])
+        return before, np.array(angles), w.client.getJointState(w.body, front)[3]
+
+
+def test_a_compliant_servo_yields_under_load_by_torque_over_stiffness():
+    _, rigid, tau = _hang_and_load_front(0.0)
+    assert abs(tau) > 0.02  # the load is carried by the motor
+    for band in (15.0, 30.0):
+        _, angles, tau = _hang_and_load_front(band)
+        expected = tau * band / load_robot("caterpillar").servo.stall_torque_nm  # deg: tau / K, K = stall / band
+        assert abs(expected) > 0.5
+        # it settles (no oscillation) where a spring would
+        assert rigid[-1] - angles[-1] == pytest.approx(expected, rel=0.1)
 
 
 def test_servo_damping_stops_the_deflection_ringing_but_not_where_it_rests():
-    light, heavy = _sag_under_a_sudden_load(0.02), _sag_under_a_sudden_load(0.2)
+    (b0, light, _), (b1, heavy, _) = _hang_and_load_front(30.0, 0.02), _hang_and_load_front(30.0, 0.2)
+    light, heavy = b0 - light, b1 - heavy  # the tip's sag under the load, step by step
     assert heavy[-1] > 1.0  # the tip sags a degree or more under the load
     assert light.max() - light[-1] > 0.3 * light[-1]  # lightly damped: the rotor's inertia overshoots
     assert heavy.max() - heavy[-1] < 0.05 * heavy[-1]  # near critical damping: no overshoot
