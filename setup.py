@@ -1,56 +1,23 @@
-"""Build hook: install ``qlab-gymnasium.pth`` at the root of site-packages.
+"""Packaging: the repository's folders installed under the one import root ``qlab``.
 
-Gymnasium 1.x has no plugin entry points, so the ``.pth`` (see ``lab/_gymnasium_hook.py``) is what
-makes ``gym.make("qlab/...")`` work straight after install. Regular and editable installs both
-get it. Everything else about the package is in pyproject.toml.
+The folders keep their names in the repository (``lab/``, ``analysis/``, ``urdf/``,
+``databases/``) and install as ``qlab``, ``qlab.analysis``, ``qlab.urdf`` and ``qlab.databases``,
+so site-packages holds ``qlab`` and nothing else of ours. The package list is found by walking
+the folders (a new robot folder or module needs no edit here); everything else is in
+pyproject.toml.
 """
 
-import os
+from setuptools import find_namespace_packages, setup
 
-from setuptools import setup
-from setuptools.command.build_py import build_py
-
-PTH = "qlab-gymnasium.pth"
-PTH_SOURCE = os.path.join("lab", PTH)
+FOLDERS = {"qlab": "lab", "qlab.analysis": "analysis", "qlab.urdf": "urdf", "qlab.databases": "databases"}
 
 
-class BuildPyWithPth(build_py):
-    """build_py that also puts the start-up hook at the root of the wheel."""
+def packages() -> list[str]:
+    out = []
+    for name, folder in FOLDERS.items():
+        out.append(name)
+        out += [f"{name}.{sub}" for sub in find_namespace_packages(folder, exclude=["*__pycache__*"])]
+    return out
 
-    def run(self):
-        super().run()
-        if not getattr(self, "editable_mode", False):
-            self.copy_file(PTH_SOURCE, os.path.join(self.build_lib, PTH), preserve_mode=0)
 
-
-cmdclass = {"build_py": BuildPyWithPth}
-
-try:  # editable installs: add the same file to the editable wheel
-    from setuptools.command.editable_wheel import editable_wheel
-
-    class EditableWheelWithPth(editable_wheel):
-        """editable_wheel whose wheel also carries the start-up hook."""
-
-        def _select_strategy(self, *args, **kwargs):
-            inner = super()._select_strategy(*args, **kwargs)
-
-            class Strategy:
-                def __enter__(self):
-                    inner.__enter__()
-                    return self
-
-                def __exit__(self, *exc):
-                    return inner.__exit__(*exc)
-
-                def __call__(self, wheel, files, mapping):
-                    inner(wheel, files, mapping)
-                    with open(PTH_SOURCE, encoding="utf-8") as fh:
-                        wheel.writestr(PTH, fh.read())
-
-            return Strategy()
-
-    cmdclass["editable_wheel"] = EditableWheelWithPth
-except ImportError:  # older setuptools: no PEP 660 editable wheels
-    pass
-
-setup(cmdclass=cmdclass)
+setup(package_dir=FOLDERS, packages=packages())

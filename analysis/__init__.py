@@ -1,4 +1,4 @@
 """qlab analysis: motion forms, slopes, planar motion, learning studies, figures, the reproduce report.
 
-Built on :mod:`lab`; ``lab`` never imports ``analysis``.
+Built on the rest of :mod:`qlab`, which never imports it.
 """

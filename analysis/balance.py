@@ -1,10 +1,10 @@
 """The biped's balance under a push ([Park 2004] section 3): success table, learning curves, GIF, claims.
 
-Compute functions take the results of :func:`lab.tasks.balance.learning.run_many` (or of a
+Compute functions take the results of :func:`qlab.tasks.balance.learning.run_many` (or of a
 results file, :func:`load_results`) and return plain data; plot functions return a matplotlib
 Figure; :func:`trial_frames` draws a recorded test trial frame by frame (the robot in its
 frontal plane with the push, and the soles from above with the pads' forces, the support
-polygon and the ZMP); the claim rules are :class:`analysis.report.claims.Rule` objects judged
+polygon and the ZMP); the claim rules are :class:`qlab.analysis.report.claims.Rule` objects judged
 by :func:`claims` with a null control (learner labels swapped within each seed) and a
 bootstrap over seeds.
 
@@ -26,8 +26,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-
-from lab.paper import PARK, PARK_BIPED, PARK_BIPED_RESULTS
+from qlab.packaged import presets_dir
+from qlab.paper import PARK, PARK_BIPED, PARK_BIPED_RESULTS
 
 __all__ = [
     "PRESET_PATH",
@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 TAG = PARK.tag
-PRESET_PATH = Path(__file__).resolve().parents[1] / "databases" / "presets" / "biped-balance.h5"
+PRESET_PATH = presets_dir() / "biped-balance.h5"
 PRESET_COMMAND = (
     "qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs 5 --workers 2 "
     "--out databases/presets/biped-balance.h5"
@@ -72,8 +72,8 @@ def load_results(path: str | Path | None = None, *, expect_sha256: str | None = 
     Raises:
         QlabError: missing or damaged file, or a fingerprint that does not match.
     """
-    from lab.errors import QlabError
-    from lab.tasks.balance.results import read_balance_results
+    from qlab.errors import QlabError
+    from qlab.tasks.balance.results import read_balance_results
 
     preset = path is None
     res = read_balance_results(PRESET_PATH if preset else path, verify=True)
@@ -126,7 +126,7 @@ def success_table(runs: Sequence[Mapping]) -> list[dict]:
 
 
 def _curves(runs: Sequence[Mapping], block: int) -> dict:
-    from lab.tasks.balance.learning import learning_curve
+    from qlab.tasks.balance.learning import learning_curve
 
     out = {}
     for ln in ("q", "two-mode"):
@@ -139,7 +139,7 @@ def _curves(runs: Sequence[Mapping], block: int) -> dict:
 # ---------------------------------------------------------------------- plots
 def plot_successes(runs: Sequence[Mapping]):
     """Bars: mean successes and trials over 100 ticks per learner (runs as dots) beside the paper's."""
-    from analysis.style import new_figure
+    from qlab.analysis.style import new_figure
 
     rows = success_table(runs)
     fig, ax = new_figure(6.4, 3.8)
@@ -165,7 +165,7 @@ def plot_successes(runs: Sequence[Mapping]):
 
 def plot_learning_curves(runs: Sequence[Mapping], block: int = 50):
     """Failures per block of learning trials, mean over runs with the min-max band."""
-    from analysis.style import new_figure
+    from qlab.analysis.style import new_figure
 
     fig, ax = new_figure(6.4, 3.8)
     for ln, c in _curves(runs, block).items():
@@ -199,8 +199,7 @@ def trial_frames(
         dpi: resolution.
     """
     import matplotlib.pyplot as plt
-
-    from lab.sim.biped import convex_hull
+    from qlab.sim.biped import convex_hull
 
     ang = np.asarray(trace["angle_deg"])
     push = np.asarray(trace["push_n"])
@@ -314,7 +313,7 @@ def pick_trace(runs: Sequence[Mapping], prefer: str = "two-mode") -> Mapping | N
 
 
 def _zmp(f: np.ndarray, p: np.ndarray) -> np.ndarray:
-    from lab.sim.biped import zmp_from_pads
+    from qlab.sim.biped import zmp_from_pads
 
     z = zmp_from_pads(f, p)
     return np.array([np.nan, np.nan]) if z is None else z
@@ -322,7 +321,7 @@ def _zmp(f: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def write_trial_gif(trace: Mapping, path: str | Path, *, every: int = 2) -> Path:
     """Write :func:`trial_frames` as a real-time GIF (50 / ``every`` frames per second)."""
-    from lab.sim.replay import write_gif
+    from qlab.sim.replay import write_gif
 
     return write_gif(trial_frames(trace, every=every), path, fps=50.0 / every)
 
@@ -349,7 +348,7 @@ def paired_p_value(diffs: Sequence[float], *, draws: int = 4096, seed: int = 0) 
 
 
 def _paired_rule(key: str, what: str, paper: str):
-    from analysis.report.claims import Outcome, Rule
+    from qlab.analysis.report.claims import Outcome, Rule
 
     def test(ev: Mapping) -> Outcome:
         q, tm = np.asarray(ev["q"], float), np.asarray(ev["two-mode"], float)
@@ -412,7 +411,7 @@ def bootstrap_draws(evidence: Mapping, n: int = 200, seed: int = 0):
 
 def claims(runs: Sequence[Mapping], *, null: int = 200, bootstrap: int = 200, seed: int = 0) -> list:
     """Judge every rule of :data:`RULES` on ``runs``: a list of ``ClaimResult`` (the report's rows)."""
-    from analysis.report.claims import judge
+    from qlab.analysis.report.claims import judge
 
     out = []
     for key, rule in RULES.items():

@@ -1,7 +1,7 @@
 """Motion forms during learning: history, names, frequency, effective action ([Hara] 4.2-4.3).
 
 The greedy policy of a Q table, walked from the start posture, falls into a cycle: the
-**motion form** ([Hara] 4.2; extraction and its conventions live in :mod:`lab.offline.evaluation`:
+**motion form** ([Hara] 4.2; extraction and its conventions live in :mod:`qlab.offline.evaluation`:
 ties go to the lowest posture id, a form is rotated to start at its smallest id). [Hara]
 watched the form every 100 learning steps up to 5000 steps, named the representative ones
 Type A-D (Fig. 7) and drew which one was greedy when (Fig. 8). Section 4.3 then asks which
@@ -12,8 +12,8 @@ Data functions (plain frozen dataclasses with ``to_dict()``: finite numbers, JSO
 - ``greedy_form(mdp, q) -> tuple[int, ...]``: the motion form of one Q table.
 - ``form_history(source, *, mdp=None, until=None, every=None, skip_initial=True)
   -> list[RunForms]``: per run, the evaluation steps and the form greedy at each. ``source``
-  is a results file path (``qlab learn --out``), a :class:`lab.formats.results.Results`, a sequence
-  of :class:`lab.offline.evaluation.RunEvaluation`, or a sequence of :class:`lab.offline.learners.LearningRun`
+  is a results file path (``qlab learn --out``), a :class:`qlab.formats.results.Results`, a sequence
+  of :class:`qlab.offline.evaluation.RunEvaluation`, or a sequence of :class:`qlab.offline.learners.LearningRun`
   (then ``mdp`` is required).
 - ``name_forms(histories, *, order="run") -> dict[tuple, str]``: "A", "B", ... by first
   appearance ("AA" follows "Z").
@@ -46,12 +46,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.formats.results import Results, read_results
-from lab.offline.evaluation import RunEvaluation, evaluate, format_form, greedy_actions, motion_form
-from lab.offline.learners import LearningRun
-from lab.offline.mdp import TabularMDP
+from qlab.errors import QlabError
+from qlab.formats.results import Results, read_results
+from qlab.offline.evaluation import RunEvaluation, evaluate, format_form, greedy_actions, motion_form
+from qlab.offline.learners import LearningRun
+from qlab.offline.mdp import TabularMDP
 
 __all__ = [
     "PAPER_EVERY",
@@ -240,7 +239,7 @@ def greedy_form(mdp: TabularMDP, q: np.ndarray) -> tuple[int, ...]:
 
     Returns:
         The cycle's states in visiting order, rotated to start at the smallest id; greedy ties
-        go to the lowest action id (:mod:`lab.offline.evaluation`'s conventions).
+        go to the lowest action id (:mod:`qlab.offline.evaluation`'s conventions).
     """
     return motion_form(mdp, greedy_actions(mdp, q))
 
@@ -275,9 +274,9 @@ def form_history(
     """History of the greedy motion form of every run ([Hara] 4.2 and Fig. 8).
 
     Args:
-        source: a results file path, a :class:`lab.formats.results.Results`, a sequence of
-            :class:`lab.offline.evaluation.RunEvaluation`, or a sequence of
-            :class:`lab.offline.learners.LearningRun` (evaluated on ``mdp``).
+        source: a results file path, a :class:`qlab.formats.results.Results`, a sequence of
+            :class:`qlab.offline.evaluation.RunEvaluation`, or a sequence of
+            :class:`qlab.offline.learners.LearningRun` (evaluated on ``mdp``).
         mdp: the problem the runs learned (needed for ``LearningRun`` sources only).
         until: keep evaluation points up to this learning step ([Hara]: 5000); None keeps all.
         every: keep only points whose step is a multiple of this ([Hara]: 100); None keeps
@@ -435,7 +434,7 @@ def form_frequency(histories: Sequence[RunForms], names: dict | None = None) -> 
 
 
 def _db(db):
-    from lab.formats.reward_db import as_database
+    from qlab.formats.reward_db import as_database
 
     return as_database(db)
 
@@ -458,7 +457,7 @@ def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, .
     """Mean travel of each step of a motion form, read from the database ([Hara] Fig. 7, 10).
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase` or a path to one.
+        db: a :class:`qlab.formats.reward_db.RewardDatabase` or a path to one.
         form: posture ids of the cycle; step i goes from ``form[i]`` to ``form[i + 1]`` (the
             last step closes the cycle back to ``form[0]``).
         measure: "dx" (mm, forward), "dy" (mm, left) or "dyaw" (deg).
@@ -484,7 +483,7 @@ def effective_actions(db, form: Sequence[int], measure: str = "dx") -> Effective
     to the next state); this makes that reading a number: share_i = travel_i / sum(travel).
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase` or a path to one.
+        db: a :class:`qlab.formats.reward_db.RewardDatabase` or a path to one.
         form: posture ids of the cycle.
         measure: "dx", "dy" or "dyaw".
 
@@ -552,12 +551,12 @@ def learn_histories(
 ):
     """Learn runs on a database with the paper's parameters and take their form histories.
 
-    Run i uses child i of ``seed`` with :func:`lab.offline.learners.paper_defaults` for the database's
+    Run i uses child i of ``seed`` with the learning defaults of the database's
     robot (random action policy; caterpillar alpha 0.9, gamma 0.8, 10000 steps), evaluated
     every :data:`PAPER_EVERY` steps: the same runs as ``qlab learn DB --runs N --seed S``.
 
     Args:
-        db_path: reward database path (or a loaded :class:`lab.formats.reward_db.RewardDatabase`).
+        db_path: reward database path (or a loaded :class:`qlab.formats.reward_db.RewardDatabase`).
         runs: number of runs.
         seed: root seed.
         steps: learning steps per run (default: the paper's).
@@ -565,9 +564,9 @@ def learn_histories(
         every: as for :func:`form_history`.
 
     Returns:
-        (database, :class:`lab.offline.mdp.TabularMDP`, list of :class:`RunForms`).
+        (database, :class:`qlab.offline.mdp.TabularMDP`, list of :class:`RunForms`).
     """
-    from lab.offline.session import LearningSession
+    from qlab.offline.session import LearningSession
 
     runs = _check_count("runs", runs, 1)
     seed = _check_count("seed", seed, 0)
@@ -609,8 +608,7 @@ def forms_study(
         (:meth:`EffectiveActions.to_dict` of that form, measure dx) and ``optimum`` (``form``,
         ``mean``: the maximum mean cycle, Karp).
     """
-    from lab.offline.exact import max_mean_cycle
-    from lab.offline.learners import paper_defaults
+    from qlab.offline.exact import max_mean_cycle
 
     runs = 3 if quick else runs
     db, mdp, histories = learn_histories(db_path, runs, seed, steps=steps, until=until, every=every)
@@ -625,7 +623,7 @@ def forms_study(
         "robot": str(db.robot),
         "terrain": str(db.terrain),
         "seed": int(seed),
-        "steps": int(paper_defaults(db.robot)["steps"] if steps is None else steps),
+        "steps": int(db.learning.steps if steps is None else steps),
         "first_step": min(h.steps[0] for h in histories),
         "last_step": max(h.steps[-1] for h in histories),
         **summary,

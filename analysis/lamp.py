@@ -7,7 +7,7 @@ dict with the keys of the report's claims table (section, claim, paper, ours, ve
 Typical use (wall times measured on the 2-core machine, shared; a database passed in saves
 about 1-3 s per call)::
 
-    db = lab.tasks.lamp.backends.build_database(lab.tasks.lamp.scenarios.database_configurations())
+    db = qlab.tasks.lamp.backends.build_database(qlab.tasks.lamp.scenarios.database_configurations())
     fig_stage = learning_study(scenarios=300, db=db)      # Figs. 7-9 curves + goal rates, ~15 s
     learned = learning_study(scenarios=2000, db=db)       # policies for Figs. 4-5 and the GIF, ~20 s
     sweeps = {b: sweep_study(behaviour=b, seeds=20, db=db) for b in ("person", "light")}  # ~20 + ~35 s
@@ -25,8 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-
-from lab.paper import LAMP, LAMP_PARAMS
+from qlab.paper import LAMP, LAMP_PARAMS
 
 __all__ = [
     "learning_study",
@@ -51,8 +50,8 @@ TAG = LAMP.tag
 
 # ---------------------------------------------------------------------- compute
 def _database(seed: int):
-    from lab.tasks.lamp.backends import build_database
-    from lab.tasks.lamp.scenarios import database_configurations
+    from qlab.tasks.lamp.backends import build_database
+    from qlab.tasks.lamp.scenarios import database_configurations
 
     return build_database(database_configurations(), seed=seed)
 
@@ -66,14 +65,14 @@ def learning_study(
         method: "database" or "online".
         scenarios: learning scenarios per behaviour.
         seed: root seed.
-        db: a :class:`lab.tasks.lamp.backends.LampDatabase` (default: built here).
+        db: a :class:`qlab.tasks.lamp.backends.LampDatabase` (default: built here).
 
     Returns:
         {"method", "scenarios", "database_s", "behaviours": {name: LearningResult.to_dict() plus
         "goal_rate" and "random_goal_rate" (fractions of 25 starts, in the scene)}, "q": {name: Q}}.
         ``q`` holds numpy arrays (drop it before writing JSON).
     """
-    from lab.tasks.lamp.study import learn_behaviours
+    from qlab.tasks.lamp.study import learn_behaviours
 
     out = learn_behaviours(methods=(method,), scenarios=scenarios, seed=seed, db=db)
     return {
@@ -88,10 +87,10 @@ def learning_study(
 def methods_study(*, scenarios: int = 2000, seed: int = 0, db=None) -> dict:
     """The two ways side by side: on-line in PyBullet and from the lamp's database, same seed.
 
-    Returns :func:`lab.tasks.lamp.study.learn_behaviours`'s dict for both methods (per
+    Returns :func:`qlab.tasks.lamp.study.learn_behaviours`'s dict for both methods (per
     behaviour: both runs with their goal rates in the scene, and "comparison").
     """
-    from lab.tasks.lamp.study import learn_behaviours
+    from qlab.tasks.lamp.study import learn_behaviours
 
     return learn_behaviours(methods=("online", "database"), scenarios=scenarios, seed=seed, db=db)
 
@@ -101,9 +100,9 @@ def sweep_study(
 ) -> dict:
     """Fig. 10: scenarios to converge per learning rate (0.25, 0.5, 0.75, 1.0), on the lamp's database.
 
-    Returns :func:`lab.tasks.lamp.learning.sweep`'s dict.
+    Returns :func:`qlab.tasks.lamp.learning.sweep`'s dict.
     """
-    from lab.tasks.lamp.learning import sweep
+    from qlab.tasks.lamp.learning import sweep
 
     db = db if db is not None else _database(seed)
     return sweep(db, behaviour, seeds=seeds, max_scenarios=max_scenarios, seed=seed)
@@ -115,8 +114,8 @@ def lamp_gif(q_tables: Mapping[str, np.ndarray], path: str | Path, *, seed: int 
     Returns:
         {"gif": path, "ticks": [TickRecord dicts], "winners": {layer: ticks won}}.
     """
-    from lab.sim.replay import write_gif
-    from lab.tasks.lamp.demo import run_demo
+    from qlab.sim.replay import write_gif
+    from qlab.tasks.lamp.demo import run_demo
 
     records, frames = run_demo(q_tables, seed=seed, render=True)
     write_gif(frames, path, fps=4)

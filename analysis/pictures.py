@@ -2,7 +2,7 @@
 
 [Hara] draws each motion form as the robot in each posture of the cycle, the posture id
 written over each picture. This module draws the same from the URDF alone (no simulator): the
-joint angles of a posture (:meth:`lab.robots.RobotSpec.target_angles`, held joints included)
+joint angles of a posture (:meth:`qlab.robots.RobotSpec.target_angles`, held joints included)
 go through yourdfpy forward kinematics, and every box of every link's collision geometry is
 projected onto the view plane.
 
@@ -21,7 +21,7 @@ Views:
   links are unmarked, since height is invisible from above. Boxes are drawn bottom first, so
   a raised leg covers the hub's edge and a lowered one slips under it.
 
-Public API (robot: a name or :class:`lab.robots.RobotSpec`; lengths in mm):
+Public API (robot: a name or :class:`qlab.robots.RobotSpec`; lengths in mm):
 
 - ``default_view(robot) -> str``
 - ``posture_view(robot, posture_id, *, view=None, rest=True) -> PostureView``
@@ -41,9 +41,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
+from qlab.errors import QlabError
+from qlab.robots import RobotSpec, load_robot
 
 __all__ = [
     "VIEWS",
@@ -229,7 +228,7 @@ def posture_view(robot, posture_id: int, *, view: str | None = None, rest: bool 
     """Forward kinematics of one posture, projected for drawing (mm).
 
     Args:
-        robot: a robot name or :class:`lab.robots.RobotSpec`.
+        robot: a robot name or :class:`qlab.robots.RobotSpec`.
         posture_id: the posture (the project docs ids).
         view: "side" (x-z) or "top" (x-y); default :func:`default_view`.
         rest: side view only: set the robot down on z = 0 (module docstring); False draws the
@@ -361,9 +360,9 @@ def draw_form_strip(
     the posture it goes to (the last step closes the cycle), e.g. ``+26.3 mm -> 4``.
 
     Args:
-        robot: a robot name or :class:`lab.robots.RobotSpec`.
+        robot: a robot name or :class:`qlab.robots.RobotSpec`.
         form: posture ids of the cycle, in order.
-        travels: travel of each step (``unit``), e.g. from :func:`analysis.forms.form_travels`.
+        travels: travel of each step (``unit``), e.g. from :func:`qlab.analysis.forms.form_travels`.
         ax: matplotlib Axes; its aspect is set equal and its frame hidden.
         view: "side" or "top" (default :func:`default_view`).
         unit: unit written after each travel.
@@ -446,7 +445,7 @@ def form_strip_figure(
     title: str | None = None,
 ):
     """A figure sized for :func:`draw_form_strip` (about 1.9 inches per posture)."""
-    from analysis.style import new_figure
+    from qlab.analysis.style import new_figure
 
     n = len(tuple(form))
     spec = _spec(robot)

@@ -8,7 +8,7 @@ its eq. (4):
 
 with w = +0.5 and -0.5 (s = +1) aimed at 45 and 225 degrees. Here the same is done off-line on
 the shipped database and every learned form is replayed in PyBullet for 20 steps
-(:func:`lab.sim.replay.replay`); the direction reached is ``atan2(y, x)`` of the 20-step net
+(:func:`qlab.sim.replay.replay`); the direction reached is ``atan2(y, x)`` of the 20-step net
 displacement of the centre. The general **heading form** ``cos(theta) * rx + sin(theta) * ry``
 aims at any heading; eq. (4) is the special case theta = atan2(s sgn(w) (1 - |w|), w) up to a
 positive factor. w = 0 is rejected: sgn(0) = 0 makes eq. (4) all zero (pure y is the heading
@@ -68,11 +68,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
-from analysis.slopes import format_form, learn_form
-from analysis.style import LABELS
-from lab.errors import QlabError
-from lab.units import wrap_deg
+from qlab.analysis.slopes import format_form, learn_form
+from qlab.analysis.style import LABELS
+from qlab.errors import QlabError
+from qlab.units import wrap_deg
 
 __all__ = [
     "COMBINED",
@@ -158,7 +157,7 @@ def _effective(a: float, b: float, sx: float, sy: float) -> tuple[float, float]:
 
 
 def _read(db):
-    from lab.formats.reward_db import as_database
+    from qlab.formats.reward_db import as_database
 
     return as_database(db)
 
@@ -171,7 +170,7 @@ def _check_xy(db) -> tuple[float, float]:
 
 
 def _extra(db, a: float, b: float, source: str, label: str):
-    from lab.formats.reward_db import ExtraReward
+    from qlab.formats.reward_db import ExtraReward
 
     sx, sy = _check_xy(db)
     values = a * np.asarray(db.reward["rx"], dtype=np.float64) + b * np.asarray(db.reward["ry"], dtype=np.float64)
@@ -190,10 +189,10 @@ def _extra(db, a: float, b: float, source: str, label: str):
 
 
 def combine(db, w: float, sign: int = 1):
-    """The weighting rule ([Hara] eq. (4)) as an :class:`lab.formats.reward_db.ExtraReward`.
+    """The weighting rule ([Hara] eq. (4)) as an :class:`qlab.formats.reward_db.ExtraReward`.
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase` (or its path) with ``rx`` and ``ry``.
+        db: a :class:`qlab.formats.reward_db.RewardDatabase` (or its path) with ``rx`` and ``ry``.
         w: weight in [-1, 1], not 0.
         sign: s, +1 or -1.
 
@@ -209,7 +208,7 @@ def combine(db, w: float, sign: int = 1):
 
 
 def heading_reward(db, theta_deg: float):
-    """The heading form ``cos(theta)*rx + sin(theta)*ry`` as an :class:`lab.formats.reward_db.ExtraReward`."""
+    """The heading form ``cos(theta)*rx + sin(theta)*ry`` as an :class:`qlab.formats.reward_db.ExtraReward`."""
     db = _read(db)
     if isinstance(theta_deg, bool) or not isinstance(theta_deg, int | float | np.integer | np.floating):
         raise QlabError(f"heading must be a number of degrees, got {theta_deg!r}")
@@ -246,13 +245,13 @@ def write_database(
 ) -> Path:
     """Write a new database: the same samples (hence the same statistics) plus ``rewards``.
 
-    The writing is the format layer's (:func:`lab.formats.reward_db.write_derived`): it carries
+    The writing is the format layer's (:func:`qlab.formats.reward_db.write_derived`): it carries
     over the robot files, terrain and provenance and never touches the schema's attributes.
 
     Args:
-        db: the input :class:`lab.formats.reward_db.RewardDatabase` or its path (never modified).
+        db: the input :class:`qlab.formats.reward_db.RewardDatabase` or its path (never modified).
         out: the new file.
-        rewards: name -> :class:`lab.formats.reward_db.ExtraReward`; names must be new.
+        rewards: name -> :class:`qlab.formats.reward_db.ExtraReward`; names must be new.
         force: replace an existing ``out`` (never the input itself).
         provenance: JSON-able description of how the rewards were made, stored as the root attr
             ``derived`` together with the input's name, build time and seed.
@@ -260,7 +259,7 @@ def write_database(
     Returns:
         The path written (atomically and durably).
     """
-    from lab.formats import reward_db
+    from qlab.formats import reward_db
 
     return reward_db.write_derived(
         _read(db), out, rewards, force=force, provenance=provenance, tool="qlab-analyze combine"
@@ -272,7 +271,7 @@ def write_database(
 
 def _rotated(db, form: Sequence[int]) -> tuple[int, ...] | None:
     """The form turned by +90 degrees (starfish symmetry), rotated to start at its smallest id."""
-    from lab.sim.replay import database_robot  # the robot stored in the database, user robots too
+    from qlab.sim.replay import database_robot  # the robot stored in the database, user robots too
 
     robot, _ = database_robot(db)
     sym = next((s for s in robot.symmetries if s.displacement == ((0.0, -1.0), (1.0, 0.0))), None)
@@ -290,7 +289,7 @@ class _Replayer:
         self.db, self.steps, self.cache, self.seconds = db, steps, {}, 0.0
 
     def __call__(self, form: tuple[int, ...], along_deg: float):
-        from lab.sim.replay import replay
+        from qlab.sim.replay import replay
 
         key = (form, float(along_deg))
         if key not in self.cache:
@@ -352,7 +351,7 @@ def planar_study(
     """The starfish's +x and +y forms and the weighting rule's forms, learned and replayed.
 
     Args:
-        db_path: the starfish database (path or :class:`lab.formats.reward_db.RewardDatabase`).
+        db_path: the starfish database (path or :class:`qlab.formats.reward_db.RewardDatabase`).
         runs: learning runs per reward (the consensus form is replayed).
         seed: root seed (the same for every reward).
         steps: learning steps per run (default: the paper preset for the robot).
@@ -419,7 +418,7 @@ def heading_sweep(
     """Aim the heading form every ``step_deg`` degrees, learn, replay, and measure the direction.
 
     Args:
-        db_path: the starfish database (path or :class:`lab.formats.reward_db.RewardDatabase`).
+        db_path: the starfish database (path or :class:`qlab.formats.reward_db.RewardDatabase`).
         step_deg: spacing of the aimed headings (0, step, ... < 360), degrees.
         runs: learning runs per heading.
         seed: root seed.

@@ -8,7 +8,7 @@ uphill (the descending form even slipped back), the descending form best downhil
 
 Here every form is learned off-line from the shipped database of its terrain (the consensus
 form of the runs, as ``qlab learn`` reports it) and replayed in PyBullet on every terrain with
-:func:`lab.sim.replay.replay` (20 steps from a settled start in the form's first posture, each
+:func:`qlab.sim.replay.replay` (20 steps from a settled start in the form's first posture, each
 terrain's database's world settings, no rig noise). Travel is the net displacement of the
 centre along +x, i.e. along the slope: up it on "uphill", down it on "downhill". A terrain's own
 form "is the best there" when no other form's replayed travel on that terrain is larger (ties,
@@ -18,9 +18,9 @@ Data functions (plain dicts and frozen dataclasses, finite numbers, JSON-able):
 
 - ``learn_form(db, reward="rx", *, alpha=None, gamma=None, steps=None, runs=3, seed=0)
   -> LearnedForm``: the consensus motion form of ``runs`` Q-learning runs (random action
-  policy; None means the paper's value for the database's robot, ``lab.offline.learners.paper_defaults``)
+  policy; None means the database's robot's own default, its ``[learning]`` section)
   with the database's predicted travel per step and the exact optimum (maximum mean cycle).
-  Run i uses child i of ``seed`` (``lab.seeding.spawn``), exactly as ``qlab learn --seed``.
+  Run i uses child i of ``seed`` (``qlab.seeding.spawn``), exactly as ``qlab learn --seed``.
 - ``slopes_study(db_dir, *, runs=3, seed=0, steps=None, replay_steps=20, robot="caterpillar",
   terrains=("flat", "uphill", "downhill")) -> dict`` with keys ``robot``, ``terrains``,
   ``learning`` (alpha, gamma, steps, runs, seed, policy), ``forms`` (terrain -> LearnedForm
@@ -36,7 +36,7 @@ Plot function (takes axes, never shows):
 
 - ``plot_slopes(study, axes)``: one panel per replay terrain (``axes``: a sequence with one
   ``Axes`` per terrain), cumulative travel (mm) vs step, one line per learned form, coloured by
-  the terrain it was learned on (``analysis.style.TERRAIN_COLORS``); the best form's line is
+  the terrain it was learned on (``qlab.analysis.style.TERRAIN_COLORS``); the best form's line is
   thicker.
 """
 
@@ -49,10 +49,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-
-from analysis.style import LABELS, TERRAIN_COLORS
-from lab.errors import QlabError
-from lab.offline.evaluation import format_form
+from qlab.analysis.style import LABELS, TERRAIN_COLORS
+from qlab.errors import QlabError
+from qlab.offline.evaluation import format_form
 
 __all__ = [
     "FORM_TYPES",
@@ -123,7 +122,7 @@ class LearnedForm:
 
 
 def _read(db):
-    from lab.formats.reward_db import as_database
+    from qlab.formats.reward_db import as_database
 
     return as_database(db)
 
@@ -149,18 +148,18 @@ def learn_form(
     """Learn ``runs`` times off-line (random action policy) and return the consensus form.
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase` or its path.
+        db: a :class:`qlab.formats.reward_db.RewardDatabase` or its path.
         reward: the reward to learn on.
         alpha: learning rate (default: the paper's for the robot, 0.9).
         gamma: discount rate (default: the paper's, 0.8 caterpillar / 0.9 starfish).
-        steps: learning steps per run (default: the paper's preset, ``paper_defaults``).
+        steps: learning steps per run (default: the robot's, its ``[learning]`` section).
         runs: independent runs (run i uses child i of ``seed``).
         seed: root seed (>= 0).
 
     Returns:
         A :class:`LearnedForm`.
     """
-    from lab.offline.session import LearningSession
+    from qlab.offline.session import LearningSession
 
     db = _read(db)
     runs = _positive_int("runs", runs)
@@ -225,9 +224,9 @@ def slopes_study(
     Returns:
         The study as a JSON-able dict (see the module docstring for its keys).
     """
-    from lab.formats import reward_db
-    from lab.formats.catalog import shipped_dir
-    from lab.sim.replay import replay
+    from qlab.formats import reward_db
+    from qlab.formats.catalog import shipped_dir
+    from qlab.sim.replay import replay
 
     db_dir = Path(db_dir) if db_dir is not None else shipped_dir()
     if not db_dir.is_dir():

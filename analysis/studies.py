@@ -8,9 +8,9 @@ finite numbers (no None, no NaN) and a plot function taking an ``Axes``:
   and ``plot_alpha_box(study, ax)``. Ours, after [Lamp robot] 3.1 and Fig. 10 (which measured it
   on the lamp robot; qlab's lamp sweep is ``qlab lamp sweep``): learning steps until the
   perturbation of the accumulated Q table stays under a threshold 20 evaluation points in a
-  row (:func:`lab.offline.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
+  row (:func:`qlab.offline.evaluation.convergence_step`), for learning rates 0.25, 0.5, 0.75, 1.0, 20
   runs each (the same 20 seeds for every rate). Also the step from which the motion form
-  never changes again (:func:`lab.offline.evaluation.stable_step`), a threshold-free second measure.
+  never changes again (:func:`qlab.offline.evaluation.stable_step`), a threshold-free second measure.
 - ``learning_curves(db_path, runs=3, seed=0, *, steps=None, eval_every=100, quick=False)
   -> dict`` and ``plot_learning_curves(curves, ax)``. [Hara] Fig. 6 / 14: travel per step of
   the greedy motion form against the learning step, with the exact optimum.
@@ -29,7 +29,7 @@ Choices, stated once:
 - A run that never meets the criterion within the budget counts as the budget (a lower bound)
   in the statistics and is counted in ``censored``.
 
-The two-mode comparison on [Park 2004]'s grid world is :func:`lab.offline.gridworld.study`
+The two-mode comparison on [Park 2004]'s grid world is :func:`qlab.offline.gridworld.study`
 (``qlab gridworld``).
 
 Sizes: ``quick=True`` cuts the alpha study to 5 runs and the curves to 2 runs (each study then
@@ -43,8 +43,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = [
     "ALPHAS",
@@ -69,16 +68,16 @@ def _count(name: str, value, minimum: int = 1) -> int:
 
 
 def _mdp(db_path):
-    from lab.formats.reward_db import as_database
-    from lab.offline.mdp import TabularMDP
+    from qlab.formats.reward_db import as_database
+    from qlab.offline.mdp import TabularMDP
 
     db = as_database(db_path)
     return db, TabularMDP.from_database(db)
 
 
 def _q_star_form(mdp, gamma: float) -> tuple[tuple[int, ...], float]:
-    from lab.offline.evaluation import form_mean, greedy_actions, motion_form
-    from lab.offline.exact import value_iteration
+    from qlab.offline.evaluation import form_mean, greedy_actions, motion_form
+    from qlab.offline.exact import value_iteration
 
     g = greedy_actions(mdp, value_iteration(mdp, gamma))
     return motion_form(mdp, g), form_mean(mdp, g)
@@ -123,10 +122,10 @@ def alpha_study(
     """Steps to converge for each learning rate ([Lamp robot] 3.1 and Fig. 10).
 
     Args:
-        db_path: reward database path (or a loaded :class:`lab.formats.reward_db.RewardDatabase`).
+        db_path: reward database path (or a loaded :class:`qlab.formats.reward_db.RewardDatabase`).
         alphas: learning rates, each in (0, 1].
         runs: runs per rate; run i uses child i of ``seed`` for every rate.
-        seed: root seed (:func:`lab.seeding.spawn`).
+        seed: root seed (:func:`qlab.seeding.spawn`).
         gamma: discount rate ([Hara] 4.1: 0.8 for the caterpillar).
         policy: "random" (default, [Hara]) or "egreedy" ([Lamp robot] with ``epsilon``).
         epsilon: e-greedy exploration probability.
@@ -144,9 +143,9 @@ def alpha_study(
         "q_star_runs" (runs ending in Q*'s greedy form)}]}``; steps in learning steps, means in
         the database's unit per step.
     """
-    from lab.offline.evaluation import CONVERGENCE_WINDOW, DEFAULT_THRESHOLD, evaluate
-    from lab.offline.learners import LearnerConfig, learn
-    from lab.seeding import spawn
+    from qlab.offline.evaluation import CONVERGENCE_WINDOW, DEFAULT_THRESHOLD, evaluate
+    from qlab.offline.learners import LearnerConfig, learn
+    from qlab.seeding import spawn
 
     runs = QUICK_RUNS if quick else _count("runs", runs)
     steps = ALPHA_STEPS if steps is None else _count("steps", steps)
@@ -267,7 +266,7 @@ def learning_curves(
 ) -> dict:
     """Travel per step of the greedy form during learning ([Hara] Fig. 6 / 14).
 
-    The paper's parameters for the database's robot (:func:`lab.offline.learners.paper_defaults`,
+    The paper's parameters for the database's robot (the ``[learning]`` section of its stored description,
     random action policy); run i uses child i of ``seed``, as ``qlab learn`` does.
 
     Args:
@@ -284,7 +283,7 @@ def learning_curves(
         "final_mean", "converged_step" (-1: never)}], "optimum": {"form", "mean"} (maximum
         mean cycle, Karp), "q_star": {"form", "mean"} (greedy form of Q* at gamma)}``.
     """
-    from lab.offline.session import LearningSession
+    from qlab.offline.session import LearningSession
 
     runs = QUICK_CURVE_RUNS if quick else _count("runs", runs)
     seed = _count("seed", seed, 0)

@@ -41,8 +41,8 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     """
     import io
 
-    from lab.errors import QlabError
-    from lab.formats import h5io
+    from qlab.errors import QlabError
+    from qlab.formats import h5io
 
     path = Path(path)
     try:

@@ -26,13 +26,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from lab.build.adaptive import AdaptiveConfig, adaptive_build, bound_violations, physical_bound, replay_build
-from lab.build.builder import BuildConfig, build
-from lab.formats import reward_db
-from lab.formats.catalog import find_database
-from lab.offline.exact import karp
-from lab.robots import load_robot
+from qlab.build.adaptive import AdaptiveConfig, adaptive_build, bound_violations, physical_bound, replay_build
+from qlab.build.builder import BuildConfig, build
+from qlab.formats import reward_db
+from qlab.formats.catalog import find_database
+from qlab.offline.exact import karp
+from qlab.robots import load_robot
 
 SHIPPED = ("caterpillar-flat", "caterpillar-uphill", "caterpillar-downhill", "starfish-flat")
 

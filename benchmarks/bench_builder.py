@@ -21,10 +21,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from lab.build.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
-from lab.formats import reward_db
-from lab.sim.world import World
+from qlab.build.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
+from qlab.formats import reward_db
+from qlab.sim.world import World
 
 
 def raw_baseline(config: BuildConfig, steps_per_transition: np.ndarray, settle_steps: int) -> float:

@@ -16,9 +16,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from lab.build.builder import BuildConfig, NoiseConfig, RebasePolicy, build
-from lab.formats import reward_db
+from qlab.build.builder import BuildConfig, NoiseConfig, RebasePolicy, build
+from qlab.formats import reward_db
 
 VARIANTS = {
     "default (noise on)": {},

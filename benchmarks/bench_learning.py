@@ -3,7 +3,7 @@
 Starfish-sized problem (81 postures, 81 actions, T[s, a] = a), random-policy Q-learning
 ([Hara] eq. (1)), alpha 0.9, gamma 0.9, one core. Both loops draw the same random stream,
 and the benchmark checks that they produce the same Q table bit for bit on a common prefix.
-The compiled loop runs as built (ahead of time after ``python -m lab.offline.compiled``, else
+The compiled loop runs as built (ahead of time after ``python -m qlab.offline.compiled``, else
 numba JIT); ``QLAB_KERNELS=jit`` forces the JIT path.
 
     python benchmarks/bench_learning.py [--steps 50000000] [--python-steps 300000]
@@ -16,10 +16,9 @@ import platform
 import time
 
 import numpy as np
-
-from lab.offline import compiled
-from lab.offline.learners import LearnerConfig, learn, q_learning_python
-from lab.offline.mdp import TabularMDP
+from qlab.offline import compiled
+from qlab.offline.learners import LearnerConfig, learn, q_learning_python
+from qlab.offline.mdp import TabularMDP
 
 
 def starfish_sized(seed: int = 0) -> TabularMDP:

@@ -20,12 +20,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from lab.formats import reward_db
-from lab.offline.envs import DatabaseEnv, q_learning_env
-from lab.offline.evaluation import form_mean, greedy_actions, motion_form
-from lab.offline.learners import LearnerConfig, learn, paper_defaults
-from lab.sim.envs import OnlineEnv
+from qlab.formats import reward_db
+from qlab.offline.envs import DatabaseEnv, q_learning_env
+from qlab.offline.evaluation import form_mean, greedy_actions, motion_form
+from qlab.offline.learners import LearnerConfig, learn
+from qlab.sim.envs import OnlineEnv
 
 
 def main() -> None:
@@ -36,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
 
     db = reward_db.read(args.db)
-    d = paper_defaults(db.robot)
+    d = db.learning.as_dict()
     cfg = LearnerConfig(alpha=d["alpha"], gamma=d["gamma"], policy="random")
     denv = DatabaseEnv(db, "rx")
     mdp = denv.mdp

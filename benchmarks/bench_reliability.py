@@ -21,9 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from lab.build.builder import BuildConfig, Checkpoint, make_plan, repeat_tour
-from lab.formats import reward_db
+from qlab.build.builder import BuildConfig, Checkpoint, make_plan, repeat_tour
+from qlab.formats import reward_db
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -16,10 +16,9 @@ import json
 import time
 
 import numpy as np
-
-from lab.robots import load_robot
-from lab.seeding import make_rng
-from lab.sim.world import World, WorldConfig
+from qlab.robots import load_robot
+from qlab.seeding import make_rng
+from qlab.sim.world import World, WorldConfig
 
 
 def measure(robot, terrain, config, pairs):

@@ -48,10 +48,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
-from lab.terrains import Terrain, load_terrain
+from qlab.errors import QlabError
+from qlab.robots import RobotSpec, load_robot
+from qlab.terrains import Terrain, load_terrain
 
 RECORD_FORMAT = "qlab-calibration-record"
 RECORD_VERSION = 1
@@ -261,7 +260,7 @@ def current_values(robot: RobotSpec, terrain: Terrain, names) -> dict[str, float
 def _run_walk(args) -> list[tuple[int, int, float, float, float, int]]:
     """Worker: settle in walk[0] and execute the rest; (from, to, dx, dy, dyaw, flags) each."""
     robot, terrain, world_config, walk = args
-    from lab.sim.world import World
+    from qlab.sim.world import World
 
     out = []
     with World(robot, terrain, world_config) as w:
@@ -292,8 +291,8 @@ def measure_table(
         dict of (S, S) arrays "dx", "dy" (mm), "dyaw" (deg) (NaN where every repeat failed),
         "failed" (count of failed repeats) and "steps" of simulation.
     """
-    from lab.build.tours import random_euler_tour
-    from lab.seeding import spawn
+    from qlab.build.tours import random_euler_tour
+    from qlab.seeding import spawn
 
     S = robot.n_postures
     walks = []
@@ -338,7 +337,7 @@ def cycle_speed(dx: np.ndarray, cycle) -> float:
 
 def best_cycle(dx: np.ndarray) -> tuple[tuple[int, ...], float]:
     """The maximum mean cycle of a dx table (Karp): its postures and mm/step."""
-    from lab.offline.exact import karp
+    from qlab.offline.exact import karp
 
     S = dx.shape[0]
     ok = np.isfinite(dx)
@@ -437,7 +436,7 @@ def calibrate(
             parameters + 1).
         seed: seeds the design and every tour.
         workers: processes that execute transitions in parallel.
-        world_config: physics settings (default: :class:`lab.sim.world.WorldConfig`).
+        world_config: physics settings (default: :class:`qlab.sim.world.WorldConfig`).
         sensitivity_step: each parameter is moved by this fraction of its range either side of the
             fitted value for the sensitivity table (0 = no table).
         progress: optional callable ``progress(n_done, best_loss)`` after each evaluation.
@@ -447,10 +446,9 @@ def calibrate(
     Raises:
         QlabError: a budget too small for the design, unknown robot or terrain.
     """
+    from qlab.sim.world import WorldConfig
     from scipy.optimize import minimize
     from scipy.stats import qmc
-
-    from lab.sim.world import WorldConfig
 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
         raise QlabError(f"budget must be an integer >= 2 evaluations, got {budget!r}")
@@ -460,6 +458,11 @@ def calibrate(
     free = targets.free
     d = len(free)
     n_design = design if design is not None else max(d + 1, budget // 2)
+    if design is None and n_design > budget:
+        raise QlabError(
+            f"a budget of {budget} evaluations is too small for {d} free parameters: the design alone needs "
+            f"{d + 1}; give --budget {d + 1} or more (or a smaller --design)"
+        )
     if not 1 <= n_design <= budget:
         raise QlabError(f"design must be 1..budget ({budget}) points, got {n_design}")
     lo = np.array([f.low for f in free])
@@ -581,9 +584,9 @@ def sensitivity_study(targets: Targets, record: dict, *, step: float = 0.2, work
     The same rows as ``calibrate(..., sensitivity_step=step)`` writes into a record, for a record
     fitted without them (the table is an analysis of the fitted model, not part of the fit).
     """
-    from lab.robots import load_robot
-    from lab.sim.world import WorldConfig
-    from lab.terrains import load_terrain
+    from qlab.robots import load_robot
+    from qlab.sim.world import WorldConfig
+    from qlab.terrains import load_terrain
 
     robot, terrain = load_robot(targets.robot), load_terrain(targets.terrain)
     world_config = WorldConfig(**record["world"]) if record.get("world") else WorldConfig()
@@ -707,7 +710,7 @@ def optimum_stability(samples: np.ndarray, *, n_boot: int = 200, seed: int = 0) 
         the same cycle is the best), ``runner_up`` (the cycle most often best otherwise, or None)
         and ``n_boot``.
     """
-    from lab.seeding import make_rng
+    from qlab.seeding import make_rng
 
     x = np.asarray(samples, dtype=float)
     if x.ndim != 3 or x.shape[1] != x.shape[2] or x.shape[0] < 1:
@@ -748,7 +751,7 @@ def _nanmean(x: np.ndarray) -> np.ndarray:
 # ----- held-out predictions ---------------------------------------------------------------------
 def _rotation_correlations(db, symmetry: str) -> dict[str, float]:
     """Correlation of each transition's mean (dx, dy, dyaw) with its image's under a symmetry."""
-    from lab.robots import load_robot
+    from qlab.robots import load_robot
 
     spec = load_robot(db.robot)
     sym = spec.symmetry(symmetry)
@@ -779,8 +782,8 @@ def held_out_claims(databases: str | Path, *, n_boot: int = 200, seed: int = 0) 
         cycle, mm/step, bootstrap fraction it stays best, runner-up) and ``forms_by_terrain``
         (the 3 x 3 table: the optimum of each terrain, mm/step on every terrain).
     """
-    from lab.formats import reward_db
-    from lab.paper import HARA_RESULTS
+    from qlab.formats import reward_db
+    from qlab.paper import HARA_RESULTS
 
     folder = Path(databases)
     dbs = {}

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = ["parse_count"]
 

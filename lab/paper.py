@@ -1,9 +1,11 @@
 """The papers qlab reproduces, and their parameters: the one place defaults come from.
 
 Cite a paper in user-facing text by its :attr:`Paper.tag` (e.g. ``[Hara]``) or its full
-:attr:`Paper.citation`; never by a file name. Every default that a paper fixes (learning rates,
-discounts, step counts, trial counts, bins) is defined here with the section it comes from, and
-the learners, tasks, CLI and report read it from here.
+:attr:`Paper.citation`; never by a file name. Every number a paper gives (learning rates,
+discounts, step counts, trial counts, bins) is defined here with the section it comes from. The
+tasks and the report read them from here; a crawling robot's learning defaults are part of its
+description (``[learning]`` in its ``robot.toml``), which cites the paper and which a test holds
+equal to :data:`HARA_LEARNING`.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import MappingProxyType
 
-__all__ = ["Paper", "PAPERS", "HARA", "PARK", "LAMP", "cite", "learning_defaults", "LEARNING"]
+__all__ = ["Paper", "PAPERS", "HARA", "PARK", "LAMP", "cite", "HARA_LEARNING"]
 
 
 @dataclass(frozen=True)
@@ -71,27 +73,17 @@ def cite(key: str) -> str:
     return PAPERS[key].tag
 
 
-# Off-line Q-learning on reward databases, [Hara] 4.1 (caterpillar: 25 actions, random action
-# policy, alpha 0.9, gamma 0.8, 3 runs, converged around 5000 steps) and 5.1 (starfish: 81
-# actions, alpha 0.9, gamma 0.9). Step counts are qlab's ([Hara] gives 10000 for the caterpillar
-# and none for the starfish): enough for >= 95 % of runs to end on the greedy cycle of Q* (the
-# exact solution of the problem they learn) and for the convergence criterion to fire within the
-# budget. Measured over 40 runs (seeds 0 and 1) on the shipped databases of 14 Dec 2026: every
-# run ends on Q*'s cycle; the caterpillar converges (threshold 1e-4 per update) by a median of
-# 21100-26800 and at most 38200 steps, the starfish by a median of 470600-483400 and at most
-# 621400 steps (rewards rx and ry). The docs' learning page has the commands.
-LEARNING = MappingProxyType(
+# Off-line Q-learning on reward databases as [Hara] reports it: 4.1 (caterpillar: 25 actions,
+# random action policy, alpha 0.9, gamma 0.8, 3 runs, 10000 steps, converged around 5000 steps)
+# and 5.1 (starfish: 81 actions, alpha 0.9, gamma 0.9; no step count). The paper's words, for
+# the record and the report: a robot learns with the [learning] section of its own description
+# (qlab.robots.LearningDefaults), which cites these and a test holds equal to them.
+HARA_LEARNING = MappingProxyType(
     {
-        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "steps": 60000, "runs": 3}),
-        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 800000, "runs": 3}),
+        "caterpillar": MappingProxyType({"alpha": 0.9, "gamma": 0.8, "runs": 3, "steps": 10000}),
+        "starfish": MappingProxyType({"alpha": 0.9, "gamma": 0.9}),
     }
 )
-GENERIC_LEARNING = MappingProxyType({"alpha": 0.9, "gamma": 0.9, "steps": 10000, "runs": 3})
-
-
-def learning_defaults(robot: str) -> dict:
-    """alpha, gamma, steps and runs of [Hara] for ``robot`` (generic values for other robots)."""
-    return dict(LEARNING.get(robot, GENERIC_LEARNING))
 
 
 # The convergence criterion of [Lamp robot] 3.1: the perturbation of the accumulated Q table

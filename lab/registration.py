@@ -1,8 +1,16 @@
-"""Gymnasium ids of qlab, registered through the ``gymnasium.envs`` entry point.
+"""Gymnasium ids of qlab, registered by ``import qlab``.
 
-After ``pip install qlab``, ``gym.make("qlab/CaterpillarFlat-v0")`` works with no import and no
-argument: Gymnasium calls :func:`register_envs` when it loads its plugins. Nothing here imports
-PyBullet; the on-line environments load it when they are made.
+Either import qlab first, or name the module in the id as Gymnasium allows::
+
+    import gymnasium as gym
+    import qlab  # registers the ids
+    env = gym.make("qlab/CaterpillarFlat-v0", render_mode="rgb_array")
+
+    env = gym.make("qlab:qlab/CaterpillarFlat-v0")  # Gymnasium imports qlab itself
+
+Nothing here imports PyBullet; the environments load it when they are made. Every id renders
+(``render_mode="rgb_array"``): a database id draws the robot in its current posture from the robot
+description stored in the database.
 
 Ids:
     ``qlab/<Robot><Terrain>-v0``: the off-line environment of a shipped database (``db=`` takes
@@ -29,21 +37,21 @@ SHIPPED = {
 }
 # The other papers' tasks: id -> (entry point, kwargs, max_episode_steps).
 EXTRA: dict[str, tuple[str, dict, int | None]] = {
-    "qlab/Balance-v0": ("lab.tasks.balance.env:BalanceEnv", {}, None),  # a trial ends itself after 200 ticks (4 s)
-    "qlab/Lamp-v0": ("lab.tasks.lamp.env:LampEnv", {}, 400),
+    "qlab/Balance-v0": ("qlab.tasks.balance.env:BalanceEnv", {}, None),  # a trial ends itself after 200 ticks (4 s)
+    "qlab/Lamp-v0": ("qlab.tasks.lamp.env:LampEnv", {}, 400),
 }
 
 
 def _ids() -> dict[str, tuple[str, dict, int | None]]:
     ids: dict[str, tuple[str, dict, int | None]] = {
-        "qlab/Database-v0": ("lab.offline.envs:DatabaseEnv", {}, EPISODE_STEPS),
-        "qlab/Online-v0": ("lab.sim.envs:OnlineEnv", {}, ONLINE_EPISODE_STEPS),
+        "qlab/Database-v0": ("qlab.sim.envs:DatabaseEnv", {}, EPISODE_STEPS),
+        "qlab/Online-v0": ("qlab.sim.envs:OnlineEnv", {}, ONLINE_EPISODE_STEPS),
     }
     for name, (robot, terrain) in SHIPPED.items():
         db = f"{robot}-{terrain}"
-        ids[f"qlab/{name}-v0"] = ("lab.offline.envs:DatabaseEnv", {"db": db}, EPISODE_STEPS)
+        ids[f"qlab/{name}-v0"] = ("qlab.sim.envs:DatabaseEnv", {"db": db}, EPISODE_STEPS)
         ids[f"qlab/{name}Online-v0"] = (
-            "lab.sim.envs:OnlineEnv",
+            "qlab.sim.envs:OnlineEnv",
             {"robot": robot, "terrain": terrain, "db": db},
             ONLINE_EPISODE_STEPS,
         )
@@ -55,7 +63,7 @@ ENV_IDS = tuple(_ids())
 
 
 def register_envs() -> None:
-    """Register every qlab id with Gymnasium (idempotent; the ``gymnasium.envs`` entry point)."""
+    """Register every qlab id with Gymnasium (idempotent; ``import qlab`` calls it)."""
     import gymnasium as gym
 
     for env_id, (entry, kwargs, steps) in _ids().items():

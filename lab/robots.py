@@ -19,12 +19,11 @@ import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import cached_property
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
+from qlab.packaged import robots_dir
 
 DESCRIPTION_FILE = "robot.toml"
 NAME_PATTERN = re.compile(r"[a-z0-9_-]+")  # robot names are identifiers (file names, database names)
@@ -38,13 +37,20 @@ def _is_number(v) -> bool:
 
 
 def _builtin_root() -> Path:
-    return Path(str(resources.files("urdf")))
+    return robots_dir()
+
+
+def _builtin_folders() -> dict[str, Path]:
+    """Robot name (its folder's name) -> folder, for every folder under ``urdf/`` with a robot.toml."""
+    out: dict[str, Path] = {}
+    for p in sorted(_builtin_root().rglob(DESCRIPTION_FILE)):
+        out.setdefault(p.parent.name, p.parent)
+    return out
 
 
 def builtin_robots() -> list[str]:
-    """Names of the robots that ship with qlab (folders of ``urdf/`` with a robot.toml)."""
-    root = _builtin_root()
-    return sorted(p.parent.name for p in root.glob(f"*/{DESCRIPTION_FILE}"))
+    """Names of the robots that ship with qlab: every folder under ``urdf/`` holding a robot.toml, at any depth."""
+    return sorted(_builtin_folders())
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,63 @@ class ServoSpec:
 
 
 @dataclass(frozen=True)
+class LearningDefaults:
+    """How a robot learns by default: the ``[learning]`` section of its ``robot.toml``.
+
+    Every database built from the robot stores its description, so the defaults travel with it
+    and a renamed copy of a robot learns like the original. A description without the section
+    gets these generic values.
+
+    Attributes:
+        alpha: learning rate in (0, 1].
+        gamma: discount rate in [0, 1).
+        steps: learning steps (updates) per run.
+        runs: independent runs.
+        source: where the numbers come from (a paper's section, or a measurement), for the record.
+    """
+
+    alpha: float = 0.9
+    gamma: float = 0.9
+    steps: int = 10_000
+    runs: int = 3
+    source: str = "qlab's generic defaults (the robot's description has no [learning] section)"
+
+    def __post_init__(self):
+        if not (_is_number(self.alpha) and 0 < self.alpha <= 1):
+            raise QlabError(f"learning.alpha must lie in (0, 1], got {self.alpha!r}")
+        if not (_is_number(self.gamma) and 0 <= self.gamma < 1):
+            raise QlabError(f"learning.gamma must lie in [0, 1), got {self.gamma!r}")
+        for key, hi in (("steps", MAX_LEARNING_STEPS), ("runs", MAX_LEARNING_RUNS)):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= hi):
+                raise QlabError(f"learning.{key} must be an integer in [1, {hi:,}], got {v!r}")
+
+    def as_dict(self) -> dict:
+        """alpha, gamma, steps and runs."""
+        return {"alpha": self.alpha, "gamma": self.gamma, "steps": self.steps, "runs": self.runs}
+
+
+MAX_LEARNING_STEPS = 100_000_000  # the learning session's limits
+MAX_LEARNING_RUNS = 10_000
+
+
+def learning_from_toml(text: str | bytes, where: str = DESCRIPTION_FILE) -> LearningDefaults:
+    """The :class:`LearningDefaults` of a robot.toml's text (generic values without a ``[learning]`` section)."""
+    try:
+        d = tomllib.loads(text.decode() if isinstance(text, bytes) else text)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise QlabError(f"{where}: not valid TOML: {exc}") from None
+    return _learning(d.get("learning"), where)
+
+
+def _learning(section, where: str) -> LearningDefaults:
+    if section is None:
+        return LearningDefaults()
+    _checked(section, _LEARNING_KEYS, where, "learning")
+    return LearningDefaults(**{k: (float(v) if k in ("alpha", "gamma") else v) for k, v in section.items()})
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """A validated robot: where its URDF is and how qlab drives it."""
 
@@ -154,6 +217,7 @@ class RobotSpec:
     link_names: tuple[str, ...] = field(default=())
     measured_point: str = MEASURED_POINT_COM  # "com" (centre of mass) or a link whose origin is tracked
     calibration: Path | None = None  # the calibration record the servo numbers come from, if any
+    learning: LearningDefaults = field(default_factory=LearningDefaults)  # the [learning] section
 
     # ----- posture ids (docs/postures.md) --------------------------------------------------
     @property
@@ -266,9 +330,9 @@ def _resolve(name_or_path: str | Path) -> Path:
         return p / DESCRIPTION_FILE
     text = str(name_or_path)
     if NAME_PATTERN.fullmatch(text):
-        builtin = _builtin_root() / text / DESCRIPTION_FILE
-        if builtin.is_file():
-            return builtin
+        folder = _builtin_folders().get(text)
+        if folder is not None:
+            return folder / DESCRIPTION_FILE
     if p.suffix == ".toml" or p.exists() or "/" in text:
         raise QlabError(f"no robot description at {text}: expected a robot.toml file or a folder holding one")
     raise QlabError(f"unknown robot {text!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)")
@@ -286,6 +350,14 @@ _TOP_KEYS = {
     "joints": ("list", True),
     "postures": ("table", True),
     "symmetries": ("list", False),
+    "learning": ("table", False),
+}
+_LEARNING_KEYS = {
+    "alpha": ("num", True),
+    "gamma": ("num", True),
+    "steps": ("int", True),
+    "runs": ("int", False),
+    "source": ("str", False),
 }
 _SERVO_KEYS = {
     "stall_torque_nm": ("num", True),
@@ -565,6 +637,7 @@ def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
         link_names=tuple(links),
         measured_point=point,
         calibration=calibration,
+        learning=_learning(d.get("learning"), where),
     )
     home = spec.check_posture(post_d.get("home", 0))
     syms = tuple(_symmetry(spec, sd, where, k) for k, sd in enumerate(d.get("symmetries", [])))

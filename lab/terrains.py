@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 SURFACE_KEYS = (
     "lateral_friction",
@@ -71,7 +71,7 @@ class Terrain:
 
 def _load_table(path: Path | None = None) -> dict:
     if path is None:
-        with resources.files("lab").joinpath("data/terrains.toml").open("rb") as fh:
+        with resources.files("qlab").joinpath("data/terrains.toml").open("rb") as fh:
             return tomllib.load(fh)
     try:
         with open(path, "rb") as fh:

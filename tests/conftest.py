@@ -13,7 +13,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_cli(*args, prog: str = "lab.cli", timeout: float = 300, cwd=None, env=None) -> subprocess.CompletedProcess:
+def run_cli(*args, prog: str = "qlab.cli", timeout: float = 300, cwd=None, env=None) -> subprocess.CompletedProcess:
     """Run ``python -m <prog> args...`` in a subprocess and capture its output (``env`` adds variables)."""
     return subprocess.run(
         [sys.executable, "-m", prog, *map(str, args)],
@@ -97,7 +97,7 @@ def tiny_db(tmp_path_factory) -> Path:
     81 transitions in PyBullet, one worker (about 3 s). Shared by the session's tests: copy it
     before damaging it.
     """
-    from lab.build.builder import BuildConfig, NoiseConfig, build
+    from qlab.build.builder import BuildConfig, NoiseConfig, build
 
     root = tmp_path_factory.mktemp("tiny_db")
     robot = root / "inchworm"
@@ -131,8 +131,8 @@ def synthetic_samples(n_grid=5, n_joints=2, repeats=2, seed=0, planted=(2, 14, 2
 
 
 def write_samples(path, postures, samples, robot="caterpillar"):
-    """Write given samples as a flat-terrain database with lab.formats.reward_db.write; its path."""
-    from lab.formats import reward_db
+    """Write given samples as a flat-terrain database with qlab.formats.reward_db.write; its path."""
+    from qlab.formats import reward_db
 
     return reward_db.write(
         path,
@@ -157,7 +157,7 @@ def random_mdp(n_s=6, n_a=3, seed=0):
     nxt = rng.integers(0, n_s, (n_s, n_a))
     nxt[:, 0] = (np.arange(n_s) + 1) % n_s
     r = rng.uniform(-1, 1, (n_s, n_a))
-    from lab.offline.mdp import TabularMDP
+    from qlab.offline.mdp import TabularMDP
 
     return TabularMDP(
         next_state=nxt,
@@ -173,7 +173,7 @@ def random_mdp(n_s=6, n_a=3, seed=0):
 def robot_mdp(n=25, seed=1):
     """A 25-posture target-posture MDP with random rewards (physical travel 5x the reward, mm)."""
     rng = np.random.default_rng(seed)
-    from lab.offline.mdp import TabularMDP
+    from qlab.offline.mdp import TabularMDP
 
     r = rng.uniform(-1, 1, (n, n))
     return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from qlab import calibration as C
+from qlab.errors import QlabError
+from qlab.robots import load_robot
+from qlab.terrains import load_terrain
 
-from lab import calibration as C
-from lab.errors import QlabError
-from lab.robots import load_robot
-from lab.terrains import load_terrain
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 TARGETS = REPO / "urdf" / "caterpillar" / "targets.toml"

@@ -1,11 +1,10 @@
-"""The one parser of user counts (lab.checks)."""
+"""The one parser of user counts (qlab.checks)."""
 
 from __future__ import annotations
 
 import pytest
-
-from lab.checks import parse_count
-from lab.errors import QlabError
+from qlab.checks import parse_count
+from qlab.errors import QlabError
 
 
 def test_parse_count():

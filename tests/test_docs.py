@@ -25,7 +25,21 @@ def test_tutorial_code_runs(tmp_path, monkeypatch, capsys):
     assert "learned form" in out
 
 
-def test_cli_reference_is_generated_from_the_parsers():
-    from analysis.cli.reference import render
+def test_readme_python_runs(tmp_path, monkeypatch, capsys):
+    """The README's Python, block by block in one namespace, from an empty directory."""
+    monkeypatch.chdir(tmp_path)
+    blocks = _blocks((REPO / "README.md").read_text())
+    assert len(blocks) >= 2
+    namespace: dict = {}
+    for code in blocks:
+        exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - the docs' own code
+    assert namespace["frame"].ndim == 3 and namespace["frame"].dtype.name == "uint8"
+    assert namespace["df"].shape[0] == 625
 
-    assert (REPO / "docs" / "cli.md").read_text() == render(), "run: python -m analysis.cli.reference > docs/cli.md"
+
+def test_cli_reference_is_generated_from_the_parsers():
+    from qlab.analysis.cli.reference import render
+
+    assert (REPO / "docs" / "cli.md").read_text() == render(), (
+        "run: python -m qlab.analysis.cli.reference > docs/cli.md"
+    )

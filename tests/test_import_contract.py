@@ -1,11 +1,13 @@
-"""The wings of ``lab`` by what they may import, checked on the source (an AST walk).
+"""The wings of ``qlab`` by what they may import, checked on the source (an AST walk).
 
-- ``lab.offline`` and ``lab.formats`` never import pybullet, ``lab.sim``, ``lab.tasks`` or
-  ``lab.build`` (the off-line side runs without a simulator);
-- only ``lab.sim`` and ``lab.tasks`` import pybullet;
-- ``lab`` never imports ``analysis``; nothing imports ``benchmarks``.
+- ``qlab.offline`` and ``qlab.formats`` never import pybullet, ``qlab.sim``, ``qlab.tasks`` or
+  ``qlab.build`` (the off-line side runs without a simulator);
+- only ``qlab.sim`` and ``qlab.tasks`` import pybullet;
+- the lab (``lab/``) never imports ``qlab.analysis``; nothing imports ``benchmarks``.
 
 Every import counts, including ones inside functions: a lazy import is still a dependency.
+Source folders map to module names as the package installs them: ``lab/`` is ``qlab``,
+``analysis/`` is ``qlab.analysis``.
 """
 
 from __future__ import annotations
@@ -17,12 +19,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("lab", "analysis")
+FOLDER_MODULE = {"lab": "qlab", "analysis": "qlab.analysis"}
 
 
 def imported_modules(path: Path, root: Path = ROOT) -> list[str]:
     """Every module an import statement in ``path`` names (absolute and resolved relative)."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    package = ".".join(_module(path, root).split(".")[:-1])
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -39,7 +42,10 @@ def imported_modules(path: Path, root: Path = ROOT) -> list[str]:
 
 
 def _module(path: Path, root: Path = ROOT) -> str:
-    return ".".join(path.relative_to(root).with_suffix("").parts)
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts and parts[0] in FOLDER_MODULE:
+        parts[0] = FOLDER_MODULE[parts[0]]
+    return ".".join(parts)
 
 
 def _sources():
@@ -53,11 +59,13 @@ def _starts(name: str, prefix: str) -> bool:
 
 RULES = [
     # (modules the rule applies to, forbidden import prefixes)
-    (("lab.offline", "lab.formats"), ("pybullet", "pybullet_utils", "lab.sim", "lab.tasks", "lab.build", "analysis")),
-    (("lab",), ("analysis", "benchmarks")),
-    (("analysis",), ("benchmarks",)),
+    (
+        ("qlab.offline", "qlab.formats"),
+        ("pybullet", "pybullet_utils", "qlab.sim", "qlab.tasks", "qlab.build", "qlab.analysis"),
+    ),
+    (("qlab.analysis",), ("benchmarks",)),
 ]
-PYBULLET_ALLOWED = ("lab.sim", "lab.tasks")
+PYBULLET_ALLOWED = ("qlab.sim", "qlab.tasks")
 
 
 def violations(sources, root: Path = ROOT) -> list[str]:
@@ -66,6 +74,10 @@ def violations(sources, root: Path = ROOT) -> list[str]:
     for path in sources:
         mod = _module(path, root)
         names = imported_modules(path, root)
+        if not _starts(mod, "qlab.analysis") and any(
+            _starts(n, "qlab.analysis") or _starts(n, "benchmarks") for n in names
+        ):
+            bad += [f"{mod} imports {n}" for n in names if _starts(n, "qlab.analysis") or _starts(n, "benchmarks")]
         for scopes, forbidden in RULES:
             if any(_starts(mod, s) for s in scopes):
                 bad += [f"{mod} imports {n}" for n in names if any(_starts(n, f) for f in forbidden)]
@@ -82,9 +94,9 @@ def test_wings_keep_their_import_rights():
     ("where", "line"),
     [
         ("lab/offline/mdp.py", "import pybullet"),
-        ("lab/formats/reward_db.py", "from lab.sim.world import World"),
+        ("lab/formats/reward_db.py", "from qlab.sim.world import World"),
         ("lab/offline/learners.py", "def f():\n    import pybullet_utils.bullet_client\n"),
-        ("lab/robots.py", "import analysis.forms"),
+        ("lab/robots.py", "import qlab.analysis.forms"),
         ("analysis/forms.py", "import benchmarks.bench_learning"),
     ],
 )

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.offline.evaluation import form_mean, greedy_actions, motion_form
+from qlab.offline.exact import convergence_ratio, karp, max_mean_cycle, value_iteration
+from qlab.offline.gridworld import LAYOUT, gridworld, parse_layout
+from qlab.offline.mdp import TabularMDP
 
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.offline.evaluation import form_mean, greedy_actions, motion_form
-from lab.offline.exact import convergence_ratio, karp, max_mean_cycle, value_iteration
-from lab.offline.gridworld import LAYOUT, gridworld, parse_layout
-from lab.offline.mdp import TabularMDP
 from tests.conftest import random_mdp, robot_mdp, write_synthetic
 
 
@@ -197,11 +197,9 @@ def _q_from_v(arrays, v, gamma):
 def test_pymdptoolbox_policy_iteration_gives_qlabs_q_star(path, reward, sparse):
     import mdptoolbox.mdp as mdptoolbox  # pymdptoolbox, in the test extra
 
-    from lab.offline.learners import paper_defaults
-
     db = reward_db.read(path)
     mdp = TabularMDP.from_database(db, reward)
-    gamma = paper_defaults(db.robot)["gamma"]
+    gamma = db.learning.gamma
     arrays = mdp.to_arrays(sparse=sparse)
     pi = mdptoolbox.PolicyIteration(arrays.by_action(), arrays.R, gamma, eval_type=0)
     pi.run()

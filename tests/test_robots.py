@@ -10,15 +10,19 @@ import pytest
 import yourdfpy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from lab.errors import QlabError
-from lab.robots import builtin_robots, load_robot
+from qlab.errors import QlabError
+from qlab.robots import builtin_robots, load_robot
 
 ROBOTS = builtin_robots()
 
 
 def test_builtin_robots_listed():
-    assert ROBOTS == ["caterpillar", "starfish"]
+    """Every folder under urdf/ with a robot.toml is a robot by its folder's name, at any depth."""
+    from qlab.packaged import robots_dir
+
+    folders = sorted(p.parent.name for p in robots_dir().rglob("robot.toml"))
+    assert ROBOTS == folders
+    assert {"caterpillar", "starfish", "caterpillar6", "starfish-module-legs"} <= set(ROBOTS)
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -129,7 +133,7 @@ def test_user_robot_needs_no_code(user_robot_dir):
 
 
 def test_unknown_robot_lists_valid():
-    with pytest.raises(QlabError, match="caterpillar, starfish"):
+    with pytest.raises(QlabError, match="caterpillar, caterpillar6, starfish"):
         load_robot("snake")
 
 
@@ -351,3 +355,31 @@ def test_robot_name_is_checked_when_the_robot_loads():
     for bad in ("Caterpillar", "cat pillar", "../urdf/caterpillar", "caterpillar;rm"):
         with pytest.raises(QlabError):
             load_robot(bad)
+
+
+def test_shipped_learning_defaults_are_the_papers():
+    """The caterpillar's and the starfish's [learning] carry [Hara]'s rates (the paper's numbers, defined once)."""
+    from qlab.paper import HARA_LEARNING
+
+    for robot, given in HARA_LEARNING.items():
+        mine = load_robot(robot).learning.as_dict()
+        for key, value in given.items():
+            if key != "steps":  # [Hara]'s 10000 steps: qlab measured that more are needed (docs/learning.md)
+                assert mine[key] == value, (robot, key)
+
+
+@pytest.mark.parametrize(
+    ("section", "fragment"),
+    [
+        ("alpha = 0.0\ngamma = 0.8\nsteps = 10", "learning.alpha"),
+        ("alpha = 0.9\ngamma = 1.0\nsteps = 10", "learning.gamma"),
+        ("alpha = 0.9\ngamma = 0.8\nsteps = 0", "learning.steps"),
+        ("alpha = 0.9\ngamma = 0.8", "missing key learning.'steps'"),
+        ("alpha = 0.9\ngamma = 0.8\nsteps = 10\nepsilon = 0.1", "unknown key learning.'epsilon'"),
+    ],
+)
+def test_bad_learning_section_is_one_line(user_robot_dir, section, fragment):
+    toml = user_robot_dir / "robot.toml"
+    toml.write_text(toml.read_text() + f"\n[learning]\n{section}\n")
+    with pytest.raises(QlabError, match=re.escape(fragment)):
+        load_robot(toml)

@@ -1,7 +1,7 @@
 """The ``qlab-analyze`` command: one verb per module in this package.
 
 Each verb module defines ``register(subparsers)`` (adds its parser, sets ``func``); user errors
-are :class:`lab.errors.QlabError` and become one line on stderr, exactly as for ``qlab``.
+are :class:`qlab.errors.QlabError` and become one line on stderr, exactly as for ``qlab``.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lab import __version__
-from lab.cli import _Parser, guarded, register_verbs
+from qlab import __version__
+from qlab.cli import _Parser, guarded, register_verbs
 
 VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
 
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
         "The main job: qlab-analyze reproduce --out report/",
     )
     parser.add_argument("--version", action="version", version=f"qlab-analyze {__version__}")
-    register_verbs(parser, "analysis.cli", VERB_MODULES)
+    register_verbs(parser, "qlab.analysis.cli", VERB_MODULES)
     return parser
 
 

@@ -6,8 +6,8 @@ import argparse
 import json
 import math
 
-from lab.cli import args as A
-from lab.errors import QlabError
+from qlab.cli import args as A
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 examples:
@@ -50,8 +50,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from analysis.planar import aimed_direction, check_sign, check_weight, combine, heading_reward, write_database
-    from lab.formats import reward_db
+    from qlab.analysis.planar import aimed_direction, check_sign, check_weight, combine, heading_reward, write_database
+    from qlab.formats import reward_db
 
     if args.w is not None:
         w, s = check_weight(args.w), check_sign(args.sign)  # validate before touching any file

@@ -7,7 +7,8 @@ import json
 import math
 from pathlib import Path
 
-from lab.errors import QlabError
+from qlab.cli import args as A
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 example:
@@ -53,7 +54,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "source", metavar="SOURCE", help="results file (qlab learn --out), or a reward database by name or path"
     )
-    p.add_argument("--db", help="reward database of a results file (for effective actions and pictures)")
+    p.add_argument(
+        "--db", type=A.database, help="reward database of a results file (for effective actions and pictures)"
+    )
     p.add_argument("--until", type=int, help="last learning step to read ([Hara]: 5000; default: all)")
     p.add_argument("--every", type=int, help="read every this many steps (default: every recorded point)")
     p.add_argument("--order", choices=("run", "step"), default="run", help="naming order (default run)")
@@ -104,10 +107,10 @@ def _find_db(results_path: Path, name: str) -> Path | None:
 
 def run(args) -> int:
     """Read or learn the runs, analyse their motion forms, print and save."""
-    from analysis import forms as F
-    from lab.formats import reward_db
-    from lab.formats.results import FORMAT as RESULTS_FORMAT
-    from lab.formats.results import read_results
+    from qlab.analysis import forms as F
+    from qlab.formats import reward_db
+    from qlab.formats.results import FORMAT as RESULTS_FORMAT
+    from qlab.formats.results import read_results
 
     for name in ("until", "every", "runs", "steps", "top"):
         v = getattr(args, name)
@@ -119,9 +122,9 @@ def run(args) -> int:
         raise QlabError(f"--run must be >= 0, got {args.run}")
     src = Path(args.source)
     if not src.is_file():
-        from lab.formats.catalog import find_database
+        from qlab.formats.catalog import find_database
 
-        src = find_database(args.source)  # a database by name
+        src = find_database(args.source, db_dir=args.db_dir)  # a database by name
     fmt = _file_format(src)
     db = None
     if fmt == reward_db.FORMAT:
@@ -176,7 +179,7 @@ def run(args) -> int:
     _check_finite(out)
     if args.out:
         path = Path(args.out) / "forms.json"
-        from lab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
+        from qlab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
 
         write_bytes_atomic(path, json.dumps(out, indent=1).encode(), suffix=".json")
         figures.append(path)
@@ -189,7 +192,7 @@ def run(args) -> int:
 
 def _matches(db, res, measure: str) -> bool:
     """Whether every run's final form has, in ``db``, the travel per step the results file recorded."""
-    from analysis.forms import form_travels
+    from qlab.analysis.forms import form_travels
 
     try:
         for rec in res.runs:
@@ -203,7 +206,7 @@ def _matches(db, res, measure: str) -> bool:
 
 def _measure(mdp_name: str) -> str:
     reward = mdp_name.rsplit(":", 1)[-1] if ":" in mdp_name else "rx"
-    from lab.units import REWARD_MEASURE
+    from qlab.units import REWARD_MEASURE
 
     return REWARD_MEASURE.get(reward, "dx")
 
@@ -220,8 +223,8 @@ def _check_finite(obj) -> None:
 
 
 def _figures(out: Path, histories, names, stats, run_index, db, form, effective) -> list[Path]:
-    from analysis import forms as F
-    from analysis.style import new_figure, save_figure
+    from qlab.analysis import forms as F
+    from qlab.analysis.style import new_figure, save_figure
 
     if out.exists() and not out.is_dir():
         raise QlabError(f"--out {out} is a file, not a folder")
@@ -240,7 +243,7 @@ def _figures(out: Path, histories, names, stats, run_index, db, form, effective)
     F.plot_form_frequency(stats, ax, top=top)
     paths.append(save_figure(fig, out / "forms-frequency.png"))
     if db is not None and effective is not None:
-        from analysis.pictures import form_strip_figure
+        from qlab.analysis.pictures import form_strip_figure
 
         travels = [t.travel for t in effective.transitions]
         eff = effective.effective_transition
@@ -250,7 +253,7 @@ def _figures(out: Path, histories, names, stats, run_index, db, form, effective)
             f"{db.robot} {db.terrain}, {label}{F.format_form(form)} ({effective.mean:.1f} {effective.unit}/step); "
             f"effective action {eff.source}\u2192{eff.target} ({100 * eff.share:.0f}%)"
         )
-        from lab.sim.replay import database_robot  # the robot stored in the database, user robots too
+        from qlab.sim.replay import database_robot  # the robot stored in the database, user robots too
 
         fig = form_strip_figure(database_robot(db)[0], form, travels, unit=effective.unit, title=title)
         paths.append(save_figure(fig, out / "forms-strip.png"))
@@ -258,7 +261,7 @@ def _figures(out: Path, histories, names, stats, run_index, db, form, effective)
 
 
 def _print(src, mdp_name, unit, histories, names, stats, args, form, effective, figures) -> None:
-    from analysis.forms import format_form
+    from qlab.analysis.forms import format_form
 
     first, last = histories[0].steps[0], max(h.steps[-1] for h in histories)
     n_pts = sum(len(h.steps) for h in histories)

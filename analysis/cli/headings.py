@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from lab.cli import args as A
+from qlab.cli import args as A
 
 EXAMPLE = """\
 examples:
@@ -49,11 +49,11 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
-    from analysis.slopes import format_form
-    from analysis.style import new_figure, save_figure
-    from lab.errors import QlabError
-    from lab.formats import reward_db
+    from qlab.analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
+    from qlab.analysis.slopes import format_form
+    from qlab.analysis.style import new_figure, save_figure
+    from qlab.errors import QlabError
+    from qlab.formats import reward_db
 
     if args.polar and args.no_sweep:
         raise QlabError("--polar needs the sweep: drop --no-sweep")

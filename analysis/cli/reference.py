@@ -1,6 +1,6 @@
 """The command reference (docs/cli.md), generated from the parsers.
 
-Regenerate with ``python -m analysis.cli.reference > docs/cli.md``.
+Regenerate with ``python -m qlab.analysis.cli.reference > docs/cli.md``.
 """
 
 from __future__ import annotations
@@ -20,15 +20,15 @@ def _helps(parser: argparse.ArgumentParser, prog: str) -> list[tuple[str, str]]:
 
 def render() -> str:
     """The whole reference as Markdown (a fixed terminal width, so it does not depend on the terminal)."""
-    from analysis.cli import build_parser as analyze_parser
-    from lab.cli import build_parser as lab_parser
+    from qlab.analysis.cli import build_parser as analyze_parser
+    from qlab.cli import build_parser as lab_parser
 
     saved = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "100"
     try:
         parts = [
             "# Command reference\n",
-            "Generated from the parsers (`python -m analysis.cli.reference > docs/cli.md`).\n",
+            "Generated from the parsers (`python -m qlab.analysis.cli.reference > docs/cli.md`).\n",
         ]
         for prog, parser in (("qlab", lab_parser()), ("qlab-analyze", analyze_parser())):
             for title, text in _helps(parser, prog):

@@ -13,7 +13,7 @@ examples:
   qlab-analyze reproduce --quick --out quick/           # fewer learning runs and headings
   qlab-analyze reproduce --only caterpillar,slopes --out part/
   qlab-analyze reproduce --format svg,pdf --out report/ # vector figures beside the PNGs
-  qlab-analyze reproduce --db-dir my_databases/ --out mine/   # databases built with qlab build --preset paper
+  qlab-analyze reproduce --db-dir databases/ --out mine/   # databases built with qlab build --preset paper
 
 Every claim is judged by a stated rule on our data, on null draws that carry no signal (its null pass
 rate) and on bootstrap resamples of the databases' repeats (its confidence). Judged claims are cached
@@ -78,7 +78,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from analysis.report import reproduce
+    from qlab.analysis.report import reproduce
 
     only = [s.strip() for s in args.only.split(",") if s.strip()] if args.only else None
     command = "qlab-analyze " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else ""

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from lab.cli import args as A
+from qlab.cli import args as A
 
 EXAMPLE = """\
 examples:
   qlab-analyze slopes
   qlab-analyze slopes --runs 3 --figure slopes.png --json
-  qlab-analyze slopes --db-dir my_dbs/     # your own caterpillar-{flat,uphill,downhill}.h5
+  qlab-analyze slopes --db-dir databases/  # your own caterpillar-{flat,uphill,downhill}.h5 (qlab build)
 
 [Hara] 4.3 (Fig. 10-11): the caterpillar's forms learned on each terrain (alpha 0.9,
 gamma 0.8, random action policy, --runs runs, consensus form; the same as 'qlab learn') are
@@ -55,9 +55,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from analysis.slopes import format_form, plot_slopes, slopes_study
-    from analysis.style import new_figure, save_figure
-    from lab.formats.catalog import shipped_dir
+    from qlab.analysis.slopes import format_form, plot_slopes, slopes_study
+    from qlab.analysis.style import new_figure, save_figure
+    from qlab.formats.catalog import shipped_dir
 
     study = slopes_study(
         args.db_dir if args.db_dir is not None else shipped_dir(),

@@ -7,8 +7,8 @@ import json
 import math
 from pathlib import Path
 
-from lab.cli import args as A
-from lab.errors import QlabError
+from qlab.cli import args as A
+from qlab.errors import QlabError
 
 STUDIES = ("alpha", "curves")
 
@@ -98,7 +98,7 @@ def _check_finite(obj, where: str = "") -> None:
 
 def run(args) -> int:
     """Run the chosen studies, print, save."""
-    from analysis import studies as S
+    from qlab.analysis import studies as S
 
     _check(args)
     which = STUDIES if args.study == "all" else (args.study,)
@@ -133,8 +133,8 @@ def run(args) -> int:
 
 
 def _save(folder: Path, out: dict) -> list[Path]:
-    from analysis import studies as S
-    from analysis.style import new_figure, save_figure
+    from qlab.analysis import studies as S
+    from qlab.analysis.style import new_figure, save_figure
 
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -147,7 +147,7 @@ def _save(folder: Path, out: dict) -> list[Path]:
         S.plot_learning_curves(out["curves"], ax)
         paths.append(save_figure(fig, folder / "studies-curves.png"))
     path = folder / "studies.json"
-    from lab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
+    from qlab.formats.h5io import write_bytes_atomic  # one-line error on a read-only or full disk
 
     write_bytes_atomic(path, json.dumps(out, indent=1).encode(), suffix=".json")
     paths.append(path)

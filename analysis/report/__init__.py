@@ -1,12 +1,12 @@
 """The reproduce report: every experiment of the papers, each claim judged by a rule that could fail.
 
 ``qlab-analyze reproduce [--out report/] [--quick]`` runs every registered section (see
-:mod:`analysis.report.sections`), writes the figures, ``summary.json`` (every number in the page,
+:mod:`qlab.analysis.report.sections`), writes the figures, ``summary.json`` (every number in the page,
 and per claim: rule, our value, the paper's, null pass rate, bootstrap confidence, verdict) and a
 self-contained ``index.html``.
 
 A section is a function ``build(ctx) -> Section | list[Section]`` registered with
-``@SECTIONS.add(key, order=...)``; it judges its claims with :func:`analysis.report.claims.judge`.
+``@SECTIONS.add(key, order=...)``; it judges its claims with :func:`qlab.analysis.report.claims.judge`.
 The report, the claims engine and the HTML know nothing about any particular section.
 """
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-from analysis.report.claims import ClaimResult
-from lab.errors import QlabError
+from qlab.analysis.report.claims import ClaimResult
+from qlab.errors import QlabError
 
 __all__ = ["Section", "Context", "SECTIONS", "reproduce", "DATABASES"]
 
@@ -108,7 +108,7 @@ class Context:
     @cached_property
     def paths(self) -> dict[str, Path]:
         """Path of each database the report reads."""
-        from lab.formats.catalog import find_database
+        from qlab.formats.catalog import find_database
 
         if self.db_dir is None:
             return {role: find_database(name) for role, name in DATABASES.items()}
@@ -127,7 +127,7 @@ class Context:
     @cached_property
     def dbs(self) -> dict:
         """Every database, read and verified once."""
-        from lab.formats.reward_db import read, verify
+        from qlab.formats.reward_db import read, verify
 
         out = {}
         for role, p in self.paths.items():
@@ -140,8 +140,8 @@ class Context:
 
     @cached_property
     def tables(self) -> dict:
-        """:class:`analysis.report.evidence.Tables` of every database."""
-        from analysis.report.evidence import tables_of
+        """:class:`qlab.analysis.report.evidence.Tables` of every database."""
+        from qlab.analysis.report.evidence import tables_of
 
         return {role: tables_of(db) for role, db in self.dbs.items()}
 
@@ -152,7 +152,7 @@ class Context:
 
     def figure(self, name: str, fig) -> str:
         """Save ``fig`` as ``name`` (PNG) and in every extra format; return the PNG's name."""
-        from analysis.style import save_figure
+        from qlab.analysis.style import save_figure
 
         stem = Path(name).stem
         for ext in self.formats[1:]:
@@ -170,7 +170,7 @@ class Context:
             null: ``make(draws) -> list`` of null evidence, or None.
             bootstrap: ``make(draws) -> list`` of bootstrap evidence, or None.
         """
-        from analysis.report.claims import judge
+        from qlab.analysis.report.claims import judge
 
         draws: dict = {}
 
@@ -192,7 +192,7 @@ class Context:
 
     def gif(self, name: str, role: str, form, *, transitions: int = 12) -> str:
         """Replay ``form`` on database ``role`` in PyBullet, in real time, and write it as a GIF; return its name."""
-        from lab.sim.replay import RenderConfig, replay, write_gif
+        from qlab.sim.replay import RenderConfig, replay, write_gif
 
         cfg = RenderConfig(width=640, height=400, fps=15.0, realtime=True)
         res = replay(self.dbs[role], tuple(form), steps=transitions, render=cfg)
@@ -203,7 +203,7 @@ class Context:
         """A judged claim from the cache if the databases it depends on are unchanged."""
         if self.cache_dir is None:
             return compute()
-        from analysis.report.claims import ClaimResult as CR
+        from qlab.analysis.report.claims import ClaimResult as CR
 
         h = hashlib.sha256(
             json.dumps([key, self.seed, self.draws, CACHE_VERSION, [self.sha256[d] for d in depends]]).encode()
@@ -270,8 +270,8 @@ def reproduce(
     draws: int = 200,
 ) -> dict:
     """Run every registered section and write the report into ``out``; return summary.json's content."""
-    from analysis.report import html as report_html
-    from analysis.report import sections as _sections  # noqa: F401  (registers every section)
+    from qlab.analysis.report import html as report_html
+    from qlab.analysis.report import sections as _sections  # noqa: F401  (registers every section)
 
     t0 = time.perf_counter()
 

@@ -17,15 +17,14 @@ and ``qlab learn`` cannot disagree.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-
-from lab import paper
-from lab.offline.exact import max_mean_cycle
-from lab.offline.mdp import TabularMDP
-from lab.units import home_posture
+from qlab.offline.exact import max_mean_cycle
+from qlab.offline.mdp import TabularMDP
+from qlab.robots import LearningDefaults
+from qlab.units import home_posture
 
 MEASURES = ("dx", "dy", "dyaw")
 
@@ -36,10 +35,11 @@ class Tables:
 
     Attributes:
         name: e.g. "caterpillar-flat".
-        robot: robot name (picks the paper's learning parameters).
+        robot: robot name.
         home: start posture (straight / level).
         mean: measure -> (S, S) mean over repeats (mm, mm, deg).
         samples: measure -> (R, S, S) repeats (NaN where not executed), or None.
+        learning: the robot's learning defaults (alpha, gamma, steps, runs), from the database.
     """
 
     name: str
@@ -47,6 +47,7 @@ class Tables:
     home: int
     mean: dict
     samples: dict | None
+    learning: dict = field(default_factory=lambda: LearningDefaults().as_dict())
 
     @property
     def n_states(self) -> int:
@@ -60,7 +61,7 @@ def tables_of(db) -> Tables:
     home = home_posture(postures)
     mean = {m: np.asarray(db.mean[m], dtype=np.float64) for m in MEASURES}
     samples = {m: np.asarray(db.samples[m], dtype=np.float64) for m in MEASURES}
-    return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples)
+    return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples, db.learning.as_dict())
 
 
 def permuted(t: Tables, rng: np.random.Generator) -> Tables:
@@ -68,7 +69,7 @@ def permuted(t: Tables, rng: np.random.Generator) -> Tables:
     n = t.n_states
     perm = rng.permutation(n * n)
     mean = {m: a.reshape(-1)[perm].reshape(n, n) for m, a in t.mean.items()}
-    return Tables(t.name + ":permuted", t.robot, t.home, mean, None)
+    return Tables(t.name + ":permuted", t.robot, t.home, mean, None, t.learning)
 
 
 def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
@@ -80,7 +81,7 @@ def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
     for m in mean:  # a transition that only failed in the drawn repeats keeps its full mean
         bad = ~np.isfinite(mean[m])
         mean[m][bad] = t.mean[m][bad]
-    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, {m: a[pick] for m, a in t.samples.items()})
+    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, {m: a[pick] for m, a in t.samples.items()}, t.learning)
 
 
 def halves(t: Tables) -> tuple[Tables, Tables]:
@@ -96,7 +97,7 @@ def halves(t: Tables) -> tuple[Tables, Tables]:
         for m in mean:
             bad = ~np.isfinite(mean[m])
             mean[m][bad] = t.mean[m][bad]
-        out.append(Tables(t.name, t.robot, t.home, mean, {m: a[part] for m, a in t.samples.items()}))
+        out.append(Tables(t.name, t.robot, t.home, mean, {m: a[part] for m, a in t.samples.items()}, t.learning))
     return out[0], out[1]
 
 
@@ -122,7 +123,7 @@ def exchangeable(tables: dict, rng: np.random.Generator) -> dict:
             bad = ~np.isfinite(mean[m])
             mean[m][bad] = tables[n].mean[m][bad]
         t = tables[n]
-        out[n] = Tables(t.name + ":exchanged", t.robot, t.home, mean, samples)
+        out[n] = Tables(t.name + ":exchanged", t.robot, t.home, mean, samples, t.learning)
     return out
 
 
@@ -145,7 +146,9 @@ def cycle_mean(t: Tables, form, measure: str = "dx") -> float:
 def _mdp(t: Tables, weights: dict) -> TabularMDP:
     phys = sum(w * t.mean[m] for m, w in weights.items())
     scale = float(np.nanmax(np.abs(phys))) or 1.0
-    return TabularMDP.target_posture(phys / scale, start=t.home, physical=phys, robot=t.robot, name=t.name)
+    return TabularMDP.target_posture(
+        phys / scale, start=t.home, physical=phys, robot=t.robot, name=t.name, learning=t.learning
+    )
 
 
 def best_cycle(t: Tables, measure: str = "dx", weights: dict | None = None) -> tuple[tuple[int, ...], float]:
@@ -191,10 +194,10 @@ def learn_forms(
         weights: measure -> weight, a reward mixing measures (the weighting rule).
         history_every: also record the motion form every this many steps.
     """
-    from lab.offline.session import LearningSession
+    from qlab.offline.session import LearningSession
 
     mdp = _mdp(t, weights or {measure: 1.0})
-    n_steps = int(steps or paper.learning_defaults(t.robot)["steps"])
+    n_steps = int(steps or t.learning["steps"])
     session = LearningSession(mdp, steps=n_steps, runs=runs, seed=seed, eval_every=history_every or n_steps)
     res = session.run()
     forms = tuple(canon(e.final_form) for e in res.evaluations)
@@ -207,7 +210,7 @@ def learn_forms(
 
 @lru_cache(maxsize=8)
 def _rotate_map(robot: str) -> np.ndarray | None:
-    from lab.robots import load_robot
+    from qlab.robots import load_robot
 
     spec = load_robot(robot)
     for sym in spec.symmetries:
@@ -226,7 +229,7 @@ def _policy_iteration(r: np.ndarray, gamma: float) -> np.ndarray:
     """Greedy policy of Q* for the action-is-the-next-posture problem (exact, Howard's policy iteration).
 
     Q(s, a) = r[s, a] + gamma V(a): policy evaluation is one (S, S) linear solve, and a handful of
-    improvements reach the optimum. Equal to :func:`lab.offline.exact.value_iteration`'s greedy
+    improvements reach the optimum. Equal to :func:`qlab.offline.exact.value_iteration`'s greedy
     policy (a test checks it on the shipped databases); specialised only for speed, because the
     null and bootstrap draws solve the same problem hundreds of times.
     """
@@ -263,7 +266,7 @@ def q_star_form(t: Tables, measure: str = "dx", *, weights: dict | None = None) 
     """
     phys = sum(w * t.mean[m] for m, w in (weights or {measure: 1.0}).items())
     scale = float(np.nanmax(np.abs(phys))) or 1.0
-    pi = _policy_iteration(phys / scale, paper.learning_defaults(t.robot)["gamma"])
+    pi = _policy_iteration(phys / scale, t.learning["gamma"])
     seen, s, path = {}, t.home, []
     while s not in seen:
         seen[s] = len(path)

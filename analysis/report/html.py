@@ -10,9 +10,8 @@ import re
 from pathlib import Path
 
 import numpy as np
-
-from analysis.report.claims import CONFIDENCE_MIN, NULL_MAX, VERDICTS
-from lab.paper import PAPERS
+from qlab.analysis.report.claims import CONFIDENCE_MIN, NULL_MAX, VERDICTS
+from qlab.paper import PAPERS
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1180px;margin:2em auto;padding:0 1em;

@@ -1,7 +1,7 @@
 """The adaptive, certified build: find the best gait without executing every transition.
 
 An exhaustive build executes all S^2 transitions ``repeats`` times. The adaptive build executes
-transitions in **batches** chosen by the certificate of :mod:`lab.offline.certify` and stops as
+transitions in **batches** chosen by the certificate of :mod:`qlab.offline.certify` and stops as
 soon as the best cycle under lower confidence bounds is within ``tolerance`` of the best
 possible cycle under upper bounds (certified at ``confidence``), or at a budget of executions:
 
@@ -10,19 +10,19 @@ possible cycle under upper bounds (certified at ``confidence``), or at a budget 
    :func:`physical_bound` for unmeasured ones.
 2. The certificate: incumbent (Karp on lower bounds), challenger (Karp on upper bounds).
 3. If not certified: the cycles that can still beat the incumbent by more than the tolerance
-   (:func:`lab.offline.certify.next_cycles`), each walked ``reps`` times in a row (a cycle is a
+   (:func:`qlab.offline.certify.next_cycles`), each walked ``reps`` times in a row (a cycle is a
    closed walk: every transition on it is executed once per lap, the Euler-tour property of
    the exhaustive build restricted to the chosen transitions), the cycles chained into walks
    of about ``unit_length`` transitions. The posture graph is complete, so a connecting step
    between two cycles is a single transition; it is executed and recorded like every other.
 4. The walks of a batch run as work units on the same executors as the exhaustive build
    (local process pool, ``--workers 1`` in-process, or a Dask cluster), through
-   :func:`lab.build.builder.run_walk`, which uses the exhaustive build's world, rig
+   :func:`qlab.build.builder.run_walk`, which uses the exhaustive build's world, rig
    perturbation (one per walk, a "session"), settle-in and rebase policy. Every unit is
-   checkpointed (:class:`lab.build.builder.Checkpoint`, with the build's fingerprint and a
+   checkpointed (:class:`qlab.build.builder.Checkpoint`, with the build's fingerprint and a
    checksum); the choice of batches is a deterministic function of the executions, so a
    killed build resumes by replaying its decisions over the checkpointed units. One build per
-   target (:class:`lab.build.builder.BuildLock`).
+   target (:class:`qlab.build.builder.BuildLock`).
 
 The published database stores every execution: ``samples`` has as many repeats as the most
 executed transition; a transition executed fewer times has NaN samples (never executed) in
@@ -54,13 +54,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from lab import __version__
-from lab.build import builder
-from lab.errors import QlabError
-from lab.formats import h5io
-from lab.formats import reward_db as dbfile
-from lab.offline.certify import OWN_SPREAD_MIN, Certificate, certify, edge_bounds, next_cycles
+from qlab import __version__
+from qlab.build import builder
+from qlab.errors import QlabError
+from qlab.formats import h5io
+from qlab.formats import reward_db as dbfile
+from qlab.offline.certify import OWN_SPREAD_MIN, Certificate, certify, edge_bounds, next_cycles
 
 __all__ = [
     "AdaptiveConfig",
@@ -124,7 +123,7 @@ def joint_reach_mm(robot) -> np.ndarray:
     r_j is the largest distance from the joint's axis point to any corner of any link's
     bounding box, over all postures (PyBullet, joints set directly, no physics).
     """
-    from lab.sim.world import World
+    from qlab.sim.world import World
 
     with World(robot, "flat") as world:
         return world.reach_mm(list(robot.order))
@@ -134,7 +133,7 @@ def physical_bound(robot, postures_deg: np.ndarray | None = None, *, slack_mm: f
     """The physical bound B (mm) of one transition's travel (module docstring) and its record.
 
     Args:
-        robot: a :class:`lab.robots.RobotSpec`.
+        robot: a :class:`qlab.robots.RobotSpec`.
         postures_deg: (S, J) posture table (degrees, enabled joints in order); default the
             robot's (pass a database's own table to bound that database's ids).
         slack_mm: mm added to every bound.
@@ -191,8 +190,8 @@ class Measurements:
         self.settles = 0
 
     def add(self, res: dict) -> None:
-        """Add one unit's arrays (from :func:`lab.build.builder.run_walk` or a replay)."""
-        from lab.sim.world import FAILED_FLAGS
+        """Add one unit's arrays (from :func:`qlab.build.builder.run_walk` or a replay)."""
+        from qlab.sim.world import FAILED_FLAGS
 
         failed = (np.asarray(res["flags"]) & FAILED_FLAGS) != 0
         for i, (s, t) in enumerate(zip(res["start"].tolist(), res["target"].tolist(), strict=True)):
@@ -341,7 +340,7 @@ def run_loop(
         n_states: number of postures S.
         bound: (S, S) physical bound B (mm).
         execute: runs a batch's walks (batch index, current measurements) and returns one
-            result dict per walk (the arrays of :func:`lab.builder.run_walk`).
+            result dict per walk (the arrays of :func:`qlab.builder.run_walk`).
         acfg: the decision rule's settings.
         progress: optional tqdm bar (total = budget or S^2); advanced by executions.
     """
@@ -634,7 +633,7 @@ def adaptive_build(
 
 
 def _skipped(target: Path, n_states: int, record: dict) -> AdaptiveResult:
-    from lab.offline.exact import Cycle
+    from qlab.offline.exact import Cycle
 
     cyc = record.get("cycle")
     inc = None if cyc is None else Cycle(tuple(cyc), tuple(cyc[1:] + cyc[:1]), float(record.get("mean") or math.nan))

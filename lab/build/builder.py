@@ -1,6 +1,6 @@
 """Reward-database builder ([Hara], section 3.3): execute every transition several times.
 
-A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`lab.build.tours`), each cut
+A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`qlab.build.tours`), each cut
 into fixed-length **segments**; a (repeat, segment) pair is a **work unit**. A unit starts
 with a settle-in at its first posture (robot at the origin, heading +x) and then executes its
 transitions in tour order, rebasing the robot by a fixed policy. A unit's result depends only on
@@ -54,14 +54,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from lab import __version__
-from lab.build.tours import random_euler_tour
-from lab.errors import QlabError
-from lab.formats import h5io
-from lab.formats import reward_db as dbfile
-from lab.robots import DESCRIPTION_FILE, RobotSpec, load_robot
-from lab.terrains import load_terrain
+from qlab import __version__
+from qlab.build.tours import random_euler_tour
+from qlab.errors import QlabError
+from qlab.formats import h5io
+from qlab.formats import reward_db as dbfile
+from qlab.robots import DESCRIPTION_FILE, RobotSpec, load_robot
+from qlab.terrains import load_terrain
 
 CHECKPOINT_VERSION = 1  # part of every stored config ("qlab_builder"): bumping it changes every config
 UNIT_FORMAT = 2  # checkpoint unit files: 2 = index, fingerprint and checksum inside
@@ -132,8 +131,8 @@ class BuildConfig:
             raise QlabError(f"world settings must be a table of WorldConfig fields, got {self.world!r}")
 
     def world_config(self):
-        """The :class:`lab.sim.world.WorldConfig` of this build."""
-        from lab.sim.replay import checked_world_config  # the same checks as a database's stored settings
+        """The :class:`qlab.sim.world.WorldConfig` of this build."""
+        from qlab.sim.replay import checked_world_config  # the same checks as a database's stored settings
 
         return checked_world_config(self.world)
 
@@ -249,7 +248,7 @@ def repeat_tour(plan: Plan, repeat: int) -> np.ndarray:
 
 def repeat_perturbation(plan: Plan, repeat: int):
     """The rig perturbation of a repeat (none with noise disabled)."""
-    from lab.sim.world import Perturbation
+    from qlab.sim.world import Perturbation
 
     noise = plan.config.noise
     if not noise.enabled:
@@ -300,7 +299,7 @@ def _execute_walk(config: BuildConfig, plan: Plan, walk: np.ndarray, repeat: int
     The one loop of a work unit (exhaustive tours and adaptive walks alike): the rig perturbation
     of ``repeat``, a fresh settle after a failed transition, and the rebase policy.
     """
-    from lab.sim.world import World
+    from qlab.sim.world import World
 
     n = walk.size - 1
     out = {k: np.empty(n, dtype=np.float64) for k in ("dx", "dy", "dyaw", "tilt")}
@@ -606,7 +605,7 @@ def assemble(plan: Plan, results: dict[int, dict]) -> dict[str, np.ndarray]:
     samples["failed"] = np.zeros((R, S, S), dtype=bool)
     flags = np.zeros((R, S, S), dtype=np.int32)
     seen = np.zeros((R, S, S), dtype=np.int32)
-    from lab.sim.world import FAILED_FLAGS
+    from qlab.sim.world import FAILED_FLAGS
 
     for unit in sorted(results):
         res = results[unit]
@@ -963,7 +962,7 @@ def _mp_context():
     # forkserver/spawn: workers never inherit a parent's PyBullet or thread state
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["lab.build._forkserver_quiet", "numpy", "lab.build.builder", "lab.sim.world"])
+        ctx.set_forkserver_preload(["qlab.build._forkserver_quiet", "numpy", "qlab.build.builder", "qlab.sim.world"])
         return ctx
     return mp.get_context("spawn")
 
@@ -999,7 +998,7 @@ class InlineExecutor(cf.Executor):
 
 
 def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
-    from lab.sim.world import FLAG_TIMEOUT
+    from qlab.sim.world import FLAG_TIMEOUT
 
     plan, config = job.plan, job.config
     samples = assemble(plan, job.results)

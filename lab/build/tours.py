@@ -10,8 +10,7 @@ the history before each transition varies between repeats and averages out.
 from __future__ import annotations
 
 import numpy as np
-
-from lab.seeding import make_rng
+from qlab.seeding import make_rng
 
 
 def random_euler_tour(n_states: int, seed, start: int = 0) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Each verb module defines ``register(subparsers)`` which adds its parser and sets
 ``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an exit code).
-Errors the user can fix are raised as :class:`lab.errors.QlabError` and printed as one line.
+Errors the user can fix are raised as :class:`qlab.errors.QlabError` and printed as one line.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import argparse
 import importlib
 import sys
 
-from lab import __version__
-from lab.errors import QlabError
+from qlab import __version__
+from qlab.errors import QlabError
 
 # Verb modules, in the order they appear in ``qlab --help``.
 VERB_MODULES = [
@@ -47,15 +47,21 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'qlab VERB --help' for a verb's options and an example.",
     )
     parser.add_argument("--version", action="version", version=f"qlab {__version__}")
-    register_verbs(parser, "lab.cli", VERB_MODULES)
+    register_verbs(parser, "qlab.cli", VERB_MODULES)
     return parser
 
 
 def register_verbs(parser: argparse.ArgumentParser, package: str, names: list[str]) -> None:
-    """Add a sub-command per verb module ``<package>.<name>`` (each defines ``register(sub)``)."""
+    """Add a sub-command per verb module ``<package>.<name>`` (each defines ``register(sub)``).
+
+    Every verb that reads a database gets ``--db-dir`` here, so all of them look names up alike.
+    """
+    from qlab.cli.args import add_db_dir
+
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     for name in names:
         importlib.import_module(f"{package}.{name}").register(sub)
+    add_db_dir(parser)
 
 
 def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
@@ -69,7 +75,14 @@ def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
 
 
 def guarded(func, args, *, prog: str) -> int:
-    """Call ``func(args)``, turning user errors into one line on stderr and an exit code."""
+    """Resolve the database arguments and call ``func(args)``; user errors become one line on stderr."""
+    from qlab.cli.args import resolve_databases
+
+    try:
+        resolve_databases(args)
+    except QlabError as exc:  # a database argument that names nothing: a usage error, as argparse's are
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     try:
         return int(func(args) or 0)
     except QlabError as exc:

@@ -1,3 +1,3 @@
-from lab.cli import main
+from qlab.cli import main
 
 main()

@@ -18,14 +18,26 @@ import argparse
 import math
 from pathlib import Path
 
-__all__ = ["count", "seed", "database", "cycle", "sequence", "number", "seed_parent", "json_parent"]
+__all__ = [
+    "count",
+    "seed",
+    "database",
+    "DatabaseName",
+    "add_db_dir",
+    "resolve_databases",
+    "cycle",
+    "sequence",
+    "number",
+    "seed_parent",
+    "json_parent",
+]
 
 SEED_MAX = 2**63
 
 
 def _counted(text: str, what: str, minimum: int, maximum: int) -> int:
-    from lab.checks import parse_count
-    from lab.errors import QlabError
+    from qlab.checks import parse_count
+    from qlab.errors import QlabError
 
     try:
         return parse_count(text, what, minimum=minimum, maximum=maximum)
@@ -34,7 +46,7 @@ def _counted(text: str, what: str, minimum: int, maximum: int) -> int:
 
 
 def count(what: str, *, minimum: int = 1, maximum: int = 10**9):
-    """An integer count in [minimum, maximum]; '1e5' reads as 100000 (:func:`lab.checks.parse_count`)."""
+    """An integer count in [minimum, maximum]; '1e5' reads as 100000 (:func:`qlab.checks.parse_count`)."""
 
     def parse(text: str) -> int:
         return _counted(text, what, minimum, maximum)
@@ -65,15 +77,54 @@ def number(what: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: b
     return parse
 
 
-def database(text: str) -> Path:
-    """A reward database by name or path, resolved to an existing file."""
-    from lab.errors import QlabError
-    from lab.formats.catalog import find_database
+class DatabaseName(str):
+    """A database argument as typed (a name or a path), resolved after parsing by :func:`resolve_databases`."""
 
-    try:
-        return find_database(text)
-    except QlabError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+
+def database(text: str) -> DatabaseName:
+    """A reward database by name or path; looked up in ``--db-dir``, ``$QLAB_DB_DIR``, then the shipped ones.
+
+    The lookup needs ``--db-dir``, which may come later on the command line, so it happens once
+    every argument is parsed (:func:`resolve_databases`); here only an empty argument is refused.
+    """
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("empty database name; give a path or a name such as caterpillar-flat")
+    return DatabaseName(text)
+
+
+DB_DIR_HELP = "a folder searched first for a database given by name (then $QLAB_DB_DIR, then the shipped ones)"
+
+
+def add_db_dir(parser: argparse.ArgumentParser) -> None:
+    """Give ``--db-dir`` to ``parser`` and to every sub-parser below it that reads a database.
+
+    Called once on the whole command, so no verb that takes a :func:`database` argument can miss it.
+    """
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):  # aliases share a parser
+                add_db_dir(sub)
+    reads = any(a.type is database for a in parser._actions)
+    has = any("--db-dir" in a.option_strings for a in parser._actions)
+    if reads and not has:
+        parser.add_argument("--db-dir", type=Path, default=None, metavar="DIR", help=DB_DIR_HELP)
+
+
+def resolve_databases(args: argparse.Namespace) -> None:
+    """Replace every :class:`DatabaseName` in ``args`` by the file it names (a one-line error if none)."""
+    from qlab.errors import QlabError
+    from qlab.formats.catalog import find_database
+
+    if not hasattr(args, "__dict__"):
+        return
+    db_dir = getattr(args, "db_dir", None)
+    if db_dir is not None and not Path(db_dir).is_dir():
+        raise QlabError(f"--db-dir {db_dir} is not a folder")
+    for key, value in vars(args).items():
+        if isinstance(value, DatabaseName):
+            setattr(args, key, find_database(str(value), db_dir=db_dir))
+        elif isinstance(value, list | tuple) and any(isinstance(v, DatabaseName) for v in value):
+            setattr(args, key, type(value)(find_database(str(v), db_dir=db_dir) for v in value))
 
 
 def _ids(text: str, what: str) -> tuple[int, ...]:

@@ -7,8 +7,8 @@ import json
 import shlex
 import sys
 
-from lab.cli.args import count, seed
-from lab.errors import QlabError
+from qlab.cli.args import count, seed
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 example:
@@ -67,7 +67,7 @@ def register(subparsers) -> None:
 
 
 def _learners(text: str) -> list[str]:
-    from lab.tasks.balance.learning import LEARNERS
+    from qlab.tasks.balance.learning import LEARNERS
 
     out = []
     for name in text.split(","):
@@ -83,13 +83,12 @@ def run(args) -> int:
     """Run the learners, print the table (or JSON), write the results and the GIF."""
     from dataclasses import replace
 
+    from qlab.paper import PARK_BIPED_RESULTS, cite
+    from qlab.sim.biped import BipedWorld
+    from qlab.tasks.balance.learning import RunConfig, run_many, summarize
+    from qlab.tasks.balance.results import write_balance_results
+    from qlab.tasks.balance.task import BalanceConfig
     from tqdm import tqdm
-
-    from lab.paper import PARK_BIPED_RESULTS, cite
-    from lab.sim.biped import BipedWorld
-    from lab.tasks.balance.learning import RunConfig, run_many, summarize
-    from lab.tasks.balance.results import write_balance_results
-    from lab.tasks.balance.task import BalanceConfig
 
     learners = _learners(args.learner)
     task = BalanceConfig(robot=args.robot)
@@ -126,8 +125,8 @@ def run(args) -> int:
         path = write_balance_results(args.out, runs, config, command)
         out["out"] = str(path)
     if args.gif:
-        from lab.tasks.balance.gif import trial_gif
-        from lab.tasks.balance.task import Push
+        from qlab.tasks.balance.gif import trial_gif
+        from qlab.tasks.balance.task import Push
 
         r = runs[-args.runs]
         push = Push(**r["trace"]["push"])

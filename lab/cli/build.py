@@ -11,17 +11,17 @@ import threading
 import time
 from pathlib import Path
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 examples:
   qlab build caterpillar --terrain flat --repeats 4
   qlab build caterpillar --terrain flat,uphill,downhill --repeats 16 --workers 2
-  qlab build starfish --repeats 4 --scheduler tcp://10.0.0.5:8786
   qlab build --preset paper            # the databases the reproduce report uses
   qlab build caterpillar --repeats 4 --out my_databases --quiet --json
   qlab build caterpillar --adaptive --tolerance 0.1 --out my_databases   # certified best gait, few executions
 
+On a Dask cluster, add --scheduler tcp://HOST:8786 (the scheduler's address; extra [cluster]).
 A killed build resumes from its checkpoint when rerun with the same options; --restart
 discards the checkpoint (and rebuilds databases that are already up to date). An existing
 database made with other options (or another robot) is never replaced without --force, and
@@ -96,7 +96,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.build.builder import BuildConfig, NoiseConfig, build
+    from qlab.build.builder import BuildConfig, NoiseConfig, build
 
     if args.preset:
         if args.robot:
@@ -147,8 +147,8 @@ def run(args) -> int:
 
 def run_adaptive(args, specs, noise) -> int:
     """``--adaptive``: one certified adaptive build per terrain (same workers, Dask, checkpoints, locks)."""
-    from lab.build.adaptive import AdaptiveConfig, adaptive_build
-    from lab.build.builder import BuildConfig
+    from qlab.build.adaptive import AdaptiveConfig, adaptive_build
+    from qlab.build.builder import BuildConfig
 
     if args.preset:
         raise QlabError("--adaptive builds one ROBOT; it does not take --preset")

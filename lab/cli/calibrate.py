@@ -8,24 +8,27 @@ import math
 import sys
 from pathlib import Path
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 examples:
-  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 4 --no-sensitivity --out cal.json
-  qlab calibrate caterpillar --targets rig.csv --free servo.dead_band_deg=0:6 --budget 20
-  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --budget 30 --workers 2 --json
-  qlab calibrate caterpillar --targets urdf/caterpillar/targets.toml --sensitivity-of cal.json --step 0.3 --out s.json
+  qlab calibrate caterpillar --budget 6 --no-sensitivity --out cal.json   # the robot's own targets.toml
+  qlab calibrate caterpillar --targets targets-servo.toml --budget 4 --no-sensitivity --out servo.json
+  qlab calibrate caterpillar --budget 30 --workers 2 --json
+  qlab calibrate caterpillar --sensitivity-of cal.json --step 0.3 --out s.json
+
+--targets is a path, or the name of a file in the robot's own folder (default: its targets.toml).
 
 A targets TOML declares the free parameters ([[free]] name, low, high) and the targets
 ([[target]] kind = "cycle_speed" with value in mm/step, or kind = "cycle_is_best"); a CSV holds
-transitions measured on a rig (columns from,to,dx,dy,dyaw) and takes --free on the command line.
+transitions measured on your rig (columns from,to,dx,dy,dyaw) and takes the free parameters on the
+command line: --targets rig.csv --free servo.dead_band_deg=0:6.
 The record (targets, fitted values, residuals, sensitivity, the search history) is written as JSON.
 """
 
 
 def _free(text: str):
-    from lab.calibration import FreeParameter
+    from qlab.calibration import FreeParameter
 
     try:
         name, rng = text.split("=")
@@ -33,6 +36,23 @@ def _free(text: str):
     except ValueError:
         raise QlabError(f"--free {text!r}: expected NAME=LOW:HIGH, e.g. servo.dead_band_deg=0:6") from None
     return FreeParameter(name, lo, hi)
+
+
+def _targets_file(given: Path | None, robot) -> Path:
+    """The targets file: a path as given, else a file of that name in the robot's folder."""
+    folder = robot.urdf_path.parent
+    if given is None:
+        found = folder / "targets.toml"
+        if not found.is_file():
+            raise QlabError(f"robot {robot.name!r} has no targets.toml in its folder; give --targets FILE")
+        return found
+    if given.is_file():
+        return given
+    if given.name == str(given) and (folder / given).is_file():  # a bare name: the robot's own file
+        return folder / given
+    here = sorted(p.name for p in folder.glob("targets*.toml"))
+    hint = f"; the robot's folder has {', '.join(here)}" if here else ""
+    raise QlabError(f"--targets: no file {given}{hint}")
 
 
 def register(sub) -> None:
@@ -47,7 +67,13 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("robot", help="built-in robot name or path to a robot.toml")
-    p.add_argument("--targets", required=True, type=Path, help="targets TOML or measured-transitions CSV")
+    p.add_argument(
+        "--targets",
+        type=Path,
+        default=None,
+        help="targets TOML or measured-transitions CSV: a path, or a file name in the robot's folder "
+        "(default: the robot's targets.toml)",
+    )
     p.add_argument("--free", action="append", default=[], metavar="NAME=LOW:HIGH", help="free parameter (CSV targets)")
     p.add_argument("--budget", type=int, default=30, help="model evaluations in all (default: 30)")
     p.add_argument("--design", type=int, default=None, help="Latin-hypercube points (default: half the budget)")
@@ -74,10 +100,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
+    from qlab.calibration import calibrate, read_targets, write_record
+    from qlab.robots import load_robot
     from tqdm import tqdm
-
-    from lab.calibration import calibrate, read_targets, write_record
-    from lab.robots import load_robot
 
     robot = load_robot(args.robot)
     if args.workers < 1:
@@ -90,8 +115,7 @@ def run(args) -> int:
         raise QlabError(f"--design must be 1..{args.budget} (the budget), got {args.design}")
     if not (math.isfinite(args.step) and 0 < args.step <= 1):
         raise QlabError(f"--step must be a fraction of the range in (0, 1], got {args.step}")
-    if not args.targets.is_file():
-        raise QlabError(f"--targets: no file {args.targets}")
+    args.targets = _targets_file(args.targets, robot)
     free = [_free(f) for f in args.free]
     targets = read_targets(args.targets, robot=args.robot, free=free or None)
     if free and args.targets.suffix.lower() != ".csv":
@@ -142,7 +166,7 @@ def run(args) -> int:
 
 
 def _sensitivity_only(args, targets) -> int:
-    from lab.calibration import sensitivity_study, write_record
+    from qlab.calibration import sensitivity_study, write_record
 
     try:
         record = json.loads(args.sensitivity_of.read_text())

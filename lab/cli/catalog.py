@@ -9,7 +9,7 @@ from pathlib import Path
 EXAMPLE = """\
 examples:
   qlab list                       # robots, terrains, shipped and user databases
-  qlab list --db-dir my_dbs/      # also the databases in a folder of yours
+  qlab list --db-dir .            # also the databases in a folder of yours (here: this one)
   QLAB_DB_DIR=~/qlab-dbs qlab list --json
 
 A database listed here can be given to every verb by its name, e.g. qlab learn caterpillar-flat.
@@ -33,10 +33,10 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.errors import QlabError
-    from lab.formats.catalog import describe, list_databases, shipped_dir, user_dir
-    from lab.robots import builtin_robots, load_robot
-    from lab.terrains import load_terrain, terrain_names
+    from qlab.errors import QlabError
+    from qlab.formats.catalog import describe, list_databases, shipped_dir, user_dir
+    from qlab.robots import builtin_robots, load_robot
+    from qlab.terrains import load_terrain, terrain_names
 
     if args.db_dir is not None and not args.db_dir.is_dir():
         raise QlabError(f"--db-dir {args.db_dir} is not a folder")
@@ -59,13 +59,16 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({"robots": robots, "terrains": terrains, "databases": dbs}, indent=1))
         return 0
+    w = max([14, *(len(r["name"]) for r in robots), *(len(t["name"]) for t in terrains)])
     print("robots:")
     for r in robots:
-        print(f"  {r['name']:<14} " + (f"{r['postures']} postures  {r['summary']}" if "error" not in r else r["error"]))
+        print(
+            f"  {r['name']:<{w}} " + (f"{r['postures']} postures  {r['summary']}" if "error" not in r else r["error"])
+        )
     print("terrains:")
     for t in terrains:
         slope = t["slope_deg"]
-        print(f"  {t['name']:<14} " + (f"{slope:+g} deg slope" if slope is not None else ""))
+        print(f"  {t['name']:<{w}} " + (f"{slope:+g} deg slope" if slope is not None else ""))
     print("databases:")
     if not dbs:
         print("  (none found)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 example:
@@ -40,7 +40,7 @@ def run(args) -> int:
     """Build (or check) the ahead-of-time kernels."""
     import time
 
-    from lab.offline import compiled
+    from qlab.offline import compiled
 
     built = False
     seconds = 0.0

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from lab.cli import args as A
-from lab.errors import QlabError
-from lab.formats import reward_db
+from qlab.cli import args as A
+from qlab.errors import QlabError
+from qlab.formats import reward_db
 
 SHOW_EXAMPLE = """\
 example:
@@ -64,7 +64,7 @@ def _fmt(x: float | None, digits: int = 3) -> str:
 
 
 def format_summary(s: dict) -> list[str]:
-    """Human-readable lines for a :func:`lab.formats.reward_db.summary` dict."""
+    """Human-readable lines for a :func:`qlab.formats.reward_db.summary` dict."""
     rows: list[tuple[str, str]] = []
     c = s["completeness"]
     rows.append(("database", str(s["path"])))

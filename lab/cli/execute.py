@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 examples:
   qlab execute caterpillar --terrain uphill --postures 12,2,14,20
   qlab execute starfish --postures 40,67,40,13 --json
-  qlab execute path/to/my_robot/robot.toml --postures 0,3,1
+  qlab execute caterpillar6 --postures 0,3,1
+
+A robot is a shipped robot's name (qlab list) or the path of your own robot.toml (or its folder).
 """
 
 
@@ -53,9 +55,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.robots import load_robot
-    from lab.sim.world import World
-    from lab.terrains import load_terrain
+    from qlab.robots import load_robot
+    from qlab.sim.world import World
+    from qlab.terrains import load_terrain
 
     robot = load_robot(args.robot)
     terrain = load_terrain(args.terrain)

@@ -5,20 +5,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from qlab.cli import args as A
+
 EXAMPLE = """\
 examples:
   qlab export caterpillar-flat --to csv                 # writes caterpillar-flat.csv here
   qlab export starfish-flat --to npz --out star.npz
-  qlab export my.h5 --to parquet --out my.parquet       # needs pyarrow
+  qlab export caterpillar-uphill --to parquet --out uphill.parquet   # needs the [export] extra
 
-Columns: from, to, {dx,dy,dyaw}_{mean,std}_{mm,deg}, count, reward_<name> (normalised, in [-1, 1]).
-In pandas: pd.read_csv("caterpillar-flat.csv", comment="#").
+Columns: from_posture, to_posture, {dx,dy,dyaw}_{mean,std}_{mm,deg}, count, reward_<name>
+(normalised, in [-1, 1]); an empty cell is a transition with no successful execution.
+A CSV gets its units and provenance beside it, in <file>-metadata.json (CSV on the Web);
+Parquet carries them in its schema. In pandas: pd.read_csv("caterpillar-flat.csv").
 """
 
 
 def register(sub) -> None:
     """Add the ``export`` verb."""
-    from lab.formats.export import FORMATS
+    from qlab.formats.export import FORMATS
 
     p = sub.add_parser(
         "export",
@@ -27,7 +31,7 @@ def register(sub) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", help="database name (see qlab list) or path")
+    p.add_argument("db", metavar="DB", type=A.database, help="database name (see qlab list) or path")
     p.add_argument("--to", choices=FORMATS, required=True, help="output format")
     p.add_argument("--out", type=Path, default=None, help="output file (default: <name>.<format> here)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
@@ -36,20 +40,20 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.errors import QlabError
-    from lab.formats import reward_db
-    from lab.formats.catalog import find_database
-    from lab.formats.export import export
+    from qlab.errors import QlabError
+    from qlab.formats import reward_db
+    from qlab.formats.export import export, outputs
 
-    src = find_database(args.db)
+    src = Path(args.db)
     out = args.out or Path(f"{src.stem}.{args.to}")
-    if out.exists() and out.resolve() == src.resolve():
-        raise QlabError(f"--out {out} is the input database; choose another file")
-    if out.exists() and not args.force:
-        raise QlabError(f"{out} exists; pass --force to replace it")
+    for target in outputs(out, args.to):
+        if target.exists() and target.resolve() == src.resolve():
+            raise QlabError(f"--out {out} is the input database; choose another file")
+        if target.exists() and not args.force:
+            raise QlabError(f"{target} exists; pass --force to replace it")
     if out.parent and not out.parent.is_dir():
         raise QlabError(f"folder {out.parent} does not exist")
     db = reward_db.read(src)
     export(db, out, args.to)
-    print(f"wrote {out} ({db.n_states * db.n_states} transitions)")
+    print(f"wrote {', '.join(map(str, outputs(out, args.to)))} ({db.n_states * db.n_states} transitions)")
     return 0

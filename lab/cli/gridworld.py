@@ -1,6 +1,6 @@
 """``qlab gridworld``: Q-learning vs two-mode Q-learning on [Park 2004]'s grid world (Fig. 3).
 
-A thin verb over :func:`lab.offline.gridworld.study`: parse, run, print.
+A thin verb over :func:`qlab.offline.gridworld.study`: parse, run, print.
 """
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ import json
 import math
 import sys
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 
 def _example() -> str:
-    from lab.offline.gridworld import GRID_DEFAULTS, LAYOUTS, MAX_ITERATIONS, MAX_TRIALS
+    from qlab.offline.gridworld import GRID_DEFAULTS, LAYOUTS, MAX_ITERATIONS, MAX_TRIALS
 
     d = GRID_DEFAULTS
     return f"""\
@@ -44,15 +44,15 @@ per_trial, per_update: [{{better, difference, relative, se, z, two_mode_ahead}}]
 
 
 def _trials(text: str) -> list[int]:
-    from lab.checks import parse_count
-    from lab.offline.gridworld import MAX_TRIALS
+    from qlab.checks import parse_count
+    from qlab.offline.gridworld import MAX_TRIALS
 
     return [parse_count(item, "--trials", maximum=MAX_TRIALS) for item in text.split(",")]
 
 
 def register(subparsers) -> None:
     """Add the ``gridworld`` verb."""
-    from lab.offline.gridworld import GRID_DEFAULTS, LAYOUTS
+    from qlab.offline.gridworld import GRID_DEFAULTS, LAYOUTS
 
     d = GRID_DEFAULTS
     p = subparsers.add_parser(
@@ -94,8 +94,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Run the study and print it."""
-    from lab.checks import parse_count
-    from lab.offline.gridworld import MAX_EPISODE_STEPS, MAX_ITERATIONS, check_params, runs_needed, study
+    from qlab.checks import parse_count
+    from qlab.offline.gridworld import MAX_EPISODE_STEPS, MAX_ITERATIONS, check_params, runs_needed, study
 
     trials = _trials(args.trials)
     iterations = parse_count(args.iterations, "--iterations", maximum=MAX_ITERATIONS)

@@ -8,8 +8,8 @@ import math
 import sys
 from pathlib import Path
 
-from lab.cli.args import count, seed
-from lab.errors import QlabError
+from qlab.cli.args import count, seed
+from qlab.errors import QlabError
 
 EXAMPLE = """\
 examples:
@@ -78,7 +78,7 @@ def _parser(sub, name, help_, description, epilog):
 
 def register(subparsers) -> None:
     """Add the ``lamp`` verb family."""
-    from lab.paper import LAMP_PARAMS
+    from qlab.paper import LAMP_PARAMS
 
     p = _parser(
         subparsers,
@@ -184,13 +184,13 @@ def _no_action(p) -> int:
 
 
 def _check_common(args) -> None:
-    from lab.sim.lamp import load_lamp_description
+    from qlab.sim.lamp import load_lamp_description
 
     args.description = load_lamp_description(args.lamp) if args.lamp is not None else None
 
 
 def _behaviours(text: str, allow_all: bool = True) -> list[str]:
-    from lab.tasks.lamp.rewards import LEARNED
+    from qlab.tasks.lamp.rewards import LEARNED
 
     if allow_all and text == "all":
         return list(LEARNED)
@@ -201,8 +201,8 @@ def _behaviours(text: str, allow_all: bool = True) -> list[str]:
 
 
 def _database(args, progress: bool = True):
-    from lab.tasks.lamp.backends import LampDatabase, build_database
-    from lab.tasks.lamp.scenarios import database_configurations
+    from qlab.tasks.lamp.backends import LampDatabase, build_database
+    from qlab.tasks.lamp.scenarios import database_configurations
 
     if getattr(args, "db", None) is not None:
         return LampDatabase.load(args.db)
@@ -212,8 +212,8 @@ def _database(args, progress: bool = True):
 
 def run_build(args) -> int:
     """Build and write the lamp database."""
-    from lab.tasks.lamp.backends import build_database
-    from lab.tasks.lamp.scenarios import database_configurations
+    from qlab.tasks.lamp.backends import build_database
+    from qlab.tasks.lamp.scenarios import database_configurations
 
     _check_common(args)
     if args.out.exists() and not args.force:
@@ -237,8 +237,8 @@ def run_build(args) -> int:
 
 def run_learn(args) -> int:
     """Learn, compare, print."""
-    from lab.tasks.lamp.learning import check_alpha, save_q_tables
-    from lab.tasks.lamp.study import learn_behaviours
+    from qlab.tasks.lamp.learning import check_alpha, save_q_tables
+    from qlab.tasks.lamp.study import learn_behaviours
 
     _check_common(args)
     behaviours = _behaviours(args.behaviour)
@@ -305,7 +305,7 @@ def _finite(obj):
 
 
 def _alphas(text: str) -> list[float]:
-    from lab.tasks.lamp.learning import check_alpha
+    from qlab.tasks.lamp.learning import check_alpha
 
     out = []
     for item in text.split(","):
@@ -319,7 +319,7 @@ def _alphas(text: str) -> list[float]:
 
 def run_sweep(args) -> int:
     """Sweep the learning rate and print scenarios to converge."""
-    from lab.tasks.lamp.learning import THRESHOLD, sweep
+    from qlab.tasks.lamp.learning import THRESHOLD, sweep
 
     _check_common(args)
     behaviour = _behaviours(args.behaviour, allow_all=False)[0]
@@ -360,11 +360,11 @@ def run_sweep(args) -> int:
 
 def run_run(args) -> int:
     """Run the scripted scene under subsumption."""
-    from lab.seeding import make_rng
-    from lab.tasks.lamp.backends import DatabaseBackend
-    from lab.tasks.lamp.demo import run_demo
-    from lab.tasks.lamp.learning import learn, load_q_tables
-    from lab.tasks.lamp.rewards import LEARNED
+    from qlab.seeding import make_rng
+    from qlab.tasks.lamp.backends import DatabaseBackend
+    from qlab.tasks.lamp.demo import run_demo
+    from qlab.tasks.lamp.learning import learn, load_q_tables
+    from qlab.tasks.lamp.rewards import LEARNED
 
     _check_common(args)
     if args.gif is not None and not args.gif.parent.is_dir():
@@ -390,7 +390,7 @@ def run_run(args) -> int:
         q, seed=args.seed, render=args.gif is not None, progress=True, description=args.description
     )
     if args.gif is not None:
-        from lab.sim.replay import write_gif
+        from qlab.sim.replay import write_gif
 
         write_gif(frames, args.gif, fps=4)
     if args.json:

@@ -1,6 +1,6 @@
 """``qlab learn DB``: off-line Q-learning on a reward database ([Hara] 3.3 and 4.1).
 
-A thin verb over :class:`lab.offline.session.LearningSession`: parse, run one session, print.
+A thin verb over :class:`qlab.offline.session.LearningSession`: parse, run one session, print.
 Only what the verb needs is imported, and only when it runs, so that ``qlab learn`` on a
 shipped database finishes in well under a second.
 """
@@ -13,11 +13,11 @@ import math
 import sys
 from pathlib import Path
 
-from lab.cli.args import count, seed
-from lab.errors import QlabError
+from qlab.cli.args import count, database, seed
+from qlab.errors import QlabError
 
-MAX_STEPS = 100_000_000  # = lab.offline.session.MAX_STEPS (kept literal: the parser must not import numba)
-MAX_RUNS = 10_000  # = lab.offline.session.MAX_RUNS
+MAX_STEPS = 100_000_000  # = qlab.offline.session.MAX_STEPS (kept literal: the parser must not import numba)
+MAX_RUNS = 10_000  # = qlab.offline.session.MAX_RUNS
 
 EXAMPLE = f"""\
 example:
@@ -68,7 +68,7 @@ def register(subparsers) -> None:
         epilog=EXAMPLE,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("db", metavar="DB", help="reward database by name (see qlab list) or path")
+    p.add_argument("db", metavar="DB", type=database, help="reward database by name (see qlab list) or path")
     p.add_argument("--reward", default="rx", help="reward name: rx, ry, ryaw or an extra one")
     p.add_argument("--alpha", type=float, help="learning rate in (0, 1] (default: the paper's)")
     p.add_argument("--gamma", type=float, help="discount rate in [0, 1) (default: the paper's)")
@@ -141,15 +141,8 @@ def _check_out(out: str, db: str, force: bool) -> None:
         raise QlabError(f"--out {out} exists; add --force to replace it")
 
 
-def _database(arg: str) -> Path:
-    """The database file a DB argument names: a path, or a name found by the catalog."""
-    from lab.formats.catalog import find_database
-
-    return Path(arg) if Path(arg).exists() else find_database(arg)
-
-
 def _load(path: Path):
-    from lab.formats import reward_db
+    from qlab.formats import reward_db
 
     try:
         return reward_db.read(path)
@@ -160,18 +153,18 @@ def _load(path: Path):
 def run(args) -> int:
     """Learn, evaluate, compare with the exact references and print."""
     _check_numbers(args)
-    path = _database(args.db)
+    path = Path(args.db)  # resolved from a name or a path by the command (--db-dir, $QLAB_DB_DIR, shipped)
     if args.out:  # checked against the file the name resolved to, so a name cannot hide the input
         _check_out(args.out, str(path), args.force)
     db = _load(path)
     args.db = str(path)
-    from lab.formats.reward_db import noise_warning
+    from qlab.formats.reward_db import noise_warning
 
     warning = noise_warning(db, args.reward)
     if warning:
         print(f"qlab learn: {warning}", file=sys.stderr)
-    from lab.offline import compiled
-    from lab.offline.session import LearningSession
+    from qlab.offline import compiled
+    from qlab.offline.session import LearningSession
 
     compiled.ensure_built(lambda line: print(f"qlab learn: {line}", file=sys.stderr))
     session = LearningSession(
@@ -203,7 +196,7 @@ def run(args) -> int:
     if args.out:
         _write(args, db, res)
     if args.json:
-        from lab.offline.compiled import backend
+        from qlab.offline.compiled import backend
 
         out = {"database": Path(args.db).name, "terrain": db.terrain, **res.summary(curves=True), "kernels": backend()}
         if args.out:
@@ -220,7 +213,7 @@ def run(args) -> int:
         f"learning   {cfg.learner}, policy {cfg.policy}, alpha {cfg.alpha:g}, gamma {cfg.gamma:g}, "
         f"{res.steps} steps x {res.n_runs} runs, seed {res.seed}, evaluated every {res.eval_every}"
     )
-    from lab.offline.evaluation import format_form
+    from qlab.offline.evaluation import format_form
 
     for i, (e, on) in enumerate(zip(res.evaluations, res.on_q_star, strict=True), start=1):
         c = "not converged" if e.converged_step is None else f"converged at {e.converged_step}"
@@ -249,7 +242,7 @@ def run(args) -> int:
         f"converged  {cs} (threshold {res.threshold:g} per update, 20 points in a row); "
         f"form changed after convergence in {late} run(s)"
     )
-    from lab.offline.compiled import backend
+    from qlab.offline.compiled import backend
 
     how = "ahead-of-time kernels" if backend() == "aot" else "numba JIT kernels (qlab compile starts faster)"
     print(f"speed      {res.updates_per_second / 1e6:.1f} M updates/s, {how}")
@@ -259,7 +252,7 @@ def run(args) -> int:
 
 
 def _write(args, db, res) -> None:
-    from lab.formats.results import write_results
+    from qlab.formats.results import write_results
 
     write_results(
         args.out,

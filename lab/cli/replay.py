@@ -10,9 +10,9 @@ import os
 import sys
 from pathlib import Path
 
-from lab.cli import args as A
-from lab.errors import QlabError
-from lab.formats import h5io
+from qlab.cli import args as A
+from qlab.errors import QlabError
+from qlab.formats import h5io
 
 EXAMPLE = """\
 examples:
@@ -102,9 +102,9 @@ def _check_writable(path: Path) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from lab.cli.execute import parse_ids
-    from lab.formats import reward_db
-    from lab.sim.replay import RenderConfig, replay, write_gif
+    from qlab.cli.execute import parse_ids
+    from qlab.formats import reward_db
+    from qlab.sim.replay import RenderConfig, replay, write_gif
 
     form = parse_ids(args.motion_form, "cycle")
     if not (math.isfinite(args.along) and abs(args.along) <= 360.0):

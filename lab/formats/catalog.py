@@ -11,10 +11,10 @@ existing file) or a name such as ``caterpillar-flat``. Names are looked up, in o
 from __future__ import annotations
 
 import os
-from importlib import resources
 from pathlib import Path
 
-from lab.errors import QlabError
+from qlab.errors import QlabError
+from qlab.packaged import databases_dir
 
 __all__ = ["shipped_dir", "user_dir", "find_database", "list_databases"]
 
@@ -23,13 +23,7 @@ ENV_VAR = "QLAB_DB_DIR"
 
 def shipped_dir() -> Path:
     """The folder of the shipped databases (inside the installed package, or the source tree)."""
-    try:
-        p = Path(str(resources.files("databases")))
-        if p.is_dir() and any(p.glob("*.h5")):
-            return p
-    except (ModuleNotFoundError, TypeError, OSError):
-        pass
-    return Path(__file__).resolve().parents[2] / "databases"
+    return databases_dir()
 
 
 def user_dir() -> Path | None:

@@ -1,31 +1,46 @@
 """A reward database as a flat table (CSV, NPZ, Parquet) and as Gymnasium's tabular ``P`` dictionary.
 
-One row per transition ``from -> to``: the mean, standard deviation and count of every measure and
-every normalised reward, for people who work in pandas, R or MATLAB. Units are in the column names
-(``dx_mm``) and in a header comment (CSV) or the archive's ``units`` entry (NPZ).
+One row per transition ``from_posture -> to_posture``: the mean, standard deviation and count of
+every measure and every normalised reward, for people who work in pandas, R or MATLAB. The files
+hold the table and nothing else, so tools read them as they are (``pd.read_csv(path)``,
+``pd.read_parquet(path)``, ``np.load(path)``). What the columns mean (units, the database they
+came from) is beside the data:
+
+- CSV: a sidecar ``<file>-metadata.json`` in the W3C "CSV on the Web" layout (``tableSchema``
+  with one entry per column: name, datatype, unit, description), plus a ``qlab`` entry with the
+  source database's robot, terrain, repeats and provenance;
+- Parquet: the same, in the file's schema metadata (each field's unit and description in the
+  field's metadata, the ``qlab`` entry under the key ``qlab``);
+- NPZ: the arrays, and one more array ``units`` of (column, unit) pairs.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import os
 from pathlib import Path
 
 import numpy as np
+from qlab.errors import QlabError
 
-from lab.errors import QlabError
-
-__all__ = ["FORMATS", "table", "export", "gym_p"]
+__all__ = ["FORMATS", "table", "columns", "export", "sidecar_path", "outputs", "gym_p"]
 
 FORMATS = ("csv", "npz", "parquet")
 _UNIT = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
+_MEASURE = {
+    "dx": "travel along the robot's heading at the start of the transition",
+    "dy": "travel to the robot's left",
+    "dyaw": "change of heading, counter-clockwise",
+}
+CSVW_CONTEXT = "http://www.w3.org/ns/csvw"
 
 
 def table(db) -> dict[str, np.ndarray]:
-    """Column name -> (S * S,) array, rows ordered by (from, to)."""
+    """Column name -> (S * S,) array, rows ordered by (from_posture, to_posture)."""
     n = db.n_states
     frm, to = np.divmod(np.arange(n * n), n)
-    cols: dict[str, np.ndarray] = {"from": frm.astype(np.int64), "to": to.astype(np.int64)}
+    cols: dict[str, np.ndarray] = {"from_posture": frm.astype(np.int64), "to_posture": to.astype(np.int64)}
     for m, unit in _UNIT.items():
         cols[f"{m}_mean_{unit}"] = np.asarray(db.mean[m], dtype=np.float64).ravel()
         cols[f"{m}_std_{unit}"] = np.asarray(db.std[m], dtype=np.float64).ravel()
@@ -35,54 +50,116 @@ def table(db) -> dict[str, np.ndarray]:
     return cols
 
 
-def _units(db) -> dict[str, str]:
-    u = {"from": "posture id", "to": "posture id", "count": "repeats"}
+def columns(db) -> list[dict]:
+    """One entry per column of :func:`table`: name, datatype, unit and description (CSVW terms)."""
+    out = [
+        {"name": "from_posture", "datatype": "integer", "unit": "posture id", "dc:description": "posture before"},
+        {"name": "to_posture", "datatype": "integer", "unit": "posture id", "dc:description": "posture after"},
+    ]
     for m, unit in _UNIT.items():
-        u[f"{m}_mean_{unit}"] = unit
-        u[f"{m}_std_{unit}"] = unit
-    for r in db.reward:
-        u[f"reward_{r}"] = f"1.0 = {float(db.scale[r]):.6g} {db.reward_unit.get(r, '')}".strip()
-    return u
+        what = _MEASURE[m]
+        out.append({"name": f"{m}_mean_{unit}", "datatype": "double", "unit": unit, "dc:description": f"mean {what}"})
+        out.append(
+            {"name": f"{m}_std_{unit}", "datatype": "double", "unit": unit, "dc:description": f"repeat sd of {what}"}
+        )
+    out.append({"name": "count", "datatype": "integer", "unit": "repeats", "dc:description": "executions averaged"})
+    for r in sorted(db.reward):
+        unit = f"1.0 = {float(db.scale[r]):.6g} {db.reward_unit.get(r, '')}".strip()
+        out.append({"name": f"reward_{r}", "datatype": "double", "unit": unit, "dc:description": "normalised reward"})
+    return out
+
+
+def _about(db) -> dict:
+    a = db.attrs
+    keep = ("robot", "terrain", "n_states", "n_repeats", "seed", "created_utc", "qlab_version", "format_version")
+    out = {k: (a[k].item() if hasattr(a.get(k), "item") else a[k]) for k in keep if k in a}
+    for k in ("attrs_sha256", "urdf_sha256"):
+        if k in a:
+            out[k] = str(a[k])
+    out["missing_values"] = "empty cell (CSV) or NaN: a transition with no successful execution"
+    return out
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """The metadata file beside a CSV export: ``<file>-metadata.json`` (the CSVW convention)."""
+    p = Path(path)
+    return p.with_name(f"{p.name}-metadata.json")
+
+
+def outputs(path: str | os.PathLike, fmt: str) -> list[Path]:
+    """Every file an export to ``path`` in ``fmt`` writes."""
+    return [Path(path), sidecar_path(path)] if fmt == "csv" else [Path(path)]
+
+
+def _metadata(db, path: Path) -> dict:
+    return {
+        "@context": CSVW_CONTEXT,
+        "url": path.name,
+        "dc:title": f"qlab reward database {db.robot}-{db.terrain}: one row per transition",
+        "tableSchema": {"columns": columns(db), "primaryKey": ["from_posture", "to_posture"]},
+        "qlab": _about(db),
+    }
+
+
+def _write_csv(fh, cols: dict[str, np.ndarray]) -> None:
+    w = csv.writer(fh)
+    w.writerow(list(cols))
+    rows = zip(*[c.tolist() for c in cols.values()], strict=True)
+    w.writerows(
+        ["" if isinstance(v, float) and v != v else (f"{v:.17g}" if isinstance(v, float) else v) for v in row]
+        for row in rows
+    )
 
 
 def export(db, path: str | os.PathLike, fmt: str) -> Path:
-    """Write ``db`` as ``fmt`` ("csv", "npz" or "parquet") to ``path``, atomically; return the path."""
+    """Write ``db`` as ``fmt`` ("csv", "npz" or "parquet") to ``path``, atomically; return the path.
+
+    A CSV export also writes its metadata beside it (:func:`sidecar_path`).
+    """
     if fmt not in FORMATS:
         raise QlabError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
     path = Path(path)
     cols = table(db)
-    units = _units(db)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    meta = _metadata(db, path)
+    tmps: list[tuple[Path, Path]] = []
+
+    def tmp_for(target: Path) -> Path:
+        tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
+        tmps.append((tmp, target))
+        return tmp
+
     try:
         if fmt == "csv":
-            with open(tmp, "w", newline="") as fh:
-                fh.write(f"# qlab reward database {db.robot}-{db.terrain}, {db.n_repeats} repeats; units: ")
-                fh.write("; ".join(f"{k} [{v}]" for k, v in units.items()) + "\n")
-                w = csv.writer(fh)
-                w.writerow(list(cols))
-                rows = zip(*[c.tolist() for c in cols.values()], strict=True)
-                w.writerows(
-                    [
-                        "" if isinstance(v, float) and v != v else (f"{v:.9g}" if isinstance(v, float) else v)
-                        for v in row
-                    ]
-                    for row in rows
-                )
+            with open(tmp_for(path), "w", newline="", encoding="utf-8") as fh:
+                _write_csv(fh, cols)
+            with open(tmp_for(sidecar_path(path)), "w", encoding="utf-8") as fh:
+                json.dump(meta, fh, indent=2, allow_nan=False)
+                fh.write("\n")
         elif fmt == "npz":
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **cols, units=np.array(list(units.items()), dtype=str))
+            units = [(c["name"], c["unit"]) for c in meta["tableSchema"]["columns"]]
+            with open(tmp_for(path), "wb") as fh:
+                np.savez_compressed(fh, **cols, units=np.array(units, dtype=str))
         else:
             try:
                 import pyarrow as pa
                 import pyarrow.parquet as pq
             except ImportError:
-                raise QlabError("Parquet export needs pyarrow: pip install pyarrow (or use --to csv / npz)") from None
-            schema_meta = {k.encode(): v.encode() for k, v in units.items()}
-            tab = pa.table(cols).replace_schema_metadata(schema_meta)
-            pq.write_table(tab, tmp)
-        os.replace(tmp, path)
+                raise QlabError(
+                    "Parquet export needs pyarrow: pip install 'qlab[export]' (or use --to csv / npz)"
+                ) from None
+            fields = [
+                pa.field(c["name"], pa.array(cols[c["name"]]).type).with_metadata(
+                    {"unit": c["unit"], "description": c["dc:description"]}
+                )
+                for c in meta["tableSchema"]["columns"]
+            ]
+            schema = pa.schema(fields, metadata={"qlab": json.dumps(meta, allow_nan=False)})
+            pq.write_table(pa.table(cols, schema=schema), tmp_for(path))
+        for tmp, target in tmps:
+            os.replace(tmp, target)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
+        for tmp, _ in tmps:
+            tmp.unlink(missing_ok=True)
         raise QlabError(f"cannot write {path}: {exc.strerror or exc}") from None
     return path
 

@@ -1,7 +1,7 @@
 """The one HDF5 file layer under every qlab file format: durable atomic writes and checked reads.
 
-Both formats (reward databases, :mod:`lab.formats.reward_db`; learning results,
-:mod:`lab.formats.results`) are written and opened through here, so they share one level of
+Both formats (reward databases, :mod:`qlab.formats.reward_db`; learning results,
+:mod:`qlab.formats.results`) are written and opened through here, so they share one level of
 durability and one set of checks:
 
 - **Atomic, durable publish.** A file is composed in memory (h5py on a ``BytesIO``), then its
@@ -35,8 +35,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = [
     "DIGEST_ATTR",

@@ -1,6 +1,6 @@
 """Results file of off-line learning runs (``qlab learn --out FILE``), read by the analysis tools.
 
-One HDF5 file per invocation, written through :mod:`lab.formats.h5io` like the reward databases:
+One HDF5 file per invocation, written through :mod:`qlab.formats.h5io` like the reward databases:
 composed in memory, published atomically and durably (temp file, fsync, rename, fsync of the
 folder), fletcher32 on every dataset, the attributes fingerprint ``attrs_sha256`` at the root
 (format version 2; version 1 files are still read). Layout:
@@ -39,10 +39,9 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-
-from lab import __version__
-from lab.errors import QlabError
-from lab.formats import h5io
+from qlab import __version__
+from qlab.errors import QlabError
+from qlab.formats import h5io
 
 __all__ = [
     "FORMAT",
@@ -114,17 +113,17 @@ def write_results(
 ) -> Path:
     """Write runs and their evaluations atomically and durably to ``path`` and return it.
 
-    Published like a reward database (:func:`lab.formats.h5io.atomic_write`: temp file in the
+    Published like a reward database (:func:`qlab.formats.h5io.atomic_write`: temp file in the
     target's folder, fsync, rename, fsync of the folder), with fletcher32 checksums on every
     dataset and the attributes fingerprint ``attrs_sha256``.
 
     Args:
         path: target file (conventionally ``*.h5``).
-        mdp: the :class:`lab.offline.mdp.TabularMDP` the runs learned.
-        runs: :class:`lab.offline.learners.LearningRun` list.
-        evaluations: matching :class:`lab.offline.evaluation.RunEvaluation` list.
+        mdp: the :class:`qlab.offline.mdp.TabularMDP` the runs learned.
+        runs: :class:`qlab.offline.learners.LearningRun` list.
+        evaluations: matching :class:`qlab.offline.evaluation.RunEvaluation` list.
         config: JSON-serialisable settings of the invocation.
-        optimum: a :class:`lab.offline.exact.Cycle` (the exact optimum) or None.
+        optimum: a :class:`qlab.offline.exact.Cycle` (the exact optimum) or None.
 
     Raises:
         QlabError: mismatched inputs, a folder or missing folder at ``path``, a config that is

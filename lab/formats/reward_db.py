@@ -32,7 +32,7 @@ Decisions beyond the schema contract (schema additions are marked "added"):
 - Every dataset is chunked, shuffled, gzip-compressed and fletcher32-checksummed; the writer
   never records object timestamps, so the same inputs (and ``created_utc``) give the same bytes.
 - Format version 2 (added): the root attr ``attrs_sha256`` fingerprints every attribute and the
-  dataset layout (:mod:`lab.formats.h5io`), so an edited seed, robot or terrain name no longer
+  dataset layout (:mod:`qlab.formats.h5io`), so an edited seed, robot or terrain name no longer
   passes; ``robot_files/<name>`` (uint8, optional) hold the robot's description files as built
   (``robot.toml`` and its URDF, byte for byte, so ``urdf_sha256`` can be recomputed from them)
   and the root attr ``terrain_spec`` (JSON, optional) the terrain's parameters: the database is
@@ -54,9 +54,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-
-from lab.errors import QlabError
-from lab.formats import h5io
+from qlab.errors import QlabError
+from qlab.formats import h5io
 
 FORMAT = "qlab-reward-db"
 FORMAT_VERSION = 2
@@ -136,6 +135,28 @@ class RewardDatabase:
     def complete(self) -> bool:
         """Whether the build finished (every transition measured at least once)."""
         return bool(self.attrs.get("complete", False))
+
+    @property
+    def learning(self):
+        """The robot's learning defaults (:class:`qlab.robots.LearningDefaults`), from its stored description.
+
+        Its ``[learning]`` section; a file built before descriptions had one (or a version-1 file,
+        which stores none) takes the section of the built-in robot of its name if that robot's
+        URDF is byte for byte the stored one (or none is stored), else the generic defaults.
+        """
+        from qlab.robots import LearningDefaults, builtin_robots, learning_from_toml, load_robot
+
+        toml = self.robot_files.get(ROBOT_DESCRIPTION)
+        if toml is not None:
+            found = learning_from_toml(toml, f"{self.robot}'s stored {ROBOT_DESCRIPTION}")
+            if found != LearningDefaults():  # the description has a [learning] section
+                return found
+        if self.robot in builtin_robots():
+            builtin = load_robot(self.robot)
+            stored = self.robot_files.get(builtin.urdf_path.name)
+            if toml is None or stored == builtin.urdf_path.read_bytes():
+                return builtin.learning
+        return LearningDefaults()
 
 
 @dataclass(frozen=True)
@@ -268,7 +289,7 @@ def compute_statistics(samples: Mapping[str, np.ndarray], failed: np.ndarray | N
 
 def _versions() -> dict[str, str]:
     """Versions of the packages that shaped the file (pybullet is never imported here)."""
-    from lab import __version__
+    from qlab import __version__
 
     try:
         pybullet_version = importlib.metadata.version("pybullet")
@@ -383,7 +404,7 @@ def write(
 
     Statistics and rewards are computed here from the samples (:func:`compute_statistics`), so
     a file can never hold means that disagree with its samples. The file is published through
-    :func:`lab.formats.h5io.atomic_write` (temp file in the target's folder, fsync, rename,
+    :func:`qlab.formats.h5io.atomic_write` (temp file in the target's folder, fsync, rename,
     fsync of the folder): a crash leaves either the old file or the new one, never a
     half-written one; on any error an existing ``path`` is left untouched.
 

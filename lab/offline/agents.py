@@ -1,7 +1,7 @@
 """Step-wise tabular agents for on-line tasks: Q-learning and two-mode Q-learning.
 
-The compiled learner in :mod:`lab.offline.learners` runs a whole learning run inside one loop over
-a :class:`~lab.offline.mdp.TabularMDP`. A task that lives in a simulator (the biped's balance, the
+The compiled learner in :mod:`qlab.offline.learners` runs a whole learning run inside one loop over
+a :class:`~qlab.offline.mdp.TabularMDP`. A task that lives in a simulator (the biped's balance, the
 lamp's behaviours) cannot hand over its transition table; it needs an agent that it drives one
 step at a time: ``a = agent.act(s)``, step the world, ``agent.update(s, a, r, s2, done)``, and
 ``agent.end_trial(failed)`` when a trial ends. These agents read the papers the same way the
@@ -27,8 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = ["AGENTS", "QAgent", "TwoModeAgent", "make_agent"]
 
@@ -65,7 +64,7 @@ class QAgent:
         tau: Boltzmann temperature, in reward units, > 0.
         epsilon: e-greedy exploration probability, in [0, 1].
         q_init: initial value of every Q entry, in reward units.
-        rng: the random stream of every choice (see :mod:`lab.seeding`).
+        rng: the random stream of every choice (see :mod:`qlab.seeding`).
 
     Attributes:
         q: (S, A) float64 normal Q table (QN).
@@ -98,7 +97,7 @@ class QAgent:
         self.epsilon = _number("epsilon", epsilon, 0.0, 1.0, lo_open=False, hi_open=False)
         self.q_init = _number("q_init", q_init, -math.inf, math.inf, lo_open=True, hi_open=True)
         if rng is None or not hasattr(rng, "random"):
-            raise QlabError("rng must be a numpy.random.Generator (see lab.seeding.make_rng)")
+            raise QlabError("rng must be a numpy.random.Generator (see qlab.seeding.make_rng)")
         self.rng = rng
         self.q = np.full((self.n_states, self.n_actions), self.q_init, dtype=np.float64)
         self.trial = 0

@@ -1,7 +1,7 @@
 """A certificate of the best gait from a partly measured posture graph, and what to measure next.
 
 The exact optimum of a reward database is its maximum mean cycle ([Hara] 4.2's motion forms
-are cycles; :func:`lab.offline.exact.karp`). When only some transitions have been executed, and
+are cycles; :func:`qlab.offline.exact.karp`). When only some transitions have been executed, and
 those only a few times, the optimum can still be bracketed:
 
 - **Measured transitions** get a two-sided confidence interval ``mean +/- q s / sqrt(n)``. A
@@ -43,7 +43,7 @@ that could still beat the incumbent by more than the tolerance, plus the incumbe
 when it is the widest, in the LUCB manner of best-arm identification (Kalyanakrishnan et al.
 2012, "PAC subset selection in stochastic multi-armed bandits").
 
-numpy only (no simulator): the adaptive build (``lab.build.adaptive``) runs it between batches.
+numpy only (no simulator): the adaptive build (``qlab.build.adaptive``) runs it between batches.
 """
 
 from __future__ import annotations
@@ -52,10 +52,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.exact import Cycle, karp
-from lab.offline.mdp import TabularMDP
+from qlab.errors import QlabError
+from qlab.offline.exact import Cycle, karp
+from qlab.offline.mdp import TabularMDP
 
 __all__ = [
     "t_quantile",
@@ -454,12 +453,12 @@ def partial_mdp(db, reward: str = "rx", *, start: int | None = None) -> TabularM
     """The MDP of a partly measured database: unmeasured transitions are not actions.
 
     Valid actions are the transitions with at least one finite sample; the others are invalid
-    (``next_state = s``, reward 0, as :class:`lab.offline.mdp.TabularMDP` defines invalid
+    (``next_state = s``, reward 0, as :class:`qlab.offline.mdp.TabularMDP` defines invalid
     entries), so learners and exact references never take them. A complete database gives
     the same MDP as ``TabularMDP.from_database``.
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase` (possibly incomplete).
+        db: a :class:`qlab.formats.reward_db.RewardDatabase` (possibly incomplete).
         reward: reward name.
         start: start posture; default the posture closest to all joints at 0 degrees (it must
             have a measured transition).
@@ -471,7 +470,7 @@ def partial_mdp(db, reward: str = "rx", *, start: int | None = None) -> TabularM
     valid = (np.asarray(db.count) >= 1) & np.isfinite(r)
     if not valid.any():
         raise QlabError("the database has no measured transition")
-    from lab.formats.reward_db import REWARDS
+    from qlab.formats.reward_db import REWARDS
 
     phys = np.asarray(db.mean[REWARDS[reward]], dtype=np.float64) if reward in REWARDS else r * float(db.scale[reward])
     if start is None:

@@ -7,7 +7,7 @@ Importing numba and starting its compiler costs about 0.5 s of every fresh proce
 ``qlab learn`` needs for a whole session, so the same functions can also be compiled ahead of
 time, once per install, into one extension module that needs no numba at run time::
 
-    qlab compile        # or python -m lab.offline.compiled; 7-20 s, then qlab learn starts in ~0.4 s
+    qlab compile        # or python -m qlab.offline.compiled; 7-20 s, then qlab learn starts in ~0.4 s
 
 ``qlab learn`` does this by itself the first time it runs without a current build (once per
 install and per qlab update, announced on stderr), so only its first run pays the compilation.
@@ -39,14 +39,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = ["kernel", "aot_path", "aot_available", "backend", "build", "ensure_built"]
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = ("learners.py", "evaluation.py", "exact.py", "compiled.py")
-_MODULES = ("lab.offline.learners", "lab.offline.evaluation", "lab.offline.exact")
+_MODULES = ("qlab.offline.learners", "qlab.offline.evaluation", "qlab.offline.exact")
 _DTYPES = {"f8": np.float64, "i8": np.int64, "i4": np.int32, "u8": np.uint64, "b1": np.bool_}
 
 _registry: dict[str, list[_Kernel]] = {}
@@ -336,10 +335,10 @@ def _deactivate_jit() -> None:
 
 
 def main() -> None:
-    """``python -m lab.offline.compiled``: build the ahead-of-time kernels for this install."""
+    """``python -m qlab.offline.compiled``: build the ahead-of-time kernels for this install."""
     import time
 
-    from lab.offline import compiled  # not __main__'s copy: the kernels registered with this one
+    from qlab.offline import compiled  # not __main__'s copy: the kernels registered with this one
 
     t0 = time.perf_counter()
     path = compiled.build()

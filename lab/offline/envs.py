@@ -1,14 +1,14 @@
-"""Gymnasium environments over reward databases (off-line; the on-line twin is :mod:`lab.sim.envs`).
+"""Gymnasium environments over reward databases (off-line; the on-line twin is :mod:`qlab.sim.envs`).
 
 Both environments share one interface, so any tabular or SB3-style agent can use either:
 the observation is the current posture id, the action is the target posture id, the reward is
 the normalised travel of the transition. :class:`DatabaseEnv` looks the reward up in a reward
-database ([Hara] 3.3: no robot needed); :class:`lab.sim.envs.OnlineEnv` measures it by executing the
+database ([Hara] 3.3: no robot needed); :class:`qlab.sim.envs.OnlineEnv` measures it by executing the
 transition in the PyBullet world (the "conventional method with a robotic simulator" the paper
 argues against), which is what the on-line baseline (:func:`q_learning_env`) and
 ``benchmarks/bench_online_vs_offline.py`` compare against.
 
-This module never imports PyBullet: :class:`lab.sim.envs.OnlineEnv` lives in :mod:`lab.sim.envs`.
+This module never imports PyBullet: :class:`qlab.sim.envs.OnlineEnv` lives in :mod:`qlab.sim.envs`.
 """
 
 from __future__ import annotations
@@ -18,16 +18,15 @@ import time
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-
-from lab.errors import QlabError
-from lab.offline.learners import LearnerConfig, _PyXoshiro, seed_state
-from lab.offline.mdp import DEFAULT_REWARD, TabularMDP
+from qlab.errors import QlabError
+from qlab.offline.learners import LearnerConfig, _PyXoshiro, seed_state
+from qlab.offline.mdp import DEFAULT_REWARD, TabularMDP
 
 __all__ = ["TabularEnv", "DatabaseEnv", "q_learning_env", "register_envs"]
 
 
 class TabularEnv(gym.Env):
-    """A Gymnasium view of a :class:`lab.offline.mdp.TabularMDP` (robot database or grid world).
+    """A Gymnasium view of a :class:`qlab.offline.mdp.TabularMDP` (robot database or grid world).
 
     ## Action Space
     ``Discrete(A)``: for a robot database the action is the target posture id (A = S). An
@@ -49,11 +48,15 @@ class TabularEnv(gym.Env):
     terminates (pass ``max_episode_steps`` to truncate).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": [], "render_fps": 4}
 
-    def __init__(self, mdp: TabularMDP, *, max_episode_steps: int | None = None):
+    def __init__(self, mdp: TabularMDP, *, max_episode_steps: int | None = None, render_mode: str | None = None):
         if not isinstance(mdp, TabularMDP):
             raise QlabError("TabularEnv needs a TabularMDP")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            modes = ", ".join(self.metadata["render_modes"]) or "none"
+            raise QlabError(f"render_mode {render_mode!r} is not one of this environment's ({modes}) or None")
+        self.render_mode = render_mode
         if max_episode_steps is not None and max_episode_steps < 1:
             raise QlabError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
         self.mdp = mdp
@@ -102,6 +105,10 @@ class TabularEnv(gym.Env):
         failed = bool(self.mdp.failure[s, a])
         return s2, reward, terminated, bool(truncated), self._info(physical=physical, failed=failed)
 
+    def render(self):
+        """None: a table has no picture (:class:`qlab.sim.envs.DatabaseEnv` draws the robot)."""
+        return None
+
 
 class DatabaseEnv(TabularEnv):
     """The off-line environment of a reward database ([Hara] 3.3).
@@ -122,12 +129,18 @@ class DatabaseEnv(TabularEnv):
     ## Episode End
     Never terminates (the robot keeps crawling); truncated after ``max_episode_steps``.
 
+    This class draws nothing and needs no simulator; the registered ids make
+    :class:`qlab.sim.envs.DatabaseEnv`, the same environment with ``render_mode="rgb_array"``.
+
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase`, a path, or a database name such as
+        db: a :class:`qlab.formats.reward_db.RewardDatabase`, a path, or a database name such as
             "caterpillar-flat" (see ``qlab list``).
         reward: reward name ("rx", "ry", "ryaw" or an extra one).
         start: start posture id.
         max_episode_steps: truncation length (None: never).
+        db_dir: a folder searched first for a database given by name (then ``$QLAB_DB_DIR``, then
+            the shipped ones).
+        render_mode: None here (see :class:`qlab.sim.envs.DatabaseEnv`).
     """
 
     def __init__(
@@ -137,14 +150,20 @@ class DatabaseEnv(TabularEnv):
         *,
         start: int | None = None,
         max_episode_steps: int | None = None,
+        db_dir=None,
+        render_mode: str | None = None,
     ):
         if not hasattr(db, "reward"):
-            from lab.formats import reward_db
-            from lab.formats.catalog import find_database
+            from qlab.formats import reward_db
+            from qlab.formats.catalog import find_database
 
-            db = reward_db.read(find_database(db))
+            db = reward_db.read(find_database(db, db_dir=db_dir))
         self.db = db
-        super().__init__(TabularMDP.from_database(db, reward, start=start), max_episode_steps=max_episode_steps)
+        super().__init__(
+            TabularMDP.from_database(db, reward, start=start),
+            max_episode_steps=max_episode_steps,
+            render_mode=render_mode,
+        )
 
 
 # ============================================================================ agents
@@ -160,9 +179,9 @@ def q_learning_env(
     """Random-policy Q-learning ([Hara] eq. (1)) against any Discrete/Discrete environment.
 
     The on-line baseline: the same algorithm and random stream as the compiled off-line loop
-    (:func:`lab.offline.learners.learn`), but every reward comes from ``env.step``, so with a
+    (:func:`qlab.offline.learners.learn`), but every reward comes from ``env.step``, so with a
     :class:`DatabaseEnv` it reproduces the off-line result exactly and with an
-    :class:`lab.sim.envs.OnlineEnv` it pays for a simulated transition per step.
+    :class:`qlab.sim.envs.OnlineEnv` it pays for a simulated transition per step.
 
     Returns:
         (final Q table, wall seconds).
@@ -187,7 +206,7 @@ def q_learning_env(
 
 
 def register_envs() -> None:
-    """Register qlab's Gymnasium ids (see :mod:`lab.registration`)."""
-    from lab.registration import register_envs as _register
+    """Register qlab's Gymnasium ids (see :mod:`qlab.registration`)."""
+    from qlab.registration import register_envs as _register
 
     _register()

@@ -33,12 +33,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from lab import paper
-from lab.errors import QlabError
-from lab.offline.compiled import kernel
-from lab.offline.learners import LearningRun
-from lab.offline.mdp import TabularMDP
+from qlab import paper
+from qlab.errors import QlabError
+from qlab.offline.compiled import kernel
+from qlab.offline.learners import LearningRun
+from qlab.offline.mdp import TabularMDP
 
 __all__ = [
     "predict",
@@ -281,7 +280,7 @@ def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray
 
     Args:
         db: anything with ``mean["dx"]``, ``mean["dy"]``, ``mean["dyaw"]`` as (S, S) arrays (a
-            :class:`lab.formats.reward_db.RewardDatabase`, or a table of means).
+            :class:`qlab.formats.reward_db.RewardDatabase`, or a table of means).
         sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
         yaw0_deg: heading at the start (deg, counter-clockwise from +x).
 

@@ -13,10 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.compiled import kernel
-from lab.offline.mdp import TabularMDP
+from qlab.errors import QlabError
+from qlab.offline.compiled import kernel
+from qlab.offline.mdp import TabularMDP
 
 __all__ = ["Cycle", "value_iteration", "max_mean_cycle", "karp", "convergence_ratio"]
 

@@ -1,4 +1,4 @@
-"""The grid world of [Park 2004] (section 2.2) as a :class:`lab.offline.mdp.TabularMDP`.
+"""The grid world of [Park 2004] (section 2.2) as a :class:`qlab.offline.mdp.TabularMDP`.
 
 [Park 2004] shows its 17 x 17 grid world only in a figure that the text lost, so this module fixes
 one layout (:data:`LAYOUT`) and keeps it: the success state in the centre, the four start
@@ -41,9 +41,8 @@ paper leaves open has its default in :data:`GRID_DEFAULTS`.
 from __future__ import annotations
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.mdp import TabularMDP
+from qlab.errors import QlabError
+from qlab.offline.mdp import TabularMDP
 
 __all__ = [
     "LAYOUT",
@@ -207,7 +206,7 @@ ITERATIONS = 20
 # What it leaves open, with qlab's defaults: alpha and gamma are its robot experiment's
 # (section 3.2: 0.1 and 0.9); tau = 10 is the Boltzmann scale of Q values up to 100 (a Q
 # difference of 10 changes an action's weight e-fold); the table starts at 0; and the
-# "next-trial" reading of pmax(k) = eta^(k - kf) (lab.offline.learners.LearnerConfig).
+# "next-trial" reading of pmax(k) = eta^(k - kf) (qlab.offline.learners.LearnerConfig).
 # The paper states no trial cap: max_episode_steps is a safeguard far above any trial's length
 # (the longest trial measured at the defaults, 20 iterations x 3000 trials of both learners on
 # each layout, was 4103 steps), and every result reports how many trials it cut.
@@ -318,7 +317,7 @@ def check_params(layouts, **params) -> None:
         **params: :func:`compare`'s keyword arguments (alpha, gamma, tau, q_init,
             failure_memory, max_episode_steps, equal_updates).
     """
-    from lab.offline.learners import LearnerConfig
+    from qlab.offline.learners import LearnerConfig
 
     known = {"alpha", "gamma", "tau", "q_init", "failure_memory", "max_episode_steps", "equal_updates"}
     unknown = set(params) - known
@@ -356,7 +355,7 @@ def compare(
     For every trial count, ``iterations`` independent runs of each learner (both Boltzmann,
     iteration i of both learners seeded by child i of ``seed``, the same child for every trial
     count) learn from scratch for that many trials; each final table's convergence ratio
-    Q / Q* (:func:`lab.offline.exact.convergence_ratio`) is recorded. Two-mode Q-learning
+    Q / Q* (:func:`qlab.offline.exact.convergence_ratio`) is recorded. Two-mode Q-learning
     avoids fail states, so its trials are longer and it makes more updates per trial: with
     ``equal_updates`` a third set of Q-learning runs gets exactly as many updates as the
     two-mode run of the same iteration made (the per-update comparison).
@@ -384,9 +383,9 @@ def compare(
         ``per_update`` hold one :func:`better_learner` verdict per trial count (two-mode vs Q
         at equal trials, and vs Q at equal updates).
     """
-    from lab.offline.exact import convergence_ratio, value_iteration
-    from lab.offline.learners import LearnerConfig, learn
-    from lab.seeding import spawn
+    from qlab.offline.exact import convergence_ratio, value_iteration
+    from qlab.offline.learners import LearnerConfig, learn
+    from qlab.seeding import spawn
 
     trial_list = [_check_count("trials", t, MAX_TRIALS) for t in (trials if not isinstance(trials, int) else [trials])]
     if not trial_list:

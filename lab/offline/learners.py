@@ -1,9 +1,9 @@
 """Tabular learners for the off-line simulator: Q-learning and two-mode Q-learning.
 
-Every learner runs on a :class:`lab.offline.mdp.TabularMDP` in a numba loop (compiled once and cached
+Every learner runs on a :class:`qlab.offline.mdp.TabularMDP` in a numba loop (compiled once and cached
 on disk). Many independent runs (a list of seeds, or a grid of alpha / gamma values) are
 computed by one call of :func:`learn` / :func:`learn_grid`; each run draws its random numbers
-from its own stream derived from its own seed through :mod:`lab.seeding`, so a run's result
+from its own stream derived from its own seed through :mod:`qlab.seeding`, so a run's result
 depends only on (MDP, config, seed, budget), never on the other runs computed with it.
 
 Random numbers: each run owns a xoshiro256++ generator (Blackman and Vigna) whose 256-bit state
@@ -27,12 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.compiled import kernel
-from lab.offline.mdp import TabularMDP
-from lab.paper import learning_defaults
-from lab.seeding import seed_sequence
+from qlab.errors import QlabError
+from qlab.offline.compiled import kernel
+from qlab.offline.mdp import TabularMDP
+from qlab.seeding import seed_sequence
 
 __all__ = [
     "LEARNERS",
@@ -44,7 +42,6 @@ __all__ = [
     "seed_state",
     "q_learning_python",
     "failure_q",
-    "paper_defaults",
     "FAILURE_MEMORY",
 ]
 
@@ -74,7 +71,7 @@ def _finite(name: str, value, lo: float, hi: float, *, lo_open: bool, hi_open: b
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Parameters of one learner (lab.paper lists the papers' values).
+    """Parameters of one learner (qlab.paper lists the papers' values).
 
     Attributes:
         learner: "q" (Q-learning, [Hara] eq. (1)) or "two-mode" ([Park 2004] section 2).
@@ -198,7 +195,7 @@ def seed_state(seed) -> np.ndarray:
     """The (4,) uint64 xoshiro256++ state of a run's seed.
 
     Args:
-        seed: an int >= 0 or a SeedSequence (through :func:`lab.seeding.seed_sequence`), or a
+        seed: an int >= 0 or a SeedSequence (through :func:`qlab.seeding.seed_sequence`), or a
             ``numpy.random.Generator`` (4 raw 64-bit draws are taken from it).
     """
     if isinstance(seed, np.random.Generator):
@@ -730,8 +727,3 @@ def q_learning_python(
         q[s][a] = old + alpha * (rew[s][a] + gamma * max(q[s2]) - old)
         s = s2
     return np.array(q, dtype=np.float64)
-
-
-def paper_defaults(robot: str) -> dict:
-    """alpha, gamma, steps and runs for ``robot``: [Hara]'s rates, qlab's step counts (:mod:`lab.paper`)."""
-    return learning_defaults(robot)

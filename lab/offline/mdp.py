@@ -3,7 +3,7 @@
 A :class:`TabularMDP` is deterministic: taking action ``a`` in state ``s`` leads to
 ``next_state[s, a]`` with reward ``reward[s, a]``. It is built from a reward database
 (:meth:`TabularMDP.from_database`: the action is the target posture, so ``T[s, a] = a``) or
-from the grid world of [Park 2004] (:mod:`lab.offline.gridworld`).
+from the grid world of [Park 2004] (:mod:`qlab.offline.gridworld`).
 
 Step semantics shared by the learners, the exact references and the environments:
 
@@ -17,11 +17,10 @@ Step semantics shared by the learners, the exact references and the environments
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-
-from lab.errors import QlabError
+from qlab.errors import QlabError
 
 __all__ = ["TabularMDP", "MDPArrays", "DEFAULT_REWARD"]
 
@@ -87,7 +86,9 @@ class TabularMDP:
         physical: (S, A) float64, the reward in physical units (``unit``) for evaluation.
         unit: physical unit of ``physical`` ("mm", "deg", or "" for the grid world).
         name: a label, e.g. "caterpillar-flat:rx".
-        robot: robot name for robot databases ("" otherwise); picks paper defaults.
+        robot: robot name for robot databases ("" otherwise).
+        learning: the robot's learning defaults (alpha, gamma, steps, runs) from its description,
+            as a robot database stores it (empty: qlab's generic defaults).
         reward_name: the database reward used ("" otherwise).
         scale: physical units that a reward of 1.0 stands for (1.0 if not from a database).
     """
@@ -104,6 +105,7 @@ class TabularMDP:
     robot: str = ""
     reward_name: str = ""
     scale: float = 1.0
+    learning: dict = field(default_factory=dict)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -204,7 +206,7 @@ class TabularMDP:
         failure step of a robot database leads to an ordinary posture). An invalid action is a
         self-loop with ``invalid_reward``, far below any valid reward so that no optimal policy
         takes it. With these conventions Q*(s, a) of the arrays equals
-        :func:`lab.offline.exact.value_iteration` on every valid action of every non-terminal
+        :func:`qlab.offline.exact.value_iteration` on every valid action of every non-terminal
         state.
 
         Args:
@@ -267,7 +269,7 @@ class TabularMDP:
         reward such as the weighting rule's "combined". The robot never terminates.
 
         Args:
-            db: a :class:`lab.formats.reward_db.RewardDatabase`.
+            db: a :class:`qlab.formats.reward_db.RewardDatabase`.
             reward: reward name: "rx", "ry", "ryaw" or any extra reward of the database.
             start: start posture id; default the posture closest to all joints at 0 degrees
                 (the straight caterpillar, id 12; the level starfish, id 40).
@@ -291,7 +293,7 @@ class TabularMDP:
             raise QlabError(
                 f"reward {reward!r} is undefined for {bad} transition(s) (never measured); finish building the database"
             )
-        from lab.formats.reward_db import REWARDS  # no PyBullet: the format module is h5py only
+        from qlab.formats.reward_db import REWARDS  # no PyBullet: the format module is h5py only
 
         scale = float(db.scale[reward])
         if reward in REWARDS:
@@ -321,6 +323,7 @@ class TabularMDP:
             unit=unit,
             name=f"{db.robot}-{db.terrain}:{reward}",
             robot=str(db.robot),
+            learning=db.learning.as_dict(),
             reward_name=reward,
             scale=scale,
         )

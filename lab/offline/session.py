@@ -1,8 +1,8 @@
-"""One learning session: paper defaults, seeds, learning, evaluation and the exact references.
+"""One learning session: the robot's defaults, seeds, learning, evaluation and the exact references.
 
 A session is what ``qlab learn`` runs and what the analyses build on, written once::
 
-    from lab.offline.session import LearningSession
+    from qlab.offline.session import LearningSession
 
     result = LearningSession(db, reward="rx").run()
     result.fraction_on_q_star      # share of runs whose final motion form is Q*'s greedy cycle
@@ -12,17 +12,17 @@ A session is what ``qlab learn`` runs and what the analyses build on, written on
 
 Steps of :meth:`LearningSession.run`:
 
-1. the MDP of the database and reward (:meth:`lab.offline.mdp.TabularMDP.from_database`);
-2. the paper's alpha, gamma, step count and run count for the database's robot
-   (:func:`lab.paper.learning_defaults`) unless given;
-3. run i learns from child i of ``seed`` (:func:`lab.seeding.spawn`), so a run's result
+1. the MDP of the database and reward (:meth:`qlab.offline.mdp.TabularMDP.from_database`);
+2. the robot's alpha, gamma, step count and run count, from the ``[learning]`` section of the
+   robot description stored in the database (:attr:`qlab.robots.RobotSpec.learning`), unless given;
+3. run i learns from child i of ``seed`` (:func:`qlab.seeding.spawn`), so a run's result
    depends only on its own seed;
-4. every run is evaluated (:func:`lab.offline.evaluation.evaluate`: motion forms, travel,
+4. every run is evaluated (:func:`qlab.offline.evaluation.evaluate`: motion forms, travel,
    convergence step by the [Lamp robot] criterion, and the step the form stopped changing);
 5. the exact references of the same problem: Q* at the session's gamma
-   (:func:`lab.offline.exact.value_iteration`) with its greedy cycle from the start posture,
+   (:func:`qlab.offline.exact.value_iteration`) with its greedy cycle from the start posture,
    which is what learning converges to, and the maximum mean cycle (Karp,
-   :func:`lab.offline.exact.max_mean_cycle`), the best travel per step any periodic motion
+   :func:`qlab.offline.exact.max_mean_cycle`), the best travel per step any periodic motion
    gets. The two differ when discounting prefers a cycle that is reached sooner (the docs'
    learning page lists where they do on the shipped databases).
 
@@ -38,10 +38,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from lab.checks import parse_count
-from lab.errors import QlabError
-from lab.offline.mdp import DEFAULT_REWARD, TabularMDP
+from qlab.checks import parse_count
+from qlab.errors import QlabError
+from qlab.offline.mdp import DEFAULT_REWARD, TabularMDP
 
 __all__ = [
     "MAX_STEPS",
@@ -64,17 +63,17 @@ class SessionResult:
 
     Attributes:
         mdp: the problem learned.
-        config: the learner's parameters (:class:`lab.offline.learners.LearnerConfig`).
+        config: the learner's parameters (:class:`qlab.offline.learners.LearnerConfig`).
         seed: the root seed; run i used child i.
         steps: the step budget of every run.
         eval_every: evaluation interval (steps).
         threshold: the convergence threshold (reward units per update).
-        runs: the :class:`lab.offline.learners.LearningRun` of every run.
-        evaluations: the :class:`lab.offline.evaluation.RunEvaluation` of every run.
+        runs: the :class:`qlab.offline.learners.LearningRun` of every run.
+        evaluations: the :class:`qlab.offline.evaluation.RunEvaluation` of every run.
         consensus_form: the final motion form most runs agree on (ties: the faster).
         consensus_mean: its physical reward per step (``mdp.unit`` per step).
         agreeing_runs: how many runs ended on it.
-        optimum: Karp's maximum mean cycle (:class:`lab.offline.exact.Cycle`, physical units).
+        optimum: Karp's maximum mean cycle (:class:`qlab.offline.exact.Cycle`, physical units).
         q_star: (S, A) the exact action values at the session's gamma.
         q_star_form: the greedy cycle of Q* from the start posture.
         q_star_mean: its physical reward per step.
@@ -214,11 +213,12 @@ class SessionResult:
 class LearningSession:
     """A learning session on one reward database (or any :class:`TabularMDP`).
 
-    Every argument left at None takes the paper's value for the database's robot
-    (:func:`lab.paper.learning_defaults`; generic values for other robots).
+    Every argument left at None takes the robot's own default, from the ``[learning]`` section of
+    the robot description the database stores (:class:`qlab.robots.LearningDefaults`; generic
+    values where the description has none).
 
     Args:
-        db: a :class:`lab.formats.reward_db.RewardDatabase`, a path to one (read and verified),
+        db: a :class:`qlab.formats.reward_db.RewardDatabase`, a path to one (read and verified),
             or a :class:`TabularMDP` (then ``reward``, ``start`` and ``failure_threshold`` are
             not used).
         reward: the database reward to learn ("rx", "ry", "ryaw" or an extra one).
@@ -234,10 +234,10 @@ class LearningSession:
         tau: Boltzmann temperature (reward units).
         eval_every: evaluation interval (steps).
         threshold: convergence threshold, reward units per update (default
-            :data:`lab.offline.evaluation.DEFAULT_THRESHOLD`).
+            :data:`qlab.offline.evaluation.DEFAULT_THRESHOLD`).
         start: start posture id (default: all joints at 0).
         failure_threshold: transitions failed in at least this fraction of repeats are failures.
-        **learner_options: further :class:`lab.offline.learners.LearnerConfig` fields (c, p_min,
+        **learner_options: further :class:`qlab.offline.learners.LearnerConfig` fields (c, p_min,
             eta, p_cap, q_init, failure_memory).
 
     Raises:
@@ -264,19 +264,19 @@ class LearningSession:
         failure_threshold: float | None = None,
         **learner_options,
     ):
-        from lab.offline.evaluation import DEFAULT_THRESHOLD
-        from lab.offline.learners import LearnerConfig
-        from lab.paper import learning_defaults
+        from qlab.offline.evaluation import DEFAULT_THRESHOLD
+        from qlab.offline.learners import LearnerConfig
+        from qlab.robots import LearningDefaults
 
         if isinstance(db, TabularMDP):
             self.mdp = db
         else:
             if not hasattr(db, "reward"):
-                from lab.formats.reward_db import as_database
+                from qlab.formats.reward_db import as_database
 
                 db = as_database(db)
             self.mdp = TabularMDP.from_database(db, reward, start=start, failure_threshold=failure_threshold)
-        defaults = learning_defaults(self.mdp.robot)
+        defaults = self.mdp.learning or LearningDefaults().as_dict()
         self.steps = parse_count(defaults["steps"] if steps is None else steps, "steps", maximum=MAX_STEPS)
         self.n_runs = parse_count(defaults["runs"] if runs is None else runs, "runs", maximum=MAX_RUNS)
         self.seed = parse_count(seed, "seed", minimum=0)
@@ -323,10 +323,10 @@ class LearningSession:
         Returns:
             The :class:`SessionResult`.
         """
-        from lab.offline.evaluation import consensus, evaluate, form_mean, greedy_actions, motion_form
-        from lab.offline.exact import max_mean_cycle, value_iteration
-        from lab.offline.learners import learn
-        from lab.seeding import spawn
+        from qlab.offline.evaluation import consensus, evaluate, form_mean, greedy_actions, motion_form
+        from qlab.offline.exact import max_mean_cycle, value_iteration
+        from qlab.offline.learners import learn
+        from qlab.seeding import spawn
 
         mdp, cfg = self.mdp, self.config
         seeds = spawn(self.seed, self.n_runs)

@@ -25,9 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.sim.client import _quiet_stdout, new_client, pybullet
+from qlab.errors import QlabError
+from qlab.sim.client import _quiet_stdout, new_client, pybullet
 
 __all__ = [
     "BipedConfig",
@@ -56,7 +55,9 @@ _SERVO_KEYS = {"stall_torque_nm": float, "no_load_speed_rad_s": float, "limit_de
 
 def default_biped_dir() -> Path:
     """The folder of the built-in biped (``urdf/biped`` of the project)."""
-    return Path(__file__).resolve().parents[2] / "urdf" / "biped"
+    from qlab.packaged import robots_dir
+
+    return robots_dir() / "biped"
 
 
 @dataclass(frozen=True)

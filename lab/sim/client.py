@@ -1,6 +1,6 @@
 """PyBullet clients for every simulated world: one DIRECT client each, quiet on stdout.
 
-Every world in ``lab.sim`` (and every task that runs in one) gets its client from
+Every world in ``qlab.sim`` (and every task that runs in one) gets its client from
 :func:`new_client`, never from a module-level ``pybullet.connect``.
 """
 

@@ -1,8 +1,13 @@
-"""The on-line Gymnasium environment: every step executes the transition in the PyBullet world.
+"""The Gymnasium environments that need PyBullet: the on-line one, and database envs that render.
 
-The twin of :class:`lab.offline.envs.DatabaseEnv` with the same spaces and reward scale, so an
-agent can run on either; this is the "conventional method with a robotic simulator" that the
-reward-database method replaces, used by the on-line baseline and its benchmark.
+:class:`OnlineEnv` executes every step's transition in the PyBullet world: the twin of
+:class:`qlab.offline.envs.DatabaseEnv` with the same spaces and reward scale, so an agent can run
+on either; this is the "conventional method with a robotic simulator" that the reward-database
+method replaces, used by the on-line baseline and its benchmark.
+
+:class:`DatabaseEnv` is the off-line environment of a reward database, unchanged, that can also
+draw the robot in its current posture (``render_mode="rgb_array"``), from the robot description,
+terrain and world settings stored in the database. It is what the registered database ids make.
 """
 
 from __future__ import annotations
@@ -10,13 +15,17 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from qlab.errors import QlabError
+from qlab.offline.envs import DatabaseEnv as _TableEnv
+from qlab.offline.mdp import DEFAULT_REWARD
+from qlab.robots import load_robot
+from qlab.sim.world import World, WorldConfig
+from qlab.units import REWARD_MEASURE as _MEASURE  # noqa: E402
+from qlab.units import home_posture  # noqa: E402
 
-from lab.errors import QlabError
-from lab.offline.mdp import DEFAULT_REWARD
-from lab.robots import load_robot
-from lab.sim.world import World, WorldConfig
-from lab.units import REWARD_MEASURE as _MEASURE  # noqa: E402
-from lab.units import home_posture  # noqa: E402
+__all__ = ["OnlineEnv", "DatabaseEnv", "PostureRenderer", "RENDER_SIZE"]
+
+RENDER_SIZE = (320, 240)  # (width, height) of an environment's frame, pixels
 
 
 class OnlineEnv(gym.Env):
@@ -45,7 +54,7 @@ class OnlineEnv(gym.Env):
     the plane; the posture is kept.
 
     Args:
-        robot: robot name or :class:`lab.robots.RobotSpec`.
+        robot: robot name or :class:`qlab.robots.RobotSpec`.
         terrain: terrain name.
         reward: "rx", "ry" or "ryaw".
         db: a database (object, path or name) whose reward scale normalises the measurements
@@ -53,11 +62,12 @@ class OnlineEnv(gym.Env):
         scale: physical units per reward 1.0 (overrides ``db``).
         raw: reward in raw physical units.
         start: start posture id (default: the one closest to all joints at 0).
-        world_config: a :class:`lab.sim.world.WorldConfig`.
+        world_config: a :class:`qlab.sim.world.WorldConfig`.
         rebase_every: steps between rebases (0: never).
         max_episode_steps: truncation length (None: never; the registered ids truncate through
             Gymnasium's ``TimeLimit``).
         render_mode: None or "rgb_array" (a frame of the robot from qlab's own renderer).
+        db_dir: a folder searched first for a database given by name.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -76,15 +86,16 @@ class OnlineEnv(gym.Env):
         rebase_every: int = 20,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        db_dir=None,
     ):
         if render_mode not in (None, "rgb_array"):
             raise QlabError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         if db is not None and not hasattr(db, "scale"):
-            from lab.formats import reward_db
-            from lab.formats.catalog import find_database
+            from qlab.formats import reward_db
+            from qlab.formats.catalog import find_database
 
-            db = reward_db.read(find_database(db))
+            db = reward_db.read(find_database(db, db_dir=db_dir))
         if reward not in _MEASURE:
             raise QlabError(f"unknown reward {reward!r}; on-line rewards: {', '.join(_MEASURE)}")
         if scale is None and not raw:
@@ -146,9 +157,9 @@ class OnlineEnv(gym.Env):
         """An RGB frame (H, W, 3) of the robot in its current pose, or None without a render mode."""
         if self.render_mode != "rgb_array":
             return None
-        from lab.sim.replay import RenderConfig, render_poses
+        from qlab.sim.replay import snapshot
 
-        return render_poses(self.world, [self.world.pose()], RenderConfig(width=320, height=240))[0]
+        return snapshot(self.world, *RENDER_SIZE)
 
     def close(self):
         """Release the PyBullet client."""
@@ -156,3 +167,54 @@ class OnlineEnv(gym.Env):
         if world is not None:
             world.close()
             self.world = None
+
+
+class PostureRenderer:
+    """Frames of a database's robot resting in a posture, drawn from what the database stores.
+
+    The robot is rebuilt from the robot files stored in the database (the built-in robot of its
+    name for a version-1 file), on the terrain and with the world settings it was built with, and
+    settled in the posture at the origin; each posture is drawn once and then cached.
+    """
+
+    def __init__(self, db, width: int = RENDER_SIZE[0], height: int = RENDER_SIZE[1]):
+        from qlab.sim.replay import _resolve
+
+        self.robot, self.terrain, self.config, _, self.notes = _resolve(db, None, None)
+        self.width, self.height = int(width), int(height)
+        self._frames: dict[int, np.ndarray] = {}
+
+    def __call__(self, posture: int) -> np.ndarray:
+        """The frame (height, width, 3, uint8) of the robot at rest in ``posture``."""
+        from qlab.sim.replay import snapshot
+
+        p = int(posture)
+        if p not in self._frames:
+            world = World(self.robot, terrain=self.terrain, config=self.config)
+            try:
+                world.settle(p)
+                self._frames[p] = snapshot(world, self.width, self.height)
+            finally:
+                world.close()
+        return self._frames[p].copy()
+
+
+class DatabaseEnv(_TableEnv):
+    """The off-line environment of a reward database, which can draw its robot.
+
+    Everything but rendering is :class:`qlab.offline.envs.DatabaseEnv` (rewards looked up, no
+    simulation). With ``render_mode="rgb_array"``, :meth:`render` returns a frame of the robot at
+    rest in the current posture, rebuilt from the robot description stored in the database.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, db, reward: str = DEFAULT_REWARD, *, render_mode: str | None = None, **kwargs):
+        super().__init__(db, reward, render_mode=render_mode, **kwargs)
+        self._renderer = PostureRenderer(self.db) if render_mode == "rgb_array" else None
+
+    def render(self):
+        """An RGB frame (H, W, 3) of the robot resting in the current posture, or None without a render mode."""
+        if self._renderer is None:
+            return None
+        return self._renderer(self._state)

@@ -17,7 +17,7 @@ Time: one control **tick** is ``tick_s`` (0.25 s) of simulation at 240 Hz; a ser
 a joint's target by one state bin (18 degrees) and the servo, limited to its stall torque and
 no-load speed, has the tick to get there.
 
-Everything here is the scene: what the lamp should do lives in :mod:`lab.tasks.lamp`.
+Everything here is the scene: what the lamp should do lives in :mod:`qlab.tasks.lamp`.
 """
 
 from __future__ import annotations
@@ -28,9 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.sim.client import new_client, pybullet
+from qlab.errors import QlabError
+from qlab.sim.client import new_client, pybullet
 
 __all__ = [
     "DESK_TOP_Z",
@@ -83,9 +82,9 @@ _SCHEMA = {
 
 def default_lamp_dir() -> Path:
     """The folder of the shipped lamp robot (``urdf/lamp``), resolved from the package."""
-    import urdf
+    from qlab.packaged import robots_dir
 
-    return Path(urdf.__file__).resolve().parent / "lamp"
+    return robots_dir() / "lamp"
 
 
 @dataclass(frozen=True)

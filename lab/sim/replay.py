@@ -52,7 +52,7 @@ Public API:
 - ``predict(db, sequence, *, yaw0_deg=0.0) -> np.ndarray``: dead-reckoned (N+1, 3) trajectory.
 
 Example:
-    >>> from lab.formats import reward_db
+    >>> from qlab.formats import reward_db
     >>> res = replay(reward_db.read("databases/caterpillar-flat.h5"), (2, 14, 20))
     >>> round(res.mm_per_step, 1), round(res.predicted_mm_per_step, 1)
 """
@@ -67,13 +67,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.formats import h5io
-from lab.offline.evaluation import predict  # noqa: F401  (the dead reckoning lives off-line)
-from lab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
-from lab.sim.world import Pose, World, WorldConfig
-from lab.terrains import Surface, Terrain, load_terrain, terrain_names
+from qlab.errors import QlabError
+from qlab.formats import h5io
+from qlab.offline.evaluation import predict  # noqa: F401  (the dead reckoning lives off-line)
+from qlab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
+from qlab.sim.world import Pose, World, WorldConfig
+from qlab.terrains import Surface, Terrain, load_terrain, terrain_names
 
 __all__ = [
     "MAX_CAP_STEPS",
@@ -86,6 +85,7 @@ __all__ = [
     "database_terrain",
     "predict",
     "replay",
+    "snapshot",
     "write_gif",
 ]
 
@@ -333,7 +333,7 @@ def database_robot(db) -> tuple[RobotSpec, list[str]]:
     notes: list[str] = []
     stored_sha = str(db.attrs.get("urdf_sha256", ""))
     if db.robot_files:
-        from lab.formats.reward_db import ROBOT_DESCRIPTION
+        from qlab.formats.reward_db import ROBOT_DESCRIPTION
 
         files = dict(db.robot_files)
         toml = files.pop(ROBOT_DESCRIPTION)
@@ -380,7 +380,7 @@ def database_terrain(db) -> tuple[Terrain, list[str]]:
 
 def _resolve(db_or_robot, terrain, world_config):
     """(robot spec, terrain, world config, database or None, warnings)."""
-    from lab.formats import reward_db
+    from qlab.formats import reward_db
 
     db = None
     if isinstance(db_or_robot, reward_db.RewardDatabase):
@@ -420,7 +420,7 @@ def replay(
     """Execute a motion form cyclically in PyBullet from a settled start in its first posture.
 
     Args:
-        db_or_robot: a :class:`lab.formats.reward_db.RewardDatabase` or the path of one (its robot, its
+        db_or_robot: a :class:`qlab.formats.reward_db.RewardDatabase` or the path of one (its robot, its
             terrain and its world settings are used, and its means give the prediction), or a
             robot (name, robot.toml path or :class:`RobotSpec`; no prediction).
         motion_form: posture ids of the cycle, in order; the first is the start posture.
@@ -540,16 +540,8 @@ def _check_frame_budget(render: RenderConfig, cfg: WorldConfig, steps: int) -> N
 
 
 # ----- rendering ---------------------------------------------------------------------------
-def render_poses(world: World, poses: list[Pose], cfg: RenderConfig) -> list[np.ndarray]:
-    """Render one frame per recorded pose with a fixed camera framing the whole trajectory.
-
-    Poses are recorded after every step, and during the motion when ``cfg.realtime``.
-
-    Runs after the replay is measured: the robot is put back into each recorded pose (no
-    physics step), so rendering never changes what was measured. The camera's up vector is the
-    terrain's "up" (against gravity), so a slope looks like a slope.
-    """
-    coms = np.array([p.com for p in poses])
+def _camera(world: World, coms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(eye, target, up, distance) of a fixed camera framing the points ``coms`` (m)."""
     lo, hi = coms.min(axis=0), coms.max(axis=0)
     target = (lo + hi) / 2.0
     extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))  # m
@@ -561,14 +553,30 @@ def render_poses(world: World, poses: list[Pose], cfg: RenderConfig) -> list[np.
     # express the camera offset in the terrain's frame (tilted like gravity) so a slope looks tilted
     a = math.radians(world.terrain.slope_deg)
     rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
-    eye = target + distance * (rot @ eye_dir)
-    # ground marks every 50 mm so that travel is visible against the plain plane
+    return target + distance * (rot @ eye_dir), target, up, distance
+
+
+def _ground_ticks(world: World, target: np.ndarray, distance: float) -> None:
+    """Ground marks every 50 mm around ``target``, so that travel is visible against the plain plane."""
     half = 0.5 * distance
     gx = np.arange(math.floor((target[0] - half) / 0.05), math.ceil((target[0] + half) / 0.05) + 1) * 0.05
     gy = np.arange(math.floor((target[1] - half) / 0.05), math.ceil((target[1] + half) / 0.05) + 1) * 0.05
     for x in gx:
         for y in gy:
             world.add_marker("tick", (x, y, 0.0002))
+
+
+def render_poses(world: World, poses: list[Pose], cfg: RenderConfig) -> list[np.ndarray]:
+    """Render one frame per recorded pose with a fixed camera framing the whole trajectory.
+
+    Poses are recorded after every step, and during the motion when ``cfg.realtime``.
+
+    Runs after the replay is measured: the robot is put back into each recorded pose (no
+    physics step), so rendering never changes what was measured. The camera's up vector is the
+    terrain's "up" (against gravity), so a slope looks like a slope.
+    """
+    eye, target, up, distance = _camera(world, np.array([p.com for p in poses]))
+    _ground_ticks(world, target, distance)
     frames = []
     from tqdm import tqdm
 
@@ -579,6 +587,21 @@ def render_poses(world: World, poses: list[Pose], cfg: RenderConfig) -> list[np.
             world.add_marker("start" if i == 0 else "trail", (pose.com[0], pose.com[1], 0.004))
         frames.append(world.render(cfg.width, cfg.height, eye=eye, target=target, up=up))
     return frames
+
+
+def snapshot(world: World, width: int = 320, height: int = 240) -> np.ndarray:
+    """One frame (height, width, 3, uint8) of the robot as it is now, framed on its centre of mass.
+
+    Reads the world and draws it; it steps nothing, so it never changes a measurement. The ground
+    marks are laid once per world (a camera that follows the robot over many calls adds no bodies).
+    """
+    pose = world.pose()
+    eye, target, up, distance = _camera(world, np.array([pose.com]))
+    laid = getattr(world, "_snapshot_ticks", None)
+    if laid is None or np.linalg.norm(np.asarray(laid) - target[:2]) > 0.25 * distance:
+        _ground_ticks(world, target, distance)
+        world._snapshot_ticks = tuple(target[:2])
+    return world.render(width, height, eye=eye, target=target, up=up)
 
 
 def _overlay(frame: np.ndarray, text: str) -> np.ndarray:

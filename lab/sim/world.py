@@ -1,6 +1,6 @@
 """A PyBullet world: one DIRECT client, one terrain, one robot, and the transition executor.
 
-This is the only layer that touches PyBullet (with lab.tasks). The builder asks a world to
+This is the only layer that touches PyBullet (with qlab.tasks). The builder asks a world to
 settle the robot and execute transitions and gets small :class:`TransitionResult` records back
 A world is built once and reused for many transitions.
 
@@ -33,7 +33,7 @@ Plausibility checks flag physics faults (e.g. nearly massless links) as failed: 
 faster than the servos can drive it, a joint beyond its limits, deep ground penetration.
 
 Example:
-    >>> from lab.robots import load_robot
+    >>> from qlab.robots import load_robot
     >>> with World(load_robot("caterpillar"), "flat") as world:
     ...     world.settle(12)
     ...     rec = world.execute(2)
@@ -46,11 +46,10 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.robots import RobotSpec, load_robot
-from lab.sim.client import _quiet_stdout, bullet_client, pybullet  # noqa: F401  (one client factory)
-from lab.terrains import Terrain, load_terrain
+from qlab.errors import QlabError
+from qlab.robots import RobotSpec, load_robot
+from qlab.sim.client import _quiet_stdout, bullet_client, pybullet  # noqa: F401  (one client factory)
+from qlab.terrains import Terrain, load_terrain
 
 # Result flags (bit mask). FAILED flags mean the record holds no trustworthy numbers.
 FLAG_TIMEOUT = 1  # the time cap was reached before the joints and body were at rest

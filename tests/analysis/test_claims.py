@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from analysis.report.claims import Outcome, Rule, graded, judge
-from analysis.report.evidence import Learned, Tables, best_cycle, bootstrap, canon, cycle_mean, permuted
-from analysis.report.sections import caterpillar, slopes, starfish
+from qlab.analysis.report.claims import Outcome, Rule, graded, judge
+from qlab.analysis.report.evidence import Learned, Tables, best_cycle, bootstrap, canon, cycle_mean, permuted
+from qlab.analysis.report.sections import caterpillar, slopes, starfish
 
 
 def _tables(n=25, fill=-20.0, edges=None, robot="caterpillar", name="t") -> Tables:
@@ -170,7 +169,7 @@ def test_dead_reckoning_turns_with_yaw():
 
 
 def test_gridworld_rule_passes_and_fails():
-    from analysis.report.sections import gridworld
+    from qlab.analysis.report.sections import gridworld
 
     rng = np.random.default_rng(0)
     q = rng.normal(0.03, 0.001, 20)
@@ -184,12 +183,11 @@ def test_gridworld_rule_passes_and_fails():
 
 
 def test_fast_q_star_form_equals_value_iteration_on_shipped_and_null_tables():
-    from analysis.report.evidence import _mdp, q_star_form, tables_of
-    from lab import paper
-    from lab.formats import reward_db
-    from lab.formats.catalog import find_database
-    from lab.offline.evaluation import form_mean, greedy_actions, motion_form
-    from lab.offline.exact import value_iteration
+    from qlab.analysis.report.evidence import _mdp, q_star_form, tables_of
+    from qlab.formats import reward_db
+    from qlab.formats.catalog import find_database
+    from qlab.offline.evaluation import form_mean, greedy_actions, motion_form
+    from qlab.offline.exact import value_iteration
 
     rng = np.random.default_rng(1)
     for name in ("caterpillar-flat", "caterpillar-uphill", "starfish-flat"):
@@ -197,14 +195,14 @@ def test_fast_q_star_form_equals_value_iteration_on_shipped_and_null_tables():
         for tt in (t, permuted(t, rng), bootstrap(t, rng)):
             for m in ("dx", "dy"):
                 mdp = _mdp(tt, {m: 1.0})
-                g = greedy_actions(mdp, value_iteration(mdp, paper.learning_defaults(tt.robot)["gamma"]))
+                g = greedy_actions(mdp, value_iteration(mdp, tt.learning["gamma"]))
                 form, mean = q_star_form(tt, m)
                 assert form == canon(motion_form(mdp, g)), (name, m)
                 assert mean == pytest.approx(form_mean(mdp, g), abs=1e-9)
 
 
 def test_lamp_rules_pass_and_fail():
-    from analysis.report.sections import lamp
+    from qlab.analysis.report.sections import lamp
 
     rules = lamp._rules("person")
     fast = {"cap": 1000, "runs": {0.25: [200] * 5, 0.5: [100] * 5, 0.75: [150] * 5, 1.0: [300] * 5}}

@@ -6,18 +6,18 @@ import json
 
 import numpy as np
 import pytest
+import qlab.analysis.cli
+from qlab.analysis import forms as F
+from qlab.analysis.style import new_figure, save_figure
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.formats.results import write_results
+from qlab.offline.evaluation import evaluate, form_mean, greedy_actions
+from qlab.offline.exact import max_mean_cycle
+from qlab.offline.learners import LearnerConfig, learn
+from qlab.offline.mdp import TabularMDP
+from qlab.seeding import spawn
 
-import analysis.cli
-from analysis import forms as F
-from analysis.style import new_figure, save_figure
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.formats.results import write_results
-from lab.offline.evaluation import evaluate, form_mean, greedy_actions
-from lab.offline.exact import max_mean_cycle
-from lab.offline.learners import LearnerConfig, learn
-from lab.offline.mdp import TabularMDP
-from lab.seeding import spawn
 from tests.conftest import assert_one_line_error, run_cli, write_synthetic
 
 N = 6  # postures of the hand-made problem
@@ -288,7 +288,7 @@ def test_plots_render(tmp_path):
 
 def test_cli_results_file(results_path, db_path, tmp_path, capsys):
     out_dir = tmp_path / "figs"
-    code = analysis.cli.run(["forms", str(results_path), "--db", str(db_path), "--out", str(out_dir), "--json"])
+    code = qlab.analysis.cli.run(["forms", str(results_path), "--db", str(db_path), "--out", str(out_dir), "--json"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     out = json.loads(captured.out)
@@ -304,7 +304,7 @@ def test_cli_results_file(results_path, db_path, tmp_path, capsys):
 
 
 def test_cli_database_source_learns_like_qlab_learn(db_path, results_path, capsys):
-    code = analysis.cli.run(["forms", str(db_path), "--runs", "3", "--steps", "3000", "--seed", "3", "--json"])
+    code = qlab.analysis.cli.run(["forms", str(db_path), "--runs", "3", "--steps", "3000", "--seed", "3", "--json"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     out = json.loads(captured.out)
@@ -316,7 +316,7 @@ def test_cli_human_output_and_missing_db(results_path, tmp_path, capsys, monkeyp
     monkeypatch.chdir(tmp_path)  # no ./databases/ here
     lonely = tmp_path / "elsewhere.h5"
     lonely.write_bytes(results_path.read_bytes())
-    code = analysis.cli.run(["forms", str(lonely), "--until", "2000"])
+    code = qlab.analysis.cli.run(["forms", str(lonely), "--until", "2000"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "frequency" in captured.out and "Type A" in captured.out
@@ -325,7 +325,7 @@ def test_cli_human_output_and_missing_db(results_path, tmp_path, capsys, monkeyp
 
 def test_cli_refuses_a_different_database(results_path, tmp_path, capsys):
     other = write_synthetic(tmp_path / "other.h5", seed=1)
-    code = analysis.cli.run(["forms", str(results_path), "--db", str(other)])
+    code = qlab.analysis.cli.run(["forms", str(results_path), "--db", str(other)])
     assert code == 1
     assert "not the database" in capsys.readouterr().err
 
@@ -333,10 +333,10 @@ def test_cli_refuses_a_different_database(results_path, tmp_path, capsys):
 def test_cli_bad_input_is_one_line(results_path, tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_text("not hdf5")
-    assert_one_line_error(run_cli("forms", junk, prog="analysis.cli"))
-    assert_one_line_error(run_cli("forms", results_path, "--run", "7", prog="analysis.cli"))
-    assert_one_line_error(run_cli("forms", results_path, "--cycle", "2,x", prog="analysis.cli"))
-    assert_one_line_error(run_cli("forms", tmp_path / "missing.h5", prog="analysis.cli"))
+    assert_one_line_error(run_cli("forms", junk, prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("forms", results_path, "--run", "7", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("forms", results_path, "--cycle", "2,x", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("forms", tmp_path / "missing.h5", prog="qlab.analysis.cli"))
 
 
 def test_learn_histories_are_qlab_learns_runs(db_path, results_path):

@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 from matplotlib.patches import Polygon
-
-from analysis import pictures as P
-from analysis.style import new_figure, save_figure
-from lab.errors import QlabError
-from lab.robots import load_robot
+from qlab.analysis import pictures as P
+from qlab.analysis.style import new_figure, save_figure
+from qlab.errors import QlabError
+from qlab.robots import load_robot
 
 CAT = load_robot("caterpillar")
 
@@ -71,7 +70,7 @@ def test_body_frame_option():
 @pytest.mark.slow
 def test_resting_pitch_matches_pybullet():
     """The quasi-static set-down agrees with PyBullet's settled robot (tilt within 0.3 deg)."""
-    from lab.sim.world import World
+    from qlab.sim.world import World
 
     with World("caterpillar") as world:
         for pid in (22, 20, 19, 4, 1):
@@ -149,8 +148,8 @@ def test_importing_the_analysis_keeps_the_matplotlib_backend():
     import sys
 
     code = (
-        "import matplotlib; matplotlib.use('svg'); import analysis.style, analysis.forms, analysis.planar, "
-        "analysis.slopes, analysis.studies, analysis.report; print(matplotlib.get_backend())"
+        "import matplotlib; matplotlib.use('svg'); import qlab.analysis.style, qlab.analysis.forms, qlab.analysis.planar, "
+        "qlab.analysis.slopes, qlab.analysis.studies, qlab.analysis.report; print(matplotlib.get_backend())"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

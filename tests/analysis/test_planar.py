@@ -9,8 +9,7 @@ import math
 
 import numpy as np
 import pytest
-
-from analysis.planar import (
+from qlab.analysis.planar import (
     aimed_direction,
     combine,
     heading_reward,
@@ -22,9 +21,10 @@ from analysis.planar import (
     with_reward,
     write_database,
 )
-from analysis.style import new_figure, save_figure
-from lab.errors import QlabError
-from lab.formats import reward_db
+from qlab.analysis.style import new_figure, save_figure
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 STARFISH = REPO / "databases" / "starfish-flat.h5"
@@ -112,7 +112,7 @@ def test_heading_form(db):
 
 
 def test_written_database_verifies_and_learns(db, tmp_path):
-    from lab.offline.mdp import TabularMDP
+    from qlab.offline.mdp import TabularMDP
 
     out = write_database(db, tmp_path / "c.h5", {"combined": combine(db, 0.5, 1)}, provenance={"w": 0.5})
     report = reward_db.verify(out)
@@ -134,7 +134,7 @@ def test_written_database_verifies_and_learns(db, tmp_path):
 def test_cli_combine_writes_a_database_qlab_learn_accepts(tmp_path):
     before = _sha(STARFISH)
     out = tmp_path / "starfish-45.h5"
-    proc = run_cli("combine", STARFISH, "--w", "0.5", "--sign", "+", "--out", out, "--json", prog="analysis.cli")
+    proc = run_cli("combine", STARFISH, "--w", "0.5", "--sign", "+", "--out", out, "--json", prog="qlab.analysis.cli")
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
     assert info["verified"] and info["aimed_deg"] == 45.0
@@ -144,8 +144,8 @@ def test_cli_combine_writes_a_database_qlab_learn_accepts(tmp_path):
     learned = json.loads(proc.stdout)
     assert learned["reward"] == "combined" and learned["unit"] == "mm" and learned["mm_per_step"] > 0
     # an existing --out is refused without --force, replaced with it; the input is never touched
-    assert_one_line_error(run_cli("combine", STARFISH, "--w", "0.5", "--out", out, prog="analysis.cli"))
-    proc = run_cli("combine", STARFISH, "--w", "-0.5", "--sign", "-", "--out", out, "--force", prog="analysis.cli")
+    assert_one_line_error(run_cli("combine", STARFISH, "--w", "0.5", "--out", out, prog="qlab.analysis.cli"))
+    proc = run_cli("combine", STARFISH, "--w", "-0.5", "--sign", "-", "--out", out, "--force", prog="qlab.analysis.cli")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(reward_db.read(out).attrs["derived"])["rule"]["aimed_deg"] == 135.0
     assert _sha(STARFISH) == before
@@ -157,7 +157,7 @@ def test_cli_combine_writes_a_database_qlab_learn_accepts(tmp_path):
 )
 def test_cli_invalid_weight_is_one_line(tmp_path, w, needle):
     out = tmp_path / "bad.h5"
-    proc = run_cli("combine", STARFISH, "--w", w, "--out", out, prog="analysis.cli")
+    proc = run_cli("combine", STARFISH, "--w", w, "--out", out, prog="qlab.analysis.cli")
     assert_one_line_error(proc)
     assert needle in proc.stderr
     assert not out.exists()
@@ -167,7 +167,7 @@ def test_cli_refuses_to_overwrite_the_input(tmp_path):
     copy = tmp_path / "in.h5"
     copy.write_bytes(STARFISH.read_bytes())
     before = _sha(copy)
-    proc = run_cli("combine", copy, "--w", "0.5", "--out", copy, "--force", prog="analysis.cli")
+    proc = run_cli("combine", copy, "--w", "0.5", "--out", copy, "--force", prog="qlab.analysis.cli")
     assert_one_line_error(proc)
     assert _sha(copy) == before
 
@@ -234,7 +234,7 @@ def test_cli_headings_smoke(tmp_path):
     png = tmp_path / "traj.png"
     proc = run_cli(
         "headings", STARFISH, "--runs", "1", "--steps", "30000", "--replay-steps", "3", "--no-sweep",
-        "--trajectories", png, "--json", prog="analysis.cli",
+        "--trajectories", png, "--json", prog="qlab.analysis.cli",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

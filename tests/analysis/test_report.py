@@ -7,11 +7,11 @@ import math
 import re
 
 import pytest
+from qlab.analysis.report import SECTIONS
+from qlab.analysis.report import sections as _sections  # noqa: F401
+from qlab.analysis.report.claims import NULL_MAX, VERDICTS
+from qlab.analysis.report.html import finite_json
 
-from analysis.report import SECTIONS
-from analysis.report import sections as _sections  # noqa: F401
-from analysis.report.claims import NULL_MAX, VERDICTS
-from analysis.report.html import finite_json
 from tests.conftest import assert_one_line_error, run_cli
 
 
@@ -25,7 +25,7 @@ def report(tmp_path_factory):
         "--out",
         out,
         "--quiet",
-        prog="analysis.cli",
+        prog="qlab.analysis.cli",
         timeout=900,
         env={"QLAB_CACHE": str(cache)},
     )
@@ -90,7 +90,7 @@ def test_summary_claims_carry_their_controls(report):
 def test_no_internal_names_in_the_report(report):
     out, _ = report
     text = (out / "index.html").read_text() + (out / "summary.json").read_text()
-    for bad in ("seed 00", "SPEC.md", "issue ", "lab.offline", "lab.sim", "analysis.report"):
+    for bad in ("seed 00", "SPEC.md", "issue ", "qlab.offline", "qlab.sim", "qlab.analysis.report"):
         assert bad not in text, bad
 
 
@@ -105,10 +105,10 @@ def test_finite_json_rejects_nan():
 
 def test_reproduce_bad_input(tmp_path):
     assert_one_line_error(
-        run_cli("reproduce", "--db-dir", tmp_path / "none", "--out", tmp_path / "r", prog="analysis.cli")
+        run_cli("reproduce", "--db-dir", tmp_path / "none", "--out", tmp_path / "r", prog="qlab.analysis.cli")
     )
     (tmp_path / "f").write_text("x")
-    assert_one_line_error(run_cli("reproduce", "--out", tmp_path / "f", prog="analysis.cli"))
-    assert_one_line_error(run_cli("reproduce", "--seed", "-1", prog="analysis.cli"))
-    assert_one_line_error(run_cli("reproduce", "--only", "nosuch", "--out", tmp_path / "r", prog="analysis.cli"))
-    assert_one_line_error(run_cli("reproduce", "--format", "bmp", prog="analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--out", tmp_path / "f", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--seed", "-1", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--only", "nosuch", "--out", tmp_path / "r", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("reproduce", "--format", "bmp", prog="qlab.analysis.cli"))

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from qlab.analysis.slopes import judge, learn_form, plot_slopes, slopes_study, slopes_table_rows
+from qlab.analysis.style import new_figure, save_figure
+from qlab.errors import QlabError
 
-from analysis.slopes import judge, learn_form, plot_slopes, slopes_study, slopes_table_rows
-from analysis.style import new_figure, save_figure
-from lab.errors import QlabError
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 DATABASES = REPO / "databases"
@@ -94,8 +94,8 @@ def test_plot(study, tmp_path):
 
 
 def test_missing_database_folder_or_file_is_one_line(tmp_path):
-    assert_one_line_error(run_cli("slopes", "--db-dir", tmp_path / "nope", prog="analysis.cli"))
-    assert_one_line_error(run_cli("slopes", "--db-dir", tmp_path, prog="analysis.cli"))
+    assert_one_line_error(run_cli("slopes", "--db-dir", tmp_path / "nope", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("slopes", "--db-dir", tmp_path, prog="qlab.analysis.cli"))
     with pytest.raises(QlabError, match="caterpillar-flat.h5"):
         slopes_study(tmp_path)
 
@@ -104,7 +104,7 @@ def test_cli_smoke(tmp_path):
     png = tmp_path / "s.png"
     proc = run_cli(
         "slopes", "--db-dir", DATABASES, "--runs", "1", "--steps", "3000", "--transitions", "3",
-        "--figure", png, "--json", prog="analysis.cli",
+        "--figure", png, "--json", prog="qlab.analysis.cli",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+import qlab.analysis.cli
+from qlab.analysis import studies as S
+from qlab.analysis.style import new_figure, save_figure
+from qlab.errors import QlabError
 
-import analysis.cli
-from analysis import studies as S
-from analysis.style import new_figure, save_figure
-from lab.errors import QlabError
 from tests.conftest import assert_one_line_error, run_cli, write_synthetic
 
 
@@ -118,7 +118,7 @@ def test_plots_render(alpha, db_path, tmp_path):
 
 def test_cli_quick_json_and_files(db_path, tmp_path, capsys):
     out_dir = tmp_path / "studies"
-    code = analysis.cli.run(
+    code = qlab.analysis.cli.run(
         ["studies", "--db", str(db_path), "--quick", "--steps", "5000", "--out", str(out_dir), "--json"]
     )
     captured = capsys.readouterr()
@@ -131,7 +131,7 @@ def test_cli_quick_json_and_files(db_path, tmp_path, capsys):
 
 
 def test_cli_one_study_human_output(db_path, capsys):
-    code = analysis.cli.run(["studies", "alpha", "--db", str(db_path), "--runs", "2", "--steps", "4000"])
+    code = qlab.analysis.cli.run(["studies", "alpha", "--db", str(db_path), "--runs", "2", "--steps", "4000"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert captured.out.count("alpha 0") == 3 and "alpha 1 " in captured.out
@@ -139,6 +139,6 @@ def test_cli_one_study_human_output(db_path, capsys):
 
 
 def test_cli_bad_input_is_one_line(db_path, tmp_path):
-    assert_one_line_error(run_cli("studies", "--runs", "0", prog="analysis.cli"))
-    assert_one_line_error(run_cli("studies", "curves", "--db", tmp_path / "none.h5", prog="analysis.cli"))
-    assert_one_line_error(run_cli("studies", "alpha", "--db", db_path, "--threshold", "-1", prog="analysis.cli"))
+    assert_one_line_error(run_cli("studies", "--runs", "0", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("studies", "curves", "--db", tmp_path / "none.h5", prog="qlab.analysis.cli"))
+    assert_one_line_error(run_cli("studies", "alpha", "--db", db_path, "--threshold", "-1", prog="qlab.analysis.cli"))

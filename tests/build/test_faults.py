@@ -26,11 +26,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from qlab.build.builder import BuildConfig, BuildLock, Checkpoint, build, make_plan, repeat_tour
+from qlab.errors import QlabError
+from qlab.formats import h5io, reward_db
+from qlab.formats.results import read_results
 
-from lab.build.builder import BuildConfig, BuildLock, Checkpoint, build, make_plan, repeat_tour
-from lab.errors import QlabError
-from lab.formats import h5io, reward_db
-from lab.formats.results import read_results
 from tests.conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF, flip_byte
 
 CREATED = "2026-01-01T00:00:00Z"
@@ -118,10 +118,10 @@ def one_line_error(code: int, err: str, prog: str = "qlab") -> str:
 
 def _cycle_flag(verb: str, analyze: bool = False) -> str:
     """A verb's option for a posture cycle (its name may change with the CLI vocabulary)."""
-    import analysis.cli
-    import lab.cli
+    import qlab.analysis.cli
+    import qlab.cli
 
-    parser = analysis.cli.build_parser() if analyze else lab.cli.build_parser()
+    parser = qlab.analysis.cli.build_parser() if analyze else qlab.cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     flags = {f for a in sub.choices[verb]._actions for f in a.option_strings}
     return next(f for f in ("--cycle", "--motion-form", "--form") if f in flags)
@@ -131,12 +131,12 @@ FORM = _cycle_flag("replay")
 
 
 def cli(capsys, *argv, analyze: bool = False) -> tuple[int, str, str]:
-    import analysis.cli
-    import lab.cli
+    import qlab.analysis.cli
+    import qlab.cli
 
     capsys.readouterr()
     try:
-        code = (analysis.cli.run if analyze else lab.cli.run)([str(a) for a in argv])
+        code = (qlab.analysis.cli.run if analyze else qlab.cli.run)([str(a) for a in argv])
     except SystemExit as exc:  # a usage error: argparse exits with one line
         code = exc.code
     out, err = capsys.readouterr()
@@ -147,7 +147,7 @@ def cli(capsys, *argv, analyze: bool = False) -> tuple[int, str, str]:
 
 
 def _cli_build(toml: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "lab.cli", "build", str(toml), "--out", str(out), *KILL_ARGS]
+    return [sys.executable, "-m", "qlab.cli", "build", str(toml), "--out", str(out), *KILL_ARGS]
 
 
 KILL_ARGS = ["--repeats", "3", "--segment-length", "9", "--workers", "2", "--quiet", "--seed", "11"]
@@ -213,8 +213,8 @@ PUBLISH_SCRIPT = """
 import os, signal, sys
 sys.path.insert(0, {repo!r})
 from tests.build.test_faults import CREATED, fake_unit
-from lab.build.builder import BuildConfig, Checkpoint, build
-from lab.formats import h5io
+from qlab.build.builder import BuildConfig, Checkpoint, build
+from qlab.formats import h5io
 mode = sys.argv[1]
 if mode == "in-publish":  # the database's temp file is written and synced; die before the rename
     real = os.replace
@@ -677,7 +677,7 @@ def test_database_replays_the_robot_it_was_built_with(tmp_path, capsys):
     shutil.rmtree(tmp_path / "mine")  # the database alone must be enough
     db = reward_db.read(s.path)
     assert set(db.robot_files) == {"robot.toml", "inchworm.urdf"} and db.attrs["terrain_spec"]["name"] == "flat"
-    from lab.sim.replay import replay
+    from qlab.sim.replay import replay
 
     res = replay(db, (0, 8), steps=2)
     assert res.robot == "caterpillar" and res.completed_steps == 2
@@ -698,7 +698,7 @@ def test_database_replays_the_robot_it_was_built_with(tmp_path, capsys):
 
 
 def test_replay_bounds_a_stored_absurd_time_step(tiny_db, tmp_path):
-    from lab.sim.replay import replay
+    from qlab.sim.replay import replay
 
     db = reward_db.read(tiny_db)
     for world, fragment in (
@@ -765,7 +765,7 @@ def test_absurd_numbers_are_refused_before_any_work(tiny_db, tmp_path, toml, cap
 
 
 def test_a_scheduler_that_never_speaks_is_bounded(tmp_path):
-    from lab.cli.build import connect_scheduler
+    from qlab.cli.build import connect_scheduler
 
     pytest.importorskip("dask.distributed")
     server = socket.socket()
@@ -798,7 +798,7 @@ def test_a_scheduler_that_never_speaks_is_bounded(tmp_path):
 
 
 def test_an_error_message_spanning_lines_is_printed_as_one(capsys):
-    from lab.cli import guarded
+    from qlab.cli import guarded
 
     def verb(args):
         raise QlabError("robot.toml: cannot parse\n  line 3: expected '='")

@@ -7,10 +7,10 @@ import json
 import h5py
 import numpy as np
 import pytest
+import qlab.cli
+from qlab.formats.results import read_results
+from qlab.robots import load_robot
 
-import lab.cli
-from lab import paper
-from lab.formats.results import read_results
 from tests.conftest import REPO, assert_one_line_error, run_cli, write_synthetic
 
 
@@ -20,7 +20,7 @@ def db_path(tmp_path_factory):
 
 
 def run_json(capsys, *argv):
-    code = lab.cli.run(["learn", *map(str, argv), "--json"])
+    code = qlab.cli.run(["learn", *map(str, argv), "--json"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     return json.loads(captured.out)
@@ -32,7 +32,7 @@ def test_json_keys_and_paper_defaults(db_path, capsys):
         assert key in out
     for key in ("fraction_on_q_star", "fraction_converged", "changed_after_convergence"):
         assert key in out
-    assert out["alpha"] == 0.9 and out["gamma"] == 0.8 and out["steps"] == paper.LEARNING["caterpillar"]["steps"]
+    assert out["alpha"] == 0.9 and out["gamma"] == 0.8 and out["steps"] == load_robot("caterpillar").learning.steps
     assert out["policy"] == "random" and out["unit"] == "mm" and out["start"] == 12
     assert len(out["runs"]) == 3
     for run in out["runs"]:
@@ -83,7 +83,7 @@ def test_options(db_path, capsys):
 
 def test_human_output_and_results_file(db_path, tmp_path, capsys):
     out_file = tmp_path / "runs.h5"
-    code = lab.cli.run(["learn", str(db_path), "--steps", "3000", "--out", str(out_file)])
+    code = qlab.cli.run(["learn", str(db_path), "--steps", "3000", "--out", str(out_file)])
     text = capsys.readouterr().out
     assert code == 0
     for word in ("motion form", "mm/step", "optimum", "converge", "M updates/s"):
@@ -144,7 +144,7 @@ def tampered(db_path, tmp_path):
 )
 def test_bad_input(db_path, capsys, extra, message):
     try:
-        code = lab.cli.run(["learn", str(db_path), *extra])
+        code = qlab.cli.run(["learn", str(db_path), *extra])
     except SystemExit as exc:  # argparse's own one-line usage error, exit code 2
         code = exc.code
     err = capsys.readouterr().err
@@ -154,7 +154,7 @@ def test_bad_input(db_path, capsys, extra, message):
 
 
 def test_refuses_database_that_fails_verification(tampered, capsys):
-    code = lab.cli.run(["learn", str(tampered)])
+    code = qlab.cli.run(["learn", str(tampered)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "failed verification" in err[0]
 
@@ -163,7 +163,7 @@ def test_out_never_writes_over_a_database_given_by_name(capsys):
     shipped = sorted((REPO / "databases").glob("*.h5"))[0]
     before = shipped.read_bytes()
     argv = ["learn", shipped.stem, "--steps", "100", "--runs", "1", "--out", str(shipped), "--force"]
-    code = lab.cli.run(argv)
+    code = qlab.cli.run(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "input database" in err[0]
     assert shipped.read_bytes() == before
@@ -175,30 +175,30 @@ def test_steps_in_exponent_notation(db_path, capsys):
 
 def test_out_refuses_to_overwrite_and_never_writes_over_the_input(db_path, tmp_path, capsys):
     before = db_path.read_bytes()
-    code = lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(db_path), "--force"])
+    code = qlab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(db_path), "--force"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "input database" in err[0]
     assert db_path.read_bytes() == before
     out = tmp_path / "runs.h5"
     out.write_bytes(b"keep me")
-    code = lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out)])
+    code = qlab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "--force" in err[0]
     assert out.read_bytes() == b"keep me"
-    assert lab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out), "--force"]) == 0
+    assert qlab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(out), "--force"]) == 0
     capsys.readouterr()
     assert len(read_results(out).runs) == 3
 
 
 def test_missing_database(tmp_path, capsys):
-    code = lab.cli.run(["learn", str(tmp_path / "nope.h5")])
+    code = qlab.cli.run(["learn", str(tmp_path / "nope.h5")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1
 
 
 def test_help_has_example(capsys):
     with pytest.raises(SystemExit):
-        lab.cli.run(["learn", "--help"])
+        qlab.cli.run(["learn", "--help"])
     text = capsys.readouterr().out
     assert "example:" in text and "\n  qlab learn " in text
 
@@ -207,3 +207,39 @@ def test_curve_reaches_optimum(db_path, capsys):
     out = run_json(capsys, db_path, "--runs", "1")
     curve = np.array(out["runs"][0]["curve"]["mm_per_step"])
     assert curve[0] < curve[-1] == pytest.approx(out["optimum"]["mm_per_step"])
+
+
+@pytest.mark.slow
+def test_a_renamed_copy_of_the_caterpillar_learns_with_its_defaults(tmp_path):
+    """Learning defaults belong to the robot's description, not to its name."""
+    import shutil
+
+    from qlab.packaged import robots_dir
+
+    folder = tmp_path / "my-worm"
+    shutil.copytree(robots_dir() / "caterpillar", folder)
+    toml = folder / "robot.toml"
+    toml.write_text(toml.read_text().replace('name = "caterpillar"', 'name = "my-worm"', 1))
+    proc = run_cli("build", folder, "--repeats", "1", "--workers", "2", "--out", tmp_path / "dbs", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    (db,) = (tmp_path / "dbs").glob("*.h5")
+    assert db.name == "my-worm-flat.h5"
+    proc = run_cli("learn", db, "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    cat = load_robot("caterpillar").learning
+    assert (out["alpha"], out["gamma"], out["steps"], len(out["runs"])) == (cat.alpha, cat.gamma, cat.steps, cat.runs)
+    assert out["fraction_converged"] > 0  # the caterpillar's step count is enough here too
+
+
+def test_learning_defaults_come_from_the_stored_description(tmp_path):
+    """A database whose stored robot.toml says otherwise learns otherwise, whatever its robot is called."""
+    from qlab.formats import reward_db
+    from qlab.packaged import robots_dir
+
+    src = reward_db.read(REPO / "databases" / "caterpillar-flat.h5")
+    files = dict(src.robot_files)
+    files["robot.toml"] = files["robot.toml"].replace(b"steps = 60000", b"steps = 7000")
+    db = reward_db.RewardDatabase(**{**src.__dict__, "robot_files": files})
+    assert db.learning.steps == 7000 and db.learning.gamma == 0.8
+    assert load_robot(robots_dir() / "caterpillar").learning.steps == 60000

@@ -1,7 +1,10 @@
 """Every example in every verb's --help parses with today's parser; the quick ones also run.
 
 Parsing catches a flag that was renamed or removed; running catches an example that no longer
-works. Examples that take minutes (whole builds, 800-trial balance runs) are parsed, not run.
+works. The quick examples run one after the other in one empty directory outside the repository,
+in the order ``--help`` lists them (an example may read what an earlier one wrote, as a user
+following the help would); examples that take minutes (whole builds, calibrations, 800-trial
+balance runs) are parsed, not run.
 """
 
 from __future__ import annotations
@@ -10,15 +13,18 @@ import argparse
 import shlex
 
 import pytest
+from qlab.analysis.cli import build_parser as analyze_parser
+from qlab.cli import build_parser as lab_parser
 
-from analysis.cli import build_parser as analyze_parser
-from lab.cli import build_parser as lab_parser
 from tests.conftest import run_cli
 
 
 def _examples():
     out = []
-    for prog, parser, module in (("qlab", lab_parser(), "lab.cli"), ("qlab-analyze", analyze_parser(), "analysis.cli")):
+    for prog, parser, module in (
+        ("qlab", lab_parser(), "qlab.cli"),
+        ("qlab-analyze", analyze_parser(), "qlab.analysis.cli"),
+    ):
         for action in parser._actions:
             if not isinstance(action, argparse._SubParsersAction):
                 continue
@@ -35,11 +41,24 @@ EXAMPLES = _examples()
 # Examples that finish in seconds on the shipped databases: these are also executed.
 RUN = {
     "qlab list",
-    "qlab learn caterpillar-flat",
-    "qlab learn caterpillar-flat --json",
+    "qlab list --db-dir .",
+    "qlab execute caterpillar --terrain uphill --postures 12,2,14,20",
+    "qlab execute caterpillar6 --postures 0,3,1",
     "qlab show caterpillar-flat",
+    "qlab show starfish-flat --json",
     "qlab verify caterpillar-flat",
     "qlab export caterpillar-flat --to csv",
+    "qlab export starfish-flat --to npz --out star.npz",
+    "qlab export caterpillar-uphill --to parquet --out uphill.parquet",
+    "qlab learn caterpillar-flat",
+    "qlab learn starfish-flat --reward ry --runs 5 --json",
+    "qlab learn caterpillar-uphill --steps 1e5 --out runs.h5",
+    "qlab gridworld --trials 300 --iterations 5 --layouts pinwheel --json",
+    "qlab replay caterpillar-flat --cycle 2,14,20",
+    "qlab replay caterpillar-flat --cycle 2,14,20 --terrain uphill --json",
+    "qlab-analyze forms runs.h5 --out figs/",
+    "qlab-analyze combine starfish-flat --w 0.5 --sign + --out starfish-45.h5",
+    "qlab-analyze combine starfish-flat --heading 90 --out starfish-90.h5 --name heading90",
 }
 
 
@@ -62,8 +81,15 @@ def test_example_parses(prog, module, verb, cmd):
         pytest.fail(f"example does not parse ({exc.code}): {cmd}")
 
 
-@pytest.mark.parametrize("cmd", sorted(c for *_, c in EXAMPLES if c in RUN))
-def test_quick_example_runs(cmd, tmp_path):
-    argv = shlex.split(cmd)
-    proc = run_cli(*argv[1:], prog="lab.cli" if argv[0] == "qlab" else "analysis.cli", cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+def test_the_quick_examples_name_real_examples():
+    assert RUN <= {c for *_, c in EXAMPLES}, RUN - {c for *_, c in EXAMPLES}
+
+
+@pytest.mark.slow
+def test_quick_examples_run_in_order_from_an_empty_directory(tmp_path_factory):
+    here = tmp_path_factory.mktemp("user")  # outside the repository, empty
+    for cmd in [c for *_, c in EXAMPLES if c in RUN]:
+        argv = shlex.split(cmd)
+        prog = "qlab.cli" if argv[0] == "qlab" else "qlab.analysis.cli"
+        proc = run_cli(*argv[1:], prog=prog, cwd=here, timeout=300)
+        assert proc.returncode == 0, f"{cmd}: {proc.stderr}"

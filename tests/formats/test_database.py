@@ -1,4 +1,4 @@
-"""Tests for lab.formats.reward_db (the reward-database file format) and `qlab show` / `qlab verify`."""
+"""Tests for qlab.formats.reward_db (the reward-database file format) and `qlab show` / `qlab verify`."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.formats import h5io, reward_db
 
-from lab.errors import QlabError
-from lab.formats import h5io, reward_db
 from tests.conftest import flip_byte
 
 S, R, J = 25, 2, 2  # tiny caterpillar-sized database
@@ -76,7 +76,7 @@ def db_path(tmp_path: Path) -> Path:
 
 def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "lab.cli", *args],
+        [sys.executable, "-m", "qlab.cli", *args],
         capture_output=True,
         text=True,
         cwd=cwd,
@@ -181,7 +181,7 @@ def test_round_trip(db_path: Path):
 
 def test_database_module_never_imports_pybullet(db_path: Path, tmp_path: Path):
     code = (
-        "import sys; from lab.formats import reward_db; reward_db.write; "
+        "import sys; from qlab.formats import reward_db; reward_db.write; "
         f"reward_db.verify({str(db_path)!r}); assert 'pybullet' not in sys.modules"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)

@@ -6,8 +6,7 @@ import json
 
 import h5py
 import pytest
-
-from lab.formats.catalog import shipped_dir
+from qlab.formats.catalog import shipped_dir
 
 SHIPPED = sorted(shipped_dir().glob("*.h5"))
 
@@ -34,8 +33,7 @@ def test_every_dataset_has_units_and_a_description(path):
 
 def test_writer_documents_every_dataset(tmp_path):
     import numpy as np
-
-    from lab.formats import reward_db
+    from qlab.formats import reward_db
 
     n, r = 4, 2
     rng = np.random.default_rng(0)
@@ -57,7 +55,8 @@ def test_writer_documents_every_dataset(tmp_path):
 
 
 def test_results_file_documents_every_dataset(tmp_path):
-    from lab.formats.catalog import find_database
+    from qlab.formats.catalog import find_database
+
     from tests.conftest import run_cli
 
     out = tmp_path / "runs.h5"
@@ -69,8 +68,8 @@ def test_results_file_documents_every_dataset(tmp_path):
 
 
 def test_noise_warning_only_for_rewards_below_the_noise():
-    from lab.formats import reward_db
-    from lab.formats.catalog import find_database
+    from qlab.formats import reward_db
+    from qlab.formats.catalog import find_database
 
     cat = reward_db.read(find_database("caterpillar-flat"))
     star = reward_db.read(find_database("starfish-flat"))

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from qlab.build.builder import BuildConfig, make_plan, run_unit
+from qlab.formats import reward_db
+from qlab.robots import load_robot
 
-from lab.build.builder import BuildConfig, make_plan, run_unit
-from lab.formats import reward_db
-from lab.robots import load_robot
 from tests.conftest import REPO, run_cli
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
@@ -65,7 +65,7 @@ STARFISH = REPO / "databases" / "starfish-flat.h5"
 
 def test_starfish_database_is_symmetric_under_the_90_degree_turn():
     """A transition and its image under rotate_90 moved the robot alike: dx, dy >= 0.99, dyaw >= 0.95."""
-    from lab.calibration import _rotation_correlations
+    from qlab.calibration import _rotation_correlations
 
     corr = _rotation_correlations(reward_db.read(STARFISH), "rotate_90")
     assert corr["dx"] >= 0.99 and corr["dy"] >= 0.99, corr
@@ -74,7 +74,7 @@ def test_starfish_database_is_symmetric_under_the_90_degree_turn():
 
 def test_symmetry_check_fails_on_data_without_the_symmetry():
     """The same check on a starfish table whose images are shuffled: the correlations collapse."""
-    from lab.calibration import _rotation_correlations
+    from qlab.calibration import _rotation_correlations
 
     db = reward_db.read(STARFISH)
     rng = np.random.default_rng(0)

@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
-
-from lab.errors import QlabError
-from lab.offline.agents import QAgent, TwoModeAgent, make_agent
-from lab.offline.learners import LearnerConfig, _PyXoshiro, learn, seed_state
-from lab.offline.mdp import TabularMDP
-from lab.seeding import make_rng
+from qlab.errors import QlabError
+from qlab.offline.agents import QAgent, TwoModeAgent, make_agent
+from qlab.offline.learners import LearnerConfig, _PyXoshiro, learn, seed_state
+from qlab.offline.mdp import TabularMDP
+from qlab.seeding import make_rng
 
 
 class XoshiroDraws:

@@ -14,8 +14,7 @@ import math
 
 import numpy as np
 import pytest
-
-from lab.build.adaptive import (
+from qlab.build.adaptive import (
     AdaptiveConfig,
     Measurements,
     adaptive_build,
@@ -24,12 +23,13 @@ from lab.build.adaptive import (
     replay_build,
     run_loop,
 )
-from lab.build.builder import BuildConfig, NoiseConfig, run_walk
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.formats.catalog import find_database
-from lab.offline.certify import bonferroni_z, certify, edge_bounds, next_cycles, normal_quantile, partial_mdp
-from lab.offline.exact import karp, max_mean_cycle
+from qlab.build.builder import BuildConfig, NoiseConfig, run_walk
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.formats.catalog import find_database
+from qlab.offline.certify import bonferroni_z, certify, edge_bounds, next_cycles, normal_quantile, partial_mdp
+from qlab.offline.exact import karp, max_mean_cycle
+
 from tests.conftest import assert_one_line_error, run_cli
 
 S = 4
@@ -177,7 +177,7 @@ def test_adaptive_loop_respects_the_budget():
 
 def test_replay_against_a_shipped_exhaustive_database():
     db = reward_db.read(find_database("caterpillar-flat"))
-    from lab.robots import load_robot
+    from qlab.robots import load_robot
 
     bound, info = physical_bound(load_robot(db.robot), db.postures)
     assert bound_violations(db, bound)["violations"] == 0  # the stated assumption holds on every sample
@@ -295,7 +295,7 @@ def test_measurements_samples_hold_every_execution():
 
 
 def test_student_t_quantile_matches_tables():
-    from lab.offline.certify import t_quantile
+    from qlab.offline.certify import t_quantile
 
     # two-sided 95 % critical values (any statistics table) and a Bonferroni-extreme one
     for df, want in ((1, 12.7062), (3, 3.1824), (15, 2.1314), (63, 1.9983), (1000, 1.9623)):
@@ -304,7 +304,7 @@ def test_student_t_quantile_matches_tables():
 
 
 def test_anytime_errors_sum_over_all_transitions_and_counts_to_the_confidence():
-    from lab.offline.certify import ANYTIME_EXPONENT, ZETA_ANYTIME, anytime_error
+    from qlab.offline.certify import ANYTIME_EXPONENT, ZETA_ANYTIME, anytime_error
 
     # zeta(1.2) by Euler-Maclaurin from N terms: the constant the errors are divided by
     s, N = ANYTIME_EXPONENT, 10_000
@@ -348,7 +348,7 @@ def test_fixed_count_bounds_checked_at_every_count_fail_and_anytime_bounds_do_no
 
 
 def test_own_spread_uses_student_t_and_few_repeats_the_pooled_normal():
-    from lab.offline.certify import OWN_SPREAD_MIN
+    from qlab.offline.certify import OWN_SPREAD_MIN
 
     mean = np.full((3, 3), 5.0)
     std = np.full((3, 3), 1.0)

@@ -15,22 +15,22 @@ import sys
 
 import numpy as np
 import pytest
+import qlab.cli
+from qlab.offline import compiled
 
-import lab.cli
-from lab.offline import compiled
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 
 SCRIPT = r"""
 import sys, numpy as np
-import lab.cli
-from lab.offline import compiled
-from lab.offline.evaluation import evaluate
-from lab.offline.exact import max_mean_cycle
-from lab.offline.gridworld import gridworld
-from lab.offline.learners import LearnerConfig, learn
-from lab.offline.mdp import TabularMDP
+import qlab.cli
+from qlab.offline import compiled
+from qlab.offline.evaluation import evaluate
+from qlab.offline.exact import max_mean_cycle
+from qlab.offline.gridworld import gridworld
+from qlab.offline.learners import LearnerConfig, learn
+from qlab.offline.mdp import TabularMDP
 
 rng = np.random.default_rng(0)
 r = rng.uniform(-1, 1, (25, 25))
@@ -74,14 +74,14 @@ def built():
         pytest.skip("no C compiler on this machine: the ahead-of-time build needs one (the JIT path does not)")
     path = compiled.aot_path()
     if not path.is_file():
-        assert lab.cli.run(["compile"]) == 0
-    assert lab.cli.run(["compile", "--check"]) == 0
+        assert qlab.cli.run(["compile"]) == 0
+    assert qlab.cli.run(["compile", "--check"]) == 0
     return path
 
 
 def test_compile_help_has_example(capsys):
     with pytest.raises(SystemExit):
-        lab.cli.run(["compile", "--help"])
+        qlab.cli.run(["compile", "--help"])
     assert "example:" in capsys.readouterr().out
 
 
@@ -97,7 +97,7 @@ def test_ahead_of_time_equals_jit_bit_for_bit(built, tmp_path):
 def test_qlab_learn_does_not_import_numba_with_a_build(built, tmp_path):
     db = next(iter(sorted((REPO / "databases").glob("caterpillar-*.h5"))))
     code = (
-        "import sys, json; from lab.cli import run; code = run(['learn', sys.argv[1], '--json']); "
+        "import sys, json; from qlab.cli import run; code = run(['learn', sys.argv[1], '--json']); "
         "print(json.dumps({'numba': 'numba' in sys.modules, 'code': code}))"
     )
     proc = subprocess.run([sys.executable, "-c", code, str(db)], capture_output=True, text=True, cwd=REPO)
@@ -107,7 +107,7 @@ def test_qlab_learn_does_not_import_numba_with_a_build(built, tmp_path):
 
 
 def test_stale_or_missing_build_falls_back_to_jit(tmp_path):
-    code = "from lab.offline import compiled, learners; print(compiled.backend())"
+    code = "from qlab.offline import compiled, learners; print(compiled.backend())"
     env = {**os.environ, "QLAB_KERNELS": "jit"}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=REPO)
     assert proc.stdout.strip() == "jit"

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.offline.envs import DatabaseEnv, TabularEnv, q_learning_env, register_envs
+from qlab.offline.gridworld import gridworld
+from qlab.offline.learners import LearnerConfig, learn
 
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.offline.envs import DatabaseEnv, TabularEnv, q_learning_env, register_envs
-from lab.offline.gridworld import gridworld
-from lab.offline.learners import LearnerConfig, learn
 from tests.conftest import write_synthetic
 
 
@@ -78,7 +78,7 @@ def test_register():
 @pytest.mark.slow
 def test_online_env_measures_transitions(db):
     pytest.importorskip("pybullet")
-    from lab.sim.envs import OnlineEnv
+    from qlab.sim.envs import OnlineEnv
 
     env = OnlineEnv("caterpillar", "flat", db=db, rebase_every=2)
     try:

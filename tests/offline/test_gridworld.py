@@ -6,10 +6,9 @@ import json
 
 import numpy as np
 import pytest
-
-import lab.cli
-from lab.errors import QlabError
-from lab.offline.gridworld import (
+import qlab.cli
+from qlab.errors import QlabError
+from qlab.offline.gridworld import (
     FAIL_REWARD,
     GRID_DEFAULTS,
     LAYOUT,
@@ -133,7 +132,7 @@ def test_study_covers_layouts_and_summarises():
 
 
 def test_cli_gridworld_json(capsys):
-    code = lab.cli.run(
+    code = qlab.cli.run(
         ["gridworld", "--trials", "20,5e1", "--iterations", "3", "--layouts", "pinwheel,scatter", "--json"]
     )
     assert code == 0
@@ -150,12 +149,12 @@ def test_cli_gridworld_json(capsys):
 
 
 def test_cli_gridworld_json_is_strict_with_one_iteration(capsys):
-    assert lab.cli.run(["gridworld", "--trials", "5", "--iterations", "1", "--layouts", "bars", "--json"]) == 0
+    assert qlab.cli.run(["gridworld", "--trials", "5", "--iterations", "1", "--layouts", "bars", "--json"]) == 0
     json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
 
 
 def test_cli_gridworld_human(capsys):
-    assert lab.cli.run(["gridworld", "--trials", "10", "--iterations", "2", "--layouts", "pinwheel"]) == 0
+    assert qlab.cli.run(["gridworld", "--trials", "10", "--iterations", "2", "--layouts", "pinwheel"]) == 0
     out = capsys.readouterr().out
     assert "Q-learning" in out and "two-mode" in out and "equal updates" in out and "cut" in out
 
@@ -175,13 +174,13 @@ def test_cli_gridworld_human(capsys):
     ],
 )
 def test_cli_gridworld_bad_input(argv, capsys):
-    assert lab.cli.run(argv) != 0
+    assert qlab.cli.run(argv) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0]
 
 
 def test_cli_gridworld_help_has_example(capsys):
     with pytest.raises(SystemExit):
-        lab.cli.run(["gridworld", "--help"])
+        qlab.cli.run(["gridworld", "--help"])
     text = capsys.readouterr().out
     assert "example:" in text and "qlab gridworld --trials" in text and "--tau" in text

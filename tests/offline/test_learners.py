@@ -6,14 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.offline.evaluation import greedy_actions
+from qlab.offline.exact import value_iteration
+from qlab.offline.gridworld import gridworld
+from qlab.offline.learners import LearnerConfig, failure_q, learn, learn_grid, q_learning_python
+from qlab.offline.mdp import TabularMDP
+from qlab.seeding import spawn
 
-from lab.errors import QlabError
-from lab.offline.evaluation import greedy_actions
-from lab.offline.exact import value_iteration
-from lab.offline.gridworld import gridworld
-from lab.offline.learners import LearnerConfig, failure_q, learn, learn_grid, q_learning_python
-from lab.offline.mdp import TabularMDP
-from lab.seeding import spawn
 from tests.conftest import random_mdp, robot_mdp
 
 # Golden Q table: the 3-state MDP below, alpha 0.5, gamma 0.8, random policy, 40 steps, seed 7.
@@ -158,7 +158,7 @@ def test_two_mode_without_failures_is_boltzmann_q_learning():
     .....
     ....S
     """
-    from lab.offline.gridworld import gridworld as make
+    from qlab.offline.gridworld import gridworld as make
 
     mdp = make(layout)
     assert not mdp.failure.any()

@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.offline.mdp import TabularMDP
 
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.offline.mdp import TabularMDP
 from tests.conftest import synthetic_samples, write_samples, write_synthetic
 
 
@@ -117,8 +117,8 @@ def test_nan_allowed_on_invalid_action():
 def test_offline_simulator_never_imports_pybullet():
     code = (
         "import sys\n"
-        "import lab.offline.mdp, lab.offline.learners, lab.offline.evaluation, lab.offline.exact, lab.offline.gridworld\n"
-        "import lab.offline.envs, lab.formats.results, lab.cli.learn, lab.cli.gridworld\n"
+        "import qlab.offline.mdp, qlab.offline.learners, qlab.offline.evaluation, qlab.offline.exact, qlab.offline.gridworld\n"
+        "import qlab.offline.envs, qlab.formats.results, qlab.cli.learn, qlab.cli.gridworld\n"
         "assert 'pybullet' not in sys.modules, 'pybullet imported'\n"
         "print('ok')\n"
     )

@@ -12,13 +12,13 @@ import sys
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.offline.evaluation import DEFAULT_THRESHOLD, convergence_step
+from qlab.offline.mdp import TabularMDP
+from qlab.offline.session import MAX_RUNS, MAX_STEPS, LearningSession
+from qlab.robots import load_robot
 
-from lab import paper
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.offline.evaluation import DEFAULT_THRESHOLD, convergence_step
-from lab.offline.mdp import TabularMDP
-from lab.offline.session import MAX_RUNS, MAX_STEPS, LearningSession
 from tests.conftest import REPO, write_synthetic
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
@@ -48,7 +48,7 @@ def shipped_results():
 
 def test_session_defaults_and_summary(synth):
     s = LearningSession(synth)
-    d = paper.learning_defaults("caterpillar")
+    d = load_robot("caterpillar").learning.as_dict()  # a file without stored robot files: the built-in of its name
     assert (s.config.alpha, s.config.gamma, s.steps, s.n_runs) == (d["alpha"], d["gamma"], d["steps"], d["runs"])
     assert s.config.policy == "random" and s.threshold == DEFAULT_THRESHOLD
     res = LearningSession(synth, steps=3000, runs=2, seed=5).run()
@@ -128,7 +128,7 @@ def test_convergence_step_agrees_with_the_greedy_cycles_last_change(shipped_resu
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_qlab_learn_reports_fraction_on_q_star(path):
     proc = subprocess.run(
-        [sys.executable, "-m", "lab.cli", "learn", str(path), "--json"], capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "qlab.cli", "learn", str(path), "--json"], capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

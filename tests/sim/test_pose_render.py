@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from lab.errors import QlabError
-from lab.robots import load_robot
-from lab.sim.world import World
+from qlab.errors import QlabError
+from qlab.robots import load_robot
+from qlab.sim.world import World
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Replay of motion forms in PyBullet (lab.sim.replay, qlab replay)."""
+"""Replay of motion forms in PyBullet (qlab.sim.replay, qlab replay)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.sim.replay import RenderConfig, predict, replay, write_gif
 
-from lab.errors import QlabError
-from lab.formats import reward_db
-from lab.sim.replay import RenderConfig, predict, replay, write_gif
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 CATERPILLAR_FLAT = REPO / "databases" / "caterpillar-flat.h5"
@@ -25,10 +25,10 @@ def flat_db():
 @pytest.fixture(scope="module")
 def learned_form(flat_db):
     """The consensus form of three paper-parameter runs, as qlab learn computes it."""
-    from lab.offline.evaluation import consensus, evaluate
-    from lab.offline.learners import LearnerConfig, learn
-    from lab.offline.mdp import TabularMDP
-    from lab.seeding import spawn
+    from qlab.offline.evaluation import consensus, evaluate
+    from qlab.offline.learners import LearnerConfig, learn
+    from qlab.offline.mdp import TabularMDP
+    from qlab.seeding import spawn
 
     mdp = TabularMDP.from_database(flat_db, "rx")
     runs = learn(mdp, LearnerConfig(alpha=0.9, gamma=0.8, policy="random"), spawn(0, 3), steps=10000, eval_every=10000)
@@ -60,8 +60,8 @@ def _replay_bar(name: str, which: str) -> None:
     A form that does not travel (uphill, the paper's discount learns to stand still) has no
     relative error worth the name: it must stand still in PyBullet too (under 1 mm/step).
     """
-    from lab.formats.catalog import find_database
-    from lab.offline.session import LearningSession
+    from qlab.formats.catalog import find_database
+    from qlab.offline.session import LearningSession
 
     db = reward_db.read(find_database(name))
     session = LearningSession(db, "rx").run()

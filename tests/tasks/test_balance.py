@@ -10,15 +10,15 @@ import sys
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.paper import PARK_BIPED
+from qlab.seeding import make_rng
+from qlab.sim.biped import BipedConfig, BipedWorld, convex_hull, default_biped_dir, load_biped, zmp_from_pads
+from qlab.tasks.balance import encoding as enc
+from qlab.tasks.balance.learning import RunConfig, learn_and_test, learning_curve, run_many, summarize
+from qlab.tasks.balance.results import read_balance_results, write_balance_results
+from qlab.tasks.balance.task import BalanceConfig, BalanceTask, Push, draw_pushes, no_control, resist_push
 
-from lab.errors import QlabError
-from lab.paper import PARK_BIPED
-from lab.seeding import make_rng
-from lab.sim.biped import BipedConfig, BipedWorld, convex_hull, default_biped_dir, load_biped, zmp_from_pads
-from lab.tasks.balance import encoding as enc
-from lab.tasks.balance.learning import RunConfig, learn_and_test, learning_curve, run_many, summarize
-from lab.tasks.balance.results import read_balance_results, write_balance_results
-from lab.tasks.balance.task import BalanceConfig, BalanceTask, Push, draw_pushes, no_control, resist_push
 from tests.conftest import assert_one_line_error, run_cli
 
 G = 9.81
@@ -328,7 +328,7 @@ def test_results_round_trip_and_fingerprint(tmp_path, task):
 
 
 def test_per_seed_files_merge_into_the_single_calls_content(tmp_path):
-    from lab.tasks.balance.results import merge_balance_results
+    from qlab.tasks.balance.results import merge_balance_results
 
     cfgs = [RunConfig(learner=ln, **TINY) for ln in ("q", "q", "two-mode", "two-mode")]
     whole = write_balance_results(tmp_path / "all.h5", run_many(cfgs, [0, 1, 0, 1], record_test=0), {}, "c")
@@ -357,7 +357,7 @@ def _fake_runs(q, tm, n=80):
 
 
 def test_shipped_preset_matches_its_fingerprint_and_settings():
-    from analysis.balance import PRESET_COMMAND, load_results, success_table
+    from qlab.analysis.balance import PRESET_COMMAND, load_results, success_table
 
     res = load_results()  # recomputes the content fingerprint and compares it with the pinned one
     assert res["command"] == PRESET_COMMAND
@@ -367,7 +367,7 @@ def test_shipped_preset_matches_its_fingerprint_and_settings():
         assert r["successes"] == int((r["test_failed"] == 0).sum())
     assert res["config"]["alpha"] == 0.1 and res["config"]["c"] == 4 and res["config"]["tau"] == 10.0
     assert [row["runs"] for row in success_table(res["runs"])] == [5, 5]
-    from analysis.balance import pick_trace
+    from qlab.analysis.balance import pick_trace
 
     tr = pick_trace(res["runs"])
     assert tr is not None and (not tr["failed"] or all(r["trace"]["failed"] for r in res["runs"]))
@@ -376,7 +376,7 @@ def test_shipped_preset_matches_its_fingerprint_and_settings():
 
 
 def test_claim_holds_on_a_clear_signal_and_fails_on_the_reverse():
-    from analysis.balance import claims
+    from qlab.analysis.balance import claims
 
     good = {c.key: c for c in claims(_fake_runs([18, 20, 19, 17, 21], [33, 30, 35, 31, 34]), null=100, bootstrap=50)}
     c = good["biped.two_mode_more_successes"]
@@ -386,7 +386,7 @@ def test_claim_holds_on_a_clear_signal_and_fails_on_the_reverse():
 
 
 def test_claim_null_control_passes_rarely_on_data_without_signal():
-    from analysis.balance import RULES, null_draws, paired
+    from qlab.analysis.balance import RULES, null_draws, paired
 
     rng = np.random.default_rng(0)
     passes = 0
@@ -400,14 +400,14 @@ def test_claim_null_control_passes_rarely_on_data_without_signal():
 
 
 def test_paired_p_value_by_hand():
-    from analysis.balance import paired_p_value
+    from qlab.analysis.balance import paired_p_value
 
     assert paired_p_value([1, 1, 1, 1, 1]) == pytest.approx(1 / 32)
     assert paired_p_value([-1, -1]) == 1.0
 
 
 def test_success_table_plots_and_frames(task):
-    from analysis.balance import plot_learning_curves, plot_successes, success_table, trial_frames
+    from qlab.analysis.balance import plot_learning_curves, plot_successes, success_table, trial_frames
 
     runs = _fake_runs([18, 20], [30, 34])
     rows = success_table(runs)
@@ -425,8 +425,7 @@ def test_success_table_plots_and_frames(task):
 
 def test_gymnasium_env():
     import gymnasium as gym
-
-    from lab.tasks.balance.env import ENV_ID, register_envs
+    from qlab.tasks.balance.env import ENV_ID, register_envs
 
     register_envs()
     env = gym.make(ENV_ID, seed=2)

@@ -7,15 +7,15 @@ import shutil
 
 import numpy as np
 import pytest
+from qlab.errors import QlabError
+from qlab.seeding import make_rng
+from qlab.sim.lamp import DESK_TOP_Z, OBJECT_SIZE, PERSON_BODY, LampScene, default_lamp_dir, load_lamp_description
+from qlab.tasks.lamp import rewards, spaces
+from qlab.tasks.lamp.backends import DatabaseBackend, LampDatabase, SceneBackend, build_database
+from qlab.tasks.lamp.behaviours import BEHAVIOURS, Coordinator, Percept, run_timeline
+from qlab.tasks.lamp.learning import THRESHOLD, converged_at, goal_rate, learn, perturbation
+from qlab.tasks.lamp.scenarios import Tick, database_configurations, demo_timeline
 
-from lab.errors import QlabError
-from lab.seeding import make_rng
-from lab.sim.lamp import DESK_TOP_Z, OBJECT_SIZE, PERSON_BODY, LampScene, default_lamp_dir, load_lamp_description
-from lab.tasks.lamp import rewards, spaces
-from lab.tasks.lamp.backends import DatabaseBackend, LampDatabase, SceneBackend, build_database
-from lab.tasks.lamp.behaviours import BEHAVIOURS, Coordinator, Percept, run_timeline
-from lab.tasks.lamp.learning import THRESHOLD, converged_at, goal_rate, learn, perturbation
-from lab.tasks.lamp.scenarios import Tick, database_configurations, demo_timeline
 from tests.conftest import assert_one_line_error, run_cli
 
 STARTS = [(i, j) for i in range(0, 10, 3) for j in range(0, 10, 3)]  # 16 starts over the posture grid
@@ -248,7 +248,7 @@ def test_coordinator_tick_by_tick_in_the_scripted_scene(db, learned):
 
 def _demo_in_db():
     """The demo's first 40 ticks with the person positions the learning database knows."""
-    from lab.tasks.lamp.scenarios import Timeline
+    from qlab.tasks.lamp.scenarios import Timeline
 
     ticks = []
     for t in range(41):
@@ -258,7 +258,7 @@ def _demo_in_db():
 
 
 def test_demo_run_in_the_scene_shows_every_layer(learned):
-    from lab.tasks.lamp.demo import run_demo
+    from qlab.tasks.lamp.demo import run_demo
 
     records, frames = run_demo(learned, render=False)
     winners = [r.winner for r in records]
@@ -276,8 +276,7 @@ def test_demo_run_in_the_scene_shows_every_layer(learned):
 # ---------------------------------------------------------------- gym env
 def test_gym_env_is_seeded():
     import gymnasium as gym
-
-    from lab.tasks.lamp.env import register_lamp_env
+    from qlab.tasks.lamp.env import register_lamp_env
 
     register_lamp_env()
     register_lamp_env()
@@ -362,7 +361,7 @@ def _sweep(medians, spread=10.0):
 
 
 def test_claim_fastest_rate_passes_and_fails():
-    from analysis.lamp import claim_fastest_rate
+    from qlab.analysis.lamp import claim_fastest_rate
 
     assert claim_fastest_rate(_sweep([200, 100, 150, 300]))["verdict"] == "reproduced"
     assert claim_fastest_rate(_sweep([100, 200, 150, 300]))["verdict"] == "not reproduced"
@@ -371,7 +370,7 @@ def test_claim_fastest_rate_passes_and_fails():
 
 def test_claim_fastest_rate_null_control():
     """Medians that carry no signal: 0.5 wins about a quarter of the time, not more."""
-    from analysis.lamp import claim_fastest_rate
+    from qlab.analysis.lamp import claim_fastest_rate
 
     rng = make_rng(0)
     wins = sum(
@@ -391,7 +390,7 @@ def _run(reward_blocks, pert, acc, converged):
 
 
 def test_learning_claims_pass_on_learning_and_fail_on_noise():
-    from analysis.lamp import claim_perturbation_falls, claim_q_stabilises, claim_reward_rises
+    from qlab.analysis.lamp import claim_perturbation_falls, claim_q_stabilises, claim_reward_rises
 
     n = 300
     learning = _run(
@@ -414,7 +413,7 @@ def test_learning_claims_pass_on_learning_and_fail_on_noise():
 
 
 def test_plots_return_figures(db):
-    from analysis.lamp import plot_learning, plot_sweep
+    from qlab.analysis.lamp import plot_learning, plot_sweep
 
     r = learn(DatabaseBackend(db, noise_rng=make_rng(1)), "person", scenarios=40, seed=0).to_dict()
     fig = plot_learning({"behaviours": {"person": r}})
@@ -433,8 +432,8 @@ def test_render_and_beam_projection(scene):
 
 
 def test_study_database_only_and_claims(db):
-    from analysis.lamp import claims
-    from lab.tasks.lamp.study import learn_behaviours
+    from qlab.analysis.lamp import claims
+    from qlab.tasks.lamp.study import learn_behaviours
 
     out = learn_behaviours(["light"], ["database"], scenarios=40, db=db)
     d = out["behaviours"]["light"]["database"]
@@ -449,7 +448,7 @@ def test_study_database_only_and_claims(db):
 
 
 def test_sweep_is_deterministic_and_judges_convergence(db):
-    from lab.tasks.lamp.learning import sweep
+    from qlab.tasks.lamp.learning import sweep
 
     a = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
     b = sweep(db, "person", alphas=(0.5, 1.0), seeds=2, max_scenarios=120, seed=3)
@@ -465,7 +464,7 @@ def test_sweep_is_deterministic_and_judges_convergence(db):
 
 
 def test_claim_goal_postures_passes_and_fails():
-    from analysis.lamp import claim_goal_postures
+    from qlab.analysis.lamp import claim_goal_postures
 
     def d(g, r):
         return {"behaviour": "person", "goal_rate": g, "random_goal_rate": r}

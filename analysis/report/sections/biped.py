@@ -8,14 +8,14 @@ seed; seeds resampled) are defined with the task's analysis and judged by the cl
 
 from __future__ import annotations
 
-from analysis.report import SECTIONS, Context, Section
-from lab.paper import PARK
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.paper import PARK
 
 
 @SECTIONS.add("biped", order=65)
 def build(ctx: Context) -> Section:
     """Success table beside Table 1, learning curves, a test trial as a GIF, the claims."""
-    from analysis import balance as B
+    from qlab.analysis import balance as B
 
     res = B.load_results()
     runs = res["runs"]

@@ -9,8 +9,8 @@ the sections above, on the databases built from these robots.
 
 from __future__ import annotations
 
-from analysis.report import SECTIONS, Context, Section
-from lab.paper import HARA
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.paper import HARA
 
 
 def _fmt(v) -> str:
@@ -26,7 +26,7 @@ def _fmt(v) -> str:
 @SECTIONS.add("calibration", order=5)
 def build(ctx: Context) -> Section:
     """Targets and residuals, fitted values, sensitivity, held-out claims."""
-    from lab.calibration import load_record
+    from qlab.calibration import load_record
 
     rec = load_record("caterpillar")
     stages = [*rec.get("earlier_stages", []), rec]  # a fit in stages: each stage's record, the last one last

@@ -15,15 +15,15 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-
-from analysis.report import SECTIONS, Context, Section
-from analysis.report.claims import Outcome, Rule, graded, rng_stream
-from analysis.report.evidence import Learned, best_cycle, bootstrap, canon, learn_forms, permuted
-from lab.offline.evaluation import format_form as fmt
-from lab.paper import HARA, HARA_RESULTS, learning_defaults
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import Outcome, Rule, graded, rng_stream
+from qlab.analysis.report.evidence import Learned, best_cycle, bootstrap, canon, learn_forms, permuted
+from qlab.offline.evaluation import format_form as fmt
+from qlab.paper import HARA, HARA_RESULTS
+from qlab.robots import load_robot
 
 TYPE_D = canon(HARA_RESULTS["type_d_form"])
-_STEPS = learning_defaults("caterpillar")["steps"]
+_STEPS = load_robot("caterpillar").learning.steps  # the shipped caterpillar's [learning] section
 PUSH = ((14, 20), (14, 21))
 EARLY, LATE = 800, 4800
 NULL_PERMUTED = "rewards permuted among the 625 transitions (each transition keeps its dx, dy, dyaw)"
@@ -137,11 +137,11 @@ def _learn(t, seed, history=False) -> Learned:
 @SECTIONS.add("caterpillar", order=10)
 def build(ctx: Context) -> list[Section]:
     """Advancement (4.1) and motion forms (4.2) of the caterpillar on flat carpet."""
-    from analysis.forms import form_travels
-    from analysis.pictures import draw_form_strip, strip_pitch
-    from analysis.studies import learning_curves, plot_learning_curves
-    from analysis.style import new_figure
-    from lab.sim.replay import database_robot
+    from qlab.analysis.forms import form_travels
+    from qlab.analysis.pictures import draw_form_strip, strip_pitch
+    from qlab.analysis.studies import learning_curves, plot_learning_curves
+    from qlab.analysis.style import new_figure
+    from qlab.sim.replay import database_robot
 
     t = ctx.tables["flat"]
     ours = _learn(t, ctx.seed, history=True)
@@ -209,7 +209,8 @@ def build(ctx: Context) -> list[Section]:
     }
     adv.text = (
         f"Off-line Q-learning on the flat caterpillar database (alpha {cur['alpha']:g}, gamma {cur['gamma']:g}, "
-        f"random actions, {_STEPS:,} steps, runs 1-3). The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} "
+        f"random actions, {t.learning['steps']:,} steps, runs 1-3). "
+        f"The runs end in {fmt(cons)} at {_learned_mm(ours):.2f} "
         "mm/step. The best periodic motion the database allows (Karp's maximum mean cycle) is "
         f"{fmt(best_form)} at {best_mean:.2f} "
         f"mm/step; the greedy cycle of the exact Q* at gamma {cur['gamma']:g} is {fmt(cur['q_star']['form'])} at "

@@ -13,11 +13,10 @@ shown beside it; the paper does not make that comparison.
 from __future__ import annotations
 
 import numpy as np
-
-from analysis.report import SECTIONS, Context, Section
-from analysis.report.claims import Outcome, Rule, judge, rng_stream
-from lab.offline.gridworld import better_learner
-from lab.paper import PARK
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import Outcome, Rule, judge, rng_stream
+from qlab.offline.gridworld import better_learner
+from qlab.paper import PARK
 
 TRIALS = (300, 1000, 3000)
 
@@ -60,7 +59,7 @@ def _resampled(ev, rng) -> dict:
 
 def plot_comparison(st: dict):
     """Grouped bars: per layout and trial count, Q-learning, two-mode and Q at equal updates."""
-    from analysis.style import new_figure
+    from qlab.analysis.style import new_figure
 
     layouts = list(st["layouts"])
     fig, axes = new_figure(4.0 * len(layouts), 3.8, ncols=len(layouts), sharey=True)
@@ -95,7 +94,7 @@ def plot_comparison(st: dict):
 @SECTIONS.add("gridworld", order=60)
 def build(ctx: Context) -> Section:
     """Run the comparison on three layouts and judge the paper's claim."""
-    from lab.offline.gridworld import study
+    from qlab.offline.gridworld import study
 
     iterations = 10 if ctx.quick else 20
     st = study(TRIALS, iterations, seed=ctx.seed)

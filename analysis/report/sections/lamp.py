@@ -17,10 +17,9 @@ Rules:
 from __future__ import annotations
 
 import numpy as np
-
-from analysis.report import SECTIONS, Context, Section
-from analysis.report.claims import Outcome, Rule, judge, rng_stream
-from lab.paper import LAMP, LAMP_PARAMS
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import Outcome, Rule, judge, rng_stream
+from qlab.paper import LAMP, LAMP_PARAMS
 
 BEHAVIOURS = ("person", "light")
 TARGET = float(LAMP_PARAMS["fastest_learning_rate"])
@@ -107,9 +106,9 @@ def _resampled(ev: dict, rng) -> dict:
 @SECTIONS.add("lamp", order=70)
 def build(ctx: Context) -> Section:
     """Learn both behaviours (Figs. 7-9), sweep the learning rate (Fig. 10), judge the claims."""
-    from analysis import lamp as L
-    from lab.tasks.lamp.backends import build_database
-    from lab.tasks.lamp.scenarios import database_configurations
+    from qlab.analysis import lamp as L
+    from qlab.tasks.lamp.backends import build_database
+    from qlab.tasks.lamp.scenarios import database_configurations
 
     db = build_database(database_configurations(), seed=ctx.seed)
     figure_stage = L.learning_study(scenarios=int(LAMP_PARAMS["figure_scenarios"]), seed=ctx.seed, db=db)

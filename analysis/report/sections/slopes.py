@@ -19,12 +19,11 @@ databases' predictions.
 from __future__ import annotations
 
 import numpy as np
-
-from analysis.report import SECTIONS, Context, Section
-from analysis.report.claims import Outcome, Rule, rng_stream
-from analysis.report.evidence import bootstrap, cycle_mean, exchangeable, halves, q_star_form
-from lab.offline.evaluation import format_form as fmt
-from lab.paper import HARA
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import Outcome, Rule, rng_stream
+from qlab.analysis.report.evidence import bootstrap, cycle_mean, exchangeable, halves, q_star_form
+from qlab.offline.evaluation import format_form as fmt
+from qlab.paper import HARA
 
 TERRAINS = ("flat", "uphill", "downhill")
 MARGIN = 0.10  # the own form must lead by this fraction of the runner-up's travel
@@ -117,8 +116,8 @@ RULES = {
 @SECTIONS.add("slopes", order=30)
 def build(ctx: Context) -> Section:
     """Learn per terrain, judge on the databases, replay in PyBullet as a check."""
-    from analysis.slopes import plot_slopes, slopes_study
-    from analysis.style import new_figure
+    from qlab.analysis.slopes import plot_slopes, slopes_study
+    from qlab.analysis.style import new_figure
 
     tables = {t: ctx.tables[t] for t in TERRAINS}
     ours = evidence(tables, ctx.seed)

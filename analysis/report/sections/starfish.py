@@ -18,14 +18,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from analysis.report import SECTIONS, Context, Section
-from analysis.report.claims import Outcome, Rule, graded, rng_stream
-from analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
-from lab.offline.evaluation import format_form as fmt
-from lab.offline.evaluation import predict
-from lab.paper import HARA, HARA_RESULTS
-from lab.units import wrap_deg
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import Outcome, Rule, graded, rng_stream
+from qlab.analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
+from qlab.offline.evaluation import format_form as fmt
+from qlab.offline.evaluation import predict
+from qlab.paper import HARA, HARA_RESULTS
+from qlab.units import wrap_deg
 
 NULL = "starfish rewards permuted among the 6561 transitions (each keeps its dx, dy, dyaw)"
 WEIGHTS = (0.5, -0.5)
@@ -146,11 +145,11 @@ RULES = [
 @SECTIONS.add("starfish", order=40)
 def build(ctx: Context) -> list[Section]:
     """+x / +y forms, symmetry, speed; the weighting rule and the heading sweep."""
-    from analysis.forms import form_travels
-    from analysis.pictures import draw_form_strip, strip_pitch
-    from analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
-    from analysis.style import new_figure
-    from lab.sim.replay import database_robot
+    from qlab.analysis.forms import form_travels
+    from qlab.analysis.pictures import draw_form_strip, strip_pitch
+    from qlab.analysis.planar import heading_sweep, planar_study, plot_headings, plot_trajectories
+    from qlab.analysis.style import new_figure
+    from qlab.sim.replay import database_robot
 
     star, cat = ctx.tables["starfish"], ctx.tables["flat"]
     cat_mm = q_star_form(cat, "dx")[1]

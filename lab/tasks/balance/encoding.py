@@ -20,9 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.paper import PARK_BIPED
+from qlab.errors import QlabError
+from qlab.paper import PARK_BIPED
 
 __all__ = [
     "ANGLE_EDGES_DEG",

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 from gymnasium import spaces
-
-from lab.errors import QlabError
-from lab.seeding import make_rng
-from lab.tasks.balance import encoding as enc
-from lab.tasks.balance.task import BalanceConfig, BalanceTask, PushProfile, draw_pushes
+from qlab.errors import QlabError
+from qlab.seeding import make_rng
+from qlab.tasks.balance import encoding as enc
+from qlab.tasks.balance.task import BalanceConfig, BalanceTask, PushProfile, draw_pushes
 
 __all__ = ["BalanceEnv", "register_envs", "ENV_ID"]
 
@@ -27,7 +26,7 @@ class BalanceEnv(gym.Env):
 
     ## Observation Space
     ``Discrete(297)``: the state of [Park 2004] 3.2 (9 ankle roll x 3 velocity x 11 ZMP_y bins
-    of Fig. 6; see :mod:`lab.tasks.balance.encoding`). ``info`` carries the raw values:
+    of Fig. 6; see :mod:`qlab.tasks.balance.encoding`). ``info`` carries the raw values:
     ``angle_deg``, ``velocity_deg``, ``zmp_y_mm``, ``zmp_x_mm``, ``push_n``.
 
     ## Rewards
@@ -108,7 +107,7 @@ class BalanceEnv(gym.Env):
 
 
 def register_envs() -> None:
-    """Register ``qlab/Balance-v0`` (with every qlab id: :mod:`lab.registration` holds them all; idempotent)."""
-    from lab.registration import register_envs as register_all
+    """Register ``qlab/Balance-v0`` (with every qlab id: :mod:`qlab.registration` holds them all; idempotent)."""
+    from qlab.registration import register_envs as register_all
 
     register_all()

@@ -6,11 +6,10 @@ import os
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.sim.replay import write_gif
-from lab.tasks.balance.learning import greedy_policy
-from lab.tasks.balance.task import BalanceConfig, BalanceTask, Push
+from qlab.errors import QlabError
+from qlab.sim.replay import write_gif
+from qlab.tasks.balance.learning import greedy_policy
+from qlab.tasks.balance.task import BalanceConfig, BalanceTask, Push
 
 __all__ = ["trial_gif"]
 

@@ -1,12 +1,12 @@
 """Learning and testing on the biped's balance task, as [Park 2004] section 3.2-3.3.
 
-One run: ``trials`` learning trials (800 in the paper) with an agent of :mod:`lab.offline.agents`
+One run: ``trials`` learning trials (800 in the paper) with an agent of :mod:`qlab.offline.agents`
 (Q-learning, or two-mode Q-learning with pNmin 0.1, eta 0.9, c 4), alpha 0.1, gamma 0.9 and
 Boltzmann selection; then ``test_trials`` test trials (80) with the learned table, greedy, no
 learning. A test trial is a success when it stays within the constraints for all its 200 ticks;
 trials longer than 100 ticks are counted too (Table 1 of the paper).
 
-Random streams: a run's seed is split (:func:`lab.seeding.spawn`) into the learning pushes, the
+Random streams: a run's seed is split (:func:`qlab.seeding.spawn`) into the learning pushes, the
 agent's choices and the test pushes, so Q-learning and two-mode Q-learning with the same seed
 meet the same pushes (a paired comparison), and a run depends only on its seed, never on how
 many runs or workers there are.
@@ -21,13 +21,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.agents import make_agent
-from lab.paper import PARK_BIPED
-from lab.seeding import make_rng, seed_sequence, spawn
-from lab.tasks.balance import encoding as enc
-from lab.tasks.balance.task import BalanceConfig, BalanceTask, draw_pushes
+from qlab.errors import QlabError
+from qlab.offline.agents import make_agent
+from qlab.paper import PARK_BIPED
+from qlab.seeding import make_rng, seed_sequence, spawn
+from qlab.tasks.balance import encoding as enc
+from qlab.tasks.balance.task import BalanceConfig, BalanceTask, draw_pushes
 
 __all__ = ["LEARNERS", "RunConfig", "learn_and_test", "run_many", "greedy_policy", "summarize", "BLOCK"]
 

@@ -1,6 +1,6 @@
 """The balance runs' results file (``qlab balance --out FILE``): learned tables and test counts.
 
-Written through the project's HDF5 layer (:mod:`lab.formats.h5io`, as the learning results):
+Written through the project's HDF5 layer (:mod:`qlab.formats.h5io`, as the learning results):
 composed in memory, published atomically, fletcher32 on every dataset, attributes fingerprint.
 On top of that the root attr ``content_sha256`` fingerprints the content (every dataset's
 bytes and the run attributes), so a shipped preset file can be checked by the report.
@@ -35,10 +35,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-
-from lab import __version__
-from lab.errors import QlabError
-from lab.formats import h5io
+from qlab import __version__
+from qlab.errors import QlabError
+from qlab.formats import h5io
 
 __all__ = [
     "FORMAT",
@@ -82,7 +81,7 @@ def content_digest(runs: list[dict]) -> str:
 
 
 def write_balance_results(path: str | os.PathLike, runs: list[dict], config: dict, command: str) -> Path:
-    """Write ``runs`` (from :func:`lab.tasks.balance.learning.run_many`) to ``path`` atomically."""
+    """Write ``runs`` (from :func:`qlab.tasks.balance.learning.run_many`) to ``path`` atomically."""
     if not runs:
         raise QlabError("no runs to write")
 

@@ -8,7 +8,7 @@ is exceeded (a failure). Between trials the robot returns to its standing postur
 settled state is restored: the paper's 4 s move back, done exactly).
 
 Only the ankle roll reacts: both legs move in parallel and the hip rolls mirror the ankle rolls
-(:meth:`lab.sim.biped.BipedWorld.set_ankle_roll`).
+(:meth:`qlab.sim.biped.BipedWorld.set_ankle_roll`).
 """
 
 from __future__ import annotations
@@ -18,11 +18,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.paper import PARK_BIPED
-from lab.sim.biped import BipedConfig, BipedWorld
-from lab.tasks.balance import encoding as enc
+from qlab.errors import QlabError
+from qlab.paper import PARK_BIPED
+from qlab.sim.biped import BipedConfig, BipedWorld
+from qlab.tasks.balance import encoding as enc
 
 __all__ = ["BalanceConfig", "Push", "Observation", "TrialResult", "BalanceTask", "draw_pushes"]
 
@@ -41,7 +40,7 @@ def _pos(name: str, v, *, allow_zero: bool = False) -> float:
 
 @dataclass(frozen=True)
 class BalanceConfig:
-    """The task's parameters (paper values from :data:`lab.paper.PARK_BIPED`; the push is qlab's).
+    """The task's parameters (paper values from :data:`qlab.paper.PARK_BIPED`; the push is qlab's).
 
     Attributes:
         trial_ticks: control ticks per trial ([Park 2004]: 200 = 4 s).
@@ -266,7 +265,7 @@ class BalanceTask:
         Args:
             push: the trial's push.
             policy: ``policy(observation, tick) -> action`` (used when ``learner`` is None).
-            learner: an agent from :mod:`lab.offline.agents`: it chooses (``act``) and learns
+            learner: an agent from :mod:`qlab.offline.agents`: it chooses (``act``) and learns
                 (``update``; ``end_trial`` at the end).
             record: keep a per-tick trace (for pictures and GIFs).
             frame: called as ``frame(tick, observation, push_n)`` after every tick (read-only:

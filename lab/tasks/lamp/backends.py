@@ -27,10 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.tasks.lamp.scenarios import Tick
-from lab.tasks.lamp.spaces import ANGLE_BINS, N_ACTIONS, angle_bin, apply_action, bin_centre_deg
+from qlab.errors import QlabError
+from qlab.tasks.lamp.scenarios import Tick
+from qlab.tasks.lamp.spaces import ANGLE_BINS, N_ACTIONS, angle_bin, apply_action, bin_centre_deg
 
 __all__ = ["Observation", "SceneBackend", "DatabaseBackend", "LampDatabase", "build_database", "DB_FORMAT_VERSION"]
 
@@ -59,7 +58,7 @@ class Observation:
 
 
 class SceneBackend:
-    """Ticks simulated in a :class:`lab.sim.lamp.LampScene` (the on-line way).
+    """Ticks simulated in a :class:`qlab.sim.lamp.LampScene` (the on-line way).
 
     Args:
         scene: the scene (default: a new one with the shipped lamp, closed by :meth:`close`).
@@ -69,7 +68,7 @@ class SceneBackend:
     method = "online"
 
     def __init__(self, scene=None, *, noise_rng: np.random.Generator, description=None):
-        from lab.sim.lamp import LampScene
+        from qlab.sim.lamp import LampScene
 
         self._own = scene is None
         self.scene = scene if scene is not None else LampScene(description)
@@ -119,7 +118,7 @@ class LampDatabase:
     """The lamp's reward database: every (posture, action) outcome and every sensor reading, measured.
 
     Postures are ``10 * shoulder_bin + head_bin``; configurations are scene configurations
-    (person distance, object position) as in :class:`lab.tasks.lamp.scenarios.Tick`.
+    (person distance, object position) as in :class:`qlab.tasks.lamp.scenarios.Tick`.
 
     Attributes:
         next_posture: (100, 6, 2) int measured (shoulder, head) bins after executing the action
@@ -238,20 +237,19 @@ def build_database(
 
     Args:
         configurations: the scene configurations to read the sensor in (see
-            :func:`lab.tasks.lamp.scenarios.learning_configurations`).
+            :func:`qlab.tasks.lamp.scenarios.learning_configurations`).
         repeats: noisy readings per (configuration, posture), >= 1.
         seed: seed of the sensor noise.
-        scene: a :class:`lab.sim.lamp.LampScene` to use (default: a new one).
+        scene: a :class:`qlab.sim.lamp.LampScene` to use (default: a new one).
         description: the lamp of a new scene (default: the shipped lamp).
         progress: show a progress bar on stderr.
 
     Returns:
         The database; 600 executed ticks plus C x 100 x ``repeats`` readings.
     """
+    from qlab.seeding import make_rng
+    from qlab.sim.lamp import LampScene
     from tqdm import tqdm
-
-    from lab.seeding import make_rng
-    from lab.sim.lamp import LampScene
 
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
         raise QlabError(f"repeats must be an integer >= 1, got {repeats!r}")

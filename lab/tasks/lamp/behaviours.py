@@ -21,12 +21,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.paper import LAMP_PARAMS
-from lab.tasks.lamp.rewards import LEARNED
-from lab.tasks.lamp.scenarios import Tick, Timeline
-from lab.tasks.lamp.spaces import ACTIONS, N_ACTIONS, N_STATES, distance_bin, encode
+from qlab.errors import QlabError
+from qlab.paper import LAMP_PARAMS
+from qlab.tasks.lamp.rewards import LEARNED
+from qlab.tasks.lamp.scenarios import Tick, Timeline
+from qlab.tasks.lamp.spaces import ACTIONS, N_ACTIONS, N_STATES, distance_bin, encode
 
 __all__ = ["Percept", "Behaviour", "BEHAVIOURS", "REST_POSTURE", "Coordinator", "TickRecord", "run_timeline"]
 

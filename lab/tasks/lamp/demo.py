@@ -1,8 +1,8 @@
 """The learned behaviours under subsumption in the scene, tick by tick, and its GIF.
 
-:func:`run_demo` runs the scripted scene of :func:`lab.tasks.lamp.scenarios.demo_timeline` (a
+:func:`run_demo` runs the scripted scene of :func:`qlab.tasks.lamp.scenarios.demo_timeline` (a
 person walks in, the lamp turns; an object is set down, the light comes on; the stop switch)
-in PyBullet under the :class:`~lab.tasks.lamp.behaviours.Coordinator`, and can render a frame
+in PyBullet under the :class:`~qlab.tasks.lamp.behaviours.Coordinator`, and can render a frame
 per tick with the winning layer written on it.
 """
 
@@ -11,10 +11,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-
-from lab.seeding import make_rng
-from lab.tasks.lamp.behaviours import Coordinator, TickRecord, run_timeline
-from lab.tasks.lamp.scenarios import Timeline, demo_timeline
+from qlab.seeding import make_rng
+from qlab.tasks.lamp.behaviours import Coordinator, TickRecord, run_timeline
+from qlab.tasks.lamp.scenarios import Timeline, demo_timeline
 
 __all__ = ["run_demo", "label_frame"]
 
@@ -26,7 +25,7 @@ def label_frame(frame: np.ndarray, rec: TickRecord, beam_px: np.ndarray | None =
     """The frame with the tick's winning layer, its action, the sonar reading and the light written on it.
 
     ``beam_px``: (3, 2) pixels of the sensor and of its beam cone's edges (see
-    :meth:`lab.sim.lamp.LampScene.beam_points`); the cone is drawn, yellow when the light is on.
+    :meth:`qlab.sim.lamp.LampScene.beam_points`); the cone is drawn, yellow when the light is on.
     """
     from PIL import Image, ImageDraw
 
@@ -71,9 +70,8 @@ def run_demo(
     Returns:
         (records, frames); frames is empty without ``render``.
     """
+    from qlab.tasks.lamp.backends import SceneBackend
     from tqdm import tqdm
-
-    from lab.tasks.lamp.backends import SceneBackend
 
     coordinator = Coordinator(q_tables)
     timeline = timeline if timeline is not None else demo_timeline()

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 from gymnasium import spaces
-
-from lab.seeding import make_rng
-from lab.tasks.lamp.rewards import LEARNED, reward
-from lab.tasks.lamp.scenarios import draw_start, learning_timeline
-from lab.tasks.lamp.spaces import ACTIONS, N_ACTIONS, N_STATES, distance_bin, encode
+from qlab.seeding import make_rng
+from qlab.tasks.lamp.rewards import LEARNED, reward
+from qlab.tasks.lamp.scenarios import draw_start, learning_timeline
+from qlab.tasks.lamp.spaces import ACTIONS, N_ACTIONS, N_STATES, distance_bin, encode
 
 __all__ = ["LampEnv", "register_lamp_env"]
 
@@ -30,7 +29,7 @@ class LampEnv(gym.Env):
     (18 deg and 30 cm bins; no echo is the last distance bin).
 
     ## Rewards
-    Table 2 in qlab's reading (:mod:`lab.tasks.lamp.rewards`): at most 2.5 (person) or 2.0
+    Table 2 in qlab's reading (:mod:`qlab.tasks.lamp.rewards`): at most 2.5 (person) or 2.0
     (light) per tick.
 
     ## Starting State
@@ -46,14 +45,16 @@ class LampEnv(gym.Env):
         behaviour: "person" or "light".
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}  # a tick is 0.25 s
 
     def __init__(self, behaviour: str = "person", render_mode: str | None = None):
-        from lab.errors import QlabError
-        from lab.tasks.lamp.backends import SceneBackend
+        from qlab.errors import QlabError
+        from qlab.tasks.lamp.backends import SceneBackend
 
         if behaviour not in LEARNED:
             raise QlabError(f"unknown behaviour {behaviour!r}; learned behaviours: {', '.join(LEARNED)}")
+        if render_mode not in (None, "rgb_array"):
+            raise QlabError(f"unknown render_mode {render_mode!r}; choose rgb_array or None")
         self.behaviour = behaviour
         self.render_mode = render_mode
         self.observation_space = spaces.Discrete(N_STATES)
@@ -90,7 +91,9 @@ class LampEnv(gym.Env):
         return s, r, False, self._t >= self._timeline.n_ticks, info
 
     def render(self):
-        """RGB side view of the scene."""
+        """RGB side view of the scene (H, W, 3), or None without a render mode."""
+        if self.render_mode != "rgb_array":
+            return None
         return self._backend.scene.render()
 
     def close(self):
@@ -99,7 +102,7 @@ class LampEnv(gym.Env):
 
 
 def register_lamp_env() -> None:
-    """Register ``qlab/Lamp-v0`` (with every qlab id: :mod:`lab.registration` holds them all; idempotent)."""
-    from lab.registration import register_envs as register_all
+    """Register ``qlab/Lamp-v0`` (with every qlab id: :mod:`qlab.registration` holds them all; idempotent)."""
+    from qlab.registration import register_envs as register_all
 
     register_all()

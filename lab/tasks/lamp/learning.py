@@ -5,12 +5,12 @@ scenario is repeated; after every scenario the accumulated Q table (the sum of t
 1000 x 6 Q entries) is recorded (Fig. 7), the reward is followed every 10 scenarios (Fig. 8),
 and the perturbation of the accumulated Q table between scenarios (Fig. 9) judges convergence:
 converged when it stays under a threshold 20 times in a row. The criterion is the one the
-off-line learners use (:func:`lab.offline.evaluation.convergence_step`). The lamp's evaluation
+off-line learners use (:func:`qlab.offline.evaluation.convergence_step`). The lamp's evaluation
 point is the scenario (every scenario has the same 40 ticks), and its perturbation is the change
 per Q entry, so the threshold (:data:`THRESHOLD`, qlab's: the paper gives none) reads the same for
 any table size; the off-line learners divide by the updates between their points instead.
 
-The agent is :class:`lab.offline.agents.QAgent`; the loop drives it tick by tick on a backend
+The agent is :class:`qlab.offline.agents.QAgent`; the loop drives it tick by tick on a backend
 (:mod:`.backends`), the same loop on-line (PyBullet) and off-line (the lamp's database).
 """
 
@@ -21,15 +21,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.offline.agents import QAgent
-from lab.offline.evaluation import CONVERGENCE_WINDOW, convergence_step
-from lab.paper import LAMP_PARAMS
-from lab.seeding import make_rng, spawn
-from lab.tasks.lamp.rewards import LEARNED, goal_posture, reward
-from lab.tasks.lamp.scenarios import draw_start, learning_timeline
-from lab.tasks.lamp.spaces import N_ACTIONS, N_STATES, distance_bin, encode
+from qlab.errors import QlabError
+from qlab.offline.agents import QAgent
+from qlab.offline.evaluation import CONVERGENCE_WINDOW, convergence_step
+from qlab.paper import LAMP_PARAMS
+from qlab.seeding import make_rng, spawn
+from qlab.tasks.lamp.rewards import LEARNED, goal_posture, reward
+from qlab.tasks.lamp.scenarios import draw_start, learning_timeline
+from qlab.tasks.lamp.spaces import N_ACTIONS, N_STATES, distance_bin, encode
 
 __all__ = [
     "THRESHOLD",
@@ -173,7 +172,7 @@ def learn(
     """Learn ``behaviour`` by Q-learning over repeated learning scenarios on ``backend``.
 
     Args:
-        backend: a :class:`~lab.tasks.lamp.backends.SceneBackend` or ``DatabaseBackend``.
+        backend: a :class:`~qlab.tasks.lamp.backends.SceneBackend` or ``DatabaseBackend``.
         behaviour: "person" or "light".
         scenarios: scenarios to run (the maximum with ``stop_when_converged``), >= 1.
         alpha: learning rate in (0, 1].
@@ -336,9 +335,8 @@ def sweep(
         JSON-able dict: per learning rate the scenarios of every seed, median, quartiles, min,
         max, censored count and the goal rates at convergence; the settings; the wall time (s).
     """
+    from qlab.tasks.lamp.backends import DatabaseBackend
     from tqdm import tqdm
-
-    from lab.tasks.lamp.backends import DatabaseBackend
 
     behaviour = _behaviour(behaviour)
     alphas = [check_alpha(a) for a in alphas]

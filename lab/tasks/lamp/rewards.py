@@ -26,8 +26,8 @@ to) and 2.5 for the person behaviour.
 
 from __future__ import annotations
 
-from lab.errors import QlabError
-from lab.tasks.lamp.spaces import ANGLE_BINS
+from qlab.errors import QlabError
+from qlab.tasks.lamp.spaces import ANGLE_BINS
 
 __all__ = ["LEARNED", "reward", "goal_posture", "best_reward", "shoulder_term", "head_term", "light_term"]
 

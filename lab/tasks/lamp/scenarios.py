@@ -22,11 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from lab.errors import QlabError
-from lab.paper import LAMP_PARAMS
-from lab.tasks.lamp.rewards import LEARNED
-from lab.tasks.lamp.spaces import ANGLE_BINS
+from qlab.errors import QlabError
+from qlab.paper import LAMP_PARAMS
+from qlab.tasks.lamp.rewards import LEARNED
+from qlab.tasks.lamp.spaces import ANGLE_BINS
 
 __all__ = [
     "Tick",

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 
-from lab.errors import QlabError
-from lab.paper import LAMP_PARAMS
+from qlab.errors import QlabError
+from qlab.paper import LAMP_PARAMS
 
 __all__ = [
     "ANGLE_BINS",

@@ -12,10 +12,10 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
-from lab.errors import QlabError
-from lab.seeding import make_rng
-from lab.tasks.lamp.learning import DEFAULTS, GOAL_STARTS, compare_policies, goal_rate, learn
-from lab.tasks.lamp.rewards import LEARNED
+from qlab.errors import QlabError
+from qlab.seeding import make_rng
+from qlab.tasks.lamp.learning import DEFAULTS, GOAL_STARTS, compare_policies, goal_rate, learn
+from qlab.tasks.lamp.rewards import LEARNED
 
 __all__ = ["GOAL_STARTS", "METHODS", "learn_behaviours"]
 
@@ -52,8 +52,8 @@ def learn_behaviours(
         compare_policies plus
         "online_over_database_wall" and "_cpu" (build included)}}, "q": {b: {method: (1000, 6) Q}}}.
     """
-    from lab.tasks.lamp.backends import DatabaseBackend, SceneBackend, build_database
-    from lab.tasks.lamp.scenarios import database_configurations
+    from qlab.tasks.lamp.backends import DatabaseBackend, SceneBackend, build_database
+    from qlab.tasks.lamp.scenarios import database_configurations
 
     for b in behaviours:
         if b not in LEARNED:
