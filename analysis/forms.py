@@ -51,6 +51,7 @@ from qlab.formats.results import Results, read_results
 from qlab.offline.evaluation import RunEvaluation, evaluate, format_form, greedy_actions, motion_form
 from qlab.offline.learners import LearningRun
 from qlab.offline.mdp import TabularMDP
+from qlab.units import UNITS
 
 __all__ = [
     "PAPER_EVERY",
@@ -78,7 +79,7 @@ __all__ = [
 
 PAPER_EVERY = 100  # [Hara] 4.2: forms extracted every 100 learning steps
 PAPER_UNTIL = 5000  # ... until 5000 steps
-_MEASURE_UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
+_MEASURE_UNITS = {m: UNITS[m] for m in ("dx", "dy", "dyaw")}
 
 
 # ----------------------------------------------------------------------------- data

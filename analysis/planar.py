@@ -71,7 +71,7 @@ import numpy as np
 from qlab.analysis.slopes import format_form, learn_form
 from qlab.analysis.style import LABELS
 from qlab.errors import QlabError
-from qlab.units import wrap_deg
+from qlab.units import bearing_deg, direction_deg, wrap_deg
 
 __all__ = [
     "COMBINED",
@@ -147,13 +147,13 @@ def weighting_rule(rx: np.ndarray, ry: np.ndarray, w: float, sign: int = 1) -> n
 def aimed_direction(w: float, sign: int = 1) -> float:
     """The direction eq. (4) aims at, atan2(s sgn(w) (1 - |w|), w), in degrees in [0, 360)."""
     a, b = _coefficients(check_weight(w), check_sign(sign))
-    return math.degrees(math.atan2(b, a)) % 360.0
+    return direction_deg(a, b)
 
 
 def _effective(a: float, b: float, sx: float, sy: float) -> tuple[float, float]:
     """(effective aim in deg [0, 360), scale in mm) of a rx + b ry with scales sx, sy (mm)."""
     vx, vy = a / sx, b / sy
-    return math.degrees(math.atan2(vy, vx)) % 360.0, 1.0 / math.hypot(vx, vy)
+    return direction_deg(vx, vy), 1.0 / math.hypot(vx, vy)
 
 
 def _read(db):
@@ -220,7 +220,7 @@ def heading_reward(db, theta_deg: float):
     # exact zeros at the axes, so 90 deg is pure ry rather than 6e-17 * rx + ry
     a, b = (0.0 if abs(a) < 1e-12 else a), (0.0 if abs(b) < 1e-12 else b)
     source = f"cos(theta)*rx + sin(theta)*ry with theta={theta:g} deg"
-    return _extra(db, a, b, source, f"heading form aimed at {theta % 360.0:g} deg")
+    return _extra(db, a, b, source, f"heading form aimed at {bearing_deg(theta):g} deg")
 
 
 def with_reward(db, name: str, extra):

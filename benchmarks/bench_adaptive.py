@@ -26,10 +26,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from qlab.build.adaptive import AdaptiveConfig, adaptive_build, bound_violations, physical_bound, replay_build
-from qlab.build.builder import BuildConfig, build
 from qlab.formats import reward_db
 from qlab.formats.catalog import find_database
+from qlab.measure.adaptive import AdaptiveConfig, adaptive_build, bound_violations, physical_bound, replay_build
+from qlab.measure.builder import BuildConfig, build
 from qlab.offline.exact import karp
 from qlab.robots import load_robot
 

@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from qlab.build.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
 from qlab.formats import reward_db
+from qlab.measure.builder import BuildConfig, build, make_plan, repeat_perturbation, repeat_tour, run_unit
 from qlab.sim.world import World
 
 

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from qlab.build.builder import BuildConfig, NoiseConfig, RebasePolicy, build
 from qlab.formats import reward_db
+from qlab.measure.builder import BuildConfig, NoiseConfig, RebasePolicy, build
 
 VARIANTS = {
     "default (noise on)": {},

@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from qlab.build.builder import BuildConfig, Checkpoint, make_plan, repeat_tour
 from qlab.formats import reward_db
+from qlab.measure.builder import BuildConfig, Checkpoint, make_plan, repeat_tour
 
 REPO = Path(__file__).resolve().parents[1]
 

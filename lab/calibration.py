@@ -51,6 +51,7 @@ import numpy as np
 from qlab.errors import QlabError
 from qlab.robots import RobotSpec, load_robot
 from qlab.terrains import Terrain, load_terrain
+from qlab.units import direction_deg, wrap_deg
 
 RECORD_FORMAT = "qlab-calibration-record"
 RECORD_VERSION = 1
@@ -291,7 +292,7 @@ def measure_table(
         dict of (S, S) arrays "dx", "dy" (mm), "dyaw" (deg) (NaN where every repeat failed),
         "failed" (count of failed repeats) and "steps" of simulation.
     """
-    from qlab.build.tours import random_euler_tour
+    from qlab.measure.tours import random_euler_tour
     from qlab.seeding import spawn
 
     S = robot.n_postures
@@ -854,7 +855,7 @@ def held_out_claims(databases: str | Path, *, n_boot: int = 200, seed: int = 0) 
             "paper": 0.0,
             "ours": heading,
             "unit": "deg",
-            "holds": abs((heading + 180.0) % 360.0 - 180.0) <= 22.5,
+            "holds": abs(wrap_deg(heading)) <= 22.5,
         }
     )
     corr = _rotation_correlations(dbs["starfish-flat"], "rotate_90")
@@ -869,7 +870,7 @@ def held_out_claims(databases: str | Path, *, n_boot: int = 200, seed: int = 0) 
     )
     for w, s, aim in ((0.5, 1, 45.0), (-0.5, 1, 225.0)):
         heading = _weighting_rule_heading(dbs["starfish-flat"], w, s)
-        err = (heading - aim + 180.0) % 360.0 - 180.0
+        err = wrap_deg(heading - aim)
         claims.append(
             {
                 "claim": f"weighting rule w = {w:+g}, s = {s:+d} heads towards {aim:g} deg (5.2)",
@@ -907,4 +908,4 @@ def _cycle_heading(db, cycle) -> float:
     steps = list(zip(c, c[1:] + c[:1], strict=True))
     dx = sum(db.mean["dx"][a, b] for a, b in steps)
     dy = sum(db.mean["dy"][a, b] for a, b in steps)
-    return math.degrees(math.atan2(dy, dx)) % 360.0
+    return direction_deg(dx, dy)

@@ -132,6 +132,10 @@ PARK_BIPED = MappingProxyType(
         "robot_hours": 1.5,  # 3.3: "one and half hours to complete 800 trials"
     }
 )
+# The two-mode learner's parameters on [Park 2004]'s grid world, section 2.2: step length l(c) = c
+# with c = 2, pNmin = 0.1, eta = 0.9 and the cap 1 - epsilon = 0.99 (the biped's are PARK_BIPED's).
+PARK_GRID = MappingProxyType({"c": 2, "p_min": 0.1, "eta": 0.9, "p_cap": 0.99})
+
 # Table 1 of [Park 2004]: successes and trials longer than 100 ticks in 80 test trials.
 PARK_BIPED_RESULTS = MappingProxyType(
     {

@@ -97,7 +97,7 @@ def tiny_db(tmp_path_factory) -> Path:
     81 transitions in PyBullet, one worker (about 3 s). Shared by the session's tests: copy it
     before damaging it.
     """
-    from qlab.build.builder import BuildConfig, NoiseConfig, build
+    from qlab.measure.builder import BuildConfig, NoiseConfig, build
 
     root = tmp_path_factory.mktemp("tiny_db")
     robot = root / "inchworm"

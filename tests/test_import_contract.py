@@ -1,7 +1,7 @@
 """The wings of ``qlab`` by what they may import, checked on the source (an AST walk).
 
 - ``qlab.offline`` and ``qlab.formats`` never import pybullet, ``qlab.sim``, ``qlab.tasks`` or
-  ``qlab.build`` (the off-line side runs without a simulator);
+  ``qlab.measure`` (the off-line side runs without a simulator);
 - only ``qlab.sim`` and ``qlab.tasks`` import pybullet;
 - the lab (``lab/``) never imports ``qlab.analysis``; nothing imports ``benchmarks``.
 
@@ -61,7 +61,7 @@ RULES = [
     # (modules the rule applies to, forbidden import prefixes)
     (
         ("qlab.offline", "qlab.formats"),
-        ("pybullet", "pybullet_utils", "qlab.sim", "qlab.tasks", "qlab.build", "qlab.analysis"),
+        ("pybullet", "pybullet_utils", "qlab.sim", "qlab.tasks", "qlab.measure", "qlab.analysis"),
     ),
     (("qlab.analysis",), ("benchmarks",)),
 ]

@@ -361,9 +361,9 @@ def test_shipped_learning_defaults_are_the_papers():
     """The caterpillar's and the starfish's [learning] carry [Hara]'s rates (the paper's numbers, defined once)."""
     from qlab.paper import HARA_LEARNING
 
-    for robot, given in HARA_LEARNING.items():
+    for robot, paper_says in HARA_LEARNING.items():
         mine = load_robot(robot).learning.as_dict()
-        for key, value in given.items():
+        for key, value in paper_says.items():
             if key != "steps":  # [Hara]'s 10000 steps: qlab measured that more are needed (docs/learning.md)
                 assert mine[key] == value, (robot, key)
 

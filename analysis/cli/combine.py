@@ -8,6 +8,7 @@ import math
 
 from qlab.cli import args as A
 from qlab.errors import QlabError
+from qlab.units import bearing_deg
 
 EXAMPLE = """\
 examples:
@@ -44,7 +45,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="NEW.h5", help="the new database file")
     p.add_argument("--name", default="combined", help="name of the new reward (default combined)")
     p.add_argument("--force", action="store_true", help="replace an existing --out (never DB itself)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 
@@ -59,7 +60,7 @@ def run(args) -> int:
     else:
         if not math.isfinite(args.heading):
             raise QlabError(f"--heading must be a finite number of degrees, got {args.heading}")
-        rule = {"rule": "heading", "theta_deg": args.heading, "aimed_deg": args.heading % 360.0}
+        rule = {"rule": "heading", "theta_deg": args.heading, "aimed_deg": bearing_deg(args.heading)}
     if not args.name.replace("_", "").isalnum() or args.name in reward_db.REWARDS:
         raise QlabError(f"--name must be a new reward name of letters, digits and _, got {args.name!r}")
     db = reward_db.read(args.db)

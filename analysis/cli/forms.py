@@ -67,9 +67,9 @@ def register(subparsers) -> None:
     p.add_argument("--top", type=int, default=10, help="forms listed in the frequency table (default 10)")
     p.add_argument("--runs", type=int, help="database SOURCE: runs to learn (default 3)")
     p.add_argument("--steps", type=int, help="database SOURCE: learning steps per run (default: paper's)")
-    p.add_argument("--seed", type=int, default=0, help="database SOURCE: root seed (default 0)")
+    A.add_seed(p, "learning on a database SOURCE")
     p.add_argument("--out", help="folder for the figures and forms.json")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

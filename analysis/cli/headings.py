@@ -37,13 +37,13 @@ def register(sub) -> None:
     p.add_argument("db", metavar="DB", type=A.database, help="starfish reward database: name or path")
     p.add_argument("--runs", type=int, default=3, help="learning runs per reward (default 3)")
     p.add_argument("--steps", type=int, help="learning steps per run (default: the paper preset)")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    A.add_seed(p)
     p.add_argument("--replay-steps", type=int, default=20, help="transitions per replay (default 20)")
     p.add_argument("--step", type=float, default=15.0, metavar="DEG", help="heading sweep spacing, 1..360 (default 15)")
     p.add_argument("--no-sweep", action="store_true", help="only the planar study")
     p.add_argument("--trajectories", metavar="PNG", help="write the trajectories figure here")
     p.add_argument("--polar", metavar="PNG", help="write the polar aimed-vs-reached figure here")
-    p.add_argument("--json", action="store_true", help="print {planar, sweep} as one JSON object")
+    A.add_json(p, "{planar, sweep}")
     p.set_defaults(func=run)
 
 

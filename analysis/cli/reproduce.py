@@ -7,6 +7,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from qlab.cli import args as A
+
 EXAMPLE = """\
 examples:
   qlab-analyze reproduce --out report/                 # open report/index.html
@@ -41,16 +43,6 @@ def _draws(text: str) -> int:
     return n
 
 
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}") from None
-    if not 0 <= n < 2**63:
-        raise argparse.ArgumentTypeError(f"--seed must lie in [0, 2**63), got {n}")
-    return n
-
-
 def register(sub) -> None:
     """Add the ``reproduce`` verb."""
     p = sub.add_parser(
@@ -67,7 +59,7 @@ def register(sub) -> None:
     p.add_argument(
         "--db-dir", type=Path, default=None, help="folder with the four paper databases (default: the shipped ones)"
     )
-    p.add_argument("--seed", type=_seed, default=0, help="root seed of every random draw (default: 0)")
+    A.add_seed(p)
     p.add_argument("--format", type=_formats, default=("png",), help="figure formats, e.g. svg,pdf (PNG always)")
     p.add_argument("--only", default=None, help="comma list of sections to run (default: all)")
     p.add_argument("--draws", type=_draws, default=200, help="null and bootstrap draws per claim (default: 200)")

@@ -41,7 +41,7 @@ def register(sub) -> None:
     p.add_argument(
         "--steps", type=A.count("--steps", maximum=100_000_000), help="learning steps per run (default: the paper's)"
     )
-    p.add_argument("--seed", type=A.seed, default=0, help="root seed (default 0)")
+    A.add_seed(p)
     p.add_argument(
         "--transitions",
         type=A.count("--transitions", maximum=10_000),
@@ -49,7 +49,7 @@ def register(sub) -> None:
         help="transitions per replay, rounded up to whole cycles (default 20)",
     )
     p.add_argument("--figure", metavar="PNG", help="write the cumulative-travel figure here")
-    p.add_argument("--json", action="store_true", help="print the study as one JSON object")
+    A.add_json(p, "the study")
     p.set_defaults(func=run)
 
 

@@ -63,10 +63,10 @@ def register(subparsers) -> None:
     p.add_argument("--epsilon", type=float, default=0.1, help="alpha: e-greedy epsilon (default 0.1)")
     p.add_argument("--gamma", type=float, default=0.8, help="alpha: discount rate (default 0.8)")
     p.add_argument("--threshold", type=float, help="alpha: perturbation threshold (default 1e-3)")
-    p.add_argument("--seed", type=A.seed, default=0, help="root seed (default 0)")
+    A.add_seed(p)
     p.add_argument("--quick", action="store_true", help="small sizes, for tests and the quick report")
     p.add_argument("--out", help="folder for the figures and studies.json")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

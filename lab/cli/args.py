@@ -28,6 +28,8 @@ __all__ = [
     "cycle",
     "sequence",
     "number",
+    "add_seed",
+    "add_json",
     "seed_parent",
     "json_parent",
 ]
@@ -150,15 +152,31 @@ def sequence(text: str) -> tuple[int, ...]:
     return _ids(text, "--postures")
 
 
+SEED_HELP = "root seed of everything random (default 0)"
+JSON_HELP = "print one JSON object on stdout (nothing else goes to stdout)"
+
+
+def add_seed(parser: argparse.ArgumentParser, note: str = "") -> argparse.Action:
+    """Give ``parser`` the one ``--seed``: a root seed in [0, 2**63), default 0; ``note`` says what it seeds here."""
+    return parser.add_argument(
+        "--seed", type=seed, default=0, metavar="S", help=SEED_HELP + (f"; {note}" if note else "")
+    )
+
+
+def add_json(parser: argparse.ArgumentParser, what: str = "") -> argparse.Action:
+    """Give ``parser`` the one ``--json``; ``what`` says what the object holds here."""
+    return parser.add_argument("--json", action="store_true", help=JSON_HELP + (f": {what}" if what else ""))
+
+
 def seed_parent() -> argparse.ArgumentParser:
-    """``--seed`` with its one meaning."""
+    """``--seed`` with its one meaning, as a parent parser."""
     p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--seed", type=seed, default=0, help="root seed of everything random (default 0)")
+    add_seed(p)
     return p
 
 
 def json_parent() -> argparse.ArgumentParser:
-    """``--json``: print one JSON object on stdout (nothing else goes to stdout)."""
+    """``--json``: print one JSON object on stdout (nothing else goes to stdout), as a parent parser."""
     p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json(p)
     return p

@@ -7,7 +7,8 @@ import json
 import shlex
 import sys
 
-from qlab.cli.args import count, seed
+from qlab.cli import args as A
+from qlab.cli.args import count
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -53,14 +54,14 @@ def register(subparsers) -> None:
         default=80,
         help="test trials per run (default 80)",
     )
-    p.add_argument("--seed", type=seed, default=0, help="seed of the first run (default 0)")
+    A.add_seed(p, "run i uses seed S + i")
     p.add_argument(
         "--runs", type=count("--runs", maximum=1000), default=1, help="runs per learner, seeds S, S+1, ... (default 1)"
     )
     p.add_argument("--workers", type=count("--workers", maximum=64), default=1, help="processes (default 1)")
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
     p.add_argument("--robot", help="folder of another biped (with biped.toml and its URDF); default: the built-in one")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    A.add_json(p)
     p.add_argument("--out", help="write every run (learned tables included) to this HDF5 file")
     p.add_argument("--gif", help="render the first test trial of the last learner's first run as a GIF")
     p.set_defaults(func=run)

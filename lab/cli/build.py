@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+from qlab.cli import args as A
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -59,7 +60,7 @@ def register(sub) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
     g.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786 (extra [cluster])")
-    p.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    A.add_seed(p, "the tours and the rig perturbations")
     p.add_argument("--out", type=Path, default=Path("databases"), help="output folder (default: databases/)")
     p.add_argument("--no-noise", action="store_true", help="no servo angle error or friction variation")
     p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
@@ -90,13 +91,13 @@ def register(sub) -> None:
         "--max-repeats", type=int, default=1024, metavar="N", help="executions per transition at most (1024)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print one JSON object: {databases: [...], seconds}")
+    A.add_json(p, "{databases: [...], seconds}")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run the verb."""
-    from qlab.build.builder import BuildConfig, NoiseConfig, build
+    from qlab.measure.builder import BuildConfig, NoiseConfig, build
 
     if args.preset:
         if args.robot:
@@ -147,8 +148,8 @@ def run(args) -> int:
 
 def run_adaptive(args, specs, noise) -> int:
     """``--adaptive``: one certified adaptive build per terrain (same workers, Dask, checkpoints, locks)."""
-    from qlab.build.adaptive import AdaptiveConfig, adaptive_build
-    from qlab.build.builder import BuildConfig
+    from qlab.measure.adaptive import AdaptiveConfig, adaptive_build
+    from qlab.measure.builder import BuildConfig
 
     if args.preset:
         raise QlabError("--adaptive builds one ROBOT; it does not take --preset")

@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from qlab.cli import args as A
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -78,7 +79,7 @@ def register(sub) -> None:
     p.add_argument("--budget", type=int, default=30, help="model evaluations in all (default: 30)")
     p.add_argument("--design", type=int, default=None, help="Latin-hypercube points (default: half the budget)")
     p.add_argument("--workers", type=int, default=2, help="processes executing transitions (default: 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the design and the tours (default: 0)")
+    A.add_seed(p, "the design and the tours")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity table")
     p.add_argument("--out", type=Path, default=Path("calibration.json"), help="record file (default: calibration.json)")
     p.add_argument(
@@ -94,7 +95,7 @@ def register(sub) -> None:
         metavar="FRACTION",
         help="the sensitivity table moves each parameter this fraction of its range either side (default: 0.2)",
     )
-    p.add_argument("--json", action="store_true", help="print the fitted values and residuals as JSON")
+    A.add_json(p, "the fitted values and residuals")
     p.set_defaults(func=run)
 
 

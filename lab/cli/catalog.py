@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from qlab.cli import args as A
+
 EXAMPLE = """\
 examples:
   qlab list                       # robots, terrains, shipped and user databases
@@ -27,7 +29,7 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--db-dir", type=Path, default=None, help="a folder of your own databases")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from qlab.cli import args as A
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -32,7 +33,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--check", action="store_true", help="only report whether a current build exists")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

@@ -38,7 +38,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     show.add_argument("db", metavar="DB", type=A.database, help="reward database by name or path")
-    show.add_argument("--json", action="store_true", help="print the summary as JSON")
+    A.add_json(show, "the summary")
     show.set_defaults(func=run_show)
 
     verify = subparsers.add_parser(
@@ -55,7 +55,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     verify.add_argument("db", metavar="DB", type=A.database, help="reward database by name or path")
-    verify.add_argument("--json", action="store_true", help="print the report as JSON")
+    A.add_json(verify, "the report")
     verify.set_defaults(func=run_verify)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from qlab.cli import args as A
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -49,7 +50,7 @@ def register(sub) -> None:
         metavar="N",
         help="put the robot back at the origin every N transitions (default: never)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    A.add_json(p, "instead of a table")
     p.set_defaults(func=run)
 
 

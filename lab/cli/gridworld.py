@@ -10,6 +10,7 @@ import json
 import math
 import sys
 
+from qlab.cli import args as A
 from qlab.errors import QlabError
 
 
@@ -71,7 +72,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--layouts", default=",".join(LAYOUTS), help=f"comma-separated layouts (default {','.join(LAYOUTS)})"
     )
-    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    A.add_seed(p)
     p.add_argument("--alpha", type=float, default=d["alpha"], help=f"learning rate (default {d['alpha']:g})")
     p.add_argument("--gamma", type=float, default=d["gamma"], help=f"discount rate (default {d['gamma']:g})")
     p.add_argument("--tau", type=float, default=d["tau"], help=f"Boltzmann temperature, points (default {d['tau']:g})")
@@ -88,7 +89,7 @@ def register(subparsers) -> None:
         help=f"safeguard cap on a trial's length; cut trials are reported (default {d['max_episode_steps']:,})",
     )
     p.add_argument("--no-equal-updates", action="store_true", help="skip the comparison at equal update counts")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

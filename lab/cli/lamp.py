@@ -8,7 +8,8 @@ import math
 import sys
 from pathlib import Path
 
-from qlab.cli.args import count, seed
+from qlab.cli import args as A
+from qlab.cli.args import count
 from qlab.errors import QlabError
 
 EXAMPLE = """\
@@ -97,8 +98,8 @@ def register(subparsers) -> None:
     def common_learning(q) -> None:
         lamp_option(q)
         q.add_argument("--db", type=Path, help="a lamp database from 'qlab lamp build' (default: build one)")
-        q.add_argument("--seed", type=seed, default=0, help="root seed (default 0)")
-        q.add_argument("--json", action="store_true", help="print one JSON object")
+        A.add_seed(q)
+        A.add_json(q)
 
     b = _parser(
         sub,
@@ -114,9 +115,9 @@ def register(subparsers) -> None:
         default=10,
         help="noisy sonar readings per posture (default 10)",
     )
-    b.add_argument("--seed", type=seed, default=0, help="seed of the sensor noise (default 0)")
+    A.add_seed(b, "the sensor noise")
     b.add_argument("--force", action="store_true", help="overwrite an existing file")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(b)
     lamp_option(b)
     b.set_defaults(func=run_build)
 

@@ -13,7 +13,8 @@ import math
 import sys
 from pathlib import Path
 
-from qlab.cli.args import count, database, seed
+from qlab.cli import args as A
+from qlab.cli.args import count, database
 from qlab.errors import QlabError
 
 MAX_STEPS = 100_000_000  # = qlab.offline.session.MAX_STEPS (kept literal: the parser must not import numba)
@@ -99,10 +100,10 @@ def register(subparsers) -> None:
         type=float,
         help="treat transitions failed in at least this fraction of repeats as failures",
     )
-    p.add_argument("--seed", type=seed, default=0, help="root seed (default 0)")
+    A.add_seed(p, "run i learns from child i")
     p.add_argument("--out", help="write the runs (curves, Q tables, forms) to this results file")
     p.add_argument("--force", action="store_true", help="let --out replace an existing file")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.set_defaults(func=run)
 
 

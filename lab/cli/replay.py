@@ -60,7 +60,7 @@ def register(sub) -> None:
     p.add_argument(
         "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    A.add_json(p)
     p.add_argument("--gif", metavar="FILE", help="write an animated GIF of the replay")
     p.add_argument("--gif-size", default="320x240", metavar="WxH", help="GIF frame size in px (default 320x240)")
     p.add_argument(

@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 from qlab.errors import QlabError
+from qlab.units import UNITS
 
 __all__ = ["FORMATS", "table", "columns", "export", "sidecar_path", "outputs", "gym_p"]
 
 FORMATS = ("csv", "npz", "parquet")
-_UNIT = {"dx": "mm", "dy": "mm", "dyaw": "deg"}
+_UNIT = {m: UNITS[m] for m in ("dx", "dy", "dyaw")}  # the measures a database averages, with their units
 _MEASURE = {
     "dx": "travel along the robot's heading at the start of the transition",
     "dy": "travel to the robot's left",

@@ -56,6 +56,7 @@ import h5py
 import numpy as np
 from qlab.errors import QlabError
 from qlab.formats import h5io
+from qlab.units import REWARD_MEASURE, UNITS
 
 FORMAT = "qlab-reward-db"
 FORMAT_VERSION = 2
@@ -66,8 +67,7 @@ ROBOT_DESCRIPTION = "robot.toml"  # the file of robot_files that names the other
 MAX_SEED = 2**63 - 1  # seeds are stored as int64
 MEASURES = ("dx", "dy", "dyaw", "tilt")  # float64 sample datasets, (R, S, S)
 MEAN_MEASURES = ("dx", "dy", "dyaw")  # averaged measures
-REWARDS = {"rx": "dx", "ry": "dy", "ryaw": "dyaw"}  # reward name -> measure it normalises
-UNITS = {"dx": "mm", "dy": "mm", "dyaw": "deg", "tilt": "deg"}
+REWARDS = REWARD_MEASURE  # reward name -> measure it normalises (qlab.units holds both maps)
 
 # Root attrs every file carries (the schema contract plus the version attrs).
 VERSION_ATTRS = ("qlab_version", "pybullet_version", "numpy_version", "h5py_version")

@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 from qlab.errors import QlabError
+from qlab.paper import PARK_GRID
 
 __all__ = ["AGENTS", "QAgent", "TwoModeAgent", "make_agent"]
 
@@ -217,10 +218,10 @@ class TwoModeAgent(QAgent):
         epsilon: float = 0.1,
         q_init: float = 0.0,
         rng: np.random.Generator,
-        c: int = 2,
-        p_min: float = 0.1,
-        eta: float = 0.9,
-        p_cap: float = 0.99,
+        c: int = PARK_GRID["c"],
+        p_min: float = PARK_GRID["p_min"],
+        eta: float = PARK_GRID["eta"],
+        p_cap: float = PARK_GRID["p_cap"],
     ):
         if policy != "boltzmann":
             raise QlabError(

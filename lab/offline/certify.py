@@ -43,7 +43,7 @@ that could still beat the incumbent by more than the tolerance, plus the incumbe
 when it is the widest, in the LUCB manner of best-arm identification (Kalyanakrishnan et al.
 2012, "PAC subset selection in stochastic multi-armed bandits").
 
-numpy only (no simulator): the adaptive build (``qlab.build.adaptive``) runs it between batches.
+numpy only (no simulator): the adaptive build (``qlab.measure.adaptive``) runs it between batches.
 """
 
 from __future__ import annotations

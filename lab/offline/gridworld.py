@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 from qlab.errors import QlabError
 from qlab.offline.mdp import TabularMDP
+from qlab.paper import PARK_GRID
 
 __all__ = [
     "LAYOUT",
@@ -199,7 +200,7 @@ S...............S
 
 # What [Park 2004] 2.2 fixes for the grid: c = 2, pNmin = 0.1, eta = 0.9, 1 - epsilon = 0.99,
 # 300 / 1000 / 3000 trials, 20 iterations, Boltzmann selection for both learners.
-PAPER_GRID = {"c": 2, "p_min": 0.1, "eta": 0.9, "p_cap": 0.99}
+PAPER_GRID = dict(PARK_GRID)  # qlab.paper holds the numbers
 TRIALS = (300, 1000, 3000)
 ITERATIONS = 20
 

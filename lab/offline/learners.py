@@ -30,6 +30,7 @@ import numpy as np
 from qlab.errors import QlabError
 from qlab.offline.compiled import kernel
 from qlab.offline.mdp import TabularMDP
+from qlab.paper import PARK_GRID
 from qlab.seeding import seed_sequence
 
 __all__ = [
@@ -100,10 +101,10 @@ class LearnerConfig:
     policy: str = "random"
     epsilon: float = 0.1
     tau: float = 1.0
-    c: int = 2
-    p_min: float = 0.1
-    eta: float = 0.9
-    p_cap: float = 0.99
+    c: int = PARK_GRID["c"]
+    p_min: float = PARK_GRID["p_min"]
+    eta: float = PARK_GRID["eta"]
+    p_cap: float = PARK_GRID["p_cap"]
     q_init: float = 0.0
     failure_memory: str = "next-trial"
 

@@ -73,6 +73,7 @@ from qlab.offline.evaluation import predict  # noqa: F401  (the dead reckoning l
 from qlab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
 from qlab.sim.world import Pose, World, WorldConfig
 from qlab.terrains import Surface, Terrain, load_terrain, terrain_names
+from qlab.units import direction_deg, wrap_deg
 
 __all__ = [
     "MAX_CAP_STEPS",
@@ -294,12 +295,7 @@ def _along(xy: tuple[float, float], along_deg: float) -> float:
     return xy[0] * math.cos(a) + xy[1] * math.sin(a)
 
 
-def _direction(x: float, y: float) -> float:
-    return math.degrees(math.atan2(y, x)) % 360.0
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
+_direction = direction_deg
 
 
 def _check_form(motion_form: Sequence[int], n_states: int) -> tuple[int, ...]:
@@ -487,7 +483,7 @@ def replay(
             records.append(rec)
             com = world.center_of_mass()
             new_heading = world.heading_deg()
-            yaw += _wrap_deg(new_heading - heading)
+            yaw += wrap_deg(new_heading - heading)
             heading = new_heading
             d = (com - com0) * 1000.0  # m -> mm
             traj[k] = (d[0], d[1], yaw)

@@ -50,6 +50,7 @@ from qlab.errors import QlabError
 from qlab.robots import RobotSpec, load_robot
 from qlab.sim.client import _quiet_stdout, bullet_client, pybullet  # noqa: F401  (one client factory)
 from qlab.terrains import Terrain, load_terrain
+from qlab.units import wrap_deg
 
 # Result flags (bit mask). FAILED flags mean the record holds no trustworthy numbers.
 FLAG_TIMEOUT = 1  # the time cap was reached before the joints and body were at rest
@@ -186,10 +187,6 @@ def _tilt_deg(quat) -> float:
     x, y, z, w = quat
     zz = 1.0 - 2.0 * (x * x + y * y)
     return math.degrees(math.acos(max(-1.0, min(1.0, zz))))
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 class _Pile:
@@ -793,7 +790,7 @@ class World:
         cy, sy = math.cos(heading0), math.sin(heading0)
         dx = float(cy * d[0] + sy * d[1]) * 1000.0
         dy = float(-sy * d[0] + cy * d[1]) * 1000.0
-        dyaw = _wrap_deg(self.heading_deg() - math.degrees(heading0))
+        dyaw = wrap_deg(self.heading_deg() - math.degrees(heading0))
         if not all(math.isfinite(v) for v in (dx, dy, dyaw)):
             return TransitionResult(start, tid, math.nan, math.nan, math.nan, tilt, steps, flags | FLAG_BLOWUP)
         return TransitionResult(start, tid, dx, dy, dyaw, tilt, steps, flags)

@@ -93,3 +93,49 @@ def test_quick_examples_run_in_order_from_an_empty_directory(tmp_path_factory):
         prog = "qlab.cli" if argv[0] == "qlab" else "qlab.analysis.cli"
         proc = run_cli(*argv[1:], prog=prog, cwd=here, timeout=300)
         assert proc.returncode == 0, f"{cmd}: {proc.stderr}"
+
+
+def _parsers():
+    for prog, parser in (("qlab", lab_parser()), ("qlab-analyze", analyze_parser())):
+        stack = [(prog, parser)]
+        while stack:
+            path, p = stack.pop()
+            yield path, p
+            for a in p._actions:
+                if isinstance(a, argparse._SubParsersAction):
+                    stack += [(f"{path} {name}", sub) for name, sub in a.choices.items()]
+
+
+def test_seed_and_json_mean_one_thing_everywhere():
+    """Every --seed and --json comes from the shared declaration: one type, one default, one help."""
+    from qlab.cli import args as A
+
+    seen = {"--seed": 0, "--json": 0}
+    for path, p in _parsers():
+        for a in p._actions:
+            if "--seed" in a.option_strings:
+                seen["--seed"] += 1
+                assert a.type is A.seed and a.default == 0 and a.help.startswith(A.SEED_HELP), path
+            if "--json" in a.option_strings:
+                seen["--json"] += 1
+                assert a.const is True and a.help.startswith(A.JSON_HELP), path
+    assert seen["--seed"] >= 12 and seen["--json"] >= 16, seen
+
+
+def test_no_verb_declares_seed_or_json_itself():
+    """The strings "--seed" and "--json" are declared in the shared arguments module only."""
+    import ast
+
+    from tests.conftest import REPO
+
+    offenders = []
+    for folder in (REPO / "lab" / "cli", REPO / "analysis" / "cli"):
+        for path in folder.glob("*.py"):
+            if path.name == "args.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+                    flags = [a.value for a in node.args if isinstance(a, ast.Constant)]
+                    if {"--seed", "--json"} & set(flags):
+                        offenders.append(f"{path.name}:{node.lineno}")
+    assert offenders == []

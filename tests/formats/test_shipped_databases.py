@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from qlab.build.builder import BuildConfig, make_plan, run_unit
 from qlab.formats import reward_db
+from qlab.measure.builder import BuildConfig, make_plan, run_unit
 from qlab.robots import load_robot
 
 from tests.conftest import REPO, run_cli

@@ -14,7 +14,10 @@ import math
 
 import numpy as np
 import pytest
-from qlab.build.adaptive import (
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.formats.catalog import find_database
+from qlab.measure.adaptive import (
     AdaptiveConfig,
     Measurements,
     adaptive_build,
@@ -23,10 +26,7 @@ from qlab.build.adaptive import (
     replay_build,
     run_loop,
 )
-from qlab.build.builder import BuildConfig, NoiseConfig, run_walk
-from qlab.errors import QlabError
-from qlab.formats import reward_db
-from qlab.formats.catalog import find_database
+from qlab.measure.builder import BuildConfig, NoiseConfig, run_walk
 from qlab.offline.certify import bonferroni_z, certify, edge_bounds, next_cycles, normal_quantile, partial_mdp
 from qlab.offline.exact import karp, max_mean_cycle
 

@@ -24,7 +24,7 @@ from qlab.analysis.report.evidence import bootstrap, permuted, q_star_form, rota
 from qlab.offline.evaluation import format_form as fmt
 from qlab.offline.evaluation import predict
 from qlab.paper import HARA, HARA_RESULTS
-from qlab.units import wrap_deg
+from qlab.units import direction_deg, wrap_deg
 
 NULL = "starfish rewards permuted among the 6561 transitions (each keeps its dx, dy, dyaw)"
 WEIGHTS = (0.5, -0.5)
@@ -35,7 +35,7 @@ def dead_reckoned(t, form, min_steps: int = 20) -> tuple[float, float, float]:
     f = tuple(form)
     n = -(-min_steps // len(f)) * len(f)
     x, y, _ = predict(t, [f[k % len(f)] for k in range(n + 1)])[-1]
-    return float(x), float(y), math.degrees(math.atan2(y, x)) % 360.0
+    return float(x), float(y), direction_deg(x, y)
 
 
 def aim_of(t, w: float) -> tuple[dict, float]:
@@ -47,7 +47,7 @@ def aim_of(t, w: float) -> tuple[dict, float]:
     a, b = w, math.copysign(1.0, w) * (1.0 - abs(w))
     sx, sy = float(np.nanmax(np.abs(t.mean["dx"]))), float(np.nanmax(np.abs(t.mean["dy"])))
     weights = {"dx": a / sx, "dy": b / sy}
-    return weights, math.degrees(math.atan2(b / sy, a / sx)) % 360.0
+    return weights, direction_deg(a / sx, b / sy)
 
 
 def evidence(star, cat_mm: float, seed: int = 0) -> dict:

@@ -1,6 +1,6 @@
 """Reward-database builder ([Hara], section 3.3): execute every transition several times.
 
-A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`qlab.build.tours`), each cut
+A build of one (robot, terrain) is ``repeats`` random Euler tours (:mod:`qlab.measure.tours`), each cut
 into fixed-length **segments**; a (repeat, segment) pair is a **work unit**. A unit starts
 with a settle-in at its first posture (robot at the origin, heading +x) and then executes its
 transitions in tour order, rebasing the robot by a fixed policy. A unit's result depends only on
@@ -55,10 +55,10 @@ from pathlib import Path
 
 import numpy as np
 from qlab import __version__
-from qlab.build.tours import random_euler_tour
 from qlab.errors import QlabError
 from qlab.formats import h5io
 from qlab.formats import reward_db as dbfile
+from qlab.measure.tours import random_euler_tour
 from qlab.robots import DESCRIPTION_FILE, RobotSpec, load_robot
 from qlab.terrains import load_terrain
 
@@ -962,7 +962,9 @@ def _mp_context():
     # forkserver/spawn: workers never inherit a parent's PyBullet or thread state
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["qlab.build._forkserver_quiet", "numpy", "qlab.build.builder", "qlab.sim.world"])
+        ctx.set_forkserver_preload(
+            ["qlab.measure._forkserver_quiet", "numpy", "qlab.measure.builder", "qlab.sim.world"]
+        )
         return ctx
     return mp.get_context("spawn")
 

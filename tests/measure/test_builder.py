@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 import pytest
-from qlab.build.builder import BuildConfig, Checkpoint, build, make_plan, repeat_tour, run_unit
-from qlab.build.tours import random_euler_tour, tour_pairs
 from qlab.errors import QlabError
 from qlab.formats import reward_db
+from qlab.measure.builder import BuildConfig, Checkpoint, build, make_plan, repeat_tour, run_unit
+from qlab.measure.tours import random_euler_tour, tour_pairs
 
 from tests.conftest import assert_one_line_error, run_cli
 
@@ -226,7 +226,7 @@ def test_progress_bar_moves_per_transition_not_per_unit(user_robot_dir, tmp_path
     """81 transitions in units of 40 (and a last of 1): the bar must show counts inside a unit."""
     import re
 
-    from qlab.build.builder import BuildConfig, NoiseConfig, build
+    from qlab.measure.builder import BuildConfig, NoiseConfig, build
 
     config = BuildConfig(
         str(user_robot_dir / "robot.toml"), "flat", repeats=1, segment_length=40, noise=NoiseConfig(False)

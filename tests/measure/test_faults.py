@@ -26,10 +26,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from qlab.build.builder import BuildConfig, BuildLock, Checkpoint, build, make_plan, repeat_tour
 from qlab.errors import QlabError
 from qlab.formats import h5io, reward_db
 from qlab.formats.results import read_results
+from qlab.measure.builder import BuildConfig, BuildLock, Checkpoint, build, make_plan, repeat_tour
 
 from tests.conftest import REPO, TWO_JOINT_TOML, TWO_JOINT_URDF, flip_byte
 
@@ -213,7 +213,7 @@ PUBLISH_SCRIPT = """
 import os, signal, sys
 sys.path.insert(0, {repo!r})
 from tests.build.test_faults import CREATED, fake_unit
-from qlab.build.builder import BuildConfig, Checkpoint, build
+from qlab.measure.builder import BuildConfig, Checkpoint, build
 from qlab.formats import h5io
 mode = sys.argv[1]
 if mode == "in-publish":  # the database's temp file is written and synced; die before the rename

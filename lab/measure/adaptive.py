@@ -17,12 +17,12 @@ possible cycle under upper bounds (certified at ``confidence``), or at a budget 
    between two cycles is a single transition; it is executed and recorded like every other.
 4. The walks of a batch run as work units on the same executors as the exhaustive build
    (local process pool, ``--workers 1`` in-process, or a Dask cluster), through
-   :func:`qlab.build.builder.run_walk`, which uses the exhaustive build's world, rig
+   :func:`qlab.measure.builder.run_walk`, which uses the exhaustive build's world, rig
    perturbation (one per walk, a "session"), settle-in and rebase policy. Every unit is
-   checkpointed (:class:`qlab.build.builder.Checkpoint`, with the build's fingerprint and a
+   checkpointed (:class:`qlab.measure.builder.Checkpoint`, with the build's fingerprint and a
    checksum); the choice of batches is a deterministic function of the executions, so a
    killed build resumes by replaying its decisions over the checkpointed units. One build per
-   target (:class:`qlab.build.builder.BuildLock`).
+   target (:class:`qlab.measure.builder.BuildLock`).
 
 The published database stores every execution: ``samples`` has as many repeats as the most
 executed transition; a transition executed fewer times has NaN samples (never executed) in
@@ -55,10 +55,10 @@ from pathlib import Path
 
 import numpy as np
 from qlab import __version__
-from qlab.build import builder
 from qlab.errors import QlabError
 from qlab.formats import h5io
 from qlab.formats import reward_db as dbfile
+from qlab.measure import builder
 from qlab.offline.certify import OWN_SPREAD_MIN, Certificate, certify, edge_bounds, next_cycles
 
 __all__ = [
@@ -190,7 +190,7 @@ class Measurements:
         self.settles = 0
 
     def add(self, res: dict) -> None:
-        """Add one unit's arrays (from :func:`qlab.build.builder.run_walk` or a replay)."""
+        """Add one unit's arrays (from :func:`qlab.measure.builder.run_walk` or a replay)."""
         from qlab.sim.world import FAILED_FLAGS
 
         failed = (np.asarray(res["flags"]) & FAILED_FLAGS) != 0
