@@ -42,7 +42,7 @@ def register(sub) -> None:
     how.add_argument("--w", type=float, help="weight w in [-1, 1], not 0 ([Hara] eq. (4))")
     how.add_argument("--heading", type=float, metavar="DEG", help="heading form cos(theta)*rx + sin(theta)*ry")
     p.add_argument("--sign", default="+", help="s of eq. (4): + or - (default +)")
-    p.add_argument("--out", required=True, metavar="NEW.h5", help="the new database file")
+    p.add_argument("--out", type=A.output_file, required=True, metavar="NEW.h5", help="the new database file")
     p.add_argument("--name", default="combined", help="name of the new reward (default combined)")
     p.add_argument("--force", action="store_true", help="replace an existing --out (never DB itself)")
     A.add_json(p)
@@ -58,8 +58,8 @@ def run(args) -> int:
         w, s = check_weight(args.w), check_sign(args.sign)  # validate before touching any file
         rule = {"rule": "weighting", "w": w, "sign": s, "aimed_deg": aimed_direction(w, s)}
     else:
-        if not math.isfinite(args.heading):
-            raise QlabError(f"--heading must be a finite number of degrees, got {args.heading}")
+        if not (math.isfinite(args.heading) and -360.0 <= args.heading <= 360.0):
+            raise QlabError(f"--heading must be an angle in -360..360 degrees, got {args.heading}")
         rule = {"rule": "heading", "theta_deg": args.heading, "aimed_deg": bearing_deg(args.heading)}
     if not args.name.replace("_", "").isalnum() or args.name in reward_db.REWARDS:
         raise QlabError(f"--name must be a new reward name of letters, digits and _, got {args.name!r}")

@@ -41,8 +41,8 @@ def register(sub) -> None:
     p.add_argument("--replay-steps", type=int, default=20, help="transitions per replay (default 20)")
     p.add_argument("--step", type=float, default=15.0, metavar="DEG", help="heading sweep spacing, 1..360 (default 15)")
     p.add_argument("--no-sweep", action="store_true", help="only the planar study")
-    p.add_argument("--trajectories", metavar="PNG", help="write the trajectories figure here")
-    p.add_argument("--polar", metavar="PNG", help="write the polar aimed-vs-reached figure here")
+    p.add_argument("--trajectories", type=A.output_file, metavar="PNG", help="write the trajectories figure here")
+    p.add_argument("--polar", type=A.output_file, metavar="PNG", help="write the polar aimed-vs-reached figure here")
     A.add_json(p, "{planar, sweep}")
     p.set_defaults(func=run)
 

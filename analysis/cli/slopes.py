@@ -48,7 +48,7 @@ def register(sub) -> None:
         default=20,
         help="transitions per replay, rounded up to whole cycles (default 20)",
     )
-    p.add_argument("--figure", metavar="PNG", help="write the cumulative-travel figure here")
+    p.add_argument("--figure", type=A.output_file, metavar="PNG", help="write the cumulative-travel figure here")
     A.add_json(p, "the study")
     p.set_defaults(func=run)
 

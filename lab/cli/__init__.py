@@ -56,12 +56,12 @@ def register_verbs(parser: argparse.ArgumentParser, package: str, names: list[st
 
     Every verb that reads a database gets ``--db-dir`` here, so all of them look names up alike.
     """
-    from qlab.cli.args import add_db_dir
+    from qlab.cli.args import add_shared_options
 
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     for name in names:
         importlib.import_module(f"{package}.{name}").register(sub)
-    add_db_dir(parser)
+    add_shared_options(parser)
 
 
 def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:

@@ -23,8 +23,14 @@ __all__ = [
     "seed",
     "database",
     "DatabaseName",
-    "add_db_dir",
+    "add_shared_options",
     "resolve_databases",
+    "output_file",
+    "input_file",
+    "OutputPath",
+    "InputPath",
+    "check_output",
+    "finite_or_null",
     "cycle",
     "sequence",
     "number",
@@ -94,22 +100,27 @@ def database(text: str) -> DatabaseName:
     return DatabaseName(text)
 
 
+FORCE_HELP = "let an output replace an existing regular file (never an input, a folder or a device)"
 DB_DIR_HELP = "a folder searched first for a database given by name (then $QLAB_DB_DIR, then the shipped ones)"
 
 
-def add_db_dir(parser: argparse.ArgumentParser) -> None:
-    """Give ``--db-dir`` to ``parser`` and to every sub-parser below it that reads a database.
+def add_shared_options(parser: argparse.ArgumentParser) -> None:
+    """Give ``--db-dir`` to every parser that reads a database and ``--force`` to every one that writes a file.
 
-    Called once on the whole command, so no verb that takes a :func:`database` argument can miss it.
+    Called once on the whole command, so no verb that takes a :func:`database` or an
+    :func:`output_file` argument can miss them.
     """
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in dict.fromkeys(action.choices.values()):  # aliases share a parser
-                add_db_dir(sub)
+                add_shared_options(sub)
     reads = any(a.type is database for a in parser._actions)
     has = any("--db-dir" in a.option_strings for a in parser._actions)
     if reads and not has:
         parser.add_argument("--db-dir", type=Path, default=None, metavar="DIR", help=DB_DIR_HELP)
+    writes = any(a.type is output_file for a in parser._actions)
+    if writes and not any("--force" in a.option_strings for a in parser._actions):
+        parser.add_argument("--force", action="store_true", help=FORCE_HELP)
 
 
 def resolve_databases(args: argparse.Namespace) -> None:
@@ -127,6 +138,88 @@ def resolve_databases(args: argparse.Namespace) -> None:
             setattr(args, key, find_database(str(value), db_dir=db_dir))
         elif isinstance(value, list | tuple) and any(isinstance(v, DatabaseName) for v in value):
             setattr(args, key, type(value)(find_database(str(v), db_dir=db_dir) for v in value))
+    inputs = [v for v in vars(args).values() if isinstance(v, Path) and not isinstance(v, OutputPath)]
+    force = bool(getattr(args, "force", False))
+    for key, value in vars(args).items():
+        if isinstance(value, OutputPath):
+            check_output(value, force=force, inputs=inputs, option="--" + key.replace("_", "-"))
+
+
+class OutputPath(type(Path())):
+    """A file an option writes; checked once every argument is parsed (:func:`check_output`)."""
+
+
+class InputPath(type(Path())):
+    """A file an option reads; an output may never replace it."""
+
+
+def output_file(text: str) -> OutputPath:
+    """A file a verb writes: never over an input, never over an existing file without ``--force``.
+
+    The rule is applied to every output after parsing (:func:`check_output`), and every parser with
+    an output option gets ``--force`` (:func:`add_shared_options` adds it).
+    """
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("empty file name")
+    return OutputPath(text)
+
+
+def input_file(text: str) -> InputPath:
+    """A file a verb reads (an output may not replace it)."""
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("empty file name")
+    return InputPath(text)
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False
+
+
+def check_output(target: Path, *, force: bool, inputs=(), option: str = "--out") -> None:
+    """The one rule for a file a verb writes.
+
+    Never over an input (whatever ``force`` says); never over an existing file without ``force``;
+    never, even with ``force``, over a folder, a device node, a FIFO or a socket, or through a
+    symbolic link that leads out of the output's folder; never into a folder that does not exist
+    (it is not created).
+    """
+    import stat
+
+    from qlab.errors import QlabError
+
+    target = Path(target)
+    for src in inputs:
+        if _same(target, Path(src)) or target.resolve() == Path(src).resolve():
+            raise QlabError(f"{option} {target} is an input of this command; choose another file")
+    if not target.parent.is_dir():
+        raise QlabError(f"{option} {target}: folder {target.parent} does not exist (it is not created)")
+    if target.is_symlink() and target.resolve().parent != target.parent.resolve():
+        raise QlabError(
+            f"{option} {target} is a link to {target.resolve()}, outside its folder; give a plain file name"
+        )
+    if not target.exists():
+        return
+    mode = target.stat().st_mode
+    if stat.S_ISDIR(mode):
+        raise QlabError(f"{option} {target} is a folder; give a file name")
+    if not stat.S_ISREG(mode):
+        raise QlabError(f"{option} {target} is not a regular file (a device, FIFO or socket); it is never replaced")
+    if not force:
+        raise QlabError(f"{option} {target} exists; add --force to replace it")
+
+
+def finite_or_null(obj):
+    """``obj`` with every NaN or infinite float replaced by None, so that it prints as strict JSON (null)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_null(v) for v in obj]
+    return obj
 
 
 def _ids(text: str, what: str) -> tuple[int, ...]:

@@ -62,8 +62,10 @@ def register(subparsers) -> None:
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
     p.add_argument("--robot", help="folder of another biped (with biped.toml and its URDF); default: the built-in one")
     A.add_json(p)
-    p.add_argument("--out", help="write every run (learned tables included) to this HDF5 file")
-    p.add_argument("--gif", help="render the first test trial of the last learner's first run as a GIF")
+    p.add_argument("--out", type=A.output_file, help="write every run (learned tables included) to this HDF5 file")
+    p.add_argument(
+        "--gif", type=A.output_file, help="render the first test trial of the last learner's first run as a GIF"
+    )
     p.set_defaults(func=run)
 
 

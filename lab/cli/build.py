@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import threading
 import time
@@ -81,7 +82,7 @@ def register(sub) -> None:
         help="execute transitions in batches until the best cycle is certified (see --tolerance, --confidence)",
     )
     a.add_argument(
-        "--tolerance", type=float, default=0.02, help="relative tolerance of the certificate (default: 0.02)"
+        "--tolerance", type=float, default=0.02, help="relative tolerance of the certificate, 0.01..0.5 (default: 0.02)"
     )
     a.add_argument(
         "--confidence", type=float, default=0.95, help="simultaneous confidence of the bounds (default: 0.95)"
@@ -115,6 +116,12 @@ def run(args) -> int:
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
         raise QlabError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     noise = NoiseConfig(enabled=not args.no_noise)
+    if not args.adaptive:
+        given = [f for f, v in (("--budget", args.budget), ("--max-repeats", args.max_repeats != 1024)) if v]
+        if args.tolerance != 0.02 or args.confidence != 0.95:
+            given.append("--tolerance/--confidence")
+        if given:
+            raise QlabError(f"{', '.join(given)} belong to an adaptive build: add --adaptive, or leave them out")
     if args.adaptive:
         return run_adaptive(args, specs, noise)
     configs = [
@@ -148,11 +155,17 @@ def run(args) -> int:
 
 def run_adaptive(args, specs, noise) -> int:
     """``--adaptive``: one certified adaptive build per terrain (same workers, Dask, checkpoints, locks)."""
-    from qlab.measure.adaptive import AdaptiveConfig, adaptive_build
+    from qlab.measure.adaptive import TOLERANCE_RANGE, AdaptiveConfig, adaptive_build
     from qlab.measure.builder import BuildConfig
 
     if args.preset:
         raise QlabError("--adaptive builds one ROBOT; it does not take --preset")
+    lo, hi = TOLERANCE_RANGE
+    if not (math.isfinite(args.tolerance) and lo <= args.tolerance <= hi):
+        raise QlabError(
+            f"--tolerance must lie in {lo:g}..{hi:g} (a relative tolerance; below {lo:g} a build can run to its "
+            f"repeat cap for hours), got {args.tolerance:g}"
+        )
     acfg = AdaptiveConfig(
         tolerance=args.tolerance, confidence=args.confidence, budget=args.budget, max_repeats=args.max_repeats
     )

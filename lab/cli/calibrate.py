@@ -81,7 +81,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=2, help="processes executing transitions (default: 2)")
     A.add_seed(p, "the design and the tours")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity table")
-    p.add_argument("--out", type=Path, default=Path("calibration.json"), help="record file (default: calibration.json)")
+    p.add_argument(
+        "--out", type=A.output_file, default="calibration.json", help="record file (default: calibration.json)"
+    )
     p.add_argument(
         "--sensitivity-of",
         type=Path,

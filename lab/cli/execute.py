@@ -72,12 +72,15 @@ def run(args) -> int:
     if args.json:
         print(
             json.dumps(
-                {
-                    "robot": robot.name,
-                    "terrain": terrain.name,
-                    "postures": ids,
-                    "transitions": [r.to_dict() for r in records],
-                }
+                A.finite_or_null(
+                    {
+                        "robot": robot.name,
+                        "terrain": terrain.name,
+                        "postures": ids,
+                        "transitions": [r.to_dict() for r in records],
+                    }
+                ),
+                allow_nan=False,
             )
         )
         return 0

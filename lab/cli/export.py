@@ -33,26 +33,20 @@ def register(sub) -> None:
     )
     p.add_argument("db", metavar="DB", type=A.database, help="database name (see qlab list) or path")
     p.add_argument("--to", choices=FORMATS, required=True, help="output format")
-    p.add_argument("--out", type=Path, default=None, help="output file (default: <name>.<format> here)")
+    p.add_argument("--out", type=A.output_file, default=None, help="output file (default: <name>.<format> here)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run the verb."""
-    from qlab.errors import QlabError
     from qlab.formats import reward_db
     from qlab.formats.export import export, outputs
 
     src = Path(args.db)
     out = args.out or Path(f"{src.stem}.{args.to}")
-    for target in outputs(out, args.to):
-        if target.exists() and target.resolve() == src.resolve():
-            raise QlabError(f"--out {out} is the input database; choose another file")
-        if target.exists() and not args.force:
-            raise QlabError(f"{target} exists; pass --force to replace it")
-    if out.parent and not out.parent.is_dir():
-        raise QlabError(f"folder {out.parent} does not exist")
+    for target in outputs(out, args.to):  # the table and, for CSV, its metadata beside it: one rule for both
+        A.check_output(target, force=args.force, inputs=[src], option="--out")
     db = reward_db.read(src)
     export(db, out, args.to)
     print(f"wrote {', '.join(map(str, outputs(out, args.to)))} ({db.n_states * db.n_states} transitions)")

@@ -97,7 +97,7 @@ def register(subparsers) -> None:
 
     def common_learning(q) -> None:
         lamp_option(q)
-        q.add_argument("--db", type=Path, help="a lamp database from 'qlab lamp build' (default: build one)")
+        q.add_argument("--db", type=A.input_file, help="a lamp database from 'qlab lamp build' (default: build one)")
         A.add_seed(q)
         A.add_json(q)
 
@@ -108,7 +108,7 @@ def register(subparsers) -> None:
         "Build the lamp's reward database: every (posture, action) executed in the scene, the sonar read everywhere.",
         BUILD_EXAMPLE,
     )
-    b.add_argument("--out", type=Path, required=True, help="the .npz file to write")
+    b.add_argument("--out", type=A.output_file, required=True, help="the .npz file to write")
     b.add_argument(
         "--repeats",
         type=count("--repeats", maximum=100_000),
@@ -138,7 +138,7 @@ def register(subparsers) -> None:
         help="learning scenarios",
     )
     lrn.add_argument("--alpha", type=float, default=float(LAMP_PARAMS["alpha"]), help="learning rate in (0, 1]")
-    lrn.add_argument("--out", type=Path, help="write the learned Q tables (.npz) for 'qlab lamp run --q'")
+    lrn.add_argument("--out", type=A.output_file, help="write the learned Q tables (.npz) for 'qlab lamp run --q'")
     common_learning(lrn)
     lrn.set_defaults(func=run_learn)
 
@@ -173,8 +173,8 @@ def register(subparsers) -> None:
         "Run the learned behaviours under the subsumption coordinator in the scripted scene, tick by tick.",
         RUN_EXAMPLE,
     )
-    r.add_argument("--q", type=Path, help="Q tables from 'qlab lamp learn --behaviour all --out'")
-    r.add_argument("--gif", type=Path, help="write an animated GIF of the run (winning layer on every frame)")
+    r.add_argument("--q", type=A.input_file, help="Q tables from 'qlab lamp learn --behaviour all --out'")
+    r.add_argument("--gif", type=A.output_file, help="write an animated GIF of the run (winning layer on every frame)")
     common_learning(r)
     r.set_defaults(func=run_run)
 

@@ -101,7 +101,7 @@ def register(subparsers) -> None:
         help="treat transitions failed in at least this fraction of repeats as failures",
     )
     A.add_seed(p, "run i learns from child i")
-    p.add_argument("--out", help="write the runs (curves, Q tables, forms) to this results file")
+    p.add_argument("--out", type=A.output_file, help="write the runs (curves, Q tables, forms) to this results file")
     p.add_argument("--force", action="store_true", help="let --out replace an existing file")
     A.add_json(p)
     p.set_defaults(func=run)

@@ -61,7 +61,7 @@ def register(sub) -> None:
         "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
     )
     A.add_json(p)
-    p.add_argument("--gif", metavar="FILE", help="write an animated GIF of the replay")
+    p.add_argument("--gif", type=A.output_file, metavar="FILE", help="write an animated GIF of the replay")
     p.add_argument("--gif-size", default="320x240", metavar="WxH", help="GIF frame size in px (default 320x240)")
     p.add_argument(
         "--fps", type=float, default=None, help="GIF frames per second (default: 20 in real time, 4 with --per-step)"

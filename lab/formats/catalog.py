@@ -101,3 +101,5 @@ def describe(path: str | os.PathLike) -> dict:
             }
     except OSError as exc:
         return {"error": f"unreadable ({str(exc).splitlines()[0][:80]})"}
+    except (ValueError, TypeError):
+        return {"error": "damaged root attributes (qlab verify says which)"}

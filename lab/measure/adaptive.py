@@ -75,6 +75,9 @@ __all__ = [
 ADAPTIVE_VERSION = 1  # part of the fingerprint
 
 
+TOLERANCE_RANGE = (0.01, 0.5)  # relative tolerance of a certificate: the documented range of --tolerance
+
+
 @dataclass(frozen=True)
 class AdaptiveConfig:
     """How the adaptive build decides (all part of the build's fingerprint).
@@ -98,8 +101,8 @@ class AdaptiveConfig:
     slack_mm: float = 1.0
 
     def __post_init__(self):
-        if not (isinstance(self.tolerance, float | int) and 0.0 <= self.tolerance < 1.0):
-            raise QlabError(f"--tolerance must lie in [0, 1), got {self.tolerance!r}")
+        if not (isinstance(self.tolerance, float | int) and 0.0 < self.tolerance < 1.0):
+            raise QlabError(f"--tolerance must lie in (0, 1), got {self.tolerance!r}")
         if not (isinstance(self.confidence, float | int) and 0.0 < self.confidence < 1.0):
             raise QlabError(f"--confidence must lie in (0, 1), got {self.confidence!r}")
         if self.budget is not None and (isinstance(self.budget, bool) or not isinstance(self.budget, int)):

@@ -268,9 +268,16 @@ def test_adaptive_build_resumes_from_its_checkpoint(tiny_robot, tmp_path):
 
 
 def test_cli_refuses_bad_adaptive_settings(tmp_path):
-    for bad in (["--tolerance", "1.5"], ["--confidence", "1"], ["--budget", "0"]):
-        assert_one_line_error(run_cli("build", "caterpillar", "--adaptive", *bad, "--out", tmp_path))
+    for bad in (["--tolerance", "1.5"], ["--tolerance", "0"], ["--confidence", "1"], ["--budget", "0"]):
+        proc = run_cli("build", "caterpillar", "--adaptive", *bad, "--out", tmp_path)
+        assert_one_line_error(proc)
+    assert "0.01" in run_cli("build", "caterpillar", "--adaptive", "--tolerance", "0", "--out", tmp_path).stderr
     assert_one_line_error(run_cli("build", "--preset", "paper", "--adaptive", "--out", tmp_path))
+    for stray in (["--budget", "100"], ["--tolerance", "0.1"]):  # adaptive settings without --adaptive
+        proc = run_cli("build", "caterpillar", *stray, "--out", tmp_path)
+        assert_one_line_error(proc)
+        assert "--adaptive" in proc.stderr
+    assert not any(tmp_path.iterdir())  # refused before any work
 
 
 def test_measurements_samples_hold_every_execution():

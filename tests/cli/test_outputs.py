@@ -1,0 +1,169 @@
+"""One rule for every file a verb writes: never over an input, never over an existing file without
+--force, and --force never replaces a folder, a device node, a FIFO or a link out of its folder.
+
+Each case runs the real command on a file that must survive; its bytes are compared afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import shutil
+
+import pytest
+from qlab.analysis.cli import build_parser as analyze_parser
+from qlab.cli import args as A
+from qlab.cli import build_parser
+from qlab.formats.catalog import find_database
+
+from tests.conftest import assert_one_line_error, run_cli
+
+
+def _digest(path) -> str:
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+@pytest.fixture
+def precious(tmp_path):
+    """A reward database standing where a careless --out would write."""
+    p = tmp_path / "precious.h5"
+    shutil.copy(find_database("caterpillar-flat"), p)
+    return p
+
+
+WRITERS = [
+    ("balance", "--trials", "2", "--test-trials", "1", "--runs", "1", "--out"),
+    ("lamp", "learn", "--behaviour", "person", "--scenarios", "2", "--out"),
+    ("learn", "caterpillar-flat", "--steps", "1000", "--runs", "1", "--out"),
+    ("export", "caterpillar-flat", "--to", "npz", "--out"),
+]
+
+
+@pytest.mark.parametrize("argv", WRITERS, ids=[w[0] for w in WRITERS])
+def test_no_verb_replaces_an_existing_file_without_force(precious, argv):
+    before = _digest(precious)
+    proc = run_cli(*argv, precious, cwd=precious.parent)
+    assert_one_line_error(proc)
+    assert "--force" in proc.stderr
+    assert _digest(precious) == before
+
+
+def test_an_input_is_never_an_output_even_with_force(precious):
+    before = _digest(precious)
+    for argv in (
+        ("export", precious, "--to", "npz", "--out", precious, "--force"),
+        ("learn", precious, "--steps", "1000", "--runs", "1", "--out", precious, "--force"),
+        ("qlab-analyze", "combine", precious, "--w", "0.5", "--sign", "+", "--out", precious, "--force"),
+    ):
+        if argv[0] == "qlab-analyze":
+            proc = run_cli(*argv[1:], prog="qlab.analysis.cli")
+        else:
+            proc = run_cli(*argv)
+        assert_one_line_error(proc)
+        assert _digest(precious) == before
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_force_never_replaces_a_device_node():
+    st = os.stat("/dev/full")
+    proc = run_cli("export", "caterpillar-flat", "--to", "csv", "--out", "/dev/full", "--force")
+    assert_one_line_error(proc)
+    assert "not a regular file" in proc.stderr
+    assert os.stat("/dev/full").st_rdev == st.st_rdev and os.path.exists("/dev/full")
+
+
+def test_force_never_replaces_a_fifo_or_a_folder(tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    proc = run_cli("export", "caterpillar-flat", "--to", "npz", "--out", fifo, "--force")
+    assert_one_line_error(proc)
+    assert fifo.exists() and not fifo.is_file()
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    proc = run_cli("learn", "caterpillar-flat", "--steps", "1000", "--runs", "1", "--out", folder, "--force")
+    assert_one_line_error(proc)
+    assert folder.is_dir()
+
+
+def test_force_never_writes_through_a_link_out_of_its_folder(tmp_path, precious):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    link = elsewhere / "out.h5"
+    link.symlink_to(precious)
+    before = _digest(precious)
+    proc = run_cli("learn", "caterpillar-flat", "--steps", "1000", "--runs", "1", "--out", link, "--force")
+    assert_one_line_error(proc)
+    assert _digest(precious) == before and link.is_symlink()
+
+
+def test_no_output_creates_a_missing_folder(tmp_path):
+    target = tmp_path / "no" / "such" / "folder" / "trial.gif"
+    proc = run_cli("balance", "--trials", "2", "--test-trials", "1", "--runs", "1", "--gif", target)
+    assert_one_line_error(proc)
+    assert not (tmp_path / "no").exists()
+
+
+def test_force_replaces_a_regular_file(tmp_path):
+    out = tmp_path / "t.npz"
+    out.write_bytes(b"old")
+    proc = run_cli("export", "caterpillar-flat", "--to", "npz", "--out", out, "--force")
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes()[:2] == b"PK"  # an npz (zip) archive
+
+
+def _walk(parser, path):
+    yield path, parser
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                yield from _walk(sub, f"{path} {name}")
+
+
+def test_every_output_option_follows_the_rule():
+    """Every option that writes a file is typed as one, and its parser has --force."""
+    names = {"--out", "--gif", "--figure", "--trajectories", "--polar"}
+    for path, p in list(_walk(build_parser(), "qlab")) + list(_walk(analyze_parser(), "qlab-analyze")):
+        for a in p._actions:
+            if a.type is A.output_file:
+                assert any("--force" in b.option_strings for b in p._actions), path
+            elif set(a.option_strings) & names and path.split()[-1] not in ("build", "forms", "studies", "reproduce"):
+                pytest.fail(f"{path} {a.option_strings[0]} writes a file but is not an output_file")
+
+
+def test_json_output_is_strict_json():
+    """NaN and infinities print as null: every --json output parses with a strict reader."""
+    import json
+
+    assert A.finite_or_null({"a": [1.0, float("nan")], "b": float("inf"), "c": "x"}) == {
+        "a": [1.0, None],
+        "b": None,
+        "c": "x",
+    }
+    proc = run_cli("execute", "caterpillar", "--postures", "12,2,14", "--json")
+    assert proc.returncode == 0, proc.stderr
+
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    json.loads(proc.stdout, parse_constant=refuse)
+
+
+def test_list_survives_a_database_with_a_damaged_attribute(tmp_path):
+    import h5py
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(find_database("caterpillar-flat"), bad)
+    with h5py.File(bad, "a") as f:
+        f.attrs["n_states"] = "twenty-five"
+    proc = run_cli("list", "--db-dir", tmp_path)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert "bad" in proc.stdout and "damaged" in proc.stdout
+
+
+def test_absurd_heading_is_refused(tmp_path):
+    proc = run_cli(
+        "combine", "starfish-flat", "--heading", "1e308", "--out", tmp_path / "x.h5", prog="qlab.analysis.cli"
+    )
+    assert_one_line_error(proc)
+    assert not (tmp_path / "x.h5").exists()
