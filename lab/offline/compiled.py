@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import importlib.machinery
 import importlib.util
+import json
 import os
 import shutil
 import sys
@@ -108,6 +109,26 @@ def aot_path() -> Path:
     return _HERE / "__pycache__" / f"{_module_name()}{sysconfig.get_config_var('EXT_SUFFIX')}"
 
 
+def _seal_path(path: Path) -> Path:
+    """The record of a built module's size and SHA-256, written beside it when it is built."""
+    return path.with_name(path.name + ".sha256")
+
+
+def _sealed(path: Path) -> bool:
+    """Whether ``path`` is the file its build recorded (size and SHA-256): a truncated or edited module is not.
+
+    Loading a truncated extension module can kill the process (SIGBUS) before Python can raise, so
+    the file is checked before it is ever mapped.
+    """
+    try:
+        seal = json.loads(_seal_path(path).read_text())
+        if path.stat().st_size != int(seal["size"]):
+            return False
+        return hashlib.sha256(path.read_bytes()).hexdigest() == seal["sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def _load_aot():
     global _aot_module, _aot_checked
     if _aot_checked:
@@ -120,6 +141,15 @@ def _load_aot():
     if not path.is_file():
         if mode == "aot":
             raise QlabError(f"QLAB_KERNELS=aot but no build for this source at {path.name}; run qlab compile")
+        return None
+    if not _sealed(path):
+        if mode == "aot":
+            raise QlabError(f"QLAB_KERNELS=aot but the build at {path.name} is damaged; run qlab compile")
+        print(
+            f"qlab: note: the compiled kernels ({path.name}) are damaged or unrecorded; using numba's JIT "
+            "(qlab compile rebuilds them)",
+            file=sys.stderr,
+        )
         return None
     name = path.name.split(".")[0]
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
@@ -228,6 +258,24 @@ def _numba_parsed(parsed):
     return scalar if ndim == 0 else types.Array(scalar, ndim, "C")
 
 
+def _remove_dead_staging(folder: Path) -> None:
+    """Remove the staging folders of kernel builds whose process is gone (a killed ``qlab compile``)."""
+    for d in folder.glob(".qlab-build-*"):
+        parts = d.name.split("-")
+        pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
+        alive = False
+        if pid is not None:
+            try:
+                os.kill(pid, 0)
+                alive = True
+            except ProcessLookupError:
+                alive = False
+            except PermissionError:
+                alive = True
+        if not alive:
+            shutil.rmtree(d, ignore_errors=True)
+
+
 def build(path: Path | None = None) -> Path:
     """Compile every entry-point kernel ahead of time into one extension module.
 
@@ -254,7 +302,8 @@ def build(path: Path | None = None) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     name = target.name.split(".")[0]
     cc = CC(name)
-    staging = Path(tempfile.mkdtemp(prefix=".qlab-build-", dir=target.parent))  # readers never see half a file
+    _remove_dead_staging(target.parent)
+    staging = Path(tempfile.mkdtemp(prefix=f".qlab-build-{os.getpid()}-", dir=target.parent))  # never half a file
     cc.output_dir = str(staging)
     cc.verbose = False
     for module_name in _MODULES:
@@ -268,12 +317,18 @@ def build(path: Path | None = None) -> Path:
         if not cc._exported_functions:
             raise RuntimeError("no entry-point kernels registered")
         cc.compile()
-        (staging / f"{name}{sysconfig.get_config_var('EXT_SUFFIX')}").replace(target)
+        built = staging / f"{name}{sysconfig.get_config_var('EXT_SUFFIX')}"
+        seal = {"size": built.stat().st_size, "sha256": hashlib.sha256(built.read_bytes()).hexdigest()}
+        seal_tmp = staging / "seal.json"
+        seal_tmp.write_text(json.dumps(seal))
+        _seal_path(target).unlink(missing_ok=True)  # a reader between the two renames sees "unrecorded": JIT
+        built.replace(target)
+        seal_tmp.replace(_seal_path(target))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     if path is None:  # builds of older sources are never loaded again
         for old in target.parent.glob("qlab_kernels_*"):
-            if old != target:
+            if old not in (target, _seal_path(target)):
                 old.unlink(missing_ok=True)
     return target
 

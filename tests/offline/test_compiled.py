@@ -145,3 +145,31 @@ def test_ensure_built_builds_once_and_respects_jit_and_the_lock(monkeypatch, tmp
     assert compiled.ensure_built(said.append) is True
     assert len(calls) == 1 and len(said) == 1 and "once" in said[0]
     assert compiled.ensure_built(said.append) is True and len(calls) == 1  # built already: nothing more
+
+
+def test_a_truncated_build_is_never_loaded(built, tmp_path, monkeypatch, capsys):
+    """A truncated module kills a process that maps it (SIGBUS): it is checked against its record first."""
+    copy = tmp_path / built.name
+    copy.write_bytes(built.read_bytes()[: built.stat().st_size // 2])
+    shutil.copy(compiled._seal_path(built), compiled._seal_path(copy))
+    monkeypatch.setattr(compiled, "aot_path", lambda: copy)
+    monkeypatch.setattr(compiled, "_aot_checked", False)
+    monkeypatch.setattr(compiled, "_aot_module", None)
+    monkeypatch.delenv("QLAB_KERNELS", raising=False)
+    assert compiled._load_aot() is None
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "damaged" in err and "qlab compile" in err
+    monkeypatch.setattr(compiled, "_aot_checked", False)
+    monkeypatch.setenv("QLAB_KERNELS", "aot")
+    with pytest.raises(Exception, match="damaged"):
+        compiled._load_aot()
+
+
+def test_a_killed_compile_leaves_no_staging_folder(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".qlab-build-{int(dead.stdout)}-abc"
+    stale.mkdir()
+    live = tmp_path / f".qlab-build-{os.getpid()}-def"
+    live.mkdir()
+    compiled._remove_dead_staging(tmp_path)
+    assert not stale.exists() and live.exists()
