@@ -288,11 +288,29 @@ class TabularMDP:
         n = r.shape[0]
         if r.shape != (n, n) or np.asarray(db.postures).shape[0] != n:
             raise QlabError(f"reward {reward!r} has shape {r.shape}, expected ({n}, {n})")
-        if not np.isfinite(r).all():
-            bad = int((~np.isfinite(r)).sum())
+        failure = np.zeros((n, n), dtype=bool)
+        failed = np.asarray(db.samples.get("failed", np.zeros((1, n, n), bool)), dtype=bool)
+        if failure_threshold is not None:
+            f = float(failure_threshold)
+            if not (np.isfinite(f) and 0.0 < f <= 1.0):
+                raise QlabError(f"failure_threshold must lie in (0, 1], got {failure_threshold!r}")
+            failure = failed.mean(axis=0) >= f
+        undefined = ~np.isfinite(r) & ~failure
+        if undefined.any():
+            every = undefined & failed.all(axis=0)
+            never = int(undefined.sum() - every.sum())
+            parts = []
+            if every.any():
+                parts.append(
+                    f"{int(every.sum())} failed in every repeat (learn with a failure threshold, e.g. "
+                    "--failure-threshold 0.5, to make them failure steps, or rebuild with more repeats)"
+                )
+            if never:
+                parts.append(f"{never} never measured (finish building the database)")
             raise QlabError(
-                f"reward {reward!r} is undefined for {bad} transition(s) (never measured); finish building the database"
+                f"reward {reward!r} is undefined for {int(undefined.sum())} transition(s): {'; '.join(parts)}"
             )
+        r = np.where(np.isfinite(r), r, 0.0)  # a failure step's reward: it only sends the robot back to the start
         from qlab.formats.reward_db import REWARDS  # no PyBullet: the format module is h5py only
 
         scale = float(db.scale[reward])
@@ -308,13 +326,7 @@ class TabularMDP:
             raise QlabError(f"start posture must be an integer id, got {start!r}")
         if not 0 <= start < n:
             raise QlabError(f"start posture {start} is not a posture id in [0, {n})")
-        failure = np.zeros((n, n), dtype=bool)
-        if failure_threshold is not None:
-            f = float(failure_threshold)
-            if not (np.isfinite(f) and 0.0 < f <= 1.0):
-                raise QlabError(f"failure_threshold must lie in (0, 1], got {failure_threshold!r}")
-            failed = np.asarray(db.samples.get("failed", np.zeros((1, n, n), bool)), dtype=bool)
-            failure = failed.mean(axis=0) >= f
+        physical = np.where(np.isfinite(physical), physical, 0.0)
         return cls.target_posture(
             r,
             start=start,

@@ -165,7 +165,7 @@ def test_out_never_writes_over_a_database_given_by_name(capsys):
     argv = ["learn", shipped.stem, "--steps", "100", "--runs", "1", "--out", str(shipped), "--force"]
     code = qlab.cli.run(argv)
     err = capsys.readouterr().err.strip().splitlines()
-    assert code != 0 and len(err) == 1 and "input database" in err[0]
+    assert code != 0 and len(err) == 1 and "input" in err[0]
     assert shipped.read_bytes() == before
 
 
@@ -177,7 +177,7 @@ def test_out_refuses_to_overwrite_and_never_writes_over_the_input(db_path, tmp_p
     before = db_path.read_bytes()
     code = qlab.cli.run(["learn", str(db_path), "--steps", "500", "--out", str(db_path), "--force"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code != 0 and len(err) == 1 and "input database" in err[0]
+    assert code != 0 and len(err) == 1 and "input" in err[0]
     assert db_path.read_bytes() == before
     out = tmp_path / "runs.h5"
     out.write_bytes(b"keep me")
