@@ -183,7 +183,7 @@ class Context:
 
         return [
             self.cached(
-                r.key,
+                r,
                 depends,
                 lambda r=r: judge(r, evidence, null=get("null", null), bootstrap=get("boot", bootstrap)),
             )
@@ -199,16 +199,20 @@ class Context:
         write_gif(res.frames, self.out / name, fps=15.0)
         return name
 
-    def cached(self, key: str, depends: list[str], compute: Callable[[], ClaimResult]) -> ClaimResult:
-        """A judged claim from the cache if the databases it depends on are unchanged."""
+    def cached(self, rule, depends: list[str], compute: Callable[[], ClaimResult]) -> ClaimResult:
+        """A judged claim from the cache if nothing it depends on has changed.
+
+        The key (:func:`claim_cache_key`) covers the rule (its words and the source of the modules
+        that define its test, its evidence and its draws), the claims engine, the databases it
+        depends on (their SHA-256), the seed, the draw count and qlab's version: editing any of
+        them judges the claim again.
+        """
         if self.cache_dir is None:
             return compute()
         from qlab.analysis.report.claims import ClaimResult as CR
 
-        h = hashlib.sha256(
-            json.dumps([key, self.seed, self.draws, CACHE_VERSION, [self.sha256[d] for d in depends]]).encode()
-        ).hexdigest()[:24]
-        path = self.cache_dir / f"{key}-{h}.json"
+        h = claim_cache_key(rule, [self.sha256[d] for d in depends], seed=self.seed, draws=self.draws)
+        path = self.cache_dir / f"{rule.key}-{h}.json"
         if path.is_file():
             try:
                 return CR(**json.loads(path.read_text()))
@@ -225,7 +229,49 @@ class Context:
         return res
 
 
-CACHE_VERSION = 1  # bump when a rule, a null model or a bootstrap changes
+def _source_of(obj) -> str:
+    """The source of the module that defines ``obj`` (a function, possibly wrapped), or "" if none."""
+    import inspect
+
+    seen = set()
+    while obj is not None and id(obj) not in seen:
+        seen.add(id(obj))
+        module = inspect.getmodule(obj)
+        if module is not None and getattr(module, "__file__", None):
+            try:
+                return Path(module.__file__).read_text()
+            except OSError:
+                return ""
+        obj = getattr(obj, "__wrapped__", None)
+    return ""
+
+
+def claim_cache_key(rule, data_sha256: list[str], *, seed: int, draws: int) -> str:
+    """The cache key of a judged claim: the rule's words and code, the data's fingerprints, qlab's version.
+
+    The code is the source of the module that defines the rule's test and of every module its
+    closure reaches (a section wraps each rule's test in a view of its evidence), and of the
+    claims engine; so editing a rule's text, its test, its section's null or bootstrap draws, or
+    the engine changes the key.
+    """
+    import inspect
+
+    from qlab import __version__
+    from qlab.analysis.report import claims, evidence
+
+    test = rule.test
+    sources = {_source_of(test)}
+    for cell in getattr(test, "__closure__", None) or ():
+        try:
+            value = cell.cell_contents
+        except ValueError:
+            continue
+        if callable(value):
+            sources.add(_source_of(value))
+    sources |= {inspect.getsource(claims), inspect.getsource(evidence)}
+    words = [rule.key, rule.source, rule.claim, rule.paper, rule.text, rule.null]
+    blob = json.dumps([words, sorted(sources), data_sha256, int(seed), int(draws), __version__])
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
 def _git_commit() -> str:

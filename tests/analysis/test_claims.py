@@ -217,3 +217,31 @@ def test_lamp_rules_pass_and_fail():
     rng = np.random.default_rng(0)
     shuffled = [lamp._shuffled(fast, rng) for _ in range(200)]
     assert sum(rules["fastest"].test(x).holds for x in shuffled) < 200  # the null can fail it
+
+
+def test_claim_cache_key_follows_the_rule_its_code_and_the_data(tmp_path, monkeypatch):
+    """No hand-bumped version: the rule's words, the code of its test and the data decide the key."""
+    import importlib.util
+    import sys
+    from dataclasses import replace as dc_replace
+
+    from qlab.analysis.report import claim_cache_key
+    from qlab.analysis.report.sections.caterpillar import RULES
+
+    rule = RULES["type_d_best"]
+    key = claim_cache_key(rule, ["a" * 64], seed=0, draws=200)
+    assert key == claim_cache_key(rule, ["a" * 64], seed=0, draws=200)
+    assert key != claim_cache_key(dc_replace(rule, text=rule.text + " "), ["a" * 64], seed=0, draws=200)
+    assert key != claim_cache_key(rule, ["b" * 64], seed=0, draws=200)
+    assert key != claim_cache_key(rule, ["a" * 64], seed=1, draws=200)
+    # the same test function with one edit in its module's code
+    mod = tmp_path / "my_section.py"
+    keys = []
+    for body in ("return Outcome(True, 'x')", "return Outcome(False, 'x')"):
+        mod.write_text(f"from qlab.analysis.report.claims import Outcome\n\ndef test(ev):\n    {body}\n")
+        spec = importlib.util.spec_from_file_location("my_section", mod)
+        m = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, "my_section", m)
+        spec.loader.exec_module(m)
+        keys.append(claim_cache_key(dc_replace(rule, test=m.test), ["a" * 64], seed=0, draws=200))
+    assert keys[0] != keys[1]

@@ -112,3 +112,44 @@ def test_reproduce_bad_input(tmp_path):
     assert_one_line_error(run_cli("reproduce", "--seed", "-1", prog="qlab.analysis.cli"))
     assert_one_line_error(run_cli("reproduce", "--only", "nosuch", "--out", tmp_path / "r", prog="qlab.analysis.cli"))
     assert_one_line_error(run_cli("reproduce", "--format", "bmp", prog="qlab.analysis.cli"))
+
+
+def _module_rules():
+    """Every Rule a section module defines at module level (its RULES), by key."""
+    import importlib
+    import pkgutil
+
+    from qlab.analysis.report import sections
+    from qlab.analysis.report.claims import Rule
+
+    out = {}
+    for info in pkgutil.iter_modules(sections.__path__):
+        mod = importlib.import_module(f"{sections.__name__}.{info.name}")
+        rules = getattr(mod, "RULES", None)
+        values = rules.values() if isinstance(rules, dict) else (rules or [])
+        out.update({r.key: r for r in values if isinstance(r, Rule)})
+    return out
+
+
+def test_every_defined_rule_is_judged_in_summary_json(report):
+    """A rule a section defines cannot drop out of the report: its key is in summary.json, judged."""
+    out, _ = report
+    summary = json.loads((out / "summary.json").read_text())
+    judged = {c["key"]: c for c in summary["claims"]}
+    defined = _module_rules()
+    assert len(defined) >= 15
+    missing = sorted(set(defined) - set(judged))
+    assert missing == [], missing
+    for key in defined:
+        assert judged[key]["verdict"] in VERDICTS
+
+
+def test_a_rule_removed_from_the_views_fails_the_section(monkeypatch):
+    from qlab.analysis.report.sections import caterpillar
+
+    caterpillar.check_views()  # today: every rule has its view
+    views = dict(caterpillar.VIEWS)
+    views.pop("mm_per_step")
+    monkeypatch.setattr(caterpillar, "VIEWS", views)
+    with pytest.raises(ValueError, match="mm_per_step"):
+        caterpillar.build(object())  # refused before it touches the context

@@ -134,9 +134,27 @@ def _learn(t, seed, history=False) -> Learned:
     return learn_forms(t, "dx", runs=3, seed=seed, history_every=100 if history else 0, steps=None)
 
 
+# The part of the section's evidence each rule is judged on ({"t": the table, "learned": the runs}).
+VIEWS = {
+    "type_d_best": lambda ev: ev["t"],
+    "learns_type_d": lambda ev: ev["learned"],
+    "mm_per_step": lambda ev: ev["learned"],
+    "effective_action": lambda ev: (ev["t"], ev["learned"]),
+    "several_early": lambda ev: ev["learned"],
+    "little_change": lambda ev: ev["learned"],
+}
+
+
+def check_views() -> None:
+    """Every rule of the section has a view, so none can drop out of the report."""
+    if set(VIEWS) != set(RULES):
+        raise ValueError(f"caterpillar rules without a view: {sorted(set(RULES) - set(VIEWS))}")
+
+
 @SECTIONS.add("caterpillar", order=10)
 def build(ctx: Context) -> list[Section]:
     """Advancement (4.1) and motion forms (4.2) of the caterpillar on flat carpet."""
+    check_views()
     from qlab.analysis.forms import form_travels
     from qlab.analysis.pictures import draw_form_strip, strip_pitch
     from qlab.analysis.studies import learning_curves, plot_learning_curves
@@ -163,14 +181,7 @@ def build(ctx: Context) -> list[Section]:
     def on(test, pick):
         return lambda ev: test(pick(ev))
 
-    views = {
-        "type_d_best": lambda ev: ev["t"],
-        "learns_type_d": lambda ev: ev["learned"],
-        "mm_per_step": lambda ev: ev["learned"],
-        "effective_action": lambda ev: (ev["t"], ev["learned"]),
-        "several_early": lambda ev: ev["learned"],
-        "little_change": lambda ev: ev["learned"],
-    }
+    views = VIEWS
     rules = [replace(RULES[k], test=on(RULES[k].test, v)) for k, v in views.items()]
     for r, k in zip(rules, views, strict=True):
         if getattr(RULES[k].test, "graded", False):
