@@ -42,11 +42,14 @@ Decisions beyond the schema contract (schema additions are marked "added"):
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
+import itertools
 import json
 import math
 import os
 import re
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -719,6 +722,11 @@ def read(path: str | os.PathLike, *, verify: bool = True) -> RewardDatabase:
     f, version = h5io.open_checked(path, FORMAT, SUPPORTED_FORMAT_VERSIONS, LABEL)
     try:
         with f:
+            if version < 2 and (ROBOT_FILES in f or "terrain_spec" in f.attrs):
+                raise QlabError(
+                    f"{path}: labelled format version {version} but holds version-2 contents (stored robot files "
+                    "or terrain); refused: a file is read by the rules of what it holds"
+                )
             if version >= 2 or h5io.DIGEST_ATTR in f.attrs:  # a v2 file relabelled v1 keeps its digest
                 h5io.check_digest(f, path, LABEL)
             db = _read_open(f, path)
@@ -727,6 +735,10 @@ def read(path: str | os.PathLike, *, verify: bool = True) -> RewardDatabase:
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         # Damaged metadata surfaces from h5py as assorted exceptions; none is the user's bug.
         raise QlabError(f"{path}: damaged reward database: {_one_line(exc)}") from None
+    contradictions = self_consistency(db)
+    if contradictions:
+        more = f" (and {len(contradictions) - 1} more; see qlab verify)" if len(contradictions) > 1 else ""
+        raise QlabError(f"{path}: contradicts itself: {contradictions[0]}{more}")
     if verify:
         problems = _check_consistency(db, [])
         if problems:
@@ -821,6 +833,86 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
     )
 
 
+def _stored_sha256(files: dict[str, bytes], toml: dict) -> str | None:
+    """``urdf_sha256`` recomputed from the stored files, as :attr:`qlab.robots.RobotSpec.urdf_sha256` hashes them."""
+    urdf = files.get(Path(str(toml.get("urdf", ""))).name)
+    if urdf is None:
+        return None
+    h = hashlib.sha256(urdf)
+    h.update(files[ROBOT_DESCRIPTION])
+    if "calibration" in toml:
+        cal = files.get(Path(str(toml["calibration"])).name)
+        if cal is not None:
+            h.update(cal)
+    return h.hexdigest()
+
+
+def _posture_table(toml: dict) -> np.ndarray | None:
+    """The (S, J) posture table a stored robot.toml defines (mixed radix over ``order``), or None."""
+    post = toml.get("postures")
+    if not isinstance(post, dict) or not isinstance(post.get("order"), list):
+        return None
+    order = post["order"]
+    grids = post.get("grids_deg")
+    if isinstance(grids, dict):
+        grid_list = [grids.get(j) for j in order]
+    else:
+        grid_list = [post.get("grid_deg")] * len(order)
+    if not all(isinstance(g, list) and g for g in grid_list):
+        return None
+    return np.array(list(itertools.product(*grid_list)), dtype=np.float64).reshape(-1, len(order))
+
+
+def self_consistency(db: RewardDatabase) -> list[str]:
+    """Where the root attributes contradict what the file stores: its robot files, config and terrain.
+
+    The attribute fingerprint only detects accidents: a file can be relabelled and its fingerprint
+    recomputed. A self-describing database must also agree with itself, so every read checks
+    that the robot name, posture count and posture table match the stored robot description, that
+    ``urdf_sha256`` is the hash of the stored files, and that the seed, terrain and world
+    parameters of the config agree with the root attributes and the stored terrain.
+    """
+    out: list[str] = []
+    a = db.attrs
+    config = a.get("config") if isinstance(a.get("config"), dict) else {}
+    if db.robot_files:
+        try:
+            toml = tomllib.loads(db.robot_files[ROBOT_DESCRIPTION].decode())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            return [f"the stored {ROBOT_DESCRIPTION} does not parse ({_one_line(exc)})"]
+        if toml.get("name") != db.robot:
+            out.append(
+                f"root attr robot is {db.robot!r} but the stored {ROBOT_DESCRIPTION} describes {toml.get('name')!r}"
+            )
+        sha = _stored_sha256(db.robot_files, toml)
+        if sha is None:
+            out.append(f"the stored {ROBOT_DESCRIPTION} names a URDF that is not stored")
+        elif sha != str(a.get("urdf_sha256")):
+            out.append("urdf_sha256 is not the hash of the stored robot files")
+        table = _posture_table(toml)
+        if table is not None and table.shape[0] != db.n_states:
+            out.append(f"n_states is {db.n_states} but the stored robot has {table.shape[0]} postures")
+        elif table is not None and (table.shape != db.postures.shape or not np.array_equal(table, db.postures)):
+            out.append("the postures dataset is not the stored robot's posture table")
+    if "seed" in config and config["seed"] != a.get("seed"):
+        out.append(f"root attr seed {a.get('seed')!r} differs from the config's {config['seed']!r}")
+    if "terrain" in config and config["terrain"] != db.terrain:
+        out.append(f"root attr terrain {db.terrain!r} differs from the config's {config['terrain']!r}")
+    spec = a.get("terrain_spec")
+    if isinstance(spec, dict) and spec.get("name") != db.terrain:
+        out.append(f"root attr terrain {db.terrain!r} differs from the stored terrain {spec.get('name')!r}")
+    if isinstance(config.get("repeats"), int) and config["repeats"] != db.n_repeats:
+        out.append(f"n_repeats is {db.n_repeats} but the config built {config['repeats']}")
+    world = config.get("world")
+    if isinstance(world, dict):
+        g, dt = world.get("gravity"), world.get("time_step")
+        if g is not None and not (isinstance(g, int | float) and math.isfinite(g) and 0 < g <= 100):
+            out.append(f"the config's gravity {g!r} is not a positive number of m/s^2")
+        if dt is not None and not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= 0.1):
+            out.append(f"the config's time step {dt!r} is not in (0, 0.1] s")
+    return out
+
+
 def _dataset(f: h5py.File, path: Path, name: str, shape: tuple[int, ...] | None, dtypes: tuple) -> np.ndarray:
     """Read one dataset in full, checking shape, dtype and the fletcher32 checksum."""
     return h5io.read_dataset(f, path, name, shape=shape, dtypes=dtypes)
@@ -907,6 +999,10 @@ def verify(path: str | os.PathLike) -> VerifyReport:
     )
     if db.robot_files:
         checks.append(f"robot files stored: {', '.join(sorted(db.robot_files))}")
+    checks.append(
+        "root attributes agree with the stored robot description, config and terrain (robot name, urdf_sha256, "
+        "posture count and table, seed, terrain, world parameters)"
+    )
     problems = _check_consistency(db, checks)
     return VerifyReport(not problems, problems, checks, path)
 

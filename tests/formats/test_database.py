@@ -54,6 +54,13 @@ def postures() -> np.ndarray:
     return np.array([[angles[i // 5], angles[i % 5]] for i in range(S)])
 
 
+def consistent_files(toml: bytes, urdf: bytes, name: str = "x.urdf") -> tuple[dict, str]:
+    """Robot files and the urdf_sha256 that a database built from them stores (as the robot loader hashes them)."""
+    import hashlib
+
+    return {"robot.toml": toml, name: urdf}, hashlib.sha256(urdf + toml).hexdigest()
+
+
 def write_db(path: Path, samples: dict | None = None, **kw) -> Path:
     args = dict(
         robot="caterpillar",
@@ -531,8 +538,10 @@ def test_version_1_file_is_still_read(db_path: Path, tmp_path: Path):
 
 
 def test_robot_files_round_trip_and_are_checked(tmp_path: Path):
-    files = {"robot.toml": b'name = "x"\nurdf = "x.urdf"\n', "x.urdf": b"<robot name='x'/>"}
-    path = write_db(tmp_path / "self.h5", robot_files=files, terrain_spec={"name": "flat", "slope_deg": 0.0})
+    files, sha = consistent_files(b'name = "caterpillar"\nurdf = "x.urdf"\n', b"<robot name='x'/>")
+    path = write_db(
+        tmp_path / "self.h5", robot_files=files, urdf_sha256=sha, terrain_spec={"name": "flat", "slope_deg": 0.0}
+    )
     db = reward_db.read(path)
     assert db.robot_files == files and db.attrs["terrain_spec"]["slope_deg"] == 0.0
     flipped = flip_byte(path, tmp_path / "flipped.h5", "robot_files/x.urdf")
@@ -543,8 +552,14 @@ def test_robot_files_round_trip_and_are_checked(tmp_path: Path):
 
 
 def test_derived_database_keeps_everything(tmp_path: Path):
-    files = {"robot.toml": b"name = 'x'", "x.urdf": b"<robot/>"}
-    src = write_db(tmp_path / "src.h5", robot_files=files, terrain_spec={"name": "flat"}, extra_attrs={"timeouts": 3})
+    files, sha = consistent_files(b"name = 'caterpillar'\nurdf = 'x.urdf'\n", b"<robot/>")
+    src = write_db(
+        tmp_path / "src.h5",
+        robot_files=files,
+        urdf_sha256=sha,
+        terrain_spec={"name": "flat"},
+        extra_attrs={"timeouts": 3},
+    )
     db = reward_db.read(src)
     extra = reward_db.ExtraReward(np.clip(db.reward["rx"], -1, 1), db.scale["rx"], "mm", "copy of rx")
     out = reward_db.write_derived(db, tmp_path / "new.h5", {"copy": extra}, provenance={"rule": "copy"})

@@ -195,7 +195,8 @@ def test_cli_gif_is_a_readable_animation(tmp_path):
         pixels = np.asarray(im.convert("RGB"))
     assert pixels.std() > 1.0  # not a blank frame
     assert not list(tmp_path.glob(".*tmp*"))
-    proc = run_cli(*args)  # default: the motion in real time, 20 frames per simulated second
+    assert run_cli(*args).returncode != 0  # the GIF exists: replacing it takes --force
+    proc = run_cli(*args, "--force")  # default: the motion in real time, 20 frames per simulated second
     assert proc.returncode == 0, proc.stderr
     with Image.open(gif) as im:
         assert im.n_frames > 6
