@@ -416,9 +416,38 @@ def evaluate(
 
 
 # ----- the search -----------------------------------------------------------------------------
+def check_targets(targets: Targets, robot: RobotSpec) -> None:
+    """Refuse, before any work, targets that name posture ids ``robot`` does not have.
+
+    Raises:
+        QlabError: naming the first target (or measured transition) and the valid range.
+    """
+    n = robot.n_postures
+    for i, t in enumerate(targets.targets):
+        bad = [s for s in t.cycle if not 0 <= s < n]
+        if bad:
+            raise QlabError(
+                f"target {i} ({t.describe()}) names posture {bad[0]}, but robot {robot.name!r} has postures 0..{n - 1}"
+            )
+    for s, e, *_ in targets.transitions:
+        if not (0 <= s < n and 0 <= e < n):
+            raise QlabError(f"measured transition {s} -> {e}: robot {robot.name!r} has postures 0..{n - 1}")
+
+
+def _target_robot(targets: Targets, robot) -> RobotSpec:
+    """The robot to calibrate: the one given (a spec, a name or a path), else the targets file's by name."""
+    if isinstance(robot, RobotSpec):
+        spec = robot
+    else:
+        spec = load_robot(robot if robot is not None else targets.robot)
+    check_targets(targets, spec)
+    return spec
+
+
 def calibrate(
     targets: Targets,
     *,
+    robot: RobotSpec | str | None = None,
     budget: int = 30,
     design: int | None = None,
     seed: int = 0,
@@ -432,6 +461,8 @@ def calibrate(
 
     Args:
         targets: what to fit and to what (:func:`read_targets`).
+        robot: the robot to fit (a spec, a name or a robot.toml path); default the targets file's
+            robot by name. A user's robot named like a built-in one is fitted as itself.
         budget: model evaluations for the search (the design plus the local method).
         design: Latin-hypercube points (default: half the budget, at least the number of free
             parameters + 1).
@@ -453,7 +484,7 @@ def calibrate(
 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
         raise QlabError(f"budget must be an integer >= 2 evaluations, got {budget!r}")
-    robot = load_robot(targets.robot)
+    robot = _target_robot(targets, robot)
     terrain = load_terrain(targets.terrain)
     world_config = world_config or WorldConfig()
     free = targets.free
@@ -524,6 +555,7 @@ def calibrate(
         "format": RECORD_FORMAT,
         "format_version": RECORD_VERSION,
         "robot": robot.name,
+        "robot_sha256": robot.urdf_sha256,  # which robot was fitted (its URDF and robot.toml), not just its name
         "terrain": terrain.name,
         "targets_file": targets.path,
         "targets": [dataclasses.asdict(t) | {"label": t.describe()} for t in targets.targets],
@@ -579,17 +611,18 @@ def sensitivity(targets, robot, terrain, best: dict, *, world_config, pool, seed
     return rows
 
 
-def sensitivity_study(targets: Targets, record: dict, *, step: float = 0.2, workers: int = 2, seed: int = 0) -> dict:
+def sensitivity_study(
+    targets: Targets, record: dict, *, robot=None, step: float = 0.2, workers: int = 2, seed: int = 0
+) -> dict:
     """The sensitivity table around a record's fitted values, as its own JSON-able document.
 
     The same rows as ``calibrate(..., sensitivity_step=step)`` writes into a record, for a record
     fitted without them (the table is an analysis of the fitted model, not part of the fit).
     """
-    from qlab.robots import load_robot
     from qlab.sim.world import WorldConfig
     from qlab.terrains import load_terrain
 
-    robot, terrain = load_robot(targets.robot), load_terrain(targets.terrain)
+    robot, terrain = _target_robot(targets, robot), load_terrain(targets.terrain)
     world_config = WorldConfig(**record["world"]) if record.get("world") else WorldConfig()
     # a parameter the record did not fit is studied around its value in the robot's and terrain's files
     unfitted = [f.name for f in targets.free if f.name not in record["fitted"]]

@@ -204,3 +204,30 @@ def test_cli_help_and_bad_input(tmp_path):
         proc = run_cli("calibrate", "caterpillar", "--targets", TARGETS, "--step", step)
         assert_one_line_error(proc)
         assert "--step" in proc.stderr
+
+
+def test_calibrate_fits_the_robot_it_was_given_and_checks_postures_first(tmp_path, user_robot_dir):
+    """A user's robot named like a built-in one is calibrated as itself; its posture ids are checked up front."""
+    mine = tmp_path / "caterpillar"
+    mine.mkdir()
+    for f in user_robot_dir.iterdir():
+        (mine / f.name).write_bytes(f.read_bytes())
+    toml = mine / "robot.toml"
+    toml.write_text(toml.read_text().replace('name = "inchworm"', 'name = "caterpillar"'))
+    spec = load_robot(toml)
+    assert spec.name == "caterpillar" and spec.n_postures == 9
+    wrong = tmp_path / "paper.toml"  # the built-in caterpillar's target: postures the user's robot lacks
+    wrong.write_text(
+        'robot = "caterpillar"\n[[free]]\nname = "servo.dead_band_deg"\nlow = 0.0\nhigh = 2.0\n'
+        '[[target]]\nkind = "cycle_speed"\ncycle = [2, 14, 20]\nvalue = 4.3\n'
+    )
+    proc = run_cli("calibrate", toml, "--targets", wrong, "--budget", "2", "--out", tmp_path / "c.json")
+    assert_one_line_error(proc)
+    assert "posture 14" in proc.stderr and "0..8" in proc.stderr
+    assert not (tmp_path / "c.json").exists()
+    with pytest.raises(QlabError, match="posture 14"):
+        C.calibrate(C.read_targets(wrong), robot=spec, budget=2, design=1, workers=1)
+    right = tmp_path / "mine.toml"
+    right.write_text(wrong.read_text().replace("[2, 14, 20]", "[0, 8]"))
+    rec = C.calibrate(C.read_targets(right), robot=spec, budget=2, design=1, workers=1, sensitivity_step=0.0)
+    assert rec["robot_sha256"] == spec.urdf_sha256 != load_robot("caterpillar").urdf_sha256

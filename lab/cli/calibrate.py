@@ -125,10 +125,13 @@ def run(args) -> int:
         raise QlabError("--free is for CSV targets; a targets TOML declares its own [[free]] parameters")
     if targets.robot not in (robot.name, str(args.robot)):
         raise QlabError(f"{args.targets.name} is for robot {targets.robot!r}, not {robot.name!r}")
+    from qlab.calibration import check_targets
+
+    check_targets(targets, robot)  # posture ids the robot does not have: refused before any work
     if not args.out.parent.is_dir():
         raise QlabError(f"--out: folder {args.out.parent} does not exist")
     if args.sensitivity_of is not None:
-        return _sensitivity_only(args, targets)
+        return _sensitivity_only(args, targets, robot)
     bar = tqdm(total=args.budget, desc="calibrate", unit="eval", file=sys.stderr)
 
     def progress(n: int, best: float) -> None:
@@ -138,6 +141,7 @@ def run(args) -> int:
     try:
         record = calibrate(
             targets,
+            robot=robot,
             budget=args.budget,
             design=args.design,
             seed=args.seed,
@@ -168,7 +172,7 @@ def run(args) -> int:
     return 0
 
 
-def _sensitivity_only(args, targets) -> int:
+def _sensitivity_only(args, targets, robot) -> int:
     from qlab.calibration import sensitivity_study, write_record
 
     try:
@@ -177,7 +181,7 @@ def _sensitivity_only(args, targets) -> int:
     except (OSError, ValueError, KeyError):
         raise QlabError(f"--sensitivity-of: {args.sensitivity_of} is not a calibration record") from None
     print(f"sensitivity of {len(targets.free)} parameters around {args.sensitivity_of.name}", file=sys.stderr)
-    doc = sensitivity_study(targets, record, step=args.step, workers=args.workers, seed=args.seed)
+    doc = sensitivity_study(targets, record, robot=robot, step=args.step, workers=args.workers, seed=args.seed)
     write_record(doc, args.out)
     if args.json:
         print(json.dumps(doc["rows"]))

@@ -12,10 +12,10 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-
 from qlab.errors import QlabError
 from qlab.formats import h5io, reward_db
 from qlab.formats.catalog import find_database
+
 from tests.conftest import assert_one_line_error, run_cli
 
 
