@@ -44,11 +44,11 @@ import json
 import math
 import time
 import tomllib
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from qlab.errors import QlabError
+from qlab.measure.pools import worker_pool
 from qlab.robots import RobotSpec, load_robot
 from qlab.terrains import Terrain, load_terrain
 from qlab.units import direction_deg, wrap_deg
@@ -326,7 +326,7 @@ def _map(jobs, workers: int, pool=None):
         return list(pool.map(_run_walk, jobs))
     if workers <= 1 or len(jobs) <= 1:
         return [_run_walk(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as ex:
+    with worker_pool(workers) as ex:
         return list(ex.map(_run_walk, jobs))
 
 
@@ -506,7 +506,7 @@ def calibrate(
         u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
         return {f.name: float(v) for f, v in zip(free, lo + u * (hi - lo), strict=True)}
 
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    with worker_pool(workers) as pool:
 
         def loss(u, phase: str) -> float:
             if len(history) >= budget:
@@ -629,7 +629,7 @@ def sensitivity_study(
     values = dict(record["fitted"]) | current_values(robot, terrain, unfitted)
     best = {"values": values, "best_mm_per_step": record.get("best_mm_per_step")}
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    with worker_pool(workers) as pool:
         rows = sensitivity(targets, robot, terrain, best, world_config=world_config, pool=pool, seed=seed, step=step)
     return {
         "format": "qlab-calibration-sensitivity",

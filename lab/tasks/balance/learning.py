@@ -15,7 +15,6 @@ many runs or workers there are.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -229,11 +228,12 @@ def run_many(
             if task is not None:
                 task.close()
         return out
-    ctx = mp.get_context("spawn")
+    from qlab.measure.pools import worker_pool
+
     jobs = [(cfg, sd, record_test) for cfg, sd in zip(configs, seeds, strict=True)]
     out = [None] * len(jobs)
-    with ctx.Pool(min(workers, len(jobs))) as pool:
-        for i, res in enumerate(pool.imap(_worker, jobs)):
+    with worker_pool(min(workers, len(jobs))) as pool:  # workers die with the command, Ctrl-C included
+        for i, res in enumerate(pool.map(_worker, jobs)):
             out[i] = res
             if progress:
                 progress(jobs[i][0].trials + jobs[i][0].test_trials)
