@@ -97,3 +97,41 @@ def _state(pid: int) -> bytes:
 
 
 assert REPO  # the tests run the checkout's qlab
+
+
+@pytest.mark.parametrize("verb", ["adaptive", "calibrate"])
+def test_sigterm_is_an_interrupt_with_one_line(tmp_path, verb):
+    """SIGTERM stops any verb as Ctrl-C does: 'qlab: interrupted', exit status 130, no traceback."""
+    args = (
+        [
+            "build",
+            "caterpillar",
+            "--adaptive",
+            "--tolerance",
+            "0.1",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ]
+        if verb == "adaptive"
+        else [*COMMANDS["calibrate"], "--out", str(tmp_path / "c.json")]
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "qlab.cli", *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_descendants(proc.pid)) < 2 and proc.poll() is None:
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = err.decode()
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text and text.strip().splitlines()[-1] == "qlab: interrupted"
