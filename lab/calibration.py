@@ -434,6 +434,18 @@ def check_targets(targets: Targets, robot: RobotSpec) -> None:
             raise QlabError(f"measured transition {s} -> {e}: robot {robot.name!r} has postures 0..{n - 1}")
 
 
+def check_ranges(targets: Targets, robot: RobotSpec, terrain: Terrain) -> None:
+    """Refuse, before any work, a free range whose ends the robot's or terrain's model does not accept."""
+    for f in targets.free:
+        for end in (f.low, f.high):
+            try:
+                with_parameters(robot, terrain, {f.name: end})
+            except (QlabError, ValueError, TypeError) as exc:
+                raise QlabError(
+                    f"free parameter {f.name} range {f.low:g}..{f.high:g}: {end:g} is refused ({exc})"
+                ) from None
+
+
 def _target_robot(targets: Targets, robot) -> RobotSpec:
     """The robot to calibrate: the one given (a spec, a name or a path), else the targets file's by name."""
     if isinstance(robot, RobotSpec):
@@ -486,6 +498,7 @@ def calibrate(
         raise QlabError(f"budget must be an integer >= 2 evaluations, got {budget!r}")
     robot = _target_robot(targets, robot)
     terrain = load_terrain(targets.terrain)
+    check_ranges(targets, robot, terrain)
     world_config = world_config or WorldConfig()
     free = targets.free
     d = len(free)

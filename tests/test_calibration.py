@@ -231,3 +231,17 @@ def test_calibrate_fits_the_robot_it_was_given_and_checks_postures_first(tmp_pat
     right.write_text(wrong.read_text().replace("[2, 14, 20]", "[0, 8]"))
     rec = C.calibrate(C.read_targets(right), robot=spec, budget=2, design=1, workers=1, sensitivity_step=0.0)
     assert rec["robot_sha256"] == spec.urdf_sha256 != load_robot("caterpillar").urdf_sha256
+
+
+def test_a_range_the_model_refuses_is_refused_before_any_work(tmp_path):
+    bad = tmp_path / "neg.toml"
+    bad.write_text(
+        'robot = "caterpillar"\n[[free]]\nname = "servo.dead_band_deg"\nlow = -5.0\nhigh = 2.0\n'
+        '[[target]]\nkind = "cycle_speed"\ncycle = [2, 14, 20]\nvalue = 4.3\n'
+    )
+    proc = run_cli(
+        "calibrate", "caterpillar", "--targets", bad, "--budget", "4", "--out", tmp_path / "c.json", timeout=60
+    )
+    assert_one_line_error(proc)
+    assert "-5" in proc.stderr and "refused" in proc.stderr and not (tmp_path / "c.json").exists()
+    assert "calibrate:" not in proc.stderr  # no progress bar was started

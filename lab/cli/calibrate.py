@@ -125,9 +125,11 @@ def run(args) -> int:
         raise QlabError("--free is for CSV targets; a targets TOML declares its own [[free]] parameters")
     if targets.robot not in (robot.name, str(args.robot)):
         raise QlabError(f"{args.targets.name} is for robot {targets.robot!r}, not {robot.name!r}")
-    from qlab.calibration import check_targets
+    from qlab.calibration import check_ranges, check_targets
+    from qlab.terrains import load_terrain
 
     check_targets(targets, robot)  # posture ids the robot does not have: refused before any work
+    check_ranges(targets, robot, load_terrain(targets.terrain))  # and ranges its model does not accept
     if not args.out.parent.is_dir():
         raise QlabError(f"--out: folder {args.out.parent} does not exist")
     if args.sensitivity_of is not None:
