@@ -168,6 +168,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, suffix: str = ".
         raise QlabError(f"cannot write {path}: it is a folder")
     if not path.parent.is_dir():
         raise QlabError(f"cannot write {path}: folder {path.parent} does not exist")
+    clean_stale_temps(path)  # a writer of this target that died left its temp file: it goes now
     tmp = temp_path(path, suffix)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)

@@ -10,6 +10,8 @@ import argparse
 import hashlib
 import os
 import shutil
+import subprocess
+import sys
 
 import pytest
 from qlab.analysis.cli import build_parser as analyze_parser
@@ -167,3 +169,16 @@ def test_absurd_heading_is_refused(tmp_path):
     )
     assert_one_line_error(proc)
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_dead_writers_temp_file_goes_with_the_next_write(tmp_path):
+    from qlab.formats import h5io
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    target = tmp_path / "runs.h5"
+    stale = h5io.temp_path(target).with_name(f".runs.h5{h5io._TEMP_MARK}{int(dead.stdout)}.h5")
+    stale.write_bytes(b"half a file")
+    proc = run_cli("learn", "caterpillar-flat", "--steps", "1000", "--runs", "1", "--out", target)
+    assert proc.returncode == 0, proc.stderr
+    assert target.is_file() and not stale.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.h5"]
