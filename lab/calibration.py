@@ -681,12 +681,14 @@ def _jsonable(v):
 
 
 def write_record(record: dict, path: str | Path) -> Path:
-    """Write a record as JSON (atomically: a temporary file renamed into place); NaN is written as null."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(record), indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
-    return path
+    """Write a record as JSON, published atomically by the formats layer; NaN is written as null.
+
+    A full or read-only disk is a one-line error and leaves no temporary file.
+    """
+    from qlab.formats.h5io import write_bytes_atomic
+
+    data = (json.dumps(_jsonable(record), indent=1, allow_nan=False) + "\n").encode()
+    return write_bytes_atomic(Path(path), data, suffix=".json")
 
 
 HELD_OUT_FILE = "held_out.json"

@@ -197,6 +197,19 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, suffix: str = ".
     return path
 
 
+def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
+    """Publish a compressed ``.npz`` of ``arrays`` at ``path`` the way every qlab file is published.
+
+    Composed in memory, then :func:`write_bytes_atomic` (temp file, fsync, rename, fsync of the
+    folder); a full or read-only disk is a one-line :class:`QlabError`.
+    """
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return write_bytes_atomic(path, buf.getvalue(), suffix=".npz")
+
+
 def atomic_write(path: str | os.PathLike, compose: Callable[[h5py.File], None]) -> Path:
     """Compose an HDF5 file in memory with ``compose(f)`` and publish it atomically at ``path``.
 

@@ -162,25 +162,19 @@ class LampDatabase:
         return i
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the database as one .npz file, atomically (temp file + rename)."""
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
-        try:
-            np.savez_compressed(
-                tmp,
-                format=np.array(DB_FORMAT),
-                format_version=np.array(DB_FORMAT_VERSION),
-                next_posture=self.next_posture,
-                angles_after=self.angles_after,
-                configs=self.configs,
-                readings=self.readings,
-                meta=np.array(json.dumps(self.meta)),
-            )
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-        return path
+        """Write the database as one .npz file, published atomically by the formats layer."""
+        from qlab.formats.h5io import write_npz_atomic
+
+        arrays = {
+            "format": np.array(DB_FORMAT),
+            "format_version": np.array(DB_FORMAT_VERSION),
+            "next_posture": self.next_posture,
+            "angles_after": self.angles_after,
+            "configs": self.configs,
+            "readings": self.readings,
+            "meta": np.array(json.dumps(self.meta)),
+        }
+        return write_npz_atomic(path, arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LampDatabase:

@@ -401,7 +401,6 @@ def sweep(
 def save_q_tables(q_tables: dict, path, meta: dict | None = None):
     """Write {"person": Q, "light": Q} as one .npz (atomically); returns the path."""
     import json
-    import os
     from pathlib import Path
 
     path = Path(path)
@@ -409,14 +408,10 @@ def save_q_tables(q_tables: dict, path, meta: dict | None = None):
         _behaviour(k)
         if np.shape(q) != (N_STATES, N_ACTIONS):
             raise QlabError(f"Q table of {k!r} has shape {np.shape(q)}, expected {(N_STATES, N_ACTIONS)}")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
-    try:
-        np.savez_compressed(tmp, format=np.array("qlab-lamp-q"), meta=np.array(json.dumps(meta or {})), **q_tables)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    from qlab.formats.h5io import write_npz_atomic
+
+    arrays = {"format": np.array("qlab-lamp-q"), "meta": np.array(json.dumps(meta or {})), **q_tables}
+    return write_npz_atomic(path, arrays)
 
 
 def load_q_tables(path) -> dict:
