@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+import numpy as np
 from qlab.cli import args as A
 from qlab.errors import QlabError
 from qlab.units import bearing_deg
@@ -87,5 +88,11 @@ def run(args) -> int:
         return 0
     print(f"wrote      {path}: reward {args.name!r} = {extra.source}")
     print(f"aimed at   {rule['aimed_deg']:g} deg; {extra.description}")
-    print(f"verified   ok ({len(report.checks)} checks); learn it with: qlab learn {path} --reward {args.name}")
+    if db.complete and np.isfinite(extra.values).all():
+        print(f"verified   ok ({len(report.checks)} checks); learn it with: qlab learn {path} --reward {args.name}")
+    else:  # learn refuses a table with unmeasured transitions; say so instead of suggesting it
+        print(
+            f"verified   ok ({len(report.checks)} checks); not every transition is measured (an adaptive or "
+            "unfinished build), so it cannot be learned on: build it in full with qlab build"
+        )
     return 0

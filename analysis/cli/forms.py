@@ -79,10 +79,16 @@ def _file_format(path: Path) -> str:
     if not path.is_file():
         raise QlabError(f"{path}: no such file")
     try:
+        is_hdf5 = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise QlabError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    if not is_hdf5:
+        raise QlabError(f"{path}: not an HDF5 file, so not a reward database or learning results")
+    try:
         with h5py.File(path, "r") as f:
             return str(f.attrs.get("format", ""))
-    except OSError as exc:
-        raise QlabError(f"{path}: not an HDF5 file ({exc})") from None
+    except OSError as exc:  # the same words as every other reader
+        raise QlabError(f"{path}: damaged or truncated HDF5 file: {' '.join(str(exc).split())[:120]}") from None
 
 
 def _parse_form(text: str) -> tuple[int, ...]:
