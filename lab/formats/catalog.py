@@ -67,7 +67,7 @@ def list_databases(*, db_dir: str | os.PathLike | None = None) -> list[tuple[str
         ("shipped", shipped_dir()),
     ):
         if folder is not None and folder.is_dir():
-            out += [(where, p.stem) for p in sorted(folder.glob("*.h5"))]
+            out += [(where, p.stem) for p in sorted(folder.glob("*.h5")) if p.is_file()]  # no FIFOs or folders
     return out
 
 

@@ -182,3 +182,11 @@ def test_a_dead_writers_temp_file_goes_with_the_next_write(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert target.is_file() and not stale.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.h5"]
+
+
+def test_known_names_are_files_only(tmp_path):
+    os.mkfifo(tmp_path / "pipe.h5")
+    (tmp_path / "folder.h5").mkdir()
+    proc = run_cli("show", "nothing", "--db-dir", tmp_path)
+    assert_one_line_error(proc)
+    assert "pipe" not in proc.stderr and "folder" not in proc.stderr
