@@ -84,6 +84,9 @@ _MARKERS = {
 }
 
 
+PILE_MODELS = ("point", "patch", "patch-explicit", "off")
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Every physics and measurement setting of a world (part of a database's provenance)."""
@@ -111,11 +114,18 @@ class WorldConfig:
     min_link_mass: float = 1e-4  # kg, a lighter link makes the solver's numbers meaningless: every transition fails
     max_mass_ratio: float = 1e4  # heaviest / lightest link beyond this is flagged the same way
     torque_floor: float = 0.02  # fraction of the stall torque the torque-speed curve never falls below
+    # carpet contact model (only where the surface has a pile): "point" = a bristle per contact point
+    # (:class:`_Pile`, the calibrated model); "patch" / "patch-explicit" = one bristle per link contact
+    # patch (:class:`_PatchPile`, implicit / explicit damper); "off" = Bullet's rigid Coulomb friction.
+    # Left out of to_dict() at its default, so provenance and fingerprints of "point" builds are unchanged.
+    pile_model: str = "point"
 
     def __post_init__(self):
+        if self.pile_model not in PILE_MODELS:
+            raise QlabError(f"world config pile_model must be one of {', '.join(PILE_MODELS)}, got {self.pile_model!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool):
+            if isinstance(v, bool) or f.name == "pile_model":
                 continue
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise QlabError(f"world config {f.name} must be a finite number >= 0, got {v!r}")
@@ -125,8 +135,11 @@ class WorldConfig:
             raise QlabError("world config solver_iterations, check_every and rest_checks must be >= 1")
 
     def to_dict(self) -> dict:
-        """Plain dict (JSON-able) of every setting."""
-        return asdict(self)
+        """Plain dict (JSON-able) of every setting (``pile_model`` only when it is not the default)."""
+        d = asdict(self)
+        if d["pile_model"] == "point":
+            del d["pile_model"]
+        return d
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,6 +264,118 @@ class _Pile:
             apply_force(self.body, link, (fx, fy, 0.0), (px, py, pz), pybullet.WORLD_FRAME, physicsClientId=self.cid)
             new.setdefault(link, []).append([ax, ay, px, py])
         self.anchors = new
+
+
+class _PatchPile:
+    """One tangential bristle per link contact patch (``WorldConfig.pile_model = "patch"``).
+
+    Candidate for a step-independent carpet (docs: "Numbers that do not depend on the step size").
+    Per link in contact, instead of per contact point:
+
+    - the normal load is the link's total solver normal force ``N`` (the per-point split of
+      coplanar contacts is statically indeterminate and flickers with the solver; the total is not),
+      and the force acts at the N-weighted centre of the patch, capped at ``mu N``;
+    - the bristle deflection ``d`` is a state integrated from the link's own velocity at that centre
+      (``d += h v``), so it moves only when link material moves, not when the load shifts inside
+      the patch; beyond ``mu N / k`` it is held at the cap (slip);
+    - spring and damper are ``PATCH_POINTS`` times the per-point values (a box flat on the carpet
+      has four manifold points, so a link resting flat keeps today's stiffness);
+    - the bristle is forgotten only after the link has been unloaded for ``OFF_TIME`` seconds of
+      simulated time, so the rate of anchor resets does not scale with 1 / h;
+    - damper: ``implicit=True`` integrates spring and damper by backward Euler for the link's own
+      mass with a predicted free velocity ``u = v_n + (v_n - v_(n-1) - h F_(n-1) / m)`` (the other
+      forces' share of the last velocity change carried forward, so a steady slide balances at
+      ``c v = F_other``); ``implicit=False`` is the explicit ``-k d - c v``.
+    """
+
+    PATCH_POINTS = 4.0
+    OFF_TIME = 0.008  # s
+
+    def __init__(self, client, body, plane, k, c, mu, dt, *, masses, implicit=True):
+        self.cid = client._client
+        self.body, self.plane = body, plane
+        self.k, self.c = k * self.PATCH_POINTS, c * self.PATCH_POINTS
+        self.mu, self.dt = mu, dt
+        self.masses = [float(m) for m in masses]  # index link + 1
+        self.implicit = implicit
+        self.state: dict[int, list[float]] = {}  # link -> [dx, dy, off_s, vx, vy, fx, fy, fresh]
+        self.max_depth = 0.0
+
+    def reset(self) -> None:
+        """Forget every bristle (the robot was moved by hand)."""
+        self.state = {}
+
+    def apply(self) -> None:
+        """Read this step's contacts and apply one bristle force per loaded link for the next step."""
+        cid, body = self.cid, self.body
+        pts = pybullet.getContactPoints(body, self.plane, physicsClientId=cid)
+        k, c, mu, h = self.k, self.c, self.mu, self.dt
+        patches: dict[int, list[float]] = {}
+        for p in pts:
+            if -p[8] > self.max_depth:
+                self.max_depth = -p[8]
+            n = p[9]
+            if n <= 0.0:
+                continue
+            x, y, z = p[5]
+            acc = patches.get(p[3])
+            if acc is None:
+                patches[p[3]] = [n, n * x, n * y, n * z]
+            else:
+                acc[0] += n
+                acc[1] += n * x
+                acc[2] += n * y
+                acc[3] += n * z
+        state = self.state
+        for link in list(state):
+            if link not in patches:
+                st = state[link]
+                st[2] += h
+                st[7] = 1.0  # no velocity history across an unloaded step
+                if st[2] >= self.OFF_TIME - 1e-12:
+                    del state[link]
+        if not patches:
+            return
+        links = [i for i in patches if i >= 0]
+        ls = pybullet.getLinkStates(body, links, computeLinkVelocity=1, physicsClientId=cid) if links else ()
+        kin = {i: (s[0], s[6], s[7]) for i, s in zip(links, ls, strict=True)}
+        if -1 in patches:
+            pos = pybullet.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
+            lin, ang = pybullet.getBaseVelocity(body, physicsClientId=cid)
+            kin[-1] = (pos, lin, ang)
+        apply_force = pybullet.applyExternalForce
+        for link, (n, sx, sy, sz) in patches.items():
+            px, py, pz = sx / n, sy / n, sz / n
+            com, lin, ang = kin[link]
+            rx, ry, rz = px - com[0], py - com[1], pz - com[2]
+            vx = lin[0] + ang[1] * rz - ang[2] * ry
+            vy = lin[1] + ang[2] * rx - ang[0] * rz
+            st = state.get(link)
+            if st is None:
+                st = state[link] = [0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 1.0]
+            dx, dy = st[0] + h * vx, st[1] + h * vy
+            cap = mu * n
+            spring = k * math.hypot(dx, dy)
+            if spring > cap:  # slip: the bristle holds exactly the cap
+                f = cap / spring
+                dx, dy = dx * f, dy * f
+            if self.implicit:
+                m = self.masses[link + 1]
+                if st[7]:
+                    ux, uy = vx, vy
+                else:
+                    ux = 2.0 * vx - st[3] - h * st[5] / m
+                    uy = 2.0 * vy - st[4] - h * st[6] / m
+                ch = c + k * h
+                den = 1.0 + h * ch / m
+                fx, fy = -(k * dx + ch * ux) / den, -(k * dy + ch * uy) / den
+            else:
+                fx, fy = -k * dx - c * vx, -k * dy - c * vy
+            mag = math.hypot(fx, fy)
+            if mag > cap:
+                fx, fy = fx * cap / mag, fy * cap / mag
+            apply_force(body, link, (fx, fy, 0.0), (px, py, pz), pybullet.WORLD_FRAME, physicsClientId=cid)
+            st[:] = [dx, dy, 0.0, vx, vy, fx, fy, 0.0]
 
 
 class World:
@@ -382,11 +507,14 @@ class World:
         kw = {}
         if s.contact_stiffness > 0:
             kw = {"contactStiffness": s.contact_stiffness, "contactDamping": s.contact_damping}
-        if s.pile_stiffness > 0:
+        model = self.config.pile_model
+        if s.pile_stiffness > 0 and model != "off":
             # the pile carries the tangential force; Bullet's own (rigid) friction is off
-            self._pile = _Pile(
-                self._client, self.body, self.plane, s.pile_stiffness, s.pile_damping, mu, self.config.time_step
-            )
+            args = (self._client, self.body, self.plane, s.pile_stiffness, s.pile_damping, mu, self.config.time_step)
+            if model == "point":
+                self._pile = _Pile(*args)
+            else:
+                self._pile = _PatchPile(*args, masses=self.link_masses, implicit=model == "patch")
         self._client.changeDynamics(
             self.plane,
             -1,
