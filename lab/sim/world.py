@@ -84,7 +84,7 @@ _MARKERS = {
 }
 
 
-PILE_MODELS = ("point", "patch", "patch-explicit", "off")
+PILE_MODELS = ("point", "patch", "patch-implicit", "patch-explicit", "off")
 
 
 @dataclass(frozen=True)
@@ -282,22 +282,23 @@ class _PatchPile:
       has four manifold points, so a link resting flat keeps today's stiffness);
     - the bristle is forgotten only after the link has been unloaded for ``OFF_TIME`` seconds of
       simulated time, so the rate of anchor resets does not scale with 1 / h;
-    - damper: ``implicit=True`` integrates spring and damper by backward Euler for the link's own
-      mass with a predicted free velocity ``u = v_n + (v_n - v_(n-1) - h F_(n-1) / m)`` (the other
-      forces' share of the last velocity change carried forward, so a steady slide balances at
-      ``c v = F_other``); ``implicit=False`` is the explicit ``-k d - c v``.
+    - damper ``"predict"``: spring and damper by backward Euler for the link's own mass with a
+      predicted free velocity ``u = v_n + (v_n - v_(n-1) - h F_(n-1) / m)`` (the other forces' share
+      of the last velocity change carried forward, so a steady slide balances at ``c v = F_other``);
+      ``"implicit"``: the same with ``u = v_n``; ``"explicit"``: ``-k d - c v``.
     """
 
     PATCH_POINTS = 4.0
     OFF_TIME = 0.008  # s
 
-    def __init__(self, client, body, plane, k, c, mu, dt, *, masses, implicit=True):
+    def __init__(self, client, body, plane, k, c, mu, dt, *, masses, damper="predict"):
         self.cid = client._client
         self.body, self.plane = body, plane
         self.k, self.c = k * self.PATCH_POINTS, c * self.PATCH_POINTS
         self.mu, self.dt = mu, dt
         self.masses = [float(m) for m in masses]  # index link + 1
-        self.implicit = implicit
+        self.implicit = damper != "explicit"
+        self.predict = damper == "predict"
         self.state: dict[int, list[float]] = {}  # link -> [dx, dy, off_s, vx, vy, fx, fy, fresh]
         self.max_depth = 0.0
 
@@ -361,7 +362,7 @@ class _PatchPile:
                 dx, dy = dx * f, dy * f
             if self.implicit:
                 m = self.masses[link + 1]
-                if st[7]:
+                if st[7] or not self.predict:
                     ux, uy = vx, vy
                 else:
                     ux = 2.0 * vx - st[3] - h * st[5] / m
@@ -514,7 +515,8 @@ class World:
             if model == "point":
                 self._pile = _Pile(*args)
             else:
-                self._pile = _PatchPile(*args, masses=self.link_masses, implicit=model == "patch")
+                damper = {"patch": "predict", "patch-implicit": "implicit", "patch-explicit": "explicit"}[model]
+                self._pile = _PatchPile(*args, masses=self.link_masses, damper=damper)
         self._client.changeDynamics(
             self.plane,
             -1,
