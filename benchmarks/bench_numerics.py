@@ -1,6 +1,6 @@
 """Step-size / solver convergence harness for the carpet contact models.
 
-Runs the database builder's own walk executor (:func:`qlab.build.builder.run_walk`, i.e.
+Runs the database builder's own walk executor (:func:`qlab.measure.builder.run_walk`, i.e.
 ``_execute_walk``: settle, failure handling, rebase policy, rig perturbation of the session) on
 
 - the first N transitions of repeat 0's Euler tour (the shipped database's repeat 0 walk), and
@@ -109,7 +109,7 @@ def world_settings(rate: int, iterations: int, scale_gain: bool) -> dict:
 
 
 def run_setting(model: str, rate: int, iterations: int, n: int, cycles, reps: int, scale_gain: bool, session: int):
-    from qlab.build.builder import BuildConfig, make_plan, repeat_tour, run_walk
+    from qlab.measure.builder import BuildConfig, make_plan, repeat_tour, run_walk
 
     world = world_settings(rate, iterations, scale_gain)
     if model != "point":
@@ -179,7 +179,10 @@ def report(store: Path, db, top_names, only_model=None):
         r = json.loads(p.read_text())
         runs[p.stem] = r
     sd = db.std["dx"]
-    models = sorted({r["model"] for r in runs.values()}, key=lambda m: ["point", "off", "patch"].index(m) if m in ["point", "off", "patch"] else 9)
+    models = sorted(
+        {r["model"] for r in runs.values()},
+        key=lambda m: ["point", "off", "patch"].index(m) if m in ["point", "off", "patch"] else 9,
+    )
     if only_model:
         models = [m for m in models if m in only_model]
     for model in models:
@@ -189,18 +192,24 @@ def report(store: Path, db, top_names, only_model=None):
         names = [n for n in top_names if all(n in r["cycles"] for r in mine.values())]
         print(f"\n=== model {model}: absolute values (session 0) ===")
         print("cycles: " + ", ".join(f"c{i}={n}" for i, n in enumerate(names)))
-        print(f"{'setting':>10} {'cpu/tr ms':>9} {'steps/tr':>8} {'walk fails':>10} " + " ".join(f"{'c%d' % i:>6}" for i in range(len(names))))
+        print(
+            f"{'setting':>10} {'cpu/tr ms':>9} {'steps/tr':>8} {'walk fails':>10} "
+            + " ".join(f"{f'c{i}':>6}" for i in range(len(names)))
+        )
         order = sorted(mine.values(), key=lambda r: (r["rate"], r["iterations"]))
         for r in order:
             w = r["walk"]
             cpu = 1000 * w["cpu"] / len(w["dx"])
-            fails = int(sum(1 for f, x in zip(w["flags"], w["dx"]) if not math.isfinite(x)))
+            fails = int(sum(1 for f, x in zip(w["flags"], w["dx"], strict=False) if not math.isfinite(x)))
             print(
                 f"{r['rate']:>5}x{r['iterations']:<4} {cpu:9.1f} {np.mean(w['steps']):8.1f} {fails:10d} "
                 + " ".join(f"{r['cycles'][n]['mean_dx']:6.2f}" for n in names)
             )
         print(f"--- model {model}: refinements (b vs a) ---")
-        print(f"{'a':>10} -> {'b':<10} {'med|d|/sd':>9} {'w2se':>5} {'max|cyc|%':>9}  " + " ".join(f"{'c%d' % i:>6}" for i in range(len(names))))
+        print(
+            f"{'a':>10} -> {'b':<10} {'med|d|/sd':>9} {'w2se':>5} {'max|cyc|%':>9}  "
+            + " ".join(f"{f'c{i}':>6}" for i in range(len(names)))
+        )
         pairs = []
         byset = {(r["rate"], r["iterations"]): r for r in order}
         for (ra, ia), a in byset.items():
@@ -215,7 +224,7 @@ def report(store: Path, db, top_names, only_model=None):
                 if kind:
                     pairs.append((kind, a, b))
         finest = max(byset)
-        for (rf, itf) in [finest]:
+        for _rf, _itf in [finest]:
             for s, a in byset.items():
                 if s != finest and not any(p[1] is a and p[2] is byset[finest] for p in pairs):
                     pairs.append(("vs finest", a, byset[finest]))
@@ -226,9 +235,11 @@ def report(store: Path, db, top_names, only_model=None):
             if kind == "h/2,2it*":
                 top = [n for n in names[: len(top_names) - 0] if n in TOP_ONLY]
                 mxt = max(abs(m["cycles"][n]) for n in top) if top else math.nan
-                ok = f"  criterion {'PASS' if m['median_sd'] <= 0.25 and mxt <= 2.5 else 'fail'} (top-10 max {mxt:.1f} %)"
+                verdict = "PASS" if m["median_sd"] <= 0.25 and mxt <= 2.5 else "fail"
+                ok = f"  criterion {verdict} (top-10 max {mxt:.1f} %)"
             print(
-                f"{a['rate']:>5}x{a['iterations']:<4} -> {b['rate']:>5}x{b['iterations']:<4} {m['median_sd']:9.2f} {m['w2se']:5.2f} {mx:9.1f}  "
+                f"{a['rate']:>5}x{a['iterations']:<4} -> {b['rate']:>5}x{b['iterations']:<4} "
+                f"{m['median_sd']:9.2f} {m['w2se']:5.2f} {mx:9.1f}  "
                 + fmt_cycles(m["cycles"], names)
                 + f"  [{kind}]{ok}"
             )
@@ -239,15 +250,21 @@ TOP_ONLY: set[str] = set()
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="point", help="WorldConfig.pile_model: point (today), patch, patch-explicit, off (rigid)")
+    ap.add_argument(
+        "--model", default="point", help="WorldConfig.pile_model: point (today), patch, patch-explicit, off (rigid)"
+    )
     ap.add_argument("--settings", default="480x100", help="comma list of RATExITERATIONS, e.g. 480x100,960x200")
     ap.add_argument("--transitions", type=int, default=250, help="transitions of repeat 0's tour (default 250)")
     ap.add_argument("--reps", type=int, default=20, help="repetitions of each cycle (the first is discarded)")
-    ap.add_argument("--top", type=int, default=10, help="best simple cycles of the database to execute (plus 14-20, 2-14-20)")
+    ap.add_argument(
+        "--top", type=int, default=10, help="best simple cycles of the database to execute (plus 14-20, 2-14-20)"
+    )
     ap.add_argument("--no-cycles", action="store_true", help="only the tour walk")
     ap.add_argument("--session", type=int, default=0, help="rig session (repeat index for the perturbation)")
     ap.add_argument("--no-scale-gain", dest="scale_gain", action="store_false", help="keep position_gain per step")
-    ap.add_argument("--out", type=Path, default=None, help="folder for the stored runs (JSON); runs stored there are reused")
+    ap.add_argument(
+        "--out", type=Path, default=None, help="folder for the stored runs (JSON); runs stored there are reused"
+    )
     ap.add_argument("--report", action="store_true", help="print the tables of every run stored in --out")
     ap.add_argument("--force", action="store_true", help="run again even if stored")
     args = ap.parse_args(argv)
@@ -263,7 +280,10 @@ def main(argv=None) -> int:
     if args.report:
         if args.out is None:
             ap.error("--report needs --out")
-        print("database 16-session mean dx of the cycles: " + ", ".join(f"{n}={db_means.get(n, math.nan):.2f}" for n in names))
+        print(
+            "database 16-session mean dx of the cycles: "
+            + ", ".join(f"{n}={db_means.get(n, math.nan):.2f}" for n in names)
+        )
         report(args.out, db, names)
         return 0
     if args.out:
@@ -277,7 +297,14 @@ def main(argv=None) -> int:
             continue
         t = time.time()
         res = run_setting(
-            args.model, rate, it, args.transitions, [] if args.no_cycles else cycles, args.reps, args.scale_gain, args.session
+            args.model,
+            rate,
+            it,
+            args.transitions,
+            [] if args.no_cycles else cycles,
+            args.reps,
+            args.scale_gain,
+            args.session,
         )
         w = res["walk"]
         line = f"{name}: {len(w['dx'])} transitions, {np.mean(w['steps']):.1f} steps/tr, cpu {w['cpu']:.1f} s"
