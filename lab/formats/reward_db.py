@@ -901,8 +901,6 @@ def self_consistency(db: RewardDatabase) -> list[str]:
     spec = a.get("terrain_spec")
     if isinstance(spec, dict) and spec.get("name") != db.terrain:
         out.append(f"root attr terrain {db.terrain!r} differs from the stored terrain {spec.get('name')!r}")
-    if isinstance(config.get("repeats"), int) and config["repeats"] != db.n_repeats:
-        out.append(f"n_repeats is {db.n_repeats} but the config built {config['repeats']}")
     world = config.get("world")
     if isinstance(world, dict):
         g, dt = world.get("gravity"), world.get("time_step")

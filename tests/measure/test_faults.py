@@ -212,7 +212,7 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
 PUBLISH_SCRIPT = """
 import os, signal, sys
 sys.path.insert(0, {repo!r})
-from tests.build.test_faults import CREATED, fake_unit
+from tests.measure.test_faults import CREATED, fake_unit
 from qlab.measure.builder import BuildConfig, Checkpoint, build
 from qlab.formats import h5io
 mode = sys.argv[1]
@@ -732,7 +732,7 @@ def test_replay_bounds_a_stored_absurd_time_step(tiny_db, tmp_path):
 def test_absurd_numbers_are_refused_before_any_work(tiny_db, tmp_path, toml, capsys):
     out = tmp_path / "never"
     build_cases = {
-        ("--seed", str(2**70)): "seed must be an integer in 0..2**63-1",
+        ("--seed", str(2**70)): "--seed: must be at most 9,223,372,036,854,775,807",
         ("--repeats", "0"): "repeats must be an integer in 1..10000",
         ("--repeats", "100000"): "repeats must be an integer in 1..10000",
         ("--segment-length", "0"): "segment_length must be an integer",

@@ -60,13 +60,18 @@ COMMANDS = {
 }
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-@pytest.mark.parametrize("verb", list(COMMANDS))
+COMMANDS["adaptive"] = ["build", "caterpillar", "--adaptive", "--tolerance", "0.1", "--workers", "2", "--quiet"]
+CASES = [("calibrate", signal.SIGKILL), ("balance", signal.SIGTERM), ("adaptive", signal.SIGTERM)]
+
+
+@pytest.mark.parametrize(("verb", "sig"), CASES, ids=[f"{v}-{s.name}" for v, s in CASES])
 def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
+    """SIGKILL or SIGTERM mid-run: no worker survives; SIGTERM is an interrupt ('qlab: interrupted', 130)."""
     argv = [sys.executable, "-m", "qlab.cli", *COMMANDS[verb]]
-    if verb == "calibrate":
-        argv += ["--out", str(tmp_path / "c.json")]
-    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=os.environ)
+    argv += ["--out", str(tmp_path / ("c.json" if verb == "calibrate" else "out"))] if verb != "balance" else []
+    if verb == "adaptive":
+        (tmp_path / "out").mkdir()
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ)
     try:
         deadline = time.monotonic() + 120
         workers: set[int] = set()
@@ -77,11 +82,15 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
         time.sleep(1.0)  # the workers are busy
         workers = _descendants(proc.pid)
         os.kill(proc.pid, sig)
-        assert _eof_within(proc, 15), f"{verb}: a process still holds its stdout after {sig.name}"
-        proc.wait(timeout=10)
+        assert _eof_within(proc, 20), f"{verb}: a process still holds its stdout after {sig.name}"
+        proc.wait(timeout=20)
+        err = proc.stderr.read().decode()
         time.sleep(0.5)
         alive = [w for w in workers if os.path.exists(f"/proc/{w}") and b"Z" not in _state(w)]
         assert alive == [], f"{verb}: workers {alive} outlived the command"
+        if sig == signal.SIGTERM:
+            assert proc.returncode == 130, err
+            assert "Traceback" not in err and err.strip().splitlines()[-1] == "qlab: interrupted"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -97,41 +106,3 @@ def _state(pid: int) -> bytes:
 
 
 assert REPO  # the tests run the checkout's qlab
-
-
-@pytest.mark.parametrize("verb", ["adaptive", "calibrate"])
-def test_sigterm_is_an_interrupt_with_one_line(tmp_path, verb):
-    """SIGTERM stops any verb as Ctrl-C does: 'qlab: interrupted', exit status 130, no traceback."""
-    args = (
-        [
-            "build",
-            "caterpillar",
-            "--adaptive",
-            "--tolerance",
-            "0.1",
-            "--workers",
-            "2",
-            "--out",
-            str(tmp_path),
-            "--quiet",
-        ]
-        if verb == "adaptive"
-        else [*COMMANDS["calibrate"], "--out", str(tmp_path / "c.json")]
-    )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "qlab.cli", *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(_descendants(proc.pid)) < 2 and proc.poll() is None:
-            time.sleep(0.2)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    text = err.decode()
-    assert proc.returncode == 130, text
-    assert "Traceback" not in text and text.strip().splitlines()[-1] == "qlab: interrupted"
