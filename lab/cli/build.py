@@ -21,7 +21,7 @@ examples:
   qlab build caterpillar --terrain flat,uphill,downhill --repeats 16 --workers 2
   qlab build --preset paper            # the databases the reproduce report uses
   qlab build caterpillar --repeats 4 --out my_databases --quiet --json
-  qlab build caterpillar --adaptive --tolerance 0.1 --out my_databases   # certified best gait, few executions
+  qlab build caterpillar --adaptive --tolerance 0.1 --out my_certified   # certified best gait, few executions
 
 On a Dask cluster, add --scheduler tcp://HOST:8786 (the scheduler's address; extra [cluster]).
 A killed build resumes from its checkpoint when rerun with the same options; --restart
