@@ -8,14 +8,12 @@ Errors the user can fix are raised as :class:`qlab.errors.QlabError` and printed
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
-import signal
 import sys
-import threading
 
 from qlab import __version__
 from qlab.errors import QlabError
+from qlab.interrupts import sigterm_as_interrupt
 
 # Verb modules, in the order they appear in ``qlab --help``.
 VERB_MODULES = [
@@ -77,27 +75,6 @@ def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
     return guarded(args.func, args, prog=prog_errors)
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, stopped like Ctrl-C: one line "interrupted", exit status 130."""
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """While a verb runs, SIGTERM ends it like Ctrl-C (its own cleanup runs; workers die with it)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise _Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def guarded(func, args, *, prog: str) -> int:
     """Resolve the database arguments and call ``func(args)``; user errors become one line on stderr."""
     from qlab.cli.args import resolve_databases
@@ -108,7 +85,7 @@ def guarded(func, args, *, prog: str) -> int:
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     try:
-        with _sigterm_as_interrupt():
+        with sigterm_as_interrupt():
             return int(func(args) or 0)
     except QlabError as exc:
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)  # always one line

@@ -58,6 +58,7 @@ from qlab import __version__
 from qlab.errors import QlabError
 from qlab.formats import h5io
 from qlab.formats import reward_db as dbfile
+from qlab.interrupts import Terminated, sigterm_as_interrupt
 from qlab.measure.tours import random_euler_tour
 from qlab.robots import DESCRIPTION_FILE, RobotSpec, load_robot
 from qlab.terrains import load_terrain
@@ -626,24 +627,8 @@ def assemble(plan: Plan, results: dict[int, dict]) -> dict[str, np.ndarray]:
     return samples
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C: stop the workers, keep the checkpoint, publish nothing."""
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise _Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+_Terminated = Terminated  # SIGTERM, handled like Ctrl-C (qlab.interrupts)
+_sigterm_as_interrupt = sigterm_as_interrupt
 
 
 def build(
