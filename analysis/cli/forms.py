@@ -74,21 +74,10 @@ def register(subparsers) -> None:
 
 
 def _file_format(path: Path) -> str:
-    import h5py
+    from qlab.formats import h5io
 
-    if not path.is_file():
-        raise QlabError(f"{path}: no such file")
-    try:
-        is_hdf5 = h5py.is_hdf5(path)
-    except OSError as exc:
-        raise QlabError(f"{path}: cannot be read: {exc.strerror or exc}") from None
-    if not is_hdf5:
-        raise QlabError(f"{path}: not an HDF5 file, so not a reward database or learning results")
-    try:
-        with h5py.File(path, "r") as f:
-            return str(f.attrs.get("format", ""))
-    except OSError as exc:  # the same words as every other reader
-        raise QlabError(f"{path}: damaged or truncated HDF5 file: {' '.join(str(exc).split())[:120]}") from None
+    with h5io.open_hdf5(path, "reward database or learning results") as f:
+        return str(f.attrs.get("format", ""))
 
 
 def _parse_form(text: str) -> tuple[int, ...]:

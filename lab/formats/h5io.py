@@ -120,7 +120,8 @@ def temp_path(path: Path, suffix: str = ".h5") -> Path:
     return path.with_name(f".{path.name}{_TEMP_MARK}{os.getpid()}{suffix}")
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (this process counts; one we may not signal counts too)."""
     if pid == os.getpid():
         return True
     try:
@@ -143,7 +144,7 @@ def clean_stale_temps(path: Path) -> list[Path]:
     for p in path.parent.glob(f".{path.name}{_TEMP_MARK}*"):
         rest = p.name[len(f".{path.name}{_TEMP_MARK}") :]
         digits = "".join(c for c in rest[: len(rest) - len(rest.lstrip("0123456789"))])
-        if digits and _pid_alive(int(digits)):
+        if digits and pid_alive(int(digits)):
             continue
         try:
             p.unlink()
@@ -293,6 +294,26 @@ def check_file(path: Path, label: str) -> None:
         raise QlabError(f"{path}: not a file (expected a {label})")
 
 
+def open_hdf5(path: str | os.PathLike, label: str) -> h5py.File:
+    """Open any HDF5 file read-only, or a one-line error in the words every reader uses.
+
+    Raises:
+        QlabError: missing, not a file, unreadable, not HDF5, damaged or truncated.
+    """
+    path = Path(path)
+    check_file(path, label)
+    try:
+        is_hdf5 = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise QlabError(f"{path}: cannot be read: {os_error_text(exc)}") from None
+    if not is_hdf5:
+        raise QlabError(f"{path}: not an HDF5 file, so not a {label}")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise QlabError(f"{path}: damaged or truncated HDF5 file: {one_line(exc)}") from None
+
+
 def open_checked(path: str | os.PathLike, fmt: str, versions: Iterable[int], label: str) -> tuple[h5py.File, int]:
     """Open ``path`` read-only after checking it is an HDF5 file of format ``fmt`` in ``versions``.
 
@@ -310,17 +331,7 @@ def open_checked(path: str | os.PathLike, fmt: str, versions: Iterable[int], lab
             format, or an unsupported version (newer: upgrade qlab; older: rebuild).
     """
     path = Path(path)
-    check_file(path, label)
-    try:
-        is_hdf5 = h5py.is_hdf5(path)
-    except OSError as exc:
-        raise QlabError(f"{path}: cannot be read: {os_error_text(exc)}") from None
-    if not is_hdf5:
-        raise QlabError(f"{path}: not an HDF5 file, so not a {label}")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise QlabError(f"{path}: damaged or truncated HDF5 file: {one_line(exc)}") from None
+    f = open_hdf5(path, label)
     try:
         try:
             fmt_attr = plain(f.attrs.get("format"))

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 from qlab.errors import QlabError
+from qlab.formats.h5io import pid_alive
 
 __all__ = ["kernel", "aot_path", "aot_available", "backend", "build", "ensure_built"]
 
@@ -263,16 +264,7 @@ def _remove_dead_staging(folder: Path) -> None:
     for d in folder.glob(".qlab-build-*"):
         parts = d.name.split("-")
         pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
-        alive = False
-        if pid is not None:
-            try:
-                os.kill(pid, 0)
-                alive = True
-            except ProcessLookupError:
-                alive = False
-            except PermissionError:
-                alive = True
-        if not alive:
+        if pid is None or not pid_alive(pid):
             shutil.rmtree(d, ignore_errors=True)
 
 
