@@ -115,6 +115,7 @@ class Targets:
     targets: tuple[Target, ...] = ()
     transitions: tuple[tuple[int, int, float, float, float], ...] = ()  # measured (from, to, dx, dy, dyaw)
     path: str = ""
+    hold: tuple[tuple[str, float], ...] = ()  # parameters held at these values during the fit ([hold])
 
     @property
     def needs_table(self) -> bool:
@@ -140,7 +141,7 @@ def read_targets(path: str | Path, robot: str | None = None, free: list[FreePara
         d = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise QlabError(f"cannot read targets file {path.name}: {exc}") from None
-    allowed = {"robot", "terrain", "free", "target", "transitions_csv"}
+    allowed = {"robot", "terrain", "free", "target", "transitions_csv", "hold"}
     for k in d:
         if k not in allowed:
             raise QlabError(f"{path.name}: unknown key {k!r}; valid keys: {', '.join(sorted(allowed))}")
@@ -162,7 +163,18 @@ def read_targets(path: str | Path, robot: str | None = None, free: list[FreePara
     names = [f.name for f in free_list]
     if len(set(names)) != len(names):
         raise QlabError(f"{path.name}: a free parameter is listed twice: {names}")
+    hold = d.get("hold", {})
+    if not isinstance(hold, dict):
+        raise QlabError(f"{path.name}: [hold] must be a table of parameter = value")
+    for name, v in hold.items():
+        if name not in PARAMETERS:
+            raise QlabError(f"{path.name}: [hold] parameter {name!r} unknown; valid: {', '.join(PARAMETERS)}")
+        if name in names:
+            raise QlabError(f"{path.name}: {name} is both free and held")
+        if not _num(v) or v < 0:
+            raise QlabError(f"{path.name}: [hold] {name} must be a finite number >= 0, got {v!r}")
     return Targets(
+        hold=tuple((k, float(v)) for k, v in hold.items()),
         robot=d.get("robot", robot or ""),
         terrain=d.get("terrain", "flat"),
         free=tuple(free_list),
@@ -446,6 +458,27 @@ def check_ranges(targets: Targets, robot: RobotSpec, terrain: Terrain) -> None:
                 ) from None
 
 
+PILE_PARAMETERS = ("carpet.pile_stiffness", "carpet.pile_damping")
+
+
+def check_contact(targets: Targets, world_config) -> None:
+    """Refuse freeing the carpet pile's parameters when the world's contact has no pile."""
+    if world_config.pile_model == "off":
+        for f in targets.free:
+            if f.name in PILE_PARAMETERS:
+                raise QlabError(
+                    f"free parameter {f.name} has no effect: the carpet contact is rigid Coulomb friction "
+                    "(the converged default, pile_model 'off'); free carpet.lateral_friction or the servo's "
+                    "parameters instead"
+                )
+
+
+def _model(targets: Targets, robot) -> tuple[RobotSpec, Terrain]:
+    """The robot and terrain a fit starts from: the files' values with the targets' [hold] applied."""
+    spec, terrain = _target_robot(targets, robot), load_terrain(targets.terrain)
+    return with_parameters(spec, terrain, dict(targets.hold)) if targets.hold else (spec, terrain)
+
+
 def _target_robot(targets: Targets, robot) -> RobotSpec:
     """The robot to calibrate: the one given (a spec, a name or a path), else the targets file's by name."""
     if isinstance(robot, RobotSpec):
@@ -496,10 +529,10 @@ def calibrate(
 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
         raise QlabError(f"budget must be an integer >= 2 evaluations, got {budget!r}")
-    robot = _target_robot(targets, robot)
-    terrain = load_terrain(targets.terrain)
+    robot, terrain = _model(targets, robot)
     check_ranges(targets, robot, terrain)
     world_config = world_config or WorldConfig()
+    check_contact(targets, world_config)
     free = targets.free
     d = len(free)
     n_design = design if design is not None else max(d + 1, budget // 2)
@@ -577,6 +610,7 @@ def calibrate(
         "fitted": best["values"],
         # every other model parameter at the value the search held it at (e.g. an earlier stage's fit)
         "fixed": current_values(robot, terrain, [p for p in PARAMETERS if p not in best["values"]]),
+        "held": dict(targets.hold),  # of "fixed", the ones the targets file set ([hold]) rather than the files
         "residuals": best["targets"],
         "loss": best["loss"],
         "best_cycle": best.get("best_cycle"),
@@ -635,8 +669,8 @@ def sensitivity_study(
     from qlab.sim.world import WorldConfig
     from qlab.terrains import load_terrain
 
-    robot, terrain = _target_robot(targets, robot), load_terrain(targets.terrain)
-    world_config = WorldConfig(**record["world"]) if record.get("world") else WorldConfig()
+    robot, terrain = _model(targets, robot)
+    world_config = WorldConfig.from_dict(record["world"]) if record.get("world") else WorldConfig()
     # a parameter the record did not fit is studied around its value in the robot's and terrain's files
     unfitted = [f.name for f in targets.free if f.name not in record["fitted"]]
     values = dict(record["fitted"]) | current_values(robot, terrain, unfitted)

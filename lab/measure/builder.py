@@ -149,6 +149,10 @@ class BuildConfig:
         """Inverse of :meth:`to_dict`."""
         d = dict(d)
         d.pop("qlab_builder", None)
+        if d.get("world"):  # a stored table of every field: read as stored (older defaults kept)
+            from qlab.sim.replay import checked_world_config
+
+            d["world"] = checked_world_config(d["world"], stored=True).to_dict()
         try:
             return cls(
                 robot=d.pop("robot"),

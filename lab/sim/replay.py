@@ -96,8 +96,12 @@ MAX_FRAME_BYTES = 2 * 1024**3  # bytes of GIF frames a replay may hold in memory
 MAX_ALONG_DEG = 360.0  # |along_deg| beyond one turn is a typo, not a direction
 
 
-def checked_world_config(settings: dict | WorldConfig) -> WorldConfig:
-    """World settings (a dict as stored in a database, or a WorldConfig) validated for use.
+def checked_world_config(settings: dict | WorldConfig, *, stored: bool = False) -> WorldConfig:
+    """World settings (a dict of fields, or a WorldConfig) validated for use.
+
+    A dict is read as overrides of today's defaults, or with ``stored=True`` as the full table a
+    database or checkpoint stored (:meth:`WorldConfig.from_dict`: settings stored before the
+    converged numerics keep their own defaults).
 
     Besides :class:`WorldConfig`'s own checks, the time caps must fit ``MAX_CAP_STEPS``
     simulation steps (``transition_cap / time_step`` and ``settle_cap / time_step``): a
@@ -112,7 +116,7 @@ def checked_world_config(settings: dict | WorldConfig) -> WorldConfig:
         if not isinstance(settings, dict):
             raise QlabError(f"world settings must be a table of WorldConfig fields, got {type(settings).__name__}")
         try:
-            cfg = WorldConfig(**settings)
+            cfg = WorldConfig.from_dict(settings) if stored else WorldConfig(**settings)
         except (TypeError, ValueError) as exc:
             raise QlabError(f"world settings do not fit this qlab: {h5io.one_line(exc)}") from None
     for cap in ("transition_cap", "settle_cap"):
@@ -393,8 +397,9 @@ def _resolve(db_or_robot, terrain, world_config):
     if robot.n_postures != db.n_states:
         raise QlabError(f"database has {db.n_states} postures, robot {robot.name!r} has {robot.n_postures}")
     if world_config is None:
-        world_config = db.attrs.get("config", {}).get("world", {})
-    cfg = checked_world_config(world_config)
+        cfg = checked_world_config(db.attrs.get("config", {}).get("world", {}), stored=True)
+    else:
+        cfg = checked_world_config(world_config)
     if terrain is None:
         terr, more = database_terrain(db)
         notes += more

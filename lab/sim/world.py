@@ -87,12 +87,19 @@ _MARKERS = {
 PILE_MODELS = ("point", "patch", "patch-implicit", "patch-explicit", "off")
 
 
+# Settings whose defaults changed when the converged numerics became the default: a stored table
+# must name them (WorldConfig.from_dict); "pile_model" missing means the old default, "point".
+CHANGED_DEFAULTS = ("time_step", "check_every", "position_gain")
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Every physics and measurement setting of a world (part of a database's provenance)."""
 
-    time_step: float = 1.0 / 480.0  # s, fixed simulation step (the pile contact needs 1/480; see urdf/README.md)
-    solver_iterations: int = 100  # Bullet's numSolverIterations (50 halves the cost, doubles the integrator error)
+    # The defaults are the converged numerics (docs/numerics.md): halving the step and doubling the
+    # iterations moves the median transition by 0.13 repeat sd and no top-ten cycle by more than 2.2 %.
+    time_step: float = 1.0 / 960.0  # s, fixed simulation step
+    solver_iterations: int = 100  # Bullet's numSolverIterations
     deterministic_overlapping_pairs: bool = True
     gravity: float = 9.81  # m/s^2 magnitude; its direction comes from the terrain's slope
     joint_tolerance_deg: float = 1.0  # deg, joints count as arrived within this of the target
@@ -100,12 +107,12 @@ class WorldConfig:
     rest_angular_speed: float = 2.0  # deg/s, and below this
     rest_joint_speed: float = 5.0  # deg/s, and every joint slower than this
     rest_checks: int = 3  # consecutive at-rest checks that end a transition
-    check_every: int = 6  # steps between rest checks
+    check_every: int = 12  # steps between rest checks (12.5 ms at 1/960 s)
     min_duration: float = 0.05  # s, a transition always lasts at least this long
     transition_cap: float = 2.0  # s, longest simulated time of one transition
     settle_cap: float = 3.0  # s, longest simulated time of a settle
     flip_tilt_deg: float = 75.0  # deg, a tilt beyond this counts as a flip
-    position_gain: float = 0.3  # Bullet position-motor gain (error fraction corrected per step)
+    position_gain: float = 1.0 - 0.7**0.5  # Bullet position-motor gain per step (0.3 per 1/480 s step, per second the same)
     drop_height: float = 0.001  # m, gap above the ground when the robot is placed
     max_body_speed: float = 1.0  # m/s, a body faster than this is a physics fault (servos move it at ~0.1 m/s)
     joint_speed_margin: float = 4.0  # a joint faster than this times the servo's no-load speed is a fault
@@ -114,11 +121,12 @@ class WorldConfig:
     min_link_mass: float = 1e-4  # kg, a lighter link makes the solver's numbers meaningless: every transition fails
     max_mass_ratio: float = 1e4  # heaviest / lightest link beyond this is flagged the same way
     torque_floor: float = 0.02  # fraction of the stall torque the torque-speed curve never falls below
-    # carpet contact model (only where the surface has a pile): "point" = a bristle per contact point
-    # (:class:`_Pile`, the calibrated model); "patch" / "patch-explicit" = one bristle per link contact
-    # patch (:class:`_PatchPile`, implicit / explicit damper); "off" = Bullet's rigid Coulomb friction.
-    # Left out of to_dict() at its default, so provenance and fingerprints of "point" builds are unchanged.
-    pile_model: str = "point"
+    # carpet contact model: "off" = Bullet's rigid Coulomb friction (the converged default; the
+    # surface's pile parameters are unused); "point" = a bristle per contact point (:class:`_Pile`,
+    # the model of databases built before the converged numerics; it does not converge as the step
+    # shrinks, see docs/numerics.md); "patch" / "patch-implicit" / "patch-explicit" = one bristle per
+    # link contact patch (:class:`_PatchPile`), studied and rejected for the same reason.
+    pile_model: str = "off"
 
     def __post_init__(self):
         if self.pile_model not in PILE_MODELS:
@@ -135,11 +143,22 @@ class WorldConfig:
             raise QlabError("world config solver_iterations, check_every and rest_checks must be >= 1")
 
     def to_dict(self) -> dict:
-        """Plain dict (JSON-able) of every setting (``pile_model`` only when it is not the default)."""
-        d = asdict(self)
-        if d["pile_model"] == "point":
-            del d["pile_model"]
-        return d
+        """Plain dict (JSON-able) of every setting."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, settings: dict) -> WorldConfig:
+        """The settings stored by :meth:`to_dict` (in a database, a record, a checkpoint).
+
+        Settings stored before the converged numerics left ``pile_model`` out when it was
+        ``"point"``, so a stored table without it is read as ``"point"``. The settings whose
+        defaults changed with the converged numerics (:data:`CHANGED_DEFAULTS`) must be present, so
+        an old table is never silently read with today's defaults.
+        """
+        missing = [name for name in CHANGED_DEFAULTS if name not in settings]
+        if missing:
+            raise QlabError(f"world settings lack {', '.join(missing)}")
+        return cls(**({"pile_model": "point"} | dict(settings)))
 
 
 @dataclass(frozen=True, slots=True)
