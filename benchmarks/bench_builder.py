@@ -82,9 +82,9 @@ def main():
     # 2. scaling
     if args.no_scaling:
         args.scaling_repeats = 0
-    cfg_r = BuildConfig("caterpillar", "flat", repeats=args.scaling_repeats)
     times = {1: float("nan"), 2: float("nan")}
     for w in (1, 2) if args.scaling_repeats else ():
+        cfg_r = BuildConfig("caterpillar", "flat", repeats=args.scaling_repeats)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             build([cfg_r], Path(tmp), workers=w, progress=False)

@@ -667,7 +667,6 @@ def sensitivity_study(
     fitted without them (the table is an analysis of the fitted model, not part of the fit).
     """
     from qlab.sim.world import WorldConfig
-    from qlab.terrains import load_terrain
 
     robot, terrain = _model(targets, robot)
     world_config = WorldConfig.from_dict(record["world"]) if record.get("world") else WorldConfig()

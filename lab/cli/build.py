@@ -8,6 +8,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -91,6 +92,17 @@ def register(sub) -> None:
     a.add_argument(
         "--max-repeats", type=int, default=1024, metavar="N", help="executions per transition at most (1024)"
     )
+    c = p.add_argument_group("numerics check (how far the numbers move when the physics is refined)")
+    c.add_argument(
+        "--check-numerics",
+        action="store_true",
+        help="run the check again on every database, also on up-to-date ones, and print it in full",
+    )
+    c.add_argument(
+        "--no-check-numerics",
+        action="store_true",
+        help="do not run it (by default a database without a stored check is checked after its build)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     A.add_json(p, "{databases: [...], seconds}")
     p.set_defaults(func=run)
@@ -129,6 +141,8 @@ def run(args) -> int:
         for r, t, n in specs
     ]
     t0 = time.perf_counter()
+    if args.check_numerics and args.no_check_numerics:
+        raise QlabError("give --check-numerics or --no-check-numerics, not both")
     with scheduler_executor(args.scheduler) as executor:
         summaries = build(
             configs,
@@ -139,18 +153,64 @@ def run(args) -> int:
             force=args.force,
             progress=not args.quiet,
         )
+        checks = {}
+        if not args.no_check_numerics:
+            for s in summaries:
+                checks[s.path] = numerics_of(
+                    s.path, executor, args.workers or os.cpu_count(), args.check_numerics, args.quiet
+                )
     if args.json:
-        rows = [{**dataclasses.asdict(s), "path": str(s.path)} for s in summaries]
+        rows = [{**dataclasses.asdict(s), "path": str(s.path), "numerics": checks.get(s.path)} for s in summaries]
         print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
         return 0
     for s in summaries:
         print(s.line())
+        c = checks.get(s.path)
+        if isinstance(c, dict) and "format" in c:
+            from qlab.formats.numerics import NumericsCheck
+
+            lines = NumericsCheck.from_dict(c).lines()
+            print(*(lines if args.check_numerics else lines[:1]), sep="\n  ")
+        elif isinstance(c, dict):
+            print(f"  numerics: not checked ({c['not_checked']})")
     built = [s for s in summaries if not s.skipped]
     if len(built) > 1:
         n = sum(s.transitions for s in built)
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0
+
+
+def numerics_of(path, executor, workers: int, again: bool, quiet: bool) -> dict:
+    """The database's numerics check: stored (unless ``again``), else run now and stored in the file."""
+    from qlab.formats import reward_db
+    from qlab.measure.numerics import check_numerics
+
+    db = reward_db.read(path)
+    if db.n_repeats < 2:
+        return {"not_checked": "it needs a database of 2 or more repeats"}
+    if db.numerics is not None and not again:
+        return db.numerics.to_dict()
+    bar = None
+    if not quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=None, desc=f"numerics check of {path.name}", unit="run", leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        check = check_numerics(db, pool=executor, workers=workers, progress=progress if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    try:
+        reward_db.store_numerics_check(path, check)
+    except QlabError as exc:
+        print(f"qlab build: the numerics check of {path.name} was not stored: {exc}", file=sys.stderr)
+    return check.to_dict()
 
 
 def run_adaptive(args, specs, noise) -> int:

@@ -97,6 +97,15 @@ def format_summary(s: dict) -> list[str]:
     rows.append(("created", f"{p['created_utc']} (format version {p['format_version']})"))
     rows.append(("versions", ", ".join(f"{k} {v}" for k, v in p["versions"].items())))
     rows.append(("config", ", ".join(f"{k}={v}" for k, v in p["config"].items()) or "{}"))
+    num = s.get("numerics")
+    if num:
+        from qlab.formats.numerics import NumericsCheck
+
+        first, *more = NumericsCheck.from_dict(num).lines()
+        rows.append(("numerics", first.removeprefix("numerics: ")))
+        rows += [("", line.strip()) for line in more]
+    else:
+        rows.append(("numerics", "not checked (qlab build with --check-numerics measures it and stores it)"))
     cert = s.get("certificate")
     if cert:  # written by an adaptive build
         cyc = "-".join(map(str, cert.get("cycle") or [])) or "none"

@@ -140,6 +140,14 @@ class RewardDatabase:
         return bool(self.attrs.get("complete", False))
 
     @property
+    def numerics(self):
+        """The stored numerics check (:class:`qlab.formats.numerics.NumericsCheck`), or None if not checked."""
+        from qlab.formats.numerics import ATTR, NumericsCheck
+
+        stored = self.attrs.get(ATTR)
+        return NumericsCheck.from_dict(stored) if stored is not None else None
+
+    @property
     def learning(self):
         """The robot's learning defaults (:class:`qlab.robots.LearningDefaults`), from its stored description.
 
@@ -758,7 +766,7 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
             raise QlabError(f"{path}: root attr {key!r} must be a non-negative integer")
     if not isinstance(attrs["complete"], bool):
         raise QlabError(f"{path}: root attr 'complete' must be a bool")
-    for key in ("config", "terrain_spec"):
+    for key in ("config", "terrain_spec", "numerics_check"):
         if key not in attrs:
             continue
         try:
@@ -1183,6 +1191,7 @@ def summary(db: RewardDatabase) -> dict:
             "versions": {k.removesuffix("_version"): attrs[k] for k in (*VERSION_ATTRS, "hdf5_version") if k in attrs},
             "config": _config_summary(attrs.get("config", {})),
         },
+        "numerics": attrs.get("numerics_check"),  # the stored numerics check, None if not checked
     }
 
 
@@ -1196,6 +1205,30 @@ def upgrade(path: str | os.PathLike) -> Path:
     path = Path(path)
     db = read(path)
     extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
+    return _rewrite(
+        db,
+        path,
+        extra_rewards=_extra_rewards(db) or None,
+        extra_attrs=extra,
+        created_utc=str(db.attrs["created_utc"]),
+    )
+
+
+def store_numerics_check(path: str | os.PathLike, check) -> Path:
+    """Re-publish the database at ``path`` with its numerics check as the root attr ``numerics_check``.
+
+    ``check`` is a :class:`qlab.formats.numerics.NumericsCheck` (or its dict). The samples,
+    config and provenance are carried over (the creation time too) and the file is replaced
+    atomically, so a crash leaves the database as it was.
+    """
+    from qlab.formats.numerics import ATTR, NumericsCheck
+
+    record = check.to_dict() if isinstance(check, NumericsCheck) else dict(check)
+    NumericsCheck.from_dict(record)  # refuse what could not be read back
+    path = Path(path)
+    db = read(path)
+    extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
+    extra[ATTR] = record
     return _rewrite(
         db,
         path,

@@ -112,7 +112,7 @@ class WorldConfig:
     transition_cap: float = 2.0  # s, longest simulated time of one transition
     settle_cap: float = 3.0  # s, longest simulated time of a settle
     flip_tilt_deg: float = 75.0  # deg, a tilt beyond this counts as a flip
-    position_gain: float = 1.0 - 0.7**0.5  # Bullet position-motor gain per step (0.3 per 1/480 s step, per second the same)
+    position_gain: float = 1.0 - 0.7**0.5  # Bullet position-motor gain per step (0.3 per 1/480 s step, same per second)
     drop_height: float = 0.001  # m, gap above the ground when the robot is placed
     max_body_speed: float = 1.0  # m/s, a body faster than this is a physics fault (servos move it at ~0.1 m/s)
     joint_speed_margin: float = 4.0  # a joint faster than this times the servo's no-load speed is a fault
@@ -669,6 +669,7 @@ class World:
         return stop
 
     def _command(self, targets, forces=None) -> None:
+        """Command the servos to ``targets`` (one call per joint: the maximum velocity is set here)."""
         c = self._client
         self._motor_targets = [float(q) for q in targets]
         for k, (j, q) in enumerate(zip(self.joint_index, self._motor_targets, strict=True)):
@@ -681,6 +682,24 @@ class World:
                 maxVelocity=self._speed,
                 positionGain=self.config.position_gain,
             )
+
+    def _set_motors(self, positions, forces) -> None:
+        """Every servo's position motor in one call per simulation step (not one per joint).
+
+        ``setJointMotorControlMultiDofArray`` passes no maximum velocity in PyBullet 3.2.7; Bullet
+        keeps the one :meth:`_command` set at the start of the transition, so the result is bit
+        for bit that of one ``setJointMotorControl2`` per joint (a test holds them equal).
+        """
+        n = len(self.joint_index)
+        pybullet.setJointMotorControlMultiDofArray(
+            self.body,
+            self.joint_index,
+            pybullet.POSITION_CONTROL,
+            targetPositions=[[q] for q in positions],
+            forces=[[f] for f in forces],
+            positionGains=[self.config.position_gain] * n,
+            physicsClientId=self._client._client,
+        )
 
     def center_of_mass(self) -> np.ndarray:
         """Robot centre of mass (m, plane frame)."""
@@ -859,7 +878,8 @@ class World:
         h = self.config.time_step
         stiff, h_over_j = (1.0 / comp if comp else 0.0), h / self._rotor_inertia
         defl, rate = self._deflection, self._deflection_rate
-        for k, (j, q, st) in enumerate(zip(self.joint_index, self._motor_targets, states, strict=True)):
+        positions, forces = [], []
+        for k, (q, st) in enumerate(zip(self._motor_targets, states, strict=True)):
             # a DC motor driving towards its target at speed w has tau_s (1 - w / w0) left; one that
             # is back-driven (moving away from the target) brakes with up to the stall torque
             if self._torque_speed:
@@ -871,16 +891,9 @@ class World:
             if comp:
                 rate[k] += h_over_j * (st[3] - damp * rate[k] - stiff * defl[k])
                 defl[k] += h * rate[k]
-            pybullet.setJointMotorControl2(
-                self.body,
-                j,
-                pybullet.POSITION_CONTROL,
-                targetPosition=q - defl[k],
-                force=force,
-                maxVelocity=self._speed,
-                positionGain=self.config.position_gain,
-                physicsClientId=cid,
-            )
+            positions.append(q - defl[k])
+            forces.append(force)
+        self._set_motors(positions, forces)
 
     def settle(self, posture_id: int) -> TransitionResult:
         """Place the robot at the origin, heading +x, in ``posture_id``, and let it come to rest."""

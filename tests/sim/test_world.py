@@ -354,3 +354,40 @@ def test_plausibility_checks_can_fire():
     with World("caterpillar", "flat") as w:
         w.settle(12)
         assert not w.execute(20).flags
+
+
+def _motors_one_call_per_joint(self, positions, forces):
+    """The servo command as it was before the array call: one setJointMotorControl2 per joint."""
+    for j, q, f in zip(self.joint_index, positions, forces, strict=True):
+        pybullet.setJointMotorControl2(
+            self.body,
+            j,
+            pybullet.POSITION_CONTROL,
+            targetPosition=q,
+            force=f,
+            maxVelocity=self._speed,
+            positionGain=self.config.position_gain,
+            physicsClientId=self._client._client,
+        )
+
+
+@pytest.mark.parametrize("name", ["caterpillar", "starfish"])
+def test_one_array_motor_call_is_bit_identical_to_one_call_per_joint(name, monkeypatch):
+    """The hot path sets every servo in one call; the numbers are exactly those of a call per joint."""
+    spec = load_robot(name)
+    walk = [3, 20, 14, 20, 2, spec.n_postures - 1, 0]
+
+    def run():
+        out = []
+        with World(spec, "uphill") as w:
+            w.settle(walk[0])
+            for p in walk[1:]:
+                r = w.execute(p)
+                out.append((r.dx, r.dy, r.dyaw, r.tilt, r.steps, r.flags))
+        return out
+
+    array = run()
+    monkeypatch.setattr(World, "_set_motors", _motors_one_call_per_joint)
+    per_joint = run()
+    assert array == per_joint
+    assert any(abs(r[0]) > 0.1 for r in array)  # the walk moves: the comparison is not of zeros
