@@ -176,7 +176,7 @@ def test_a_fit_in_stages_is_read_with_its_earlier_records(tmp_path):
     # the shipped fit is in two stages: the carpet and dead band, then the servo's stiffness
     rec = C.load_record(d)
     (stage,) = rec["earlier_stages"]
-    assert stage["file"] == "calibration-stage1.json" and "carpet.pile_stiffness" in stage["fitted"]
+    assert stage["file"] == "calibration-stage1.json" and "carpet.lateral_friction" in stage["fitted"]
     assert "servo.proportional_band_deg" in rec["fitted"]
     for name, value in stage["fitted"].items():  # the last stage held the first one's values fixed
         assert rec["fixed"][name] == pytest.approx(value, rel=1e-5)
@@ -245,3 +245,44 @@ def test_a_range_the_model_refuses_is_refused_before_any_work(tmp_path):
     assert_one_line_error(proc)
     assert "-5" in proc.stderr and "refused" in proc.stderr and not (tmp_path / "c.json").exists()
     assert "calibrate:" not in proc.stderr  # no progress bar was started
+
+
+def _targets_file(tmp_path, body: str):
+    f = tmp_path / "t.toml"
+    f.write_text(
+        'robot = "caterpillar"\nterrain = "flat"\n[[free]]\nname = "servo.dead_band_deg"\nlow = 0.0\nhigh = 3.0\n'
+        '[[target]]\nkind = "cycle_speed"\ncycle = [2, 14, 20]\nvalue = 4.3\n' + body
+    )
+    return f
+
+
+def test_hold_sets_a_parameter_for_the_fit_and_is_recorded(tmp_path):
+    t = C.read_targets(_targets_file(tmp_path, '[hold]\n"servo.proportional_band_deg" = 0.0\n'))
+    assert t.hold == (("servo.proportional_band_deg", 0.0),)
+    robot, _ = C._model(t, None)
+    assert robot.servo.proportional_band_deg == 0.0
+    assert load_robot("caterpillar").servo.proportional_band_deg > 0  # the files are untouched
+
+
+@pytest.mark.parametrize(
+    ("body", "words"),
+    [
+        ('[hold]\n"servo.nonsense" = 1.0\n', "unknown"),
+        ('[hold]\n"servo.dead_band_deg" = 1.0\n', "both free and held"),
+        ('[hold]\n"servo.proportional_band_deg" = -1.0\n', ">= 0"),
+        ('[hold]\n"servo.proportional_band_deg" = nan\n', ">= 0"),
+        ("[[hold]]\nx = 1\n", "table"),
+    ],
+)
+def test_bad_hold_is_refused(tmp_path, body, words):
+    with pytest.raises(QlabError, match=words):
+        C.read_targets(_targets_file(tmp_path, body))
+
+
+def test_pile_parameters_are_refused_under_the_rigid_contact():
+    from qlab.sim.world import CONTACT_MODELS, WorldConfig
+
+    t = C.Targets("caterpillar", "flat", (C.FreeParameter("carpet.pile_stiffness", 50, 1000),))
+    with pytest.raises(QlabError, match="no effect"):
+        C.check_contact(t, WorldConfig())
+    C.check_contact(t, WorldConfig(**CONTACT_MODELS["pile"]))  # the pile model uses them

@@ -23,6 +23,13 @@ examples:
   qlab build --preset paper            # the databases the reproduce report uses
   qlab build caterpillar --repeats 4 --out my_databases --quiet --json
   qlab build caterpillar --adaptive --tolerance 0.1 --out my_certified   # certified best gait, few executions
+  qlab build caterpillar --repeats 4 --out my_databases --check-numerics --json   # the numerics check again, in full
+  qlab build caterpillar --repeats 4 --contact pile --out pile_databases   # the earlier carpet model
+
+After a build, each database of 2 or more repeats is checked: the first 150 transitions of its
+first tour and its ten best cycles are run again at half the time step and twice the solver
+iterations, and how far they move (in standard errors of the database's means, and in per cent
+of the cycles' speeds) is stored in the file; qlab show prints it.
 
 On a Dask cluster, add --scheduler tcp://HOST:8786 (the scheduler's address; extra [cluster]).
 A killed build resumes from its checkpoint when rerun with the same options; --restart
@@ -65,6 +72,13 @@ def register(sub) -> None:
     A.add_seed(p, "the tours and the rig perturbations")
     p.add_argument("--out", type=Path, default=Path("databases"), help="output folder (default: databases/)")
     p.add_argument("--no-noise", action="store_true", help="no servo angle error or friction variation")
+    p.add_argument(
+        "--contact",
+        choices=("rigid", "pile"),
+        default="rigid",
+        help="carpet contact model: rigid Coulomb friction at 1/960 s (default; converges as the step "
+        "shrinks) or the earlier bristle pile at 1/480 s (does not converge; docs/numerics.md)",
+    )
     p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
     p.add_argument(
         "--force", action="store_true", help="replace an existing database made with other options or robot files"
@@ -136,8 +150,13 @@ def run(args) -> int:
             raise QlabError(f"{', '.join(given)} belong to an adaptive build: add --adaptive, or leave them out")
     if args.adaptive:
         return run_adaptive(args, specs, noise)
+    from qlab.sim.world import CONTACT_MODELS
+
+    world = dict(CONTACT_MODELS[args.contact])
     configs = [
-        BuildConfig(robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise)
+        BuildConfig(
+            robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise, world=world
+        )
         for r, t, n in specs
     ]
     t0 = time.perf_counter()
@@ -217,6 +236,7 @@ def run_adaptive(args, specs, noise) -> int:
     """``--adaptive``: one certified adaptive build per terrain (same workers, Dask, checkpoints, locks)."""
     from qlab.measure.adaptive import TOLERANCE_RANGE, AdaptiveConfig, adaptive_build
     from qlab.measure.builder import BuildConfig
+    from qlab.sim.world import CONTACT_MODELS
 
     if args.preset:
         raise QlabError("--adaptive builds one ROBOT; it does not take --preset")
@@ -230,7 +250,15 @@ def run_adaptive(args, specs, noise) -> int:
         tolerance=args.tolerance, confidence=args.confidence, budget=args.budget, max_repeats=args.max_repeats
     )
     configs = [
-        BuildConfig(robot=r, terrain=t, repeats=1, seed=args.seed, segment_length=args.segment_length, noise=noise)
+        BuildConfig(
+            robot=r,
+            terrain=t,
+            repeats=1,
+            seed=args.seed,
+            segment_length=args.segment_length,
+            noise=noise,
+            world=dict(CONTACT_MODELS[args.contact]),
+        )
         for r, t, _ in specs
     ]
     t0 = time.perf_counter()

@@ -572,6 +572,9 @@ def adaptive_build(
                         f"unit {u} of {target.name} (adaptive batch {batch}) failed: {type(exc).__name__}: "
                         f"{h5io.one_line(str(exc))}; completed units are checkpointed, rerun to resume"
                     ) from None
+                res = builder.check_worker(
+                    res, builder.worker_identity(plan.robot.urdf_sha256), f"unit {u} of {target.name}"
+                )
                 ckpt.save(u, res)
                 results[u] = res
             return [results[u] for u in ids]

@@ -338,7 +338,37 @@ def _execute_walk(config: BuildConfig, plan: Plan, walk: np.ndarray, repeat: int
     out["rebases"] = np.int64(rebases)
     out["unit"] = np.int64(unit)
     out["wall_seconds"] = np.float64(time.perf_counter() - t0)
+    out[WORKER_KEY] = worker_identity(plan.robot.urdf_sha256)
     return out
+
+
+WORKER_KEY = "_worker"  # what a unit ran with (robot files, versions); checked, never checkpointed
+
+
+def worker_identity(robot_sha256: str) -> str:
+    """The robot files' digest and the versions a unit ran with, as one string to compare.
+
+    A cluster worker loads the robot from its own file system and imports its own qlab and
+    PyBullet: a unit computed from other files or other code would be other numbers under the
+    same build, so the builder refuses it (:func:`check_worker`).
+    """
+    import pybullet
+    from qlab import __version__
+
+    api = pybullet.getAPIVersion()
+    return f"robot {robot_sha256}, qlab {__version__}, pybullet API {api}, numpy {np.__version__}"
+
+
+def check_worker(res: dict, expected: str, what: str) -> dict:
+    """``res`` without its worker identity, or a QlabError naming what differs."""
+    got = res.pop(WORKER_KEY, None)
+    if got is not None and str(got) != expected:
+        raise QlabError(
+            f"{what} was computed by a worker with other robot files or software ({got}) than this "
+            f"machine's ({expected}); give the robot by an absolute path on a file system every worker "
+            "shares, and install the same qlab on every worker"
+        )
+    return res
 
 
 # ----- lock --------------------------------------------------------------------------------
@@ -567,6 +597,11 @@ class Job:
     t_start: float = 0.0
     redone: int = 0  # damaged checkpoint units removed and executed again
     lock: BuildLock = None
+
+    @property
+    def identity(self) -> str:
+        """What this machine would compute the units with (:func:`worker_identity`)."""
+        return worker_identity(self.plan.robot.urdf_sha256)
 
 
 @dataclass(frozen=True)
@@ -835,6 +870,7 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
                     f"unit {u} of {job.target.name} (repeat {r}, tour transitions {a}-{b - 1}) failed: "
                     f"{type(exc).__name__}: {msg}; completed units are checkpointed, rerun to resume"
                 ) from None
+            res = check_worker(res, job.identity, f"unit {u} of {job.target.name}")
             job.checkpoint.save(u, res)
             job.results[u] = res
             if bar is not None and not live:

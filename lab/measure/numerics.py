@@ -107,7 +107,7 @@ def check_numerics(
     Raises:
         QlabError: the database has no build config or too few repeats for a standard error.
     """
-    from qlab.measure.builder import BuildConfig, make_plan, repeat_tour, run_walk
+    from qlab.measure.builder import BuildConfig, check_worker, make_plan, repeat_tour, run_walk, worker_identity
     from qlab.measure.pools import worker_pool
 
     config = db.attrs.get("config")
@@ -133,8 +133,9 @@ def check_numerics(
         futs = {ex.submit(run_walk, cd, w, 0): i for i, (_, _, cd, w) in enumerate(jobs)}
         import concurrent.futures as cf
 
+        identity = worker_identity(make_plan(base).robot.urdf_sha256)
         for n, fut in enumerate(cf.as_completed(futs), 1):
-            results[futs[fut]] = fut.result()
+            results[futs[fut]] = check_worker(fut.result(), identity, "a run of the numerics check")
             if progress is not None:
                 progress(n, len(jobs))
     run_seconds = float(sum(float(r["wall_seconds"]) for r in results))

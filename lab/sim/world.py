@@ -161,6 +161,16 @@ class WorldConfig:
         return cls(**({"pile_model": "point"} | dict(settings)))
 
 
+# The carpet contact models a build can choose (``qlab build --contact``): WorldConfig fields over
+# the defaults. "rigid" is the converged default; "pile" is the bristle model the databases were
+# built with before it, at the settings they used (it moves 0.8-1.1 repeat sd per halving of the
+# step and does not settle: docs/numerics.md).
+CONTACT_MODELS = {
+    "rigid": {},
+    "pile": {"pile_model": "point", "time_step": 1.0 / 480.0, "check_every": 6, "position_gain": 0.3},
+}
+
+
 @dataclass(frozen=True, slots=True)
 class TransitionResult:
     """What one transition did to the robot, in its heading frame at the start of the transition."""

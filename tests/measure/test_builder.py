@@ -95,6 +95,21 @@ def test_worker_that_raises_names_the_unit_and_publishes_nothing(user_robot_dir,
     assert sorted(p.name for p in out.iterdir()) == ["inchworm-flat.h5"]
 
 
+def _unit_from_other_files(config_dict, unit, limit=None):
+    res = run_unit(config_dict, unit, limit)
+    if unit == 2:  # a worker that loaded another robot.toml at the same path
+        res["_worker"] = res["_worker"].replace("robot ", "robot 0000", 1)
+    return res
+
+
+def test_a_unit_computed_from_other_robot_files_is_refused(user_robot_dir, tmp_path):
+    out = tmp_path / "other"
+    with pytest.raises(QlabError, match=r"unit 2 of inchworm-flat.h5 was computed by a worker with other robot files"):
+        build([_cfg(user_robot_dir)], out, workers=1, progress=False, unit_fn=_unit_from_other_files)
+    assert not (out / "inchworm-flat.h5").exists()
+    assert not any(p.name == "unit-000002.npz" for p in out.rglob("*.npz"))  # never checkpointed
+
+
 def test_foreign_checkpoint_is_refused_unless_restart(user_robot_dir, tmp_path):
     out = tmp_path / "ck"
     cfg = _cfg(user_robot_dir)

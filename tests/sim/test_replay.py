@@ -11,6 +11,7 @@ import pytest
 from qlab.errors import QlabError
 from qlab.formats import reward_db
 from qlab.sim.replay import RenderConfig, predict, replay, write_gif
+from qlab.sim.world import WorldConfig
 
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
@@ -87,15 +88,9 @@ def test_every_shipped_learned_form_replays_within_10_percent(name):
     "name",
     [
         "caterpillar-flat",
-        pytest.param(
-            "caterpillar-uphill",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="the uphill optimum 9-14-20 leans on 20 -> 9, whose travel depends on the posture "
-                "before 20 (-17.7 mm after 14, -14.0 averaged over every predecessor): the table "
-                "overrates the cycle, which replays 65 % slower (docs/calibration.md)",
-            ),
-        ),
+        # on the bristle pile the uphill optimum 9-14-20 replayed 65 % slower than its table (the
+        # travel of 20 -> 9 depended on the posture before 20); on the converged contact it holds
+        "caterpillar-uphill",
         "caterpillar-downhill",
         "starfish-flat",
     ],
@@ -128,7 +123,8 @@ def test_replay_is_deterministic_and_measures_along_any_direction(flat_db):
     b = replay(flat_db, (22, 1, 19, 20, 9), steps=3, along_deg=90.0)
     assert np.array_equal(a.trajectory, b.trajectory)
     assert b.mm_per_step == pytest.approx(b.trajectory[-1, 1] / 3)
-    assert a.world_config == reward_db.read(CATERPILLAR_FLAT).attrs["config"]["world"]
+    stored = reward_db.read(CATERPILLAR_FLAT).attrs["config"]["world"]
+    assert a.world_config == WorldConfig.from_dict(stored).to_dict()
 
 
 def test_predict_dead_reckons_turns():

@@ -12,7 +12,7 @@ import pybullet
 import pytest
 from qlab.errors import QlabError
 from qlab.robots import builtin_robots, load_robot
-from qlab.sim.world import World, WorldConfig
+from qlab.sim.world import CONTACT_MODELS, World, WorldConfig
 
 from tests.conftest import assert_one_line_error, run_cli
 
@@ -113,7 +113,9 @@ def test_caterpillar_tips_reach_every_angle_when_lifted(joint):
 
 # Measured when the extras became robots by name: the six-joint caterpillar (rigid servo) re-commanded
 # in its last posture (80, every tip pressed down) uphill slides back 19 mm and runs to the time cap.
-SLIDES_IN_PLACE = {"caterpillar6": "re-commanding posture 80 uphill slides 19 mm (rigid servo): a finding, not a bug"}
+# Robots known to slide when a held posture is commanded again (none since the converged contact:
+# on the bristle pile caterpillar6's posture 80 slid 19 mm uphill).
+SLIDES_IN_PLACE: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(
@@ -318,12 +320,18 @@ def test_servo_damping_stops_the_deflection_ringing_but_not_where_it_rests():
 
 
 def test_pile_carries_the_friction_on_carpet():
-    with World("caterpillar", "flat") as w:
+    with World("caterpillar", "flat", WorldConfig(**CONTACT_MODELS["pile"])) as w:
         assert w.terrain.surface.pile_stiffness > 0 and w._pile is not None
         w.settle(12)
         assert w.client.getDynamicsInfo(w.plane, -1)[1] == 0.0  # Bullet's own friction is off
         rec = w.execute(2)
         assert not rec.flags and w._pile.anchors  # contacts hold anchored bristles
+
+
+def test_default_carpet_contact_is_rigid_coulomb_friction():
+    with World("caterpillar", "flat") as w:
+        assert w.config.pile_model == "off" and w._pile is None
+        assert w.client.getDynamicsInfo(w.plane, -1)[1] == pytest.approx(w.terrain.surface.lateral_friction)
 
 
 def _light_caterpillar(tmp_path, mass: str):
