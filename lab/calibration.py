@@ -725,6 +725,8 @@ def write_record(record: dict, path: str | Path) -> Path:
 
 
 HELD_OUT_FILE = "held_out.json"
+# the held-out claims as measured on the databases of the bristle pile, before the converged numerics
+HELD_OUT_BEFORE_FILE = "held_out-pile.json"
 
 
 def load_record(robot: str | RobotSpec) -> dict:
@@ -734,7 +736,9 @@ def load_record(robot: str | RobotSpec) -> dict:
     (name -> value), ``residuals`` (per target: label, model, want, residual), ``sensitivity``
     (per parameter: the values tried and the optimum at each), ``history`` (every evaluation),
     ``search_seconds``, ``at_range_edge``; and ``held_out`` (list of claims: claim, paper, ours,
-    unit, holds) when ``held_out.json`` exists beside the record. A sensitivity table computed
+    unit, holds) when ``held_out.json`` exists beside the record, and ``held_out_before`` (claim
+    -> the same, measured on the bristle pile before the converged numerics) when
+    ``held_out-pile.json`` does. A sensitivity table computed
     after the fit (``sensitivity.json`` beside the record) fills ``sensitivity``. A fit made in
     stages keeps its earlier records beside the last as ``<record>-stage1.json``, ...: they are
     in ``earlier_stages`` (each with its ``file``), the last record's ``fixed`` holding their values.
@@ -772,6 +776,12 @@ def load_record(robot: str | RobotSpec) -> dict:
             rec["held_out"] = json.loads(held.read_text())["claims"]
         except (ValueError, KeyError) as exc:
             raise QlabError(f"{held.name} is malformed: {exc}") from None
+    before = path.with_name(HELD_OUT_BEFORE_FILE)
+    if before.is_file():
+        try:
+            rec["held_out_before"] = {c["claim"]: c for c in json.loads(before.read_text())["claims"]}
+        except (ValueError, KeyError, TypeError) as exc:
+            raise QlabError(f"{before.name} is malformed: {exc}") from None
     return rec
 
 

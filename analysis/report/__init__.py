@@ -126,16 +126,15 @@ class Context:
 
     @cached_property
     def dbs(self) -> dict:
-        """Every database, read and verified once."""
-        from qlab.formats.reward_db import read, verify
+        """Every database, read once (a read verifies everything :func:`verify` checks)."""
+        from qlab.formats.reward_db import read
 
         out = {}
         for role, p in self.paths.items():
-            rep = verify(p)
-            if not rep.ok:
-                msg = f"{p.name} does not verify ({rep.problems[0]}); rebuild it with qlab build --preset paper"
-                raise QlabError(msg)
-            out[role] = read(p)
+            try:
+                out[role] = read(p)
+            except QlabError as exc:
+                raise QlabError(f"{exc}; rebuild it with qlab build --preset paper") from None
         return out
 
     @cached_property
@@ -362,7 +361,10 @@ def reproduce(
         "seconds": time.perf_counter() - t0,
         "git_commit": _git_commit(),
         "versions": _versions(),
-        "databases": {DATABASES[r]: {"file": p.name, "sha256": ctx.sha256[r]} for r, p in ctx.paths.items()},
+        "databases": {
+            DATABASES[r]: {"file": p.name, "sha256": ctx.sha256[r], "numerics": ctx.dbs[r].attrs.get("numerics_check")}
+            for r, p in ctx.paths.items()
+        },
         "command": command or "qlab-analyze reproduce",
         "null_draws": ctx.draws,
     }

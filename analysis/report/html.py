@@ -90,7 +90,10 @@ def render_html(sections, meta: dict, out: Path) -> str:
     counts = {v: sum(c.verdict == v for c in claims) for v in VERDICTS}
     words = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in VERDICTS.items())
     refs = "".join(f"<li>{_e(p.tag)} {_e(p.citation)} <small>({_e(p.topic)})</small></li>" for p in PAPERS.values())
-    dbs = "".join(f"<li>{_e(n)}: <code>{_e(d['sha256'])}</code></li>" for n, d in meta["databases"].items())
+    dbs = "".join(
+        f"<li>{_e(n)}: <code>{_e(d['sha256'])}</code>; {_e(_numerics(d.get('numerics')))}</li>"
+        for n, d in meta["databases"].items()
+    )
     vers = ", ".join(f"{k} {v}" for k, v in meta["versions"].items())
     out_html = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
@@ -129,6 +132,18 @@ def render_html(sections, meta: dict, out: Path) -> str:
         "</body></html>",
     ]
     return "\n".join(out_html)
+
+
+def _numerics(check) -> str:
+    """One line on a database's stored numerics check."""
+    if not check:
+        return "numerics not checked"
+    verdict = "meets" if check.get("passes") else "does not meet"
+    return (
+        f"numerics check at half the step and twice the iterations {verdict} the criterion: median transition "
+        f"{check['transition_error_se']:.2f} standard errors of its mean, worst of the ten best cycles "
+        f"{check['cycle_error_pct']:.2f} %"
+    )
 
 
 def write_report(sections, out: Path, meta: dict) -> dict:

@@ -894,18 +894,18 @@ def _run(jobs, executor, workers, progress, unit_fn, created_utc) -> list[BuildS
         if job.skipped:
             out.append(
                 BuildSummary(
-                    job.target,
-                    job.plan.robot.name,
-                    job.config.terrain,
-                    job.config.repeats,
-                    job.plan.n_transitions,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0.0,
+                    path=job.target,
+                    robot=job.plan.robot.name,
+                    terrain=job.config.terrain,
+                    repeats=job.config.repeats,
+                    transitions=job.plan.n_transitions,
+                    failed=0,
+                    timeouts=0,
+                    rebases=0,
+                    measured_steps=0,
+                    sim_steps=0,
+                    worst_case_steps=0,
+                    wall_seconds=0.0,
                     skipped=True,
                 )
             )

@@ -153,3 +153,28 @@ def test_a_rule_removed_from_the_views_fails_the_section(monkeypatch):
     monkeypatch.setattr(caterpillar, "VIEWS", views)
     with pytest.raises(ValueError, match="mm_per_step"):
         caterpillar.build(object())  # refused before it touches the context
+
+
+def test_the_report_reads_each_database_once(monkeypatch, tmp_path):
+    """One full read per database (a read verifies the file; no second pass to verify it)."""
+    from qlab.analysis.report import Context
+    from qlab.formats import reward_db
+
+    opened = []
+    real_read, real_verify = reward_db.read, reward_db.verify
+
+    def read(path, **kw):
+        opened.append(("read", str(path)))
+        return real_read(path, **kw)
+
+    def verify(path, **kw):
+        opened.append(("verify", str(path)))
+        return real_verify(path, **kw)
+
+    monkeypatch.setattr(reward_db, "read", read)
+    monkeypatch.setattr(reward_db, "verify", verify)
+    ctx = Context(out=tmp_path)
+    dbs = ctx.dbs
+    assert ctx.dbs is dbs  # loaded once per report
+    assert len(opened) == len(ctx.paths) and all(kind == "read" for kind, _ in opened)
+    assert len({p for _, p in opened}) == len(ctx.paths)

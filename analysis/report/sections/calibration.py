@@ -87,15 +87,22 @@ def build(ctx: Context) -> Section:
             ],
         )
     )
+    before = rec.get("held_out_before", {})
+
+    def unit(h) -> str:
+        return f" {h['unit']}" if h.get("unit") not in ("cycle", "form", None) else ""
+
     s.tables.append(
         (
-            "Every claim beside the paper's number (fitted ones marked; the others were held out of the fit)",
-            ["claim", "paper", "ours", "fitted or held out"],
+            "Every claim beside the paper's number (fitted ones marked; the others were held out of the fit), "
+            "on the converged numerics and before them (the bristle pile at 1/480 s, fitted with it)",
+            ["claim", "paper", "ours", "before: on the bristle pile", "fitted or held out"],
             [
                 [
                     h["claim"],
-                    _fmt(h["paper"]) + (f" {h['unit']}" if h.get("unit") not in ("cycle", "form", None) else ""),
-                    _fmt(h["ours"]) + (f" {h['unit']}" if h.get("unit") not in ("cycle", "form", None) else ""),
+                    _fmt(h["paper"]) + unit(h),
+                    _fmt(h["ours"]) + unit(h),
+                    (_fmt(before[h["claim"]]["ours"]) + unit(h)) if h["claim"] in before else "-",
                     "fitted" if h.get("fitted") else "held out",
                 ]
                 for h in rec.get("held_out", [])
@@ -109,8 +116,10 @@ def build(ctx: Context) -> Section:
         for k, st in enumerate(stages, 1)
     )
     s.text = (
-        "The free parameters are a compliant carpet contact (a tangential spring-damper per contact corner and its "
-        "friction), the servo's dead band, and the servo's finite stiffness and damping under load; everything "
+        "The carpet contact is rigid Coulomb friction at 1/960 s, the one model studied whose numbers converge "
+        "as the step shrinks (the earlier bristle pile did not; its numbers are the 'before' column below). The "
+        "free parameters are the carpet's friction, the servo's dead band, and the servo's finite stiffness and "
+        "damping under load; everything "
         "else of the robots is their geometry, the servo's catalogue numbers and an estimate of its rotor's "
         "inertia reflected through the gears (the calibration page of the docs gives each number's source and "
         "range). Only the caterpillar on flat "
