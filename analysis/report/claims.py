@@ -177,8 +177,18 @@ def judge(
     )
 
 
+def numerical_error_pct(ev) -> float:
+    """The numerical error (%) an evidence carries: its ``numerical_error_pct`` (attribute or key), else 0."""
+    v = ev.get("numerical_error_pct", 0.0) if isinstance(ev, dict) else getattr(ev, "numerical_error_pct", 0.0)
+    return float(v) if v is not None and math.isfinite(float(v)) else 0.0
+
+
 def graded(value_of: Callable[[object], float], paper: float, rel: float, fmt: str = "{:.2f}", unit: str = ""):
     """A graded test: within ``rel`` of ``paper`` holds, within ``2 * rel`` is "partly", else "differs".
+
+    Both bands are widened by the evidence's numerical error (:func:`numerical_error_pct`: the
+    stored numerics check of the database it comes from), so a number that the step size alone
+    could move across a band's edge is not judged by it.
 
     Returns a test function (evidence -> Outcome) marked as graded for :func:`judge`.
     """
@@ -188,7 +198,10 @@ def graded(value_of: Callable[[object], float], paper: float, rel: float, fmt: s
         if not math.isfinite(v):
             return Outcome(False, "no value", None)
         d = abs(v - paper) / abs(paper)
-        return Outcome(d <= rel, (fmt.format(v) + (f" {unit}" if unit else "")).strip(), v, partly=d <= 2 * rel)
+        err = numerical_error_pct(ev) / 100.0
+        return Outcome(
+            d <= rel + err, (fmt.format(v) + (f" {unit}" if unit else "")).strip(), v, partly=d <= 2 * rel + err
+        )
 
     test.graded = True
     return test

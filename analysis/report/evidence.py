@@ -17,6 +17,7 @@ and ``qlab learn`` cannot disagree.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -40,6 +41,8 @@ class Tables:
         mean: measure -> (S, S) mean over repeats (mm, mm, deg).
         samples: measure -> (R, S, S) repeats (NaN where not executed), or None.
         learning: the robot's learning defaults (alpha, gamma, steps, runs), from the database.
+        numerical_error_pct: the database's stored numerics check, its worst top-ten cycle change
+            (%): how far a cycle's speed may move by the simulation's step size alone (0 if unchecked).
     """
 
     name: str
@@ -48,6 +51,7 @@ class Tables:
     mean: dict
     samples: dict | None
     learning: dict = field(default_factory=lambda: LearningDefaults().as_dict())
+    numerical_error_pct: float = 0.0
 
     @property
     def n_states(self) -> int:
@@ -61,7 +65,9 @@ def tables_of(db) -> Tables:
     home = home_posture(postures)
     mean = {m: np.asarray(db.mean[m], dtype=np.float64) for m in MEASURES}
     samples = {m: np.asarray(db.samples[m], dtype=np.float64) for m in MEASURES}
-    return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples, db.learning.as_dict())
+    check = db.numerics
+    err = float(check.cycle_error_pct) if check is not None and math.isfinite(check.cycle_error_pct) else 0.0
+    return Tables(f"{db.robot}-{db.terrain}", str(db.robot), home, mean, samples, db.learning.as_dict(), err)
 
 
 def permuted(t: Tables, rng: np.random.Generator) -> Tables:
@@ -69,7 +75,7 @@ def permuted(t: Tables, rng: np.random.Generator) -> Tables:
     n = t.n_states
     perm = rng.permutation(n * n)
     mean = {m: a.reshape(-1)[perm].reshape(n, n) for m, a in t.mean.items()}
-    return Tables(t.name + ":permuted", t.robot, t.home, mean, None, t.learning)
+    return Tables(t.name + ":permuted", t.robot, t.home, mean, None, t.learning, t.numerical_error_pct)
 
 
 def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
@@ -81,7 +87,8 @@ def bootstrap(t: Tables, rng: np.random.Generator) -> Tables:
     for m in mean:  # a transition that only failed in the drawn repeats keeps its full mean
         bad = ~np.isfinite(mean[m])
         mean[m][bad] = t.mean[m][bad]
-    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, {m: a[pick] for m, a in t.samples.items()}, t.learning)
+    picked = {m: a[pick] for m, a in t.samples.items()}
+    return Tables(t.name + ":bootstrap", t.robot, t.home, mean, picked, t.learning, t.numerical_error_pct)
 
 
 def halves(t: Tables) -> tuple[Tables, Tables]:
@@ -97,7 +104,8 @@ def halves(t: Tables) -> tuple[Tables, Tables]:
         for m in mean:
             bad = ~np.isfinite(mean[m])
             mean[m][bad] = t.mean[m][bad]
-        out.append(Tables(t.name, t.robot, t.home, mean, {m: a[part] for m, a in t.samples.items()}, t.learning))
+        parts = {m: a[part] for m, a in t.samples.items()}
+        out.append(Tables(t.name, t.robot, t.home, mean, parts, t.learning, t.numerical_error_pct))
     return out[0], out[1]
 
 
@@ -123,7 +131,7 @@ def exchangeable(tables: dict, rng: np.random.Generator) -> dict:
             bad = ~np.isfinite(mean[m])
             mean[m][bad] = tables[n].mean[m][bad]
         t = tables[n]
-        out[n] = Tables(t.name + ":exchanged", t.robot, t.home, mean, samples, t.learning)
+        out[n] = Tables(t.name + ":exchanged", t.robot, t.home, mean, samples, t.learning, t.numerical_error_pct)
     return out
 
 
@@ -165,6 +173,7 @@ class Learned:
     means: tuple[float, ...]
     history: tuple[tuple[tuple[int, ...], ...], ...] = ()
     history_steps: tuple[int, ...] = ()
+    numerical_error_pct: float = 0.0  # of the table learned on (:class:`Tables`)
 
     @property
     def consensus(self) -> tuple[int, ...]:
@@ -202,10 +211,11 @@ def learn_forms(
     res = session.run()
     forms = tuple(canon(e.final_form) for e in res.evaluations)
     means = tuple(float(e.final_mean) for e in res.evaluations)
+    err = t.numerical_error_pct
     if not history_every:
-        return Learned(forms, means)
+        return Learned(forms, means, numerical_error_pct=err)
     hist = tuple(tuple(canon(f) for f in e.forms) for e in res.evaluations)
-    return Learned(forms, means, hist, tuple(int(x) for x in res.runs[0].eval_step))
+    return Learned(forms, means, hist, tuple(int(x) for x in res.runs[0].eval_step), err)
 
 
 @lru_cache(maxsize=8)

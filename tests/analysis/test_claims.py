@@ -245,3 +245,13 @@ def test_claim_cache_key_follows_the_rule_its_code_and_the_data(tmp_path, monkey
         spec.loader.exec_module(m)
         keys.append(claim_cache_key(dc_replace(rule, test=m.test), ["a" * 64], seed=0, draws=200))
     assert keys[0] != keys[1]
+
+
+def test_graded_bands_count_the_stored_numerical_error():
+    from qlab.analysis.report.claims import graded
+
+    test = graded(lambda ev: ev["v"], 10.0, 0.25)
+    assert not test({"v": 12.6}).holds  # 26 % off: outside the first band
+    assert test({"v": 12.6, "numerical_error_pct": 2.0}).holds  # within 25 % + 2 %
+    assert not test({"v": 12.8, "numerical_error_pct": 2.0}).holds  # 28 %: outside even so
+    assert test({"v": 15.1, "numerical_error_pct": 2.0}).partly and not test({"v": 15.3, "numerical_error_pct": 2.0}).partly

@@ -120,6 +120,10 @@ def test_the_check_reproduces_the_database_and_is_stored_with_it(noisy_db, tmp_p
     reward_db.store_numerics_check(path, check)
     again = reward_db.read(path)
     assert again.numerics == check
+    from qlab.analysis.report.evidence import tables_of
+
+    assert tables_of(again).numerical_error_pct == check.cycle_error_pct  # the report's graded bands count it
+    assert tables_of(db).numerical_error_pct == 0.0
     for k in ("dx", "dy", "dyaw", "steps"):
         np.testing.assert_array_equal(again.samples[k], db.samples[k])
     assert again.attrs["created_utc"] == db.attrs["created_utc"]

@@ -96,7 +96,7 @@ RULES = {
         "travel per step of the learned form",
         "about 4.3 mm/step",
         "holds within 25 % of 4.3 mm/step, partly within 50 % (the learned consensus form, database means, whole "
-        "cycles)",
+        "cycles; both bands widened by the database's stored numerical error)",
         graded(_learned_mm, HARA_RESULTS["caterpillar_mm_per_step"], 0.25, unit="mm/step"),
         NULL_PERMUTED,
     ),

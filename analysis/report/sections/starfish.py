@@ -55,6 +55,7 @@ def evidence(star, cat_mm: float, seed: int = 0) -> dict:
     fx, mx = q_star_form(star, "dx")
     fy, my = q_star_form(star, "dy")
     ev = {"x_form": fx, "y_form": fy, "x_mm": mx, "y_mm": my, "rotated_x": rotated(fx, star.robot), "cat_mm": cat_mm}
+    ev["numerical_error_pct"] = star.numerical_error_pct
     for w in WEIGHTS:
         weights, aim = aim_of(star, w)
         fw, _ = q_star_form(star, weights=weights)
@@ -113,7 +114,7 @@ RULES = [
         "starfish travel per step",
         "about 9.0 mm/step",
         "holds within 25 % of 9.0 mm/step, partly within 50 % (+x form = Q*'s greedy cycle, database means, whole "
-        "cycles)",
+        "cycles; both bands widened by the database's stored numerical error)",
         graded(lambda ev: ev["x_mm"], HARA_RESULTS["starfish_mm_per_step"], 0.25, unit="mm/step"),
         NULL,
     ),
@@ -122,7 +123,8 @@ RULES = [
         f"{HARA.tag} 5.1",
         "the starfish is twice as fast as the caterpillar",
         "9.0 / 4.3 = 2.1x",
-        "holds within 20 % of 2.1, partly within 40 % (Q*'s greedy cycles on the two flat databases)",
+        "holds within 20 % of 2.1, partly within 40 % (Q*'s greedy cycles on the two flat databases; both bands "
+        "widened by the starfish database's stored numerical error)",
         graded(lambda ev: ev["x_mm"] / ev["cat_mm"], HARA_RESULTS["starfish_over_caterpillar"], 0.20, unit="x"),
         NULL,
     ),
