@@ -206,7 +206,7 @@ def numerics_of(path, executor, workers: int, again: bool, quiet: bool) -> dict:
     from qlab.measure.numerics import check_numerics
 
     db = reward_db.read(path)
-    if db.n_repeats < 2:
+    if db.n_repeats < 2 and "certificate" not in db.attrs:
         return {"not_checked": "it needs a database of 2 or more repeats"}
     if db.numerics is not None and not again:
         return db.numerics.to_dict()
@@ -277,11 +277,36 @@ def run_adaptive(args, specs, noise) -> int:
                     progress=not args.quiet,
                 )
             )
-    if args.json:
-        print(json.dumps({"databases": [r.record() for r in results], "seconds": time.perf_counter() - t0}))
-        return 0
+        checks = {}
+        if not args.no_check_numerics:
+            for r in results:
+                if r.path is not None and r.certificate.incumbent is not None:
+                    checks[r.path] = numerics_of(
+                        r.path, executor, args.workers or os.cpu_count(), args.check_numerics, args.quiet
+                    )
+    rows = []
     for r in results:
+        row = r.record()
+        c = checks.get(r.path)
+        row["numerics"] = c
+        row["certified_with_numerics"] = None
+        if isinstance(c, dict) and "format" in c:
+            from qlab.formats.numerics import NumericsCheck
+
+            row["certified_with_numerics"] = NumericsCheck.from_dict(c).certificate_holds(row["certificate"])
+        rows.append(row)
+    if args.json:
+        print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
+        return 0
+    for r, row in zip(results, rows, strict=True):
         print(r.line())
+        c = row["numerics"]
+        if isinstance(c, dict) and "format" in c:
+            holds = "still holds" if row["certified_with_numerics"] else "does NOT hold"
+            print(
+                f"  numerics: the certificate's cycles move {c['cycle_error_pct']:.2f} % at half the step and twice "
+                f"the iterations; with that error on every cycle the certificate {holds}"
+            )
     return 0
 
 

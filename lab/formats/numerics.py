@@ -8,6 +8,7 @@ record: its fields, the declared criterion and how it is printed.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from qlab.errors import QlabError
 
@@ -43,7 +44,10 @@ class NumericsCheck:
 
     def to_dict(self) -> dict:
         """JSON-able dict, with the criterion and its verdict."""
-        d = dataclasses.asdict(self)
+        d = {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in dataclasses.asdict(self).items()
+        }
         d["cycles"] = list(self.cycles)
         return {
             "format": CHECK_FORMAT,
@@ -60,9 +64,23 @@ class NumericsCheck:
             raise QlabError("the stored numerics check is not a qlab numerics check")
         names = [f.name for f in dataclasses.fields(cls)]
         try:
-            return cls(**{n: (tuple(d[n]) if n == "cycles" else d[n]) for n in names})
+            return cls(**{n: (tuple(d[n]) if n == "cycles" else math.nan if d[n] is None else d[n]) for n in names})
         except KeyError as exc:
             raise QlabError(f"the stored numerics check lacks {exc.args[0]}") from None
+
+    def certificate_holds(self, cert: dict) -> bool:
+        """Whether an adaptive certificate's bracket still holds with every cycle moved by the error.
+
+        ``cert`` is the stored certificate (``lower`` L, ``upper`` U, ``tolerance``): with the
+        cycles' speeds uncertain by e = ``cycle_error_pct`` / 100, the worst case is L (1 - e)
+        against U (1 + e), certified when L (1 - e) > 0 and U (1 + e) - L (1 - e) <= tolerance L (1 - e).
+        """
+        lo, hi, tol = cert.get("lower"), cert.get("upper"), cert.get("tolerance")
+        if lo is None or hi is None or tol is None or not cert.get("certified"):
+            return False
+        e = self.cycle_error_pct / 100.0
+        low = lo * (1 - e)
+        return low > 0 and hi * (1 + e) - low <= tol * low
 
     def lines(self) -> list[str]:
         """Human-readable summary lines (``qlab show``, ``qlab build --check-numerics``)."""
@@ -76,7 +94,11 @@ class NumericsCheck:
             f"against 1/{1 / self.reference_time_step:.0f} s, {self.reference_solver_iterations} iterations: "
             f"{verdict} the criterion (cycles <= {CYCLE_TOLERANCE_PCT:g} %, median transition <= "
             f"{TRANSITION_TOLERANCE_SE:g} SE)",
-            f"  transitions ({self.transitions}): median change {self.transition_error_se:.2f} SE of the mean "
-            f"({self.transition_error_sd:.2f} repeat sd), {100 * self.within_2se:.0f} % within 2 SE",
-            f"  top {len(self.cycles)} cycles: worst change {self.cycle_error_pct:.2f} %" + at,
+            (
+                f"  transitions ({self.transitions}): median change {self.transition_error_se:.2f} SE of the mean "
+                f"({self.transition_error_sd:.2f} repeat sd), {100 * self.within_2se:.0f} % within 2 SE"
+                if self.transitions
+                else "  transitions: none sampled (an adaptive build has no tours; its certificate's cycles are)"
+            ),
+            f"  {len(self.cycles)} cycles: worst change {self.cycle_error_pct:.2f} %" + at,
         ]

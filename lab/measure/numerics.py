@@ -113,17 +113,31 @@ def check_numerics(
     config = db.attrs.get("config")
     if not isinstance(config, dict) or "robot" not in config:
         raise QlabError("the numerics check needs a database made by qlab build (it has no build config)")
-    if db.n_repeats < 2:
+    cert = db.attrs.get("certificate")
+    adaptive = cert is not None
+    if adaptive:  # no tours to sample: the certificate's two cycles are what its bracket is about
+        import json
+
+        cert = json.loads(cert) if isinstance(cert, str) else cert
+        sample = 0
+    elif db.n_repeats < 2:
         raise QlabError("the numerics check needs a database of at least 2 repeats (for a standard error)")
-    if sample < 1 or top < 1 or cycle_reps < 2:
-        raise QlabError("sample and top must be >= 1 and cycle_reps >= 2")
-    base = BuildConfig.from_dict(config)
+    elif sample < 1:
+        raise QlabError("sample must be >= 1 transitions")
+    if top < 1 or cycle_reps < 2:
+        raise QlabError("top must be >= 1 and cycle_reps >= 2")
+    names = {f.name for f in dataclasses.fields(BuildConfig)}
+    base = BuildConfig.from_dict({k: v for k, v in config.items() if k in names})  # an adaptive build adds its own
     world = base.world_config()
     ref = dataclasses.replace(base, world=refined(world))
     cd_base, cd_ref = base.to_dict(), ref.to_dict()
     tour = repeat_tour(make_plan(base), 0)
-    walk = [int(p) for p in tour[: sample + 1]]
-    cycles = top_cycles(db.mean["dx"], top)
+    walk = [int(p) for p in tour[: max(sample, 1) + 1]]
+    if adaptive:
+        cycles = [(tuple(cert[k]), math.nan) for k in ("cycle", "challenger") if cert.get(k)]
+        cycles = [c for i, c in enumerate(cycles) if c[0] not in [d[0] for d in cycles[:i]]]
+    else:
+        cycles = top_cycles(db.mean["dx"], top)
     jobs = [("walk", None, cd_base, walk), ("walk", None, cd_ref, walk)]
     for c, _ in cycles:
         w = [c[0]] + (list(c[1:]) + [c[0]]) * cycle_reps
@@ -144,7 +158,7 @@ def check_numerics(
     count = db.count[fr, to]
     se = db.std["dx"][fr, to] / np.sqrt(np.maximum(count, 1))
     change = np.abs(b["dx"] - a["dx"])
-    ok = np.isfinite(change) & np.isfinite(se) & (se > 0)
+    ok = np.isfinite(change) & np.isfinite(se) & (se > 0) & (sample > 0)
     z_se = change[ok] / se[ok]
     z_sd = change[ok] / db.std["dx"][fr, to][ok]
     rep0 = db.samples["dx"][0, fr, to]
@@ -167,7 +181,9 @@ def check_numerics(
         within_2se=float(np.mean(z_se <= 2.0)) if z_se.size else math.nan,
         cycles=tuple(rows),
         cycle_error_pct=max((abs(r["change_pct"]) for r in rows), default=math.nan),
-        reproduces_database_mm=float(np.max(np.abs(a["dx"][same] - rep0[same]))) if same.any() else math.nan,
+        reproduces_database_mm=(
+            float(np.max(np.abs(a["dx"][same] - rep0[same]))) if same.any() and not adaptive else math.nan
+        ),
         run_seconds=run_seconds,
     )
 

@@ -254,4 +254,7 @@ def test_graded_bands_count_the_stored_numerical_error():
     assert not test({"v": 12.6}).holds  # 26 % off: outside the first band
     assert test({"v": 12.6, "numerical_error_pct": 2.0}).holds  # within 25 % + 2 %
     assert not test({"v": 12.8, "numerical_error_pct": 2.0}).holds  # 28 %: outside even so
-    assert test({"v": 15.1, "numerical_error_pct": 2.0}).partly and not test({"v": 15.3, "numerical_error_pct": 2.0}).partly
+    assert (
+        test({"v": 15.1, "numerical_error_pct": 2.0}).partly
+        and not test({"v": 15.3, "numerical_error_pct": 2.0}).partly
+    )

@@ -189,3 +189,34 @@ def test_build_check_numerics_json_gives_the_figures_and_stores_them(user_robot_
     assert json.loads(proc.stdout)["databases"][0]["numerics"] is None
     proc = run_cli(*args, "--check-numerics", "--no-check-numerics")
     assert proc.returncode != 0 and "not both" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("cert", "err", "holds"),
+    [
+        ({"lower": 10.0, "upper": 10.5, "tolerance": 0.1, "certified": True}, 1.0, True),  # 10.605 - 9.9 <= 0.99
+        ({"lower": 10.0, "upper": 10.5, "tolerance": 0.1, "certified": True}, 3.0, False),  # 10.815 - 9.7 > 0.97
+        ({"lower": 10.0, "upper": 10.5, "tolerance": 0.1, "certified": False}, 0.0, False),
+        ({"lower": None, "upper": 10.5, "tolerance": 0.1, "certified": True}, 0.0, False),
+    ],
+)
+def test_a_certificate_counts_the_numerical_error(cert, err, holds):
+    assert _check(cycle_error_pct=err).certificate_holds(cert) is holds
+
+
+@pytest.mark.slow
+def test_an_adaptive_build_checks_its_certificate_cycles(user_robot_dir, tmp_path):
+    args = ("build", user_robot_dir / "robot.toml", "--adaptive", "--tolerance", "0.2", "--out", tmp_path, "--quiet")
+    proc = run_cli(*args, "--workers", "2", "--json", timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    (row,) = json.loads(proc.stdout)["databases"]
+    n = row["numerics"]
+    assert n["transitions"] == 0 and n["transition_error_se"] is None  # no tours to sample
+    assert 1 <= len(n["cycles"]) <= 2 and {c["cycle"] for c in n["cycles"]} <= {
+        "-".join(map(str, row["certificate"]["cycle"])),
+        "-".join(map(str, row["certificate"]["challenger"])),
+    }
+    want = record.NumericsCheck.from_dict(n).certificate_holds(row["certificate"])
+    assert row["certified_with_numerics"] is want
+    text = run_cli(*args).stdout
+    assert "numerics: the certificate's cycles move" in text
