@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 from qlab import calibration as C
+from qlab.calibration.fit import _model
 from qlab.errors import QlabError
 from qlab.robots import load_robot
 from qlab.terrains import load_terrain
@@ -259,7 +260,7 @@ def _targets_file(tmp_path, body: str):
 def test_hold_sets_a_parameter_for_the_fit_and_is_recorded(tmp_path):
     t = C.read_targets(_targets_file(tmp_path, '[hold]\n"servo.proportional_band_deg" = 0.0\n'))
     assert t.hold == (("servo.proportional_band_deg", 0.0),)
-    robot, _ = C._model(t, None)
+    robot, _ = _model(t, None)
     assert robot.servo.proportional_band_deg == 0.0
     assert load_robot("caterpillar").servo.proportional_band_deg > 0  # the files are untouched
 

@@ -3,7 +3,9 @@
 - ``qlab.offline`` and ``qlab.formats`` never import pybullet, ``qlab.sim``, ``qlab.tasks`` or
   ``qlab.measure`` (the off-line side runs without a simulator);
 - only ``qlab.sim`` and ``qlab.tasks`` import pybullet;
-- the lab (``lab/``) never imports ``qlab.analysis``; nothing imports ``benchmarks``.
+- the lab (``lab/``) never imports ``qlab.analysis``; nothing imports ``benchmarks``;
+- ``qlab.calibration`` is a wing above ``qlab.sim`` and ``qlab.measure``: only the command line
+  (``qlab.cli``) and the analysis import it.
 
 Every import counts, including ones inside functions: a lazy import is still a dependency.
 Source folders map to module names as the package installs them: ``lab/`` is ``qlab``,
@@ -66,6 +68,7 @@ RULES = [
     (("qlab.analysis",), ("benchmarks",)),
 ]
 PYBULLET_ALLOWED = ("qlab.sim", "qlab.tasks")
+CALIBRATION_USERS = ("qlab.calibration", "qlab.cli", "qlab.analysis")  # the wing above sim and measure
 
 
 def violations(sources, root: Path = ROOT) -> list[str]:
@@ -83,6 +86,8 @@ def violations(sources, root: Path = ROOT) -> list[str]:
                 bad += [f"{mod} imports {n}" for n in names if any(_starts(n, f) for f in forbidden)]
         if not any(_starts(mod, s) for s in PYBULLET_ALLOWED):
             bad += [f"{mod} imports {n}" for n in names if _starts(n, "pybullet") or _starts(n, "pybullet_utils")]
+        if not any(_starts(mod, s) for s in CALIBRATION_USERS):
+            bad += [f"{mod} imports {n}" for n in names if _starts(n, "qlab.calibration")]
     return sorted(set(bad))
 
 
@@ -98,6 +103,9 @@ def test_wings_keep_their_import_rights():
         ("lab/offline/learners.py", "def f():\n    import pybullet_utils.bullet_client\n"),
         ("lab/robots.py", "import qlab.analysis.forms"),
         ("analysis/forms.py", "import benchmarks.bench_learning"),
+        ("lab/measure/builder.py", "from qlab.calibration import load_record"),
+        ("lab/sim/world.py", "def f():\n    from qlab import calibration\n"),
+        ("lab/robots.py", "import qlab.calibration.records"),
     ],
 )
 def test_contract_catches_a_forbidden_import(tmp_path, where, line):

@@ -352,11 +352,11 @@ def worker_identity(robot_sha256: str) -> str:
     PyBullet: a unit computed from other files or other code would be other numbers under the
     same build, so the builder refuses it (:func:`check_worker`).
     """
-    import pybullet
+    from importlib.metadata import version
+
     from qlab import __version__
 
-    api = pybullet.getAPIVersion()
-    return f"robot {robot_sha256}, qlab {__version__}, pybullet API {api}, numpy {np.__version__}"
+    return f"robot {robot_sha256}, qlab {__version__}, pybullet {version('pybullet')}, numpy {np.__version__}"
 
 
 def check_worker(res: dict, expected: str, what: str) -> dict:

@@ -65,7 +65,7 @@ STARFISH = REPO / "databases" / "starfish-flat.h5"
 
 def test_starfish_database_is_symmetric_under_the_90_degree_turn():
     """A transition and its image under rotate_90 moved the robot alike: dx, dy >= 0.99, dyaw >= 0.95."""
-    from qlab.calibration import _rotation_correlations
+    from qlab.calibration.held_out import _rotation_correlations
 
     corr = _rotation_correlations(reward_db.read(STARFISH), "rotate_90")
     assert corr["dx"] >= 0.99 and corr["dy"] >= 0.99, corr
@@ -74,7 +74,7 @@ def test_starfish_database_is_symmetric_under_the_90_degree_turn():
 
 def test_symmetry_check_fails_on_data_without_the_symmetry():
     """The same check on a starfish table whose images are shuffled: the correlations collapse."""
-    from qlab.calibration import _rotation_correlations
+    from qlab.calibration.held_out import _rotation_correlations
 
     db = reward_db.read(STARFISH)
     rng = np.random.default_rng(0)
