@@ -97,6 +97,39 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
             proc.wait()
 
 
+@pytest.mark.parametrize("verb", ["calibrate", "balance"])
+def test_ctrl_c_of_the_terminal_is_one_line_and_leaves_no_worker(tmp_path, verb):
+    """Ctrl-C reaches the whole process group, workers included: no worker prints a traceback."""
+    argv = [sys.executable, "-m", "qlab.cli", *COMMANDS[verb]]
+    argv += ["--out", str(tmp_path / "c.json")] if verb == "calibrate" else []
+    proc = subprocess.Popen(
+        argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+            workers = _descendants(proc.pid)
+            time.sleep(0.2)
+        assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
+        time.sleep(1.5)  # the workers are busy
+        workers = _descendants(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert _eof_within(proc, 30), f"{verb}: a process still holds its stdout after Ctrl-C"
+        proc.wait(timeout=20)
+        err = proc.stderr.read().decode()
+        time.sleep(0.5)
+        alive = [w for w in workers if os.path.exists(f"/proc/{w}") and b"Z" not in _state(w)]
+        assert alive == [], f"{verb}: workers {alive} outlived Ctrl-C"
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert err.strip().splitlines()[-1] == "qlab: interrupted", err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 def _state(pid: int) -> bytes:
     try:
         with open(f"/proc/{pid}/stat", "rb") as fh:
