@@ -17,12 +17,14 @@ came from) is beside the data:
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from pathlib import Path
 
 import numpy as np
 from qlab.errors import QlabError
+from qlab.formats import h5io
 from qlab.units import UNITS
 
 __all__ = ["FORMATS", "table", "columns", "export", "sidecar_path", "outputs", "gym_p"]
@@ -122,46 +124,39 @@ def export(db, path: str | os.PathLike, fmt: str) -> Path:
     path = Path(path)
     cols = table(db)
     meta = _metadata(db, path)
-    tmps: list[tuple[Path, Path]] = []
-
-    def tmp_for(target: Path) -> Path:
-        tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
-        tmps.append((tmp, target))
-        return tmp
-
-    try:
-        if fmt == "csv":
-            with open(tmp_for(path), "w", newline="", encoding="utf-8") as fh:
-                _write_csv(fh, cols)
-            with open(tmp_for(sidecar_path(path)), "w", encoding="utf-8") as fh:
-                json.dump(meta, fh, indent=2, allow_nan=False)
-                fh.write("\n")
-        elif fmt == "npz":
-            units = [(c["name"], c["unit"]) for c in meta["tableSchema"]["columns"]]
-            with open(tmp_for(path), "wb") as fh:
-                np.savez_compressed(fh, **cols, units=np.array(units, dtype=str))
-        else:
-            try:
-                import pyarrow as pa
-                import pyarrow.parquet as pq
-            except ImportError:
-                raise QlabError(
-                    "Parquet export needs pyarrow: pip install 'qlab[export]' (or use --to csv / npz)"
-                ) from None
-            fields = [
-                pa.field(c["name"], pa.array(cols[c["name"]]).type).with_metadata(
-                    {"unit": c["unit"], "description": c["dc:description"]}
-                )
-                for c in meta["tableSchema"]["columns"]
-            ]
-            schema = pa.schema(fields, metadata={"qlab": json.dumps(meta, allow_nan=False)})
-            pq.write_table(pa.table(cols, schema=schema), tmp_for(path))
-        for tmp, target in tmps:
-            os.replace(tmp, target)
-    except OSError as exc:
-        for tmp, _ in tmps:
-            tmp.unlink(missing_ok=True)
-        raise QlabError(f"cannot write {path}: {exc.strerror or exc}") from None
+    # Each file is composed in memory and published through the formats layer's one atomic write
+    # (temp file, fsync, rename, fsync of the folder; a dead writer's temp file is removed). A CSV's
+    # metadata goes first, so a CSV never exists without it.
+    files: list[tuple[Path, bytes]] = []
+    if fmt == "csv":
+        text = io.StringIO(newline="")
+        _write_csv(text, cols)
+        sidecar = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+        files = [(sidecar_path(path), sidecar.encode()), (path, text.getvalue().encode())]
+    elif fmt == "npz":
+        units = [(c["name"], c["unit"]) for c in meta["tableSchema"]["columns"]]
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **cols, units=np.array(units, dtype=str))
+        files = [(path, buf.getvalue())]
+    else:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            msg = "Parquet export needs pyarrow: pip install 'qlab[export]' (or use --to csv / npz)"
+            raise QlabError(msg) from None
+        fields = [
+            pa.field(c["name"], pa.array(cols[c["name"]]).type).with_metadata(
+                {"unit": c["unit"], "description": c["dc:description"]}
+            )
+            for c in meta["tableSchema"]["columns"]
+        ]
+        schema = pa.schema(fields, metadata={"qlab": json.dumps(meta, allow_nan=False)})
+        buf = pa.BufferOutputStream()
+        pq.write_table(pa.table(cols, schema=schema), buf)
+        files = [(path, buf.getvalue().to_pybytes())]
+    for target, data in files:
+        h5io.write_bytes_atomic(target, data, suffix=target.suffix)
     return path
 
 

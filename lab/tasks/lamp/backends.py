@@ -253,6 +253,7 @@ def build_database(
     own = scene is None
     scene = scene if scene is not None else LampScene(description)
     rng = make_rng(seed)
+    bar = None
     try:
         nxt = np.zeros((N_POSTURES, N_ACTIONS, 2), dtype=np.int64)
         after = np.zeros((N_POSTURES, N_ACTIONS, 2))
@@ -298,6 +299,8 @@ def build_database(
             "total_cpu_s": time.process_time() - c0,
         }
     finally:
+        if bar is not None:
+            bar.close()  # also on an interrupt: the message that follows starts on a clean line
         if own:
             scene.close()
     return LampDatabase(nxt, after, np.asarray(rows, dtype=np.float64), readings, meta)

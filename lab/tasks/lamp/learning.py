@@ -210,33 +210,35 @@ def learn(
         disable=not progress,
         leave=False,
     )
-    for i in range(scenarios):
-        start, placement = draw_start(scen_rng, behaviour)
-        timeline = learning_timeline(behaviour, placement)
-        obs = backend.begin(timeline.ticks[0], start)
-        s = state_of(obs)
-        total = 0.0
-        for t in range(timeline.n_ticks):
-            a = agent.act(s)
-            obs = backend.step(a, timeline.ticks[t + 1])
-            r = reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light)
-            s2 = state_of(obs)
-            agent.update(s, a, r, s2, False)
-            s = s2
-            total += r
-        agent.end_trial(False)
-        acc.append(float(agent.q.sum()))
-        rew.append(total / timeline.n_ticks)
-        at_goal.append((obs.shoulder_bin, obs.head_bin) == goal and (behaviour != "light" or obs.light))
-        pert.append(float("nan") if i == 0 else abs(acc[-1] - acc[-2]) / (N_STATES * N_ACTIONS))
-        bar.update()
-        if stop_when_converged and i >= window:
-            # the criterion on the last window + 1 points holds exactly when the full run's first holds here
-            tail = np.asarray(pert[-(window + 1) :])
-            if converged_at(tail, threshold, window) is not None:
-                conv = i + 1
-                break
-    bar.close()
+    try:
+        for i in range(scenarios):
+            start, placement = draw_start(scen_rng, behaviour)
+            timeline = learning_timeline(behaviour, placement)
+            obs = backend.begin(timeline.ticks[0], start)
+            s = state_of(obs)
+            total = 0.0
+            for t in range(timeline.n_ticks):
+                a = agent.act(s)
+                obs = backend.step(a, timeline.ticks[t + 1])
+                r = reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light)
+                s2 = state_of(obs)
+                agent.update(s, a, r, s2, False)
+                s = s2
+                total += r
+            agent.end_trial(False)
+            acc.append(float(agent.q.sum()))
+            rew.append(total / timeline.n_ticks)
+            at_goal.append((obs.shoulder_bin, obs.head_bin) == goal and (behaviour != "light" or obs.light))
+            pert.append(float("nan") if i == 0 else abs(acc[-1] - acc[-2]) / (N_STATES * N_ACTIONS))
+            bar.update()
+            if stop_when_converged and i >= window:
+                # the criterion on the last window + 1 points holds exactly when the full run's first holds here
+                tail = np.asarray(pert[-(window + 1) :])
+                if converged_at(tail, threshold, window) is not None:
+                    conv = i + 1
+                    break
+    finally:
+        bar.close()  # also on an interrupt
     pert_arr = perturbation(np.asarray(acc))
     if conv is None:
         conv = converged_at(pert_arr, threshold, window)
