@@ -508,6 +508,48 @@ def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, 
     assert "read-only" in one_line_error(code, err, "qlab-analyze")
 
 
+def _fill(fs: Path) -> Path:
+    filler = fs / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:  # fill the disk to the last block
+        while True:
+            os.write(fd, b"\0" * 4096)
+    except OSError as exc:
+        assert exc.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    return filler
+
+
+def test_export_lamp_and_calibration_records_on_a_real_full_and_read_only_disk(small_fs, tiny_db, capsys):
+    """Each writer on a full disk, then a read-only one: one line, the file that was there intact, no temp file."""
+    from qlab.calibration import write_record
+
+    csv_out, lamp_out, record = small_fs / "t.csv", small_fs / "q.npz", small_fs / "calibration.json"
+    assert cli(capsys, "export", tiny_db, "--to", "csv", "--out", csv_out)[0] == 0
+    lamp = ("lamp", "learn", "--behaviour", "person", "--method", "database", "--scenarios", "20")
+    code, _, err = cli(capsys, *lamp, "--out", lamp_out)
+    assert code == 0, err
+    write_record({"format": "qlab-calibration-record", "fitted": {}}, record)
+    before = {p.name: p.read_bytes() for p in (csv_out, lamp_out, record)}
+    filler = _fill(small_fs)
+    for fs_state, words in (("full", "no space left"), ("read-only", "read-only")):
+        code, _, err = cli(capsys, "export", tiny_db, "--to", "csv", "--out", csv_out, "--force")
+        assert words in one_line_error(code, err)
+        code, _, err = cli(capsys, *lamp, "--out", lamp_out, "--force")
+        bars = [ln for ln in err.splitlines() if ln.strip() and ": error: " not in ln]  # its progress bars (\r)
+        assert all("%|" in ln or not ln.strip(" ") for ln in bars), err
+        assert words in one_line_error(code, "\n".join(ln for ln in err.splitlines() if ": error: " in ln)), fs_state
+        assert "Traceback" not in err
+        with pytest.raises(QlabError, match=words):
+            write_record({"format": "qlab-calibration-record", "fitted": {"x": 1.0}}, record)
+        assert {p.name: p.read_bytes() for p in (csv_out, lamp_out, record)} == before, fs_state
+        assert not [n for n in names(small_fs) if ".tmp" in n], fs_state
+        if fs_state == "full":
+            filler.unlink()
+            assert subprocess.run(["mount", "-o", "remount,ro", str(small_fs)], capture_output=True).returncode == 0
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc/self/fd")
 @pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS])
 def test_figures_and_json_on_a_full_or_read_only_disk(err, tiny_db, tmp_path, capsys, monkeypatch):
