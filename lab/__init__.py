@@ -7,6 +7,11 @@ itself. Nothing here imports PyBullet.
 
 __version__ = "0.1.0"
 
+from qlab import interrupts as _interrupts  # noqa: E402
+
+if _interrupts.started_as_command():  # the command only: a Ctrl-C while it imports is one line
+    _interrupts.quiet_start()
+
 from qlab.registration import register_envs as _register_envs  # noqa: E402
 
 _register_envs()

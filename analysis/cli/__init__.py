@@ -11,6 +11,7 @@ import sys
 
 from qlab import __version__
 from qlab.cli import _Parser, guarded, register_verbs
+from qlab.interrupts import verb_signals
 
 VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
 
@@ -32,8 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(argv: list[str] | None = None) -> int:
     """Parse ``argv`` and run the verb; return the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    verb_signals()  # from here on, Ctrl-C is a KeyboardInterrupt the verb (or this) turns into one line
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("qlab: interrupted", file=sys.stderr)
+        return 130
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2

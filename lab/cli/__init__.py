@@ -13,7 +13,7 @@ import sys
 
 from qlab import __version__
 from qlab.errors import QlabError
-from qlab.interrupts import sigterm_as_interrupt
+from qlab.interrupts import sigterm_as_interrupt, verb_signals
 
 # Verb modules, in the order they appear in ``qlab --help``.
 VERB_MODULES = [
@@ -67,8 +67,13 @@ def register_verbs(parser: argparse.ArgumentParser, package: str, names: list[st
 
 def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
     """Parse ``argv`` and run the verb; return the exit code (never raises for user errors)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    verb_signals()  # from here on, Ctrl-C is a KeyboardInterrupt the verb (or this) turns into one line
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("qlab: interrupted", file=sys.stderr)
+        return 130
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2

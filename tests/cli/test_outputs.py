@@ -190,3 +190,37 @@ def test_known_names_are_files_only(tmp_path):
     proc = run_cli("show", "nothing", "--db-dir", tmp_path)
     assert_one_line_error(proc)
     assert "pipe" not in proc.stderr and "folder" not in proc.stderr
+
+
+def test_ctrl_c_while_the_command_starts_is_one_line():
+    """A Ctrl-C after qlab is imported but before the verb runs: one line, exit 130, no import traceback."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, os, signal, time\n"
+        "sys.argv = ['qlab', 'list']\n"
+        "import qlab\n"  # the command's start: then the verb modules, the parser, ...
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(5)\n"
+        "print('not stopped')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 130 and proc.stdout == "", proc
+    assert proc.stderr == "qlab: interrupted\n", proc.stderr
+
+
+def test_importing_qlab_in_a_program_leaves_its_signal_handlers_alone():
+    import subprocess
+    import sys
+
+    code = (
+        "import signal\n"
+        "before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))\n"
+        "import qlab, qlab.cli\n"
+        "qlab.cli.run(['list'])\n"
+        "assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
