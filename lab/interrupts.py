@@ -35,9 +35,12 @@ def sigterm_as_interrupt():
 
 def started_as_command() -> bool:
     """Whether this process is the ``qlab`` or ``qlab-analyze`` command (not a program importing qlab)."""
+    import multiprocessing
     import os
     import sys
 
+    if multiprocessing.parent_process() is not None:  # a worker of the command (it has the command's argv)
+        return False
     if sys.argv and os.path.basename(sys.argv[0]) in COMMANDS:
         return True
     orig = list(getattr(sys, "orig_argv", []))
