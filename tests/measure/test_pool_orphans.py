@@ -7,6 +7,7 @@ holding it has exited, so reading it to the end within a bound proves there are 
 from __future__ import annotations
 
 import os
+import random
 import select
 import signal
 import subprocess
@@ -61,7 +62,34 @@ COMMANDS = {
 
 
 COMMANDS["adaptive"] = ["build", "caterpillar", "--adaptive", "--tolerance", "0.1", "--workers", "2", "--quiet"]
-CASES = [("calibrate", signal.SIGKILL), ("balance", signal.SIGTERM), ("adaptive", signal.SIGTERM)]
+CASES = [
+    ("calibrate", signal.SIGKILL),
+    ("calibrate", signal.SIGTERM),
+    ("balance", signal.SIGTERM),
+    ("balance", signal.SIGKILL),
+    ("adaptive", signal.SIGTERM),
+    ("adaptive", signal.SIGKILL),
+]
+
+
+def _outputs_absent_or_complete(verb: str, tmp_path, sig) -> None:
+    """What a killed command leaves: its output absent or whole; no temp file unless SIGKILLed."""
+    import json
+
+    from qlab.formats import reward_db
+
+    if verb == "calibrate":
+        rec = tmp_path / "c.json"
+        if rec.exists():
+            assert json.loads(rec.read_text())["format"] == "qlab-calibration-record"
+        if sig != signal.SIGKILL:
+            assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name] == []
+    elif verb == "adaptive":
+        out = tmp_path / "out"
+        for db in out.glob("*.h5"):
+            assert reward_db.verify(db).ok
+        if sig != signal.SIGKILL:
+            assert [p.name for p in out.iterdir() if ".tmp-" in p.name and "ckpt" not in p.name] == []
 
 
 @pytest.mark.parametrize(("verb", "sig"), CASES, ids=[f"{v}-{s.name}" for v, s in CASES])
@@ -79,7 +107,9 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
             workers = _descendants(proc.pid)
             time.sleep(0.2)
         assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
-        time.sleep(1.0)  # the workers are busy
+        # a random moment once the workers run (seeded by the case: the same moments every run)
+        rng = random.Random(f"{verb}-{sig.name}")
+        time.sleep(rng.uniform(0.2, 4.0))
         workers = _descendants(proc.pid)
         os.kill(proc.pid, sig)
         assert _eof_within(proc, 20), f"{verb}: a process still holds its stdout after {sig.name}"
@@ -91,6 +121,7 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
         if sig == signal.SIGTERM:
             assert proc.returncode == 130, err
             assert "Traceback" not in err and err.strip().splitlines()[-1] == "qlab: interrupted"
+        _outputs_absent_or_complete(verb, tmp_path, sig)
     finally:
         if proc.poll() is None:
             proc.kill()
