@@ -57,7 +57,20 @@ with _quiet_stdout():
     from pybullet_utils import bullet_client
 
 
+class _Client(bullet_client.BulletClient):
+    """PyBullet's client, safe to collect when an interrupt stopped its construction half way.
+
+    ``BulletClient.__del__`` reads ``self._client``, which a Ctrl-C or SIGTERM landing inside
+    ``__init__`` leaves unset; its attribute fallback then raises, and Python prints an
+    "Exception ignored" traceback after the command's one-line "interrupted".
+    """
+
+    def __del__(self):
+        if "_client" in self.__dict__:
+            super().__del__()
+
+
 def new_client():
     """A new DIRECT :class:`pybullet_utils.bullet_client.BulletClient`, connected quietly."""
     with _quiet_stdout():
-        return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        return _Client(connection_mode=pybullet.DIRECT)

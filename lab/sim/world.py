@@ -48,7 +48,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 from qlab.errors import QlabError
 from qlab.robots import RobotSpec, load_robot
-from qlab.sim.client import _quiet_stdout, bullet_client, pybullet  # noqa: F401  (one client factory)
+from qlab.sim.client import _quiet_stdout, bullet_client, new_client, pybullet  # noqa: F401  (one client factory)
 from qlab.terrains import Terrain, load_terrain
 from qlab.units import wrap_deg
 
@@ -429,8 +429,7 @@ class World:
         self.terrain = load_terrain(terrain)
         self.config = config or WorldConfig()
         self.perturbation = perturbation or Perturbation()
-        with _quiet_stdout():
-            self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)  # see new_client
+        self._client = new_client()
         self.posture: int | None = None
         self.total_steps = 0  # every stepSimulation call this world made
         try:

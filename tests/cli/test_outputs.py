@@ -192,6 +192,16 @@ def test_known_names_are_files_only(tmp_path):
     assert "pipe" not in proc.stderr and "folder" not in proc.stderr
 
 
+def test_list_does_not_hang_on_a_fifo_named_like_a_database(tmp_path, tiny_db):
+    import shutil
+
+    os.mkfifo(tmp_path / "pipe.h5")  # opening it for reading would wait for a writer forever
+    shutil.copy(tiny_db, tmp_path / "real.h5")
+    proc = run_cli("list", "--db-dir", tmp_path, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "real" in proc.stdout
+
+
 def test_ctrl_c_while_the_command_starts_is_one_line():
     """A Ctrl-C after qlab is imported but before the verb runs: one line, exit 130, no import traceback."""
     import subprocess

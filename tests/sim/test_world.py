@@ -399,3 +399,18 @@ def test_one_array_motor_call_is_bit_identical_to_one_call_per_joint(name, monke
     per_joint = run()
     assert array == per_joint
     assert any(abs(r[0]) > 0.1 for r in array)  # the walk moves: the comparison is not of zeros
+
+
+def test_a_client_interrupted_in_its_construction_is_collected_quietly():
+    """A Ctrl-C inside PyBullet's client constructor leaves it without ``_client``: collecting it says nothing."""
+    import gc
+    import warnings
+
+    from qlab.sim.client import _Client
+
+    half = _Client.__new__(_Client)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        half.__del__()  # BulletClient's own __del__ raises AttributeError here
+    del half
+    gc.collect()
