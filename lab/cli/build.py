@@ -190,7 +190,7 @@ def run(args) -> int:
 
             lines = NumericsCheck.from_dict(c).lines()
             print(*(lines if args.check_numerics else lines[:1]), sep="\n  ")
-        elif isinstance(c, dict):
+        elif isinstance(c, dict) and args.check_numerics:
             print(f"  numerics: not checked ({c['not_checked']})")
     built = [s for s in summaries if not s.skipped]
     if len(built) > 1:

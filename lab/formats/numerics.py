@@ -35,7 +35,6 @@ class NumericsCheck:
     cycles: tuple  # ({"cycle", "mm_per_step", "reference_mm_per_step", "change_pct"}, ...)
     cycle_error_pct: float  # largest |change| of a top cycle's speed, %
     reproduces_database_mm: float  # max |base run - database repeat 0| over the sample, mm
-    run_seconds: float  # seconds of every run of the check, summed over the workers
 
     @property
     def passes(self) -> bool:

@@ -152,7 +152,6 @@ def check_numerics(
             results[futs[fut]] = check_worker(fut.result(), identity, "a run of the numerics check")
             if progress is not None:
                 progress(n, len(jobs))
-    run_seconds = float(sum(float(r["wall_seconds"]) for r in results))
     a, b = results[0], results[1]
     fr, to = a["start"], a["target"]
     count = db.count[fr, to]
@@ -184,7 +183,6 @@ def check_numerics(
         reproduces_database_mm=(
             float(np.max(np.abs(a["dx"][same] - rep0[same]))) if same.any() and not adaptive else math.nan
         ),
-        run_seconds=run_seconds,
     )
 
 

@@ -70,7 +70,6 @@ def _check(**kw):
         "cycles": ({"cycle": "1-2", "mm_per_step": 5.0, "reference_mm_per_step": 5.05, "change_pct": 1.0},),
         "cycle_error_pct": 1.0,
         "reproduces_database_mm": 0.0,
-        "run_seconds": 1.0,
     }
     return record.NumericsCheck(**(base | kw))
 
@@ -113,6 +112,7 @@ def test_the_check_reproduces_the_database_and_is_stored_with_it(noisy_db, tmp_p
     db = reward_db.read(path)
     assert db.numerics is None
     check = check_numerics(db, workers=1, sample=30, top=3, cycle_reps=3)
+    assert check_numerics(db, workers=2, sample=30, top=3, cycle_reps=3) == check  # any workers, the same record
     assert check.reproduces_database_mm == 0.0  # the base run is the database's own repeat 0, bit for bit
     assert check.transitions > 0 and math.isfinite(check.transition_error_se)
     assert len(check.cycles) == 3 and math.isfinite(check.cycle_error_pct)
