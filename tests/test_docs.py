@@ -71,7 +71,8 @@ def test_own_robot_tutorial_runs(tmp_path, monkeypatch, capsys):
     assert Path("snake.gif").stat().st_size > 10_000 and Path("snake-form.png").stat().st_size > 5_000
     res, rep = namespace["result"], namespace["rep"]
     assert res.consensus_mean > 0  # it learned a form that advances by the table
-    assert rep.predicted_mm_per_step == pytest.approx(res.consensus_mean)  # replay compares with the same table
+    # replay compares with the same table (it dead-reckons the table's turns too, so not to the last digit)
+    assert rep.predicted_mm_per_step == pytest.approx(res.consensus_mean, rel=1e-3)
 
 
 def test_cli_reference_is_generated_from_the_parsers():
