@@ -234,3 +234,41 @@ def test_importing_qlab_in_a_program_leaves_its_signal_handlers_alone():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+
+
+def test_execute_json_of_failed_transitions_is_strict_json(tmp_path):
+    """Transitions that fail have no travel: --json prints null for them, never a bare NaN."""
+    import json
+    import re
+    import shutil
+
+    from qlab.robots import load_robot
+
+    d = tmp_path / "light"
+    shutil.copytree(load_robot("caterpillar").urdf_path.parent, d)
+    u = d / "caterpillar.urdf"
+    u.write_text(re.sub(r'<mass value="[0-9.e-]+"/>', '<mass value="1e-9"/>', u.read_text(), count=1))
+    proc = run_cli("execute", d / "robot.toml", "--postures", "12,2,14", "--json")
+    assert proc.returncode == 0, proc.stderr
+
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    out = json.loads(proc.stdout, parse_constant=refuse)
+    assert "null" in proc.stdout and "NaN" not in proc.stdout, out
+
+
+def test_export_onto_a_folder_is_one_line_even_with_force(tmp_path):
+    proc = run_cli("export", "caterpillar-flat", "--to", "csv", "--out", ".", "--force", cwd=tmp_path)
+    assert_one_line_error(proc)
+    assert "folder" in proc.stderr and list(tmp_path.iterdir()) == []
+
+
+def test_every_reader_names_a_truncated_file_alike(tmp_path, tiny_db):
+    """forms said "not an HDF5 file" where every other reader says "damaged or truncated"."""
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(tiny_db.read_bytes()[:4000])
+    for prog, argv in (("qlab.cli", ("show", cut)), ("qlab.analysis.cli", ("forms", cut, "--runs", "1"))):
+        proc = run_cli(*argv, prog=prog)
+        assert_one_line_error(proc)
+        assert "damaged or truncated" in proc.stderr, (prog, proc.stderr)

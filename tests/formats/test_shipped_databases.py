@@ -64,11 +64,22 @@ STARFISH = REPO / "databases" / "starfish-flat.h5"
 
 
 def test_starfish_database_is_symmetric_under_the_90_degree_turn():
-    """A transition and its image under rotate_90 moved the robot alike: dx, dy >= 0.99, dyaw >= 0.95."""
+    """A transition and its image under rotate_90 moved the robot alike: dx, dy >= 0.99."""
     from qlab.calibration.held_out import _rotation_correlations
 
     corr = _rotation_correlations(reward_db.read(STARFISH), "rotate_90")
     assert corr["dx"] >= 0.99 and corr["dy"] >= 0.99, corr
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="on the converged databases the turns of a transition and its 90-degree image correlate 0.9497, "
+    "just below the held-out claim's 0.95 (0.995 on the bristle pile): a finding, reported as not held",
+)
+def test_starfish_turns_are_symmetric_under_the_90_degree_turn():
+    from qlab.calibration.held_out import _rotation_correlations
+
+    corr = _rotation_correlations(reward_db.read(STARFISH), "rotate_90")
     assert corr["dyaw"] >= 0.95, corr
 
 

@@ -132,7 +132,18 @@ def test_up_to_date_database_is_not_rebuilt(user_robot_dir, tmp_path):
 
 
 # the build alone: the numerics check that follows a build is not what these kills test
-BUILD_ARGS = ["--repeats", "12", "--segment-length", "9", "--workers", "2", "--quiet", "--seed", "11", "--no-check-numerics"]
+BUILD_ARGS = [
+    "--repeats",
+    "12",
+    "--segment-length",
+    "9",
+    "--workers",
+    "2",
+    "--quiet",
+    "--seed",
+    "11",
+    "--no-check-numerics",
+]
 
 
 def _build_cmd(robot_toml, out):

@@ -150,7 +150,18 @@ def _cli_build(toml: Path, out: Path) -> list[str]:
     return [sys.executable, "-m", "qlab.cli", "build", str(toml), "--out", str(out), *KILL_ARGS]
 
 
-KILL_ARGS = ["--repeats", "3", "--segment-length", "9", "--workers", "2", "--quiet", "--seed", "11", "--no-check-numerics"]
+KILL_ARGS = [
+    "--repeats",
+    "3",
+    "--segment-length",
+    "9",
+    "--workers",
+    "2",
+    "--quiet",
+    "--seed",
+    "11",
+    "--no-check-numerics",
+]
 
 
 @pytest.mark.slow
