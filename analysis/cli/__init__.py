@@ -10,8 +10,7 @@ import argparse
 import sys
 
 from qlab import __version__
-from qlab.cli import _Parser, guarded, register_verbs
-from qlab.interrupts import verb_signals
+from qlab.cli import _Parser, register_verbs, run_parser
 
 VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
 
@@ -33,17 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(argv: list[str] | None = None) -> int:
     """Parse ``argv`` and run the verb; return the exit code."""
-    verb_signals()  # from here on, Ctrl-C is a KeyboardInterrupt the verb (or this) turns into one line
-    try:
-        parser = build_parser()
-        args = parser.parse_args(argv)
-    except KeyboardInterrupt:
-        print("qlab: interrupted", file=sys.stderr)
-        return 130
-    if not getattr(args, "func", None):
-        parser.print_help(sys.stderr)
-        return 2
-    return guarded(args.func, args, prog="qlab-analyze")
+    return run_parser(build_parser, argv, prog="qlab-analyze")
 
 
 def main(argv: list[str] | None = None) -> None:

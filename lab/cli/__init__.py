@@ -67,9 +67,14 @@ def register_verbs(parser: argparse.ArgumentParser, package: str, names: list[st
 
 def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
     """Parse ``argv`` and run the verb; return the exit code (never raises for user errors)."""
+    return run_parser(build_parser, argv, prog=prog_errors)
+
+
+def run_parser(make_parser, argv: list[str] | None, *, prog: str) -> int:
+    """Build the parser, parse ``argv`` and run the verb: the one way both commands start a verb."""
     verb_signals()  # from here on, Ctrl-C is a KeyboardInterrupt the verb (or this) turns into one line
     try:
-        parser = build_parser()
+        parser = make_parser()
         args = parser.parse_args(argv)
     except KeyboardInterrupt:
         print("qlab: interrupted", file=sys.stderr)
@@ -77,7 +82,7 @@ def run(argv: list[str] | None = None, *, prog_errors: str = "qlab") -> int:
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2
-    return guarded(args.func, args, prog=prog_errors)
+    return guarded(args.func, args, prog=prog)
 
 
 def guarded(func, args, *, prog: str) -> int:

@@ -172,12 +172,7 @@ def run(args) -> int:
             force=args.force,
             progress=not args.quiet,
         )
-        checks = {}
-        if not args.no_check_numerics:
-            for s in summaries:
-                checks[s.path] = numerics_of(
-                    s.path, executor, args.workers or os.cpu_count(), args.check_numerics, args.quiet
-                )
+        checks = check_all([s.path for s in summaries], args, executor)
     if args.json:
         rows = [{**dataclasses.asdict(s), "path": str(s.path), "numerics": checks.get(s.path)} for s in summaries]
         print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
@@ -198,6 +193,14 @@ def run(args) -> int:
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0
+
+
+def check_all(paths, args, executor) -> dict:
+    """The numerics check of every database in ``paths`` (unless --no-check-numerics), by path."""
+    if args.no_check_numerics:
+        return {}
+    workers = args.workers or os.cpu_count()
+    return {p: numerics_of(p, executor, workers, args.check_numerics, args.quiet) for p in paths}
 
 
 def numerics_of(path, executor, workers: int, again: bool, quiet: bool) -> dict:
@@ -277,13 +280,7 @@ def run_adaptive(args, specs, noise) -> int:
                     progress=not args.quiet,
                 )
             )
-        checks = {}
-        if not args.no_check_numerics:
-            for r in results:
-                if r.path is not None and r.certificate.incumbent is not None:
-                    checks[r.path] = numerics_of(
-                        r.path, executor, args.workers or os.cpu_count(), args.check_numerics, args.quiet
-                    )
+        checks = check_all([r.path for r in results if r.path and r.certificate.incumbent is not None], args, executor)
     rows = []
     for r in results:
         row = r.record()

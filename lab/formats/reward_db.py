@@ -1202,9 +1202,13 @@ def upgrade(path: str | os.PathLike) -> Path:
     read and verified, then written again atomically through :func:`write` with every root
     attribute carried over (the fingerprint is recomputed). Its measurements do not change.
     """
-    path = Path(path)
+    return _republish(Path(path))
+
+
+def _republish(path: Path, **more_attrs) -> Path:
+    """Write the database at ``path`` again in place (atomically), every root attr kept, ``more_attrs`` set."""
     db = read(path)
-    extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
+    extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS} | more_attrs
     return _rewrite(
         db,
         path,
@@ -1225,17 +1229,7 @@ def store_numerics_check(path: str | os.PathLike, check) -> Path:
 
     record = check.to_dict() if isinstance(check, NumericsCheck) else dict(check)
     NumericsCheck.from_dict(record)  # refuse what could not be read back
-    path = Path(path)
-    db = read(path)
-    extra = {k: v for k, v in db.attrs.items() if k not in _RESERVED_ATTRS}
-    extra[ATTR] = record
-    return _rewrite(
-        db,
-        path,
-        extra_rewards=_extra_rewards(db) or None,
-        extra_attrs=extra,
-        created_utc=str(db.attrs["created_utc"]),
-    )
+    return _republish(Path(path), **{ATTR: record})
 
 
 def noise_warning(db: RewardDatabase, reward: str) -> str | None:

@@ -485,11 +485,8 @@ def small_fs(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
-def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, capsys):
-    out = small_fs / "db"
-    (old,) = fbuild([fcfg(toml)], out)
-    before = old.path.read_bytes()
-    filler = small_fs / "filler"
+def _fill(fs: Path) -> Path:
+    filler = fs / "filler"
     fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
     try:  # fill the disk to the last block
         while True:
@@ -498,6 +495,14 @@ def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, 
         assert exc.errno == errno.ENOSPC
     finally:
         os.close(fd)
+    return filler
+
+
+def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, capsys):
+    out = small_fs / "db"
+    (old,) = fbuild([fcfg(toml)], out)
+    before = old.path.read_bytes()
+    filler = _fill(small_fs)
     with pytest.raises(QlabError, match="no space left on the device"):
         fbuild([fcfg(toml, repeats=3)], out, force=True)
     assert old.path.read_bytes() == before
@@ -517,19 +522,6 @@ def test_real_full_and_read_only_file_system(small_fs, tmp_path, toml, tiny_db, 
     one_line_error(code, err)
     code, _, err = cli(capsys, "forms", tiny_db, "--runs", "1", "--steps", "200", "--out", small_fs, analyze=True)
     assert "read-only" in one_line_error(code, err, "qlab-analyze")
-
-
-def _fill(fs: Path) -> Path:
-    filler = fs / "filler"
-    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
-    try:  # fill the disk to the last block
-        while True:
-            os.write(fd, b"\0" * 4096)
-    except OSError as exc:
-        assert exc.errno == errno.ENOSPC
-    finally:
-        os.close(fd)
-    return filler
 
 
 def test_export_lamp_and_calibration_records_on_a_real_full_and_read_only_disk(small_fs, tiny_db, capsys):

@@ -92,6 +92,16 @@ def _outputs_absent_or_complete(verb: str, tmp_path, sig) -> None:
             assert [p.name for p in out.iterdir() if ".tmp-" in p.name and "ckpt" not in p.name] == []
 
 
+def _wait_for_pool(proc: subprocess.Popen, verb: str) -> None:
+    """Wait until the command runs two workers (a pool), at most two minutes."""
+    deadline = time.monotonic() + 120
+    workers: set[int] = set()
+    while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+        workers = _descendants(proc.pid)
+        time.sleep(0.2)
+    assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
+
+
 @pytest.mark.parametrize(("verb", "sig"), CASES, ids=[f"{v}-{s.name}" for v, s in CASES])
 def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
     """SIGKILL or SIGTERM mid-run: no worker survives; SIGTERM is an interrupt ('qlab: interrupted', 130)."""
@@ -101,12 +111,7 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
         (tmp_path / "out").mkdir()
     proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ)
     try:
-        deadline = time.monotonic() + 120
-        workers: set[int] = set()
-        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
-            workers = _descendants(proc.pid)
-            time.sleep(0.2)
-        assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
+        _wait_for_pool(proc, verb)
         # a random moment once the workers run (seeded by the case: the same moments every run)
         rng = random.Random(f"{verb}-{sig.name}")
         time.sleep(rng.uniform(0.2, 4.0))
@@ -137,12 +142,7 @@ def test_ctrl_c_of_the_terminal_is_one_line_and_leaves_no_worker(tmp_path, verb)
         argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=os.environ, start_new_session=True
     )
     try:
-        deadline = time.monotonic() + 120
-        workers: set[int] = set()
-        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
-            workers = _descendants(proc.pid)
-            time.sleep(0.2)
-        assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
+        _wait_for_pool(proc, verb)
         time.sleep(1.5)  # the workers are busy
         workers = _descendants(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
