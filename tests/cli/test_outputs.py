@@ -187,9 +187,12 @@ def test_a_dead_writers_temp_file_goes_with_the_next_write(tmp_path):
 def test_known_names_are_files_only(tmp_path):
     os.mkfifo(tmp_path / "pipe.h5")
     (tmp_path / "folder.h5").mkdir()
-    proc = run_cli("show", "nothing", "--db-dir", tmp_path)
-    assert_one_line_error(proc)
-    assert "pipe" not in proc.stderr and "folder" not in proc.stderr
+    for proc in (
+        run_cli("show", "nothing", "--db-dir", tmp_path),
+        run_cli("show", "pipe", env={"QLAB_DB_DIR": str(tmp_path)}),  # old main listed both here
+    ):
+        assert_one_line_error(proc)
+        assert "known:" in proc.stderr and "pipe," not in proc.stderr and "folder" not in proc.stderr, proc.stderr
 
 
 def test_list_does_not_hang_on_a_fifo_named_like_a_database(tmp_path, tiny_db):

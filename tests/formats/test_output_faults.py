@@ -77,7 +77,8 @@ def test_kills_at_random_moments_leave_the_output_absent_or_complete(tmp_path, v
         err = err.decode()
         assert "Traceback" not in err, err
         if proc.returncode == -signal.SIGTERM:  # before the verb ran (imports) or after it (shutdown)
-            assert err == "", err
+            lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip()]
+            assert all("%|" in ln for ln in lines), err  # nothing but its progress bars, if any
         elif proc.returncode not in (0, -signal.SIGKILL):
             assert proc.returncode == 130 and err.strip().splitlines()[-1] == "qlab: interrupted", err
         if out.exists():
