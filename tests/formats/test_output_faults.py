@@ -76,7 +76,7 @@ def test_kills_at_random_moments_leave_the_output_absent_or_complete(tmp_path, v
         _, err = proc.communicate(timeout=120)
         err = err.decode()
         assert "Traceback" not in err, err
-        if proc.returncode == -signal.SIGTERM:  # before the verb ran (imports) or after it (shutdown)
+        if proc.returncode in (-signal.SIGTERM, -signal.SIGINT):  # before the verb ran, or at shutdown
             lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip()]
             assert all("%|" in ln for ln in lines), err  # nothing but its progress bars, if any
         elif proc.returncode not in (0, -signal.SIGKILL):
