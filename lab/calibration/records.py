@@ -54,6 +54,17 @@ HELD_OUT_FILE = "held_out.json"
 HELD_OUT_BEFORE_FILE = "held_out-pile.json"
 
 
+def _companion(record: Path, name: str, key: str):
+    """``key`` of the JSON file ``name`` beside a record, or None if there is no such file."""
+    path = record.with_name(name)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())[key]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise QlabError(f"{path.name} is malformed: {exc}") from None
+
+
 def load_record(robot: str | RobotSpec) -> dict:
     """The calibration record of ``robot`` as a dict, with the held-out predictions if measured.
 
@@ -89,22 +100,17 @@ def load_record(robot: str | RobotSpec) -> dict:
         if st.get("format") != RECORD_FORMAT:
             raise QlabError(f"{stage.name} is not a calibration record")
         rec["earlier_stages"].append(st | {"file": stage.name})
-    sens = path.with_name(SENSITIVITY_FILE)
-    if not rec.get("sensitivity") and sens.is_file():
+    if not rec.get("sensitivity"):
+        rows = _companion(path, SENSITIVITY_FILE, "rows")
+        if rows is not None:
+            rec["sensitivity"] = rows
+    held = _companion(path, HELD_OUT_FILE, "claims")
+    if held is not None:
+        rec["held_out"] = held
+    before = _companion(path, HELD_OUT_BEFORE_FILE, "claims")
+    if before is not None:
         try:
-            rec["sensitivity"] = json.loads(sens.read_text())["rows"]
-        except (ValueError, KeyError) as exc:
-            raise QlabError(f"{sens.name} is malformed: {exc}") from None
-    held = path.with_name(HELD_OUT_FILE)
-    if held.is_file():
-        try:
-            rec["held_out"] = json.loads(held.read_text())["claims"]
-        except (ValueError, KeyError) as exc:
-            raise QlabError(f"{held.name} is malformed: {exc}") from None
-    before = path.with_name(HELD_OUT_BEFORE_FILE)
-    if before.is_file():
-        try:
-            rec["held_out_before"] = {c["claim"]: c for c in json.loads(before.read_text())["claims"]}
-        except (ValueError, KeyError, TypeError) as exc:
-            raise QlabError(f"{before.name} is malformed: {exc}") from None
+            rec["held_out_before"] = {c["claim"]: c for c in before}
+        except (KeyError, TypeError) as exc:
+            raise QlabError(f"{HELD_OUT_BEFORE_FILE} is malformed: {exc}") from None
     return rec

@@ -131,14 +131,14 @@ def check_numerics(
     world = base.world_config()
     ref = dataclasses.replace(base, world=refined(world))
     cd_base, cd_ref = base.to_dict(), ref.to_dict()
-    tour = repeat_tour(make_plan(base), 0)
-    walk = [int(p) for p in tour[: max(sample, 1) + 1]]
+    walk = [int(p) for p in repeat_tour(make_plan(base), 0)[: sample + 1]]
     if adaptive:
         cycles = [(tuple(cert[k]), math.nan) for k in ("cycle", "challenger") if cert.get(k)]
         cycles = [c for i, c in enumerate(cycles) if c[0] not in [d[0] for d in cycles[:i]]]
     else:
         cycles = top_cycles(db.mean["dx"], top)
-    jobs = [("walk", None, cd_base, walk), ("walk", None, cd_ref, walk)]
+    # the sample walk at both settings (none for an adaptive build), then each cycle at both
+    jobs = [("walk", None, cd_base, walk), ("walk", None, cd_ref, walk)] if sample else []
     for c, _ in cycles:
         w = [c[0]] + (list(c[1:]) + [c[0]]) * cycle_reps
         jobs += [("cycle", c, cd_base, w), ("cycle", c, cd_ref, w)]
@@ -152,19 +152,22 @@ def check_numerics(
             results[futs[fut]] = check_worker(fut.result(), identity, "a run of the numerics check")
             if progress is not None:
                 progress(n, len(jobs))
-    a, b = results[0], results[1]
-    fr, to = a["start"], a["target"]
-    count = db.count[fr, to]
-    se = db.std["dx"][fr, to] / np.sqrt(np.maximum(count, 1))
-    change = np.abs(b["dx"] - a["dx"])
-    ok = np.isfinite(change) & np.isfinite(se) & (se > 0) & (sample > 0)
-    z_se = change[ok] / se[ok]
-    z_sd = change[ok] / db.std["dx"][fr, to][ok]
-    rep0 = db.samples["dx"][0, fr, to]
-    same = np.isfinite(rep0) & np.isfinite(a["dx"])
+    z_se = z_sd = np.empty(0)
+    reproduces = math.nan
+    if sample:
+        a, b = results[0], results[1]
+        fr, to = a["start"], a["target"]
+        se = db.std["dx"][fr, to] / np.sqrt(np.maximum(db.count[fr, to], 1))
+        change = np.abs(b["dx"] - a["dx"])
+        ok = np.isfinite(change) & np.isfinite(se) & (se > 0)
+        z_se, z_sd = change[ok] / se[ok], change[ok] / db.std["dx"][fr, to][ok]
+        rep0 = db.samples["dx"][0, fr, to]
+        same = np.isfinite(rep0) & np.isfinite(a["dx"])
+        reproduces = float(np.max(np.abs(a["dx"][same] - rep0[same]))) if same.any() else math.nan
+    first = 2 if sample else 0
     rows = []
     for k, (c, _) in enumerate(cycles):
-        ra, rb = results[2 + 2 * k], results[3 + 2 * k]
+        ra, rb = results[first + 2 * k], results[first + 2 * k + 1]
         va, vb = float(np.nanmean(ra["dx"][len(c) :])), float(np.nanmean(rb["dx"][len(c) :]))
         pct = 100.0 * (vb - va) / abs(va) if va != 0 else math.inf
         rows.append({"cycle": _cycle_name(c), "mm_per_step": va, "reference_mm_per_step": vb, "change_pct": pct})
@@ -174,15 +177,13 @@ def check_numerics(
         pile_model=world.pile_model,
         reference_time_step=world.time_step / 2,
         reference_solver_iterations=2 * world.solver_iterations,
-        transitions=int(ok.sum()),
+        transitions=int(z_se.size),
         transition_error_se=float(np.median(z_se)) if z_se.size else math.nan,
         transition_error_sd=float(np.median(z_sd)) if z_sd.size else math.nan,
         within_2se=float(np.mean(z_se <= 2.0)) if z_se.size else math.nan,
         cycles=tuple(rows),
         cycle_error_pct=max((abs(r["change_pct"]) for r in rows), default=math.nan),
-        reproduces_database_mm=(
-            float(np.max(np.abs(a["dx"][same] - rep0[same]))) if same.any() and not adaptive else math.nan
-        ),
+        reproduces_database_mm=reproduces,
     )
 
 
