@@ -29,33 +29,35 @@ __all__ = ["register_envs", "ENV_IDS", "EPISODE_STEPS", "ONLINE_EPISODE_STEPS"]
 
 EPISODE_STEPS = 1000  # off-line: a database never terminates, so episodes are cut here
 ONLINE_EPISODE_STEPS = 100  # on-line: every step is a simulated transition
-SHIPPED = {
-    "CaterpillarFlat": ("caterpillar", "flat"),
-    "CaterpillarUphill": ("caterpillar", "uphill"),
-    "CaterpillarDownhill": ("caterpillar", "downhill"),
-    "StarfishFlat": ("starfish", "flat"),
-}
-# The other papers' tasks: id -> (entry point, kwargs, max_episode_steps).
-EXTRA: dict[str, tuple[str, dict, int | None]] = {
-    "qlab/Balance-v0": ("qlab.tasks.balance.env:BalanceEnv", {}, None),  # a trial ends itself after 200 ticks (4 s)
-    "qlab/Lamp-v0": ("qlab.tasks.lamp.env:LampEnv", {}, 400),
+# The other papers' tasks: robot.toml ``task`` -> (id, entry point, max_episode_steps). A task's id
+# is registered when a robot of that task ships (the robots' catalogue).
+TASK_ENVS: dict[str, tuple[str, str, int | None]] = {
+    "balance": ("qlab/Balance-v0", "qlab.tasks.balance.env:BalanceEnv", None),  # a trial ends itself after 4 s
+    "lamp": ("qlab/Lamp-v0", "qlab.tasks.lamp.env:LampEnv", 400),
 }
 
 
 def _ids() -> dict[str, tuple[str, dict, int | None]]:
+    """Every id, derived from the shipped databases' catalogue and the robots' catalogue."""
+    from qlab.formats.catalog import shipped
+    from qlab.robots import catalogue
+
     ids: dict[str, tuple[str, dict, int | None]] = {
         "qlab/Database-v0": ("qlab.sim.envs:DatabaseEnv", {}, EPISODE_STEPS),
         "qlab/Online-v0": ("qlab.sim.envs:OnlineEnv", {}, ONLINE_EPISODE_STEPS),
     }
-    for name, (robot, terrain) in SHIPPED.items():
-        db = f"{robot}-{terrain}"
+    for entry in shipped():
+        robot, terrain, db, name = entry.robot, entry.terrain, entry.name, entry.env_name
         ids[f"qlab/{name}-v0"] = ("qlab.sim.envs:DatabaseEnv", {"db": db}, EPISODE_STEPS)
         ids[f"qlab/{name}Online-v0"] = (
             "qlab.sim.envs:OnlineEnv",
             {"robot": robot, "terrain": terrain, "db": db},
             ONLINE_EPISODE_STEPS,
         )
-    ids.update(EXTRA)
+    tasks = {e.task for e in catalogue()}
+    for task, (env_id, entry_point, steps) in TASK_ENVS.items():
+        if task in tasks:
+            ids[env_id] = (entry_point, {}, steps)
     return ids
 
 

@@ -1,8 +1,21 @@
 """Robots as data: a URDF plus a ``robot.toml`` beside it, loaded into a validated spec.
 
-The spec derives everything else from the description file: the posture
-table (id <-> joint angles, docs/postures.md), the held joints, the servo limits and the
-symmetry maps. Adding a robot needs a folder with a URDF and a ``robot.toml``; no code.
+Every robot of qlab, crawling or not, is a folder with a URDF and one ``robot.toml``; the
+catalogue (:func:`catalogue`) finds them by walking the folders under ``urdf/``, so a new folder
+needs no edit anywhere. The top-level key ``task`` says what the robot does (:data:`TASKS`):
+
+- ``"crawl"`` (the default): a posture-grid robot whose transitions a reward database measures
+  (``qlab build``, ``learn``, ``replay``); its sections are ``[servo]``, ``[[joints]]``,
+  ``[postures]``, ``[[symmetries]]`` and ``[learning]``, loaded by :func:`load_robot`;
+- ``"balance"``: a biped that keeps its balance under a push (``qlab balance``); sections
+  ``[servo]``, ``[standing_deg]`` and ``[pads]`` (feet pads), loaded by
+  :func:`qlab.sim.biped.load_biped`;
+- ``"lamp"``: the desk lamp (``qlab lamp``); sections ``[servo]``, ``[sensor]`` and ``[light]``,
+  loaded by :func:`qlab.sim.lamp.load_lamp_description`.
+
+Every task shares ``name``, ``urdf``, ``summary`` and ``task``. The crawl spec derives everything
+else from the description file: the posture table (id <-> joint angles, docs/postures.md), the
+held joints, the servo limits and the symmetry maps.
 
 Example:
     >>> spec = load_robot("caterpillar")
@@ -48,9 +61,105 @@ def _builtin_folders() -> dict[str, Path]:
     return out
 
 
-def builtin_robots() -> list[str]:
-    """Names of the robots that ship with qlab: every folder under ``urdf/`` holding a robot.toml, at any depth."""
-    return sorted(_builtin_folders())
+# What a robot does (robot.toml ``task``) -> the verbs that drive it. "crawl" is the default.
+TASKS = {
+    "crawl": "qlab build / learn / replay: a reward database of posture-to-posture transitions",
+    "balance": "qlab balance: keeping its balance under a push",
+    "lamp": "qlab lamp: the desk lamp's learned behaviours under subsumption",
+}
+DEFAULT_TASK = "crawl"
+COMMON_KEYS = ("name", "urdf", "summary", "task")  # every task's top-level keys
+
+
+@dataclass(frozen=True)
+class RobotEntry:
+    """One robot of the catalogue: what :func:`catalogue` reads of its robot.toml without loading it."""
+
+    name: str
+    task: str
+    folder: Path
+    summary: str = ""
+    error: str = ""  # the description could not be read: why (the robot is still listed)
+
+
+def _entry(folder: Path) -> RobotEntry:
+    where = f"{folder.name}/{DESCRIPTION_FILE}"
+    try:
+        d = tomllib.loads((folder / DESCRIPTION_FILE).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        return RobotEntry(folder.name, "?", folder, error=f"cannot read {where}: {exc}")
+    task = d.get("task", DEFAULT_TASK)
+    if task not in TASKS:
+        error = f"{where}: unknown task {task!r}; valid: {', '.join(TASKS)}"
+        return RobotEntry(folder.name, str(task), folder, error=error)
+    return RobotEntry(folder.name, task, folder, str(d.get("summary", "")))
+
+
+def catalogue(task: str | None = None) -> list[RobotEntry]:
+    """Every robot that ships with qlab (every folder under ``urdf/`` with a robot.toml), by name.
+
+    Args:
+        task: only the robots of this task (:data:`TASKS`); None: all.
+    """
+    if task is not None and task not in TASKS:
+        raise QlabError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
+    out = [_entry(f) for _, f in sorted(_builtin_folders().items())]
+    return [e for e in out if task is None or e.task == task]
+
+
+def builtin_robots(task: str | None = None) -> list[str]:
+    """Names of the shipped robots (of one task, or all): every folder under ``urdf/`` holding a robot.toml."""
+    return [e.name for e in catalogue(task)]
+
+
+def task_of(name_or_path: str | Path) -> str:
+    """The task of a robot (by name, folder or robot.toml), from its robot.toml's ``task`` key."""
+    path = _resolve(name_or_path)
+    entry = _entry(path.parent) if path.name == DESCRIPTION_FILE else None
+    if entry is None:
+        try:
+            d = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise QlabError(f"cannot read {path.name}: {exc}") from None
+        return str(d.get("task", DEFAULT_TASK))
+    if entry.error:
+        raise QlabError(entry.error)
+    return entry.task
+
+
+def resolve_description(name_or_path: str | Path | None, task: str, legacy: str | None = None) -> Path:
+    """The robot.toml of a robot of ``task``: by name, folder or file; None: the shipped robot of that task.
+
+    ``legacy`` is the file name the task's description had before the one schema (read when a
+    folder has no robot.toml).
+
+    Raises:
+        QlabError: no such robot, or a robot of another task (naming its verbs).
+    """
+    if name_or_path is None:
+        names = builtin_robots(task)
+        if not names:
+            raise QlabError(f"no shipped robot of task {task!r}")
+        name_or_path = names[0]
+    p = Path(name_or_path)
+    if legacy is not None:
+        if p.is_dir() and not (p / DESCRIPTION_FILE).is_file() and (p / legacy).is_file():
+            return p / legacy
+        if p.name == legacy and p.is_file():
+            return p
+    path = _resolve(name_or_path, task)
+    try:
+        d = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"cannot read {path.parent.name}/{path.name}: {exc}") from None
+    got = d.get("task", DEFAULT_TASK) if isinstance(d, dict) else DEFAULT_TASK
+    if got != task:
+        name = d.get("name", path.parent.name) if isinstance(d, dict) else path.parent.name
+        raise QlabError(
+            f"robot {name!r} is a {got!r} robot, not a {task!r} one ({TASKS.get(got, 'unknown task')}); "
+            f"{task} robots: {', '.join(builtin_robots(task)) or 'none'}"
+        )
+    return path
 
 
 @dataclass(frozen=True)
@@ -321,8 +430,8 @@ class RobotSpec:
 
 
 # ----- loading -----------------------------------------------------------------------------
-def _resolve(name_or_path: str | Path) -> Path:
-    """Return the robot.toml for a built-in name, a folder, or a toml path."""
+def _resolve(name_or_path: str | Path, task: str | None = None) -> Path:
+    """Return the robot.toml for a built-in name, a folder, or a toml path (an unknown name lists ``task``'s robots)."""
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.is_file():
         return p
@@ -335,7 +444,7 @@ def _resolve(name_or_path: str | Path) -> Path:
             return folder / DESCRIPTION_FILE
     if p.suffix == ".toml" or p.exists() or "/" in text:
         raise QlabError(f"no robot description at {text}: expected a robot.toml file or a folder holding one")
-    raise QlabError(f"unknown robot {text!r}; valid: {', '.join(builtin_robots())} (or a path to a robot.toml)")
+    raise QlabError(f"unknown robot {text!r}; valid: {', '.join(builtin_robots(task))} (or a path to a robot.toml)")
 
 
 # The schema of robot.toml: key -> (kind, required). Kinds: "str", "num", "int", "bool", "list", "table".
@@ -343,6 +452,7 @@ _TOP_KEYS = {
     "name": ("str", True),
     "urdf": ("str", True),
     "summary": ("str", False),
+    "task": ("str", False),
     "heading_link": ("str", False),
     "measured_point": ("str", False),
     "calibration": ("str", False),
@@ -516,7 +626,7 @@ def load_robot(name_or_path: str | Path) -> RobotSpec:
             wrong type in robot.toml, joints missing from the URDF, grid positions outside the
             joint limits; the message names the key and lists what is valid.
     """
-    desc_path = _resolve(name_or_path)
+    desc_path = resolve_description(name_or_path, DEFAULT_TASK)
     try:
         text = desc_path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -536,6 +646,8 @@ def _spec_from_text(text: str, folder: Path, where: str) -> RobotSpec:
 def _spec_from_dict(d: dict, folder: Path, where: str) -> RobotSpec:
     """Validate a parsed robot.toml strictly and build the spec."""
     _checked(d, _TOP_KEYS, where, "")
+    if d.get("task", DEFAULT_TASK) != DEFAULT_TASK:
+        raise QlabError(f"{where}: task {d['task']!r} is not a crawling robot ({TASKS.get(d['task'], 'unknown task')})")
     name = d["name"]
     if not NAME_PATTERN.fullmatch(name):
         raise QlabError(f"{where}: name {name!r} must be an identifier of a-z, 0-9, '_' and '-'")

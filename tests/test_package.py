@@ -64,8 +64,9 @@ def test_wheel_holds_qlab_and_nothing_else(wheel):
         "qlab/urdf/caterpillar/robot.toml",
         "qlab/urdf/caterpillar/caterpillar.urdf",
         "qlab/urdf/extra/caterpillar6/robot.toml",
-        "qlab/urdf/biped/biped.toml",
+        "qlab/urdf/biped/robot.toml",
         "qlab/databases/caterpillar-flat.h5",
+        "qlab/databases/catalogue.toml",
         "qlab/databases/presets/biped-balance.h5",
         "qlab/data/terrains.toml",
     ):

@@ -11,9 +11,9 @@ import yourdfpy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from qlab.errors import QlabError
-from qlab.robots import builtin_robots, load_robot
+from qlab.robots import builtin_robots, catalogue, load_robot
 
-ROBOTS = builtin_robots()
+ROBOTS = builtin_robots("crawl")  # the posture-grid robots, found by walking urdf/
 
 
 def test_builtin_robots_listed():
@@ -21,8 +21,10 @@ def test_builtin_robots_listed():
     from qlab.packaged import robots_dir
 
     folders = sorted(p.parent.name for p in robots_dir().rglob("robot.toml"))
-    assert ROBOTS == folders
+    assert builtin_robots() == folders
     assert {"caterpillar", "starfish", "caterpillar6", "starfish-module-legs"} <= set(ROBOTS)
+    assert {"biped": "balance", "lamp": "lamp"}.items() <= {e.name: e.task for e in catalogue()}.items()
+    assert not list(robots_dir().rglob("biped.toml")) and not list(robots_dir().rglob("lamp.toml"))  # one schema
 
 
 @pytest.mark.parametrize("name", ROBOTS)

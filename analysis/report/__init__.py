@@ -25,16 +25,12 @@ from pathlib import Path
 
 from qlab.analysis.report.claims import ClaimResult
 from qlab.errors import QlabError
+from qlab.formats.catalog import report_roles
 
 __all__ = ["Section", "Context", "SECTIONS", "reproduce", "DATABASES"]
 
-# The databases the report reads, by role: name of the shipped file.
-DATABASES = {
-    "flat": "caterpillar-flat",
-    "uphill": "caterpillar-uphill",
-    "downhill": "caterpillar-downhill",
-    "starfish": "starfish-flat",
-}
+# The databases the report reads, by role: name of the shipped file (the shipped databases' catalogue).
+DATABASES = report_roles()
 
 
 @dataclass

@@ -60,7 +60,9 @@ def register(subparsers) -> None:
     )
     p.add_argument("--workers", type=count("--workers", maximum=64), default=1, help="processes (default 1)")
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
-    p.add_argument("--robot", help="folder of another biped (with biped.toml and its URDF); default: the built-in one")
+    p.add_argument(
+        "--robot", help="another biped: its name (qlab list), folder or robot.toml; default: the shipped biped"
+    )
     A.add_json(p)
     p.add_argument("--out", type=A.output_file, help="write every run (learned tables included) to this HDF5 file")
     p.add_argument(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from qlab.cli import args as A
 from qlab.errors import QlabError
+from qlab.formats.catalog import presets
 
 EXAMPLE = """\
 examples:
@@ -41,16 +42,6 @@ only one build at a time may write a database (a second one says which process h
 MAX_WORKERS = 512
 HANDSHAKE_SECONDS = 10.0  # s, bound on connecting to a Dask scheduler
 
-PRESETS = {
-    # [Hara]: caterpillar databases averaged over 10000 step-actions = 625 transitions x 16
-    "paper": [
-        ("caterpillar", "flat", 16),
-        ("caterpillar", "uphill", 16),
-        ("caterpillar", "downhill", 16),
-        ("starfish", "flat", 16),  # 16 everywhere: with 4 the starfish's top cycles were within 1 %
-    ],
-}
-
 
 def register(sub) -> None:
     """Add the ``build`` verb."""
@@ -63,7 +54,11 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("robot", nargs="?", help="robot name or path to a robot.toml (omit with --preset)")
-    p.add_argument("--preset", choices=sorted(PRESETS), help="build a named set of databases")
+    p.add_argument(
+        "--preset",
+        choices=sorted(presets()),
+        help="build a named set of databases (the shipped databases' catalogue names them: paper = all four)",
+    )
     p.add_argument("--terrain", default="flat", help="comma-separated terrains (default: flat)")
     p.add_argument("--repeats", type=int, default=4, help="repeats per transition (default: 4)")
     g = p.add_mutually_exclusive_group()
@@ -129,7 +124,7 @@ def run(args) -> int:
     if args.preset:
         if args.robot:
             raise QlabError("give a ROBOT or --preset, not both")
-        specs = PRESETS[args.preset]
+        specs = presets()[args.preset]
     else:
         if not args.robot:
             raise QlabError("give a ROBOT (caterpillar, starfish, or a robot.toml path) or --preset paper")

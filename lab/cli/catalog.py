@@ -33,22 +33,41 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _size(entry) -> str:
+    """The robot loaded by its task's loader, summed up in a few words (its size)."""
+    if entry.task == "crawl":
+        from qlab.robots import load_robot
+
+        return f"{load_robot(entry.folder).n_postures} postures"
+    if entry.task == "balance":
+        from qlab.sim.biped import load_biped
+
+        return f"{len(load_biped(entry.folder).joints)} servos"
+    from qlab.sim.lamp import load_lamp_description
+
+    load_lamp_description(entry.folder)
+    return "2 servos"
+
+
 def run(args) -> int:
     """Run the verb."""
     from qlab.errors import QlabError
     from qlab.formats.catalog import describe, list_databases, shipped_dir, user_dir
-    from qlab.robots import builtin_robots, load_robot
+    from qlab.robots import catalogue
     from qlab.terrains import load_terrain, terrain_names
 
     if args.db_dir is not None and not args.db_dir.is_dir():
         raise QlabError(f"--db-dir {args.db_dir} is not a folder")
     robots = []
-    for name in builtin_robots():
+    for entry in catalogue():
+        row = {"name": entry.name, "task": entry.task, "summary": entry.summary}
         try:
-            spec = load_robot(name)
-            robots.append({"name": name, "postures": spec.n_postures, "summary": spec.summary})
+            if entry.error:
+                raise QlabError(entry.error)
+            row["size"] = _size(entry)
         except QlabError as exc:
-            robots.append({"name": name, "error": str(exc)})
+            row = {"name": entry.name, "task": entry.task, "error": str(exc)}
+        robots.append(row)
     terrains = []
     for name in terrain_names():
         t = load_terrain(name)
@@ -64,9 +83,8 @@ def run(args) -> int:
     w = max([14, *(len(r["name"]) for r in robots), *(len(t["name"]) for t in terrains)])
     print("robots:")
     for r in robots:
-        print(
-            f"  {r['name']:<{w}} " + (f"{r['postures']} postures  {r['summary']}" if "error" not in r else r["error"])
-        )
+        what = f"{r['size']:<12} {r['summary']}" if "error" not in r else r["error"]
+        print(f"  {r['name']:<{w}} {r['task']:<8} {what}")
     print("terrains:")
     for t in terrains:
         slope = t["slope_deg"]

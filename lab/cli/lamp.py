@@ -6,7 +6,6 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
 from qlab.cli import args as A
 from qlab.cli.args import count
@@ -93,7 +92,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=lambda args: _no_action(p))
 
     def lamp_option(q) -> None:
-        q.add_argument("--lamp", type=Path, help="a lamp folder or lamp.toml (default: the shipped lamp)")
+        q.add_argument(
+            "--lamp", help="another lamp: its name (qlab list), folder or robot.toml (default: the shipped lamp)"
+        )
 
     def common_learning(q) -> None:
         lamp_option(q)

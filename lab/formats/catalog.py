@@ -11,14 +11,95 @@ existing file) or a name such as ``caterpillar-flat``. Names are looked up, in o
 from __future__ import annotations
 
 import os
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from qlab.errors import QlabError
 from qlab.packaged import databases_dir
 
-__all__ = ["shipped_dir", "user_dir", "find_database", "list_databases"]
+__all__ = [
+    "shipped_dir",
+    "user_dir",
+    "find_database",
+    "list_databases",
+    "ShippedDatabase",
+    "shipped",
+    "presets",
+    "report_roles",
+]
 
 ENV_VAR = "QLAB_DB_DIR"
+CATALOGUE_FILE = "catalogue.toml"
+
+
+@dataclass(frozen=True)
+class ShippedDatabase:
+    """One entry of the shipped databases' catalogue (``catalogue.toml`` beside them)."""
+
+    robot: str
+    terrain: str
+    repeats: int
+    presets: tuple[str, ...] = ()
+    role: str = ""  # the reproduce report's name for it ("" if the report does not read it)
+
+    @property
+    def name(self) -> str:
+        """The database's name (its file is ``<name>.h5``)."""
+        return f"{self.robot}-{self.terrain}"
+
+    @property
+    def env_name(self) -> str:
+        """CamelCase of robot and terrain, as in the Gymnasium id ``qlab/<env_name>-v0``."""
+        return "".join(w.capitalize() for w in re.split(r"[-_]", self.name))
+
+
+_ENTRY_KEYS = {"robot": str, "terrain": str, "repeats": int, "presets": list, "role": str}
+
+
+def shipped(catalogue: str | os.PathLike | None = None) -> tuple[ShippedDatabase, ...]:
+    """The catalogue of the shipped databases, in file order (validated; a problem is one line)."""
+    import tomllib
+
+    path = Path(catalogue) if catalogue is not None else shipped_dir() / CATALOGUE_FILE
+    try:
+        d = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"cannot read the database catalogue {path.name}: {exc}") from None
+    entries = d.get("database", [])
+    if set(d) - {"database"} or not isinstance(entries, list):
+        raise QlabError(f"{path.name}: expected only [[database]] entries")
+    out = []
+    for k, e in enumerate(entries):
+        where = f"{path.name} database[{k}]"
+        if not isinstance(e, dict) or set(e) - set(_ENTRY_KEYS) or not {"robot", "terrain", "repeats"} <= set(e):
+            raise QlabError(f"{where}: needs robot, terrain and repeats (and optionally presets, role)")
+        for key, kind in _ENTRY_KEYS.items():
+            if key in e and (not isinstance(e[key], kind) or isinstance(e[key], bool)):
+                raise QlabError(f"{where}: {key} must be a {kind.__name__}")
+        if e["repeats"] < 1 or not all(isinstance(p, str) for p in e.get("presets", [])):
+            raise QlabError(f"{where}: repeats must be >= 1 and presets a list of names")
+        presets_of = tuple(e.get("presets", []))
+        out.append(ShippedDatabase(e["robot"], e["terrain"], e["repeats"], presets_of, e.get("role", "")))
+    names = [s.name for s in out]
+    roles = [s.role for s in out if s.role]
+    if len(set(names)) != len(names) or len(set(roles)) != len(roles):
+        raise QlabError(f"{path.name}: a database or a role is listed twice")
+    return tuple(out)
+
+
+def presets(catalogue: str | os.PathLike | None = None) -> dict[str, list[tuple[str, str, int]]]:
+    """Build preset name -> [(robot, terrain, repeats), ...], from the catalogue."""
+    out: dict[str, list[tuple[str, str, int]]] = {}
+    for e in shipped(catalogue):
+        for p in e.presets:
+            out.setdefault(p, []).append((e.robot, e.terrain, e.repeats))
+    return out
+
+
+def report_roles(catalogue: str | os.PathLike | None = None) -> dict[str, str]:
+    """The reproduce report's role -> shipped database name, from the catalogue."""
+    return {e.role: e.name for e in shipped(catalogue) if e.role}
 
 
 def shipped_dir() -> Path:

@@ -50,6 +50,7 @@ _DESCRIPTION_KEYS = {
     "standing_deg": dict,
     "pads": dict,
 }
+LEGACY_FILE = "biped.toml"  # the description's name before the one robot schema
 _SERVO_KEYS = {"stall_torque_nm": float, "no_load_speed_rad_s": float, "limit_deg": float}
 
 
@@ -62,7 +63,7 @@ def default_biped_dir() -> Path:
 
 @dataclass(frozen=True)
 class BipedDescription:
-    """How qlab drives a biped: read from its ``biped.toml`` (strict: unknown keys are refused).
+    """How qlab drives a biped: read from its ``robot.toml`` (``task = "balance"``; strict: unknown keys are refused).
 
     Attributes:
         folder: the robot's folder.
@@ -104,19 +105,26 @@ def _typed(where: str, table: dict, spec: dict) -> None:
 
 
 def load_biped(path: str | Path | None = None) -> BipedDescription:
-    """Read a biped's description (a folder holding ``biped.toml``, or the toml itself).
+    """Read a biped's description: a robot name, a folder holding its ``robot.toml`` or the toml itself.
+
+    The description is the one robot schema (:mod:`qlab.robots`) with ``task = "balance"``; a
+    folder with the older ``biped.toml`` is still read.
 
     Raises:
-        QlabError: missing file, TOML syntax error, unknown or missing keys, wrong types.
+        QlabError: missing file, TOML syntax error, unknown or missing keys, wrong types, a robot
+            of another task.
     """
-    p = default_biped_dir() if path is None else Path(path)
-    toml = p / "biped.toml" if p.is_dir() else p
-    if not toml.is_file():
-        raise QlabError(f"no biped description at {toml}")
+    from qlab.robots import resolve_description
+
+    toml = resolve_description(path, "balance", legacy=LEGACY_FILE)
     try:
         data = tomllib.loads(toml.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise QlabError(f"{toml.name}: not valid TOML ({exc})") from None
+    data = dict(data)
+    for key in ("summary", "task"):  # the one schema's common keys
+        if key in data and not isinstance(data.pop(key), str):
+            raise QlabError(f"{toml.name}: {key} must be a str")
     _typed(toml.name, data, _DESCRIPTION_KEYS)
     _typed(f"{toml.name} [servo]", data["servo"], _SERVO_KEYS)
     joints = tuple(data["joints"])

@@ -58,7 +58,7 @@ _LIGHT_ON_RGBA = (1.0, 0.95, 0.45, 1.0)
 _LIGHT_OFF_RGBA = (0.45, 0.45, 0.4, 1.0)
 
 _SCHEMA = {
-    "": {"name": str, "urdf": str, "servo": dict, "sensor": dict, "light": dict},
+    "": {"name": str, "task": str, "summary": str, "urdf": str, "servo": dict, "sensor": dict, "light": dict},
     "servo": {
         "stall_torque_nm": float,
         "no_load_speed_dps": float,
@@ -89,7 +89,7 @@ def default_lamp_dir() -> Path:
 
 @dataclass(frozen=True)
 class LampDescription:
-    """The lamp robot as data: the URDF and how qlab drives it (``lamp.toml``).
+    """The lamp robot as data: the URDF and how qlab drives it (its ``robot.toml``, ``task = "lamp"``).
 
     Attributes:
         urdf_path: the lamp's URDF.
@@ -126,6 +126,10 @@ class LampDescription:
     light_link: str
 
 
+LEGACY_FILE = "lamp.toml"  # the description's name before the one robot schema
+OPTIONAL = {"task", "summary"}  # the one schema's common keys a lamp may leave out
+
+
 def _check_table(data: dict, where: str, path: Path) -> None:
     schema = _SCHEMA[where]
     for key, value in data.items():
@@ -137,7 +141,7 @@ def _check_table(data: dict, where: str, path: Path) -> None:
             ok = isinstance(value, int | float) and not isinstance(value, bool)
         if not ok:
             raise QlabError(f"{path}: {(where + '.' if where else '') + key} must be a {want.__name__}, got {value!r}")
-    missing = [k for k in schema if k not in data]
+    missing = [k for k in schema if k not in data and not (where == "" and k in OPTIONAL)]
     if missing:
         raise QlabError(f"{path}: missing {', '.join((where + '.' if where else '') + k for k in missing)}")
     for key, value in data.items():
@@ -146,16 +150,16 @@ def _check_table(data: dict, where: str, path: Path) -> None:
 
 
 def load_lamp_description(path: str | Path | None = None) -> LampDescription:
-    """Read and validate a lamp description (a ``lamp.toml`` or the folder holding it).
+    """Read and validate a lamp description: a robot name, a folder holding its ``robot.toml`` or the toml.
 
-    The URDF it names is parsed too: it must have the two servo joints (revolute, 0-180 deg)
-    and the sensor and light links. Any problem is a :class:`QlabError` naming it.
+    The description is the one robot schema (:mod:`qlab.robots`) with ``task = "lamp"``; a folder
+    with the older ``lamp.toml`` is still read. The URDF it names is parsed too: it must have the
+    two servo joints (revolute, 0-180 deg) and the sensor and light links. Any problem is a
+    :class:`QlabError` naming it.
     """
-    p = Path(path) if path is not None else default_lamp_dir()
-    if p.is_dir():
-        p = p / "lamp.toml"
-    if not p.is_file():
-        raise QlabError(f"no lamp description at {p}: expected a lamp.toml (or a folder holding one)")
+    from qlab.robots import resolve_description
+
+    p = resolve_description(path, "lamp", legacy=LEGACY_FILE)
     try:
         data = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -13,11 +13,17 @@ from qlab.robots import load_robot
 from tests.conftest import REPO, run_cli
 
 SHIPPED = sorted((REPO / "databases").glob("*.h5"))
-EXPECTED = {"caterpillar-flat.h5", "caterpillar-uphill.h5", "caterpillar-downhill.h5", "starfish-flat.h5"}
 
 
-def test_paper_preset_is_shipped():
-    assert {p.name for p in SHIPPED} == EXPECTED
+def test_the_catalogue_lists_exactly_the_shipped_files_and_the_paper_preset_is_them():
+    from qlab.formats.catalog import presets, shipped
+
+    entries = shipped()
+    assert {p.name for p in SHIPPED} == {f"{e.name}.h5" for e in entries}
+    assert sorted(presets()["paper"]) == sorted((e.robot, e.terrain, e.repeats) for e in entries)
+    for e in entries:  # each entry is what its file holds
+        db = reward_db.read(REPO / "databases" / f"{e.name}.h5")
+        assert (db.robot, db.terrain, db.n_repeats) == (e.robot, e.terrain, e.repeats)
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)

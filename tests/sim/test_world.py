@@ -16,7 +16,7 @@ from qlab.sim.world import CONTACT_MODELS, World, WorldConfig
 
 from tests.conftest import assert_one_line_error, run_cli
 
-ROBOTS = builtin_robots()
+ROBOTS = builtin_robots("crawl")  # the posture-grid robots, found by walking urdf/
 
 
 @pytest.mark.parametrize("name", ROBOTS)

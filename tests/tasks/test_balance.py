@@ -49,7 +49,7 @@ def _generator():
 def test_committed_files_are_the_generators_output():
     gen = _generator()
     assert (default_biped_dir() / "biped.urdf").read_text() == gen.urdf()
-    assert (default_biped_dir() / "biped.toml").read_text() == gen.description()
+    assert (default_biped_dir() / "robot.toml").read_text() == gen.description()
 
 
 def test_urdf_loads_in_yourdfpy_with_12_servos_and_8_pads():
@@ -81,14 +81,14 @@ def test_world_loads_steps_and_stays_finite(world):
 
 def test_unknown_key_in_description_is_refused(tmp_path):
     shutil.copy(default_biped_dir() / "biped.urdf", tmp_path)
-    text = (default_biped_dir() / "biped.toml").read_text().replace('name = "biped"', 'name = "biped"\ncolour = "red"')
-    (tmp_path / "biped.toml").write_text(text)
+    text = (default_biped_dir() / "robot.toml").read_text().replace('name = "biped"', 'name = "biped"\ncolour = "red"')
+    (tmp_path / "robot.toml").write_text(text)
     with pytest.raises(QlabError, match="unknown key"):
         load_biped(tmp_path)
 
 
 def test_broken_urdf_is_a_user_error(tmp_path):
-    shutil.copy(default_biped_dir() / "biped.toml", tmp_path)
+    shutil.copy(default_biped_dir() / "robot.toml", tmp_path)
     (tmp_path / "biped.urdf").write_text((default_biped_dir() / "biped.urdf").read_text()[:3000])
     with pytest.raises(QlabError, match="cannot load"):
         BipedWorld(robot=tmp_path)
@@ -487,7 +487,7 @@ def test_cli_bad_input_is_one_line(args):
 
 
 def test_cli_broken_urdf_is_one_line(tmp_path):
-    shutil.copy(default_biped_dir() / "biped.toml", tmp_path)
+    shutil.copy(default_biped_dir() / "robot.toml", tmp_path)
     (tmp_path / "biped.urdf").write_text("<robot name='x'><link name='a'><inertial><mass value='oops'")
     assert_one_line_error(run_cli("balance", "--robot", tmp_path, "--trials", 2, "--test-trials", 1))
 

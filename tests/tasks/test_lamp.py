@@ -304,7 +304,7 @@ def test_broken_lamp_description_and_urdf(tmp_path):
     with pytest.raises(QlabError, match="broken"):
         load_lamp_description(bad)
     shutil.copy(default_lamp_dir() / "lamp.urdf", bad / "lamp.urdf")
-    (bad / "lamp.toml").write_text((default_lamp_dir() / "lamp.toml").read_text() + "\nwobble = 1\n")
+    (bad / "robot.toml").write_text((default_lamp_dir() / "robot.toml").read_text() + "\nwobble = 1\n")
     with pytest.raises(QlabError, match="unknown key"):
         load_lamp_description(bad)
 

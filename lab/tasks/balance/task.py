@@ -53,7 +53,7 @@ class BalanceConfig:
         push_rise_ticks: ticks over which a push rises to its size.
         push_decay_ticks: resisted ticks that remove a whole push: each removes size / this.
         physics: the world's physics.
-        robot: folder (or ``biped.toml``) of the biped; None: the built-in one.
+        robot: name, folder or ``robot.toml`` of the biped; None: the shipped one.
     """
 
     trial_ticks: int = PARK_BIPED["trial_ticks"]
