@@ -7,7 +7,10 @@ self-contained ``index.html``.
 
 A section is a function ``build(ctx) -> Section | list[Section]`` registered with
 ``@SECTIONS.add(key, order=...)``; it judges its claims with :func:`qlab.analysis.report.claims.judge`.
-The report, the claims engine and the HTML know nothing about any particular section.
+Each rule registers itself with its section and two cases, evidence it must hold on and evidence
+it must not (``RULES.add(rule, section=key, holds=..., fails=...)``); a section that does not
+judge one of its registered rules stops the report. The report, the claims engine and the HTML
+know nothing about any particular section.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-from qlab.analysis.report.claims import ClaimResult
+from qlab.analysis.report.claims import RULES, ClaimResult
 from qlab.errors import QlabError
 from qlab.formats.catalog import report_roles
 
@@ -210,7 +213,10 @@ class Context:
         path = self.cache_dir / f"{rule.key}-{h}.json"
         if path.is_file():
             try:
-                return CR(**json.loads(path.read_text()))
+                d = json.loads(path.read_text())
+                for derived in ("section", "graded"):  # written from the registry, not fields
+                    d.pop(derived, None)
+                return CR(**d)
             except (ValueError, TypeError):
                 pass
         res = compute()
@@ -348,7 +354,11 @@ def reproduce(
         say(key)
         t = time.perf_counter()
         res = SECTIONS[key](ctx)
-        for s in res if isinstance(res, list) else [res]:
+        built = res if isinstance(res, list) else [res]
+        missing = RULES.missing(key, [c.key for s in built for c in s.claims])
+        if missing:  # a registered rule cannot drop out of the report
+            raise QlabError(f"report section {key!r} did not judge its rule(s) {', '.join(missing)}")
+        for s in built:
             s.seconds = time.perf_counter() - t
             sections.append(s)
     meta = {

@@ -16,6 +16,10 @@ A :class:`Rule` is a function from evidence (whatever its section measures) to a
 Verdict words, one meaning each (:data:`VERDICTS`); graded rules (a number against the paper's
 number) state both tolerance bands in their text. The engine knows nothing about any section:
 a section defines its rules and its evidence draws and calls :func:`judge`.
+
+Every rule registers itself (:data:`RULES`, :meth:`RuleRegistry.add`) with its section and two
+cases, evidence it must hold on and evidence it must not: the report refuses to finish when a
+section did not judge one of its registered rules, and the tests run every rule on its cases.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ __all__ = [
     "ClaimResult",
     "judge",
     "graded",
+    "RULES",
+    "RuleRegistry",
 ]
 
 NULL_MAX = 0.05  # a rule passing on more than this fraction of null draws is uninformative
@@ -112,8 +118,10 @@ class ClaimResult:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """JSON-able dict (NaN-free)."""
+        """JSON-able dict (NaN-free), with the rule's section and whether it is graded (:data:`RULES`)."""
         d = dict(self.__dict__)
+        if self.key in RULES:
+            d["section"], d["graded"] = RULES[self.key].section, RULES[self.key].graded
         for k in ("value", "null_pass_rate", "confidence"):
             if d[k] is not None and not math.isfinite(d[k]):
                 d[k] = None
@@ -205,6 +213,64 @@ def graded(value_of: Callable[[object], float], paper: float, rel: float, fmt: s
 
     test.graded = True
     return test
+
+
+@dataclass(frozen=True)
+class Registered:
+    """A rule with its section, and evidence it must hold on (``holds``) and must not (``fails``).
+
+    The cases are functions building the evidence (in the form the rule's test takes), so none is
+    built unless a test asks for it.
+    """
+
+    rule: Rule
+    section: str
+    holds: Callable[[], object]
+    fails: Callable[[], object]
+
+    @property
+    def graded(self) -> bool:
+        """Whether the rule is a graded comparison with the paper's number (:func:`graded`)."""
+        return bool(getattr(self.rule.test, "graded", False))
+
+
+class RuleRegistry:
+    """Every rule of the report by key, with its section and its cases (like the sections' registry)."""
+
+    def __init__(self):
+        self._items: dict[str, Registered] = {}
+
+    def add(self, rule: Rule, *, section: str, holds: Callable[[], object], fails: Callable[[], object]) -> Rule:
+        """Register ``rule`` under its key for ``section``; returns the rule (so a module keeps using it)."""
+        old = self._items.get(rule.key)
+        if old is not None and (old.rule.text != rule.text or old.section != section):
+            raise ValueError(f"report rule {rule.key!r} registered twice")
+        self._items[rule.key] = Registered(rule, section, holds, fails)
+        return rule
+
+    def of(self, section: str) -> list[Rule]:
+        """The rules of ``section``, in registration order."""
+        return [r.rule for r in self._items.values() if r.section == section]
+
+    def __getitem__(self, key: str) -> Registered:
+        return self._items[key]
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._items
+
+    def __iter__(self):
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def missing(self, section: str, judged: Iterable[str]) -> list[str]:
+        """The keys of ``section``'s registered rules that are not among ``judged``."""
+        have = set(judged)
+        return [r.key for r in self.of(section) if r.key not in have]
+
+
+RULES = RuleRegistry()
 
 
 def rng_stream(seed: int, key: str) -> np.random.Generator:

@@ -59,6 +59,12 @@ class Tables:
         return self.mean["dx"].shape[0]
 
 
+def case_table(dx: np.ndarray, robot: str = "caterpillar", home: int = 12) -> Tables:
+    """A hand-made table of mean dx (dy and dyaw zero): the evidence of a rule's test cases."""
+    dx = np.asarray(dx, dtype=np.float64)
+    return Tables("case", robot, home, {"dx": dx, "dy": np.zeros_like(dx), "dyaw": np.zeros_like(dx)}, None)
+
+
 def tables_of(db) -> Tables:
     """The :class:`Tables` of a loaded reward database."""
     postures = np.asarray(db.postures, dtype=np.float64)

@@ -115,7 +115,7 @@ def test_reproduce_bad_input(tmp_path):
 
 
 def _module_rules():
-    """Every Rule a section module defines at module level (its RULES), by key."""
+    """Every Rule a section module defines at module level (its RULES, or RULE), by key."""
     import importlib
     import pkgutil
 
@@ -126,22 +126,26 @@ def _module_rules():
     for info in pkgutil.iter_modules(sections.__path__):
         mod = importlib.import_module(f"{sections.__name__}.{info.name}")
         rules = getattr(mod, "RULES", None)
-        values = rules.values() if isinstance(rules, dict) else (rules or [])
+        values = list(rules.values() if isinstance(rules, dict) else (rules or [])) + [getattr(mod, "RULE", None)]
         out.update({r.key: r for r in values if isinstance(r, Rule)})
     return out
 
 
-def test_every_defined_rule_is_judged_in_summary_json(report):
-    """A rule a section defines cannot drop out of the report: its key is in summary.json, judged."""
+def test_every_registered_rule_is_judged_in_summary_json_with_its_section(report):
+    """A registered rule cannot drop out of the report: its key is in summary.json, judged, with its
+    section and whether it is graded; and every rule a section module defines is registered."""
+    from qlab.analysis.report.claims import RULES
+
     out, _ = report
     summary = json.loads((out / "summary.json").read_text())
     judged = {c["key"]: c for c in summary["claims"]}
-    defined = _module_rules()
-    assert len(defined) >= 15
-    missing = sorted(set(defined) - set(judged))
+    assert len(RULES) >= 20
+    missing = sorted(set(RULES) - set(judged))
     assert missing == [], missing
-    for key in defined:
+    for key in RULES:
         assert judged[key]["verdict"] in VERDICTS
+        assert judged[key]["section"] == RULES[key].section and judged[key]["graded"] == RULES[key].graded
+    assert set(_module_rules()) <= set(RULES)  # a rule defined but not registered would escape the check
 
 
 def test_a_rule_removed_from_the_views_fails_the_section(monkeypatch):

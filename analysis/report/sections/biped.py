@@ -8,15 +8,25 @@ seed; seeds resampled) are defined with the task's analysis and judged by the cl
 
 from __future__ import annotations
 
+import numpy as np
+from qlab.analysis import balance as B
 from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import RULES
 from qlab.paper import PARK
+
+
+def _paired(ahead: float) -> dict:
+    q = np.array([10.0, 20, 15, 25, 12, 18, 22, 16])
+    return {"q": q, "two-mode": q + ahead, "test_trials": 80}
+
+
+for _rule in B.RULES.values():
+    RULES.add(_rule, section="biped", holds=lambda: _paired(10.0), fails=lambda: _paired(-10.0))
 
 
 @SECTIONS.add("biped", order=65)
 def build(ctx: Context) -> Section:
     """Success table beside Table 1, learning curves, a test trial as a GIF, the claims."""
-    from qlab.analysis import balance as B
-
     res = B.load_results()
     runs = res["runs"]
     s = Section("biped", f"The biped under a push: Q-learning and two-mode Q-learning ({PARK.tag} 3, Table 1)")

@@ -16,8 +16,9 @@ from dataclasses import replace
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import RULES as REGISTRY
 from qlab.analysis.report.claims import Outcome, Rule, graded, rng_stream
-from qlab.analysis.report.evidence import Learned, best_cycle, bootstrap, canon, learn_forms, permuted
+from qlab.analysis.report.evidence import Learned, best_cycle, bootstrap, canon, case_table, learn_forms, permuted
 from qlab.offline.evaluation import format_form as fmt
 from qlab.paper import HARA, HARA_RESULTS
 from qlab.robots import load_robot
@@ -128,6 +129,50 @@ RULES = {
         NULL_PERMUTED,
     ),
 }
+
+
+# ----- the rules' cases: evidence each must hold on and evidence it must not
+def _type_d_table(push: float = 5.0, fast_pair: float = 0.0):
+    dx = np.full((25, 25), -1.0)
+    dx[2, 14] = dx[20, 2] = 1.0
+    dx[14, 20] = push
+    dx[14, 8] = dx[8, 14] = fast_pair  # a two-posture cycle that beats Type D when fast_pair is large
+    return case_table(dx)
+
+
+_HISTORY_STEPS = (0, 200, 400, 600, EARLY, LATE)
+
+
+def _runs(forms, means=None, history=None) -> Learned:
+    forms = tuple(tuple(f) for f in forms)
+    return Learned(
+        forms,
+        tuple(means or [4.3] * len(forms)),
+        tuple(history or [(f,) * len(_HISTORY_STEPS) for f in forms]),
+        _HISTORY_STEPS,
+    )
+
+
+_EARLY_FORMS = ((1, 2), (2, 3), (3, 4), (4, 5))
+CASES = {
+    "type_d_best": (lambda: _type_d_table(), lambda: _type_d_table(fast_pair=8.0)),
+    "learns_type_d": (lambda: _runs([TYPE_D] * 3), lambda: _runs([TYPE_D, TYPE_D, (14, 20)])),
+    "mm_per_step": (lambda: _runs([TYPE_D] * 3, [4.3] * 3), lambda: _runs([TYPE_D] * 3, [9.0] * 3)),
+    "little_change": (
+        lambda: _runs([TYPE_D] * 3),
+        lambda: _runs([TYPE_D] * 3, history=[((1, 2),) * 5 + (TYPE_D,)] * 3),
+    ),
+    "several_early": (
+        lambda: _runs([TYPE_D] * 3, history=[(TYPE_D, *_EARLY_FORMS, TYPE_D)] * 3),
+        lambda: _runs([TYPE_D] * 3),
+    ),
+    "effective_action": (
+        lambda: (_type_d_table(push=5.0), _runs([TYPE_D] * 3)),
+        lambda: (_type_d_table(push=0.5), _runs([TYPE_D] * 3)),
+    ),
+}
+for _k, (_holds, _fails) in CASES.items():
+    REGISTRY.add(RULES[_k], section="caterpillar", holds=_holds, fails=_fails)
 
 
 def _learn(t, seed, history=False) -> Learned:

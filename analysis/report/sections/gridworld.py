@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
-from qlab.analysis.report.claims import Outcome, Rule, judge, rng_stream
+from qlab.analysis.report.claims import RULES, Outcome, Rule, judge, rng_stream
 from qlab.offline.gridworld import better_learner
 from qlab.paper import PARK
 
@@ -42,6 +42,15 @@ RULE = Rule(
     _t_better,
     "learner labels shuffled among the iterations of each layout and trial count",
 )
+
+
+def _case(ahead: float) -> dict:
+    """Grid-world evidence: two-mode's ratios ``ahead`` above Q-learning's in every cell (spread 0.02)."""
+    q = 0.5 + 0.02 * np.linspace(-1, 1, 20)
+    return {(layout, n): (q, q + ahead) for layout in range(3) for n in TRIALS}
+
+
+RULES.add(RULE, section="gridworld", holds=lambda: _case(0.1), fails=lambda: _case(0.0))
 
 
 def _shuffled(ev, rng) -> dict:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
-from qlab.analysis.report.claims import Outcome, Rule, judge, rng_stream
+from qlab.analysis.report.claims import RULES, Outcome, Rule, judge, rng_stream
 from qlab.paper import LAMP, LAMP_PARAMS
 
 BEHAVIOURS = ("person", "light")
@@ -83,6 +83,18 @@ def _rules(b: str) -> dict[str, Rule]:
             "the 10-scenario blocks in random order",
         ),
     }
+
+
+def _sweep_case(fastest: float) -> dict:
+    speeds = {0.25: 50, 0.5: 50, 0.75: 40, 1.0: 60} | {fastest: 10}
+    return {"cap": 100, "runs": {a: [m] * 5 for a, m in speeds.items()}}
+
+
+for _b in BEHAVIOURS:
+    _r = _rules(_b)
+    RULES.add(_r["fastest"], section="lamp", holds=lambda: _sweep_case(0.5), fails=lambda: _sweep_case(0.75))
+    RULES.add(_r["goal"], section="lamp", holds=lambda: 0.9, fails=lambda: 0.1)
+    RULES.add(_r["rises"], section="lamp", holds=lambda: np.linspace(0.0, 2.0, 20), fails=lambda: np.ones(20))
 
 
 def _sweep_evidence(sweep: dict) -> dict:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import RULES as REGISTRY
 from qlab.analysis.report.claims import Outcome, Rule, rng_stream
 from qlab.analysis.report.evidence import bootstrap, cycle_mean, exchangeable, halves, q_star_form
 from qlab.offline.evaluation import format_form as fmt
@@ -111,6 +112,27 @@ RULES = {
         NULL,
     ),
 }
+
+
+def _case(forms=None, **speeds) -> dict:
+    """Slope evidence: every form 1 mm/step on every terrain unless ``speeds`` says otherwise."""
+    forms = forms or {"flat": (14, 20), "uphill": (9, 14, 20), "downhill": (6, 24)}
+    speed = {(ft, rt): 1.0 for ft in TERRAINS for rt in TERRAINS}
+    for k, v in speeds.items():
+        ft, rt = k.split("_on_")
+        speed[(ft, rt)] = v
+    return {"forms": forms, "speed": speed}
+
+
+_SAME = {"flat": (14, 20), "uphill": (14, 20), "downhill": (6, 24)}
+CASES = {
+    "three_forms": (lambda: _case(), lambda: _case(_SAME)),
+    "ascending": (lambda: _case(uphill_on_uphill=2.0), lambda: _case(uphill_on_uphill=1.05)),
+    "descending": (lambda: _case(downhill_on_downhill=2.0), lambda: _case(flat_on_downhill=3.0)),
+    "slips": (lambda: _case(downhill_on_uphill=-0.5), lambda: _case(downhill_on_uphill=0.5)),
+}
+for _k, (_holds, _fails) in CASES.items():
+    REGISTRY.add(RULES[_k], section="slopes", holds=_holds, fails=_fails)
 
 
 @SECTIONS.add("slopes", order=30)

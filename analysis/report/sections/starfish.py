@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import RULES as REGISTRY
 from qlab.analysis.report.claims import Outcome, Rule, graded, rng_stream
 from qlab.analysis.report.evidence import bootstrap, permuted, q_star_form, rotated
 from qlab.offline.evaluation import format_form as fmt
@@ -142,6 +143,31 @@ RULES = [
         for w in WEIGHTS
     ],
 ]
+
+
+def _case(**change) -> dict:
+    """Starfish evidence of the paper's robot (the +y form the +x form turned, 9 mm/step, aims met)."""
+    ev = {"x_form": (0, 1), "y_form": (2, 3), "rotated_x": (2, 3), "x_mm": 9.0, "y_mm": 9.0, "cat_mm": 4.3}
+    for w in WEIGHTS:
+        aim = 45.0 if w > 0 else 225.0
+        ev[f"w{w:+g}"] = {"form": (0, 1), "aim": aim, "direction": aim + 5, "error": 5.0}
+    for k, v in change.items():
+        if k.startswith("w"):
+            ev[k] = ev[k] | {"error": v, "direction": ev[k]["aim"] + v}
+        else:
+            ev[k] = v
+    return ev
+
+
+_FAILS = {
+    "starfish.y_is_rotated_x": {"rotated_x": (4, 5)},
+    "starfish.xy_same": {"y_mm": 6.0},
+    "starfish.mm_per_step": {"x_mm": 20.0},
+    "starfish.ratio": {"cat_mm": 9.0},
+    **{f"weighting.w{w:+g}": {f"w{w:+g}": 90.0} for w in WEIGHTS},
+}
+for _r in RULES:
+    REGISTRY.add(_r, section="starfish", holds=_case, fails=lambda f=_FAILS[_r.key]: _case(**f))
 
 
 @SECTIONS.add("starfish", order=40)
