@@ -47,6 +47,26 @@ SOLVERS = {
 ROOT = Path(__file__).resolve().parents[1]
 
 
+class _quiet_fd1:
+    """Send file descriptor 1 to /dev/null for the ``with`` block (C code's printf included)."""
+
+    def __enter__(self):
+        import os
+
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.close(null)
+
+    def __exit__(self, *exc):
+        import os
+
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+        return False
+
+
 def _run_with_solver(solver: int, config: dict, walk, session: int) -> dict:
     """The builder's walk executor with the worlds of this process on solver type ``solver``."""
     from qlab.measure.builder import run_walk
@@ -58,7 +78,8 @@ def _run_with_solver(solver: int, config: dict, walk, session: int) -> dict:
         def _build(self):
             build(self)
             if world._bench_solver != pybullet.CONSTRAINT_SOLVER_LCP_SI:
-                self._client.setPhysicsEngineParameter(constraintSolverType=world._bench_solver)
+                with _quiet_fd1():  # Bullet announces the switch on the C stdout
+                    self._client.setPhysicsEngineParameter(constraintSolverType=world._bench_solver)
 
         world.World._build = _build
         world.World._bench_solver_patch = True

@@ -179,6 +179,16 @@ def robot_mdp(n=25, seed=1):
     return TabularMDP.target_posture(r, start=n // 2, physical=r * 5.0, unit="mm")
 
 
+def planted_copy(tmp_path: Path, root: Path, where: str, plant: str) -> tuple[Path, Path]:
+    """(the module ``root/where``, a copy of it under ``tmp_path`` with ``plant`` appended): for tests
+    that show a source checker finds what was planted and nothing in the original."""
+    src = root / where
+    copy = tmp_path / where
+    copy.parent.mkdir(parents=True, exist_ok=True)
+    copy.write_text(src.read_text() + "\n\n" + plant + "\n")
+    return src, copy
+
+
 def flip_byte(src: Path, dst: Path, dataset: str = "mean/dx") -> Path:
     """Copy the HDF5 file src to dst with one byte flipped inside ``dataset``'s first stored chunk."""
     import h5py

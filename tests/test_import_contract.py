@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import planted_copy
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("lab", "analysis")
 FOLDER_MODULE = {"lab": "qlab", "analysis": "qlab.analysis"}
@@ -110,10 +112,7 @@ def test_wings_keep_their_import_rights():
 )
 def test_contract_catches_a_forbidden_import(tmp_path, where, line):
     """Add a forbidden import to a copy of one module: the checker must report it."""
-    src = ROOT / where
-    copy = tmp_path / where
-    copy.parent.mkdir(parents=True, exist_ok=True)
-    copy.write_text(src.read_text() + "\n" + line + "\n")
+    src, copy = planted_copy(tmp_path, ROOT, where, line)
     assert violations([src]) == []
     assert violations([copy], root=tmp_path), f"{line!r} in {where} went unnoticed"
 

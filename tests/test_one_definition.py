@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from qlab.units import REWARD_MEASURE, UNITS
 
-from tests.conftest import REPO
+from tests.conftest import REPO, planted_copy
 
 HOME = {"lab/units.py"}  # where the maps and the angle conventions live
 PAPER = {"lab/paper.py"}  # where the papers' numbers live
@@ -87,10 +87,7 @@ def test_every_truth_is_defined_once():
     ],
 )
 def test_a_planted_second_definition_is_found(tmp_path, where, plant):
-    src = REPO / where
-    copy = tmp_path / where
-    copy.parent.mkdir(parents=True, exist_ok=True)
-    copy.write_text(src.read_text() + "\n\n" + plant + "\n")
+    src, copy = planted_copy(tmp_path, REPO, where, plant)
     assert second_definitions([src]) == []
     assert second_definitions([copy], root=tmp_path), f"{plant!r} in {where} went unnoticed"
 

@@ -121,7 +121,10 @@ def temp_path(path: Path, suffix: str = ".h5") -> Path:
 
 
 def pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (this process counts; one we may not signal counts too)."""
+    """Whether process ``pid`` runs (this process counts; one we may not signal counts too).
+
+    A zombie (killed, not yet reaped by its parent) counts as gone: it writes nothing any more.
+    """
     if pid == os.getpid():
         return True
     try:
@@ -130,7 +133,12 @@ def pid_alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            state = fh.read().rsplit(b")", 1)[-1].split()[0]
+        return state not in (b"Z", b"X")
+    except (OSError, IndexError):
+        return True
 
 
 def clean_stale_temps(path: Path) -> list[Path]:

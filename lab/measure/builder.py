@@ -959,26 +959,10 @@ def _die_with_parent(parent_pid: int) -> None:
     def watch() -> None:
         while True:
             time.sleep(0.5)
-            if os.getppid() != ppid or not _alive(parent_pid):
+            if os.getppid() != ppid or not h5io.pid_alive(parent_pid):
                 os._exit(1)
 
     threading.Thread(target=watch, name="qlab-parent-watch", daemon=True).start()
-
-
-def _alive(pid: int) -> bool:
-    """True while ``pid`` runs (a zombie, killed but not yet reaped, counts as gone)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as fh:
-            state = fh.read().rsplit(b")", 1)[-1].split()[0]
-        return state not in (b"Z", b"X")
-    except (OSError, IndexError):
-        return True
 
 
 def _mp_context():

@@ -55,10 +55,10 @@ _SERVO_KEYS = {"stall_torque_nm": float, "no_load_speed_rad_s": float, "limit_de
 
 
 def default_biped_dir() -> Path:
-    """The folder of the built-in biped (``urdf/biped`` of the project)."""
-    from qlab.packaged import robots_dir
+    """The folder of the shipped biped: the robots' catalogue's robot of task "balance"."""
+    from qlab.robots import resolve_description
 
-    return robots_dir() / "biped"
+    return resolve_description(None, "balance").parent
 
 
 @dataclass(frozen=True)

@@ -81,10 +81,10 @@ _SCHEMA = {
 
 
 def default_lamp_dir() -> Path:
-    """The folder of the shipped lamp robot (``urdf/lamp``), resolved from the package."""
-    from qlab.packaged import robots_dir
+    """The folder of the shipped lamp: the robots' catalogue's robot of task "lamp"."""
+    from qlab.robots import resolve_description
 
-    return robots_dir() / "lamp"
+    return resolve_description(None, "lamp").parent
 
 
 @dataclass(frozen=True)

@@ -102,6 +102,17 @@ def _wait_for_pool(proc: subprocess.Popen, verb: str) -> None:
     assert proc.poll() is None and len(workers) >= 2, f"{verb} started no pool ({workers})"
 
 
+def _ended_leaving_no_worker(proc, workers, what: str, *, eof_s: float) -> str:
+    """Wait for the command to end after a signal; no worker of ``workers`` may outlive it. Its stderr."""
+    assert _eof_within(proc, eof_s), f"{what}: a process still holds its stdout"
+    proc.wait(timeout=20)
+    err = proc.stderr.read().decode()
+    time.sleep(0.5)
+    alive = [w for w in workers if os.path.exists(f"/proc/{w}") and b"Z" not in _state(w)]
+    assert alive == [], f"{what}: workers {alive} outlived the command"
+    return err
+
+
 @pytest.mark.parametrize(("verb", "sig"), CASES, ids=[f"{v}-{s.name}" for v, s in CASES])
 def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
     """SIGKILL or SIGTERM mid-run: no worker survives; SIGTERM is an interrupt ('qlab: interrupted', 130)."""
@@ -117,12 +128,7 @@ def test_killing_the_command_leaves_no_worker(tmp_path, verb, sig):
         time.sleep(rng.uniform(0.2, 4.0))
         workers = _descendants(proc.pid)
         os.kill(proc.pid, sig)
-        assert _eof_within(proc, 20), f"{verb}: a process still holds its stdout after {sig.name}"
-        proc.wait(timeout=20)
-        err = proc.stderr.read().decode()
-        time.sleep(0.5)
-        alive = [w for w in workers if os.path.exists(f"/proc/{w}") and b"Z" not in _state(w)]
-        assert alive == [], f"{verb}: workers {alive} outlived the command"
+        err = _ended_leaving_no_worker(proc, workers, f"{verb}: {sig.name}", eof_s=20)
         if sig == signal.SIGTERM:
             assert proc.returncode == 130, err
             assert "Traceback" not in err and err.strip().splitlines()[-1] == "qlab: interrupted"
@@ -146,12 +152,7 @@ def test_ctrl_c_of_the_terminal_is_one_line_and_leaves_no_worker(tmp_path, verb)
         time.sleep(1.5)  # the workers are busy
         workers = _descendants(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
-        assert _eof_within(proc, 30), f"{verb}: a process still holds its stdout after Ctrl-C"
-        proc.wait(timeout=20)
-        err = proc.stderr.read().decode()
-        time.sleep(0.5)
-        alive = [w for w in workers if os.path.exists(f"/proc/{w}") and b"Z" not in _state(w)]
-        assert alive == [], f"{verb}: workers {alive} outlived Ctrl-C"
+        err = _ended_leaving_no_worker(proc, workers, f"{verb}: Ctrl-C", eof_s=30)
         assert proc.returncode == 130, err
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
         assert err.strip().splitlines()[-1] == "qlab: interrupted", err
