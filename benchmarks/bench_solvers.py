@@ -14,16 +14,15 @@ each world right after qlab configures it. The table gives, per solver and datab
 - CPU seconds of the whole check (both settings), summed over the workers, and the ratio to the
   sequential-impulse solver's.
 
-With ``--finer`` the comparison is repeated one level down (the reference's settings against
-half of its step and twice its iterations), to see whether a change is a limit or a
-coincidence.
+With ``--level K`` the comparison is repeated K levels down (the database's settings refined K
+times, against one more refinement), to see whether a change is a limit or a coincidence.
 
 Note: the databases were built with the sequential-impulse solver, so under another solver the
 "transition" column compares that solver's two settings but scales by the database's repeat
 standard error (a property of the rig, not the solver).
 
     python benchmarks/bench_solvers.py                                   # flat and downhill, ~15 min
-    python benchmarks/bench_solvers.py caterpillar-downhill --finer --workers 2
+    python benchmarks/bench_solvers.py caterpillar-downhill --level 1 --workers 2
     python benchmarks/bench_solvers.py caterpillar-flat --solvers si,dantzig --json
 """
 
@@ -106,13 +105,14 @@ class _SolverPool:
             self.cpu += fut.result().pop("_cpu", 0.0)
 
 
-def _finer_database(db):
-    """The database with its stored world replaced by the reference settings (for --finer)."""
+def _finer_database(db, level: int):
+    """The database with its stored world refined ``level`` times (for --level)."""
     from qlab.measure.numerics import refined
     from qlab.sim.replay import checked_world_config
 
     config = dict(db.attrs["config"])
-    config["world"] = refined(checked_world_config(config["world"], stored=True))
+    for _ in range(level):
+        config["world"] = refined(checked_world_config(config["world"], stored=True))
     return dataclasses.replace(db, attrs={**db.attrs, "config": config})
 
 
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     ap.add_argument("databases", nargs="*", default=["caterpillar-flat", "caterpillar-downhill"])
     ap.add_argument("--solvers", default="si,pgs,dantzig", help="comma-separated: " + ", ".join(SOLVERS))
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--finer", action="store_true", help="one level down: reference vs its own refinement")
+    ap.add_argument("--level", type=int, default=0, help="refine the database's settings this many times first")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     solvers = args.solvers.split(",")
@@ -139,8 +139,8 @@ def main(argv=None) -> int:
         for name in args.databases:
             path = Path(name) if name.endswith(".h5") else ROOT / "databases" / f"{name}.h5"
             db = reward_db.read(path)
-            if args.finer:
-                db = _finer_database(db)
+            if args.level:
+                db = _finer_database(db, args.level)
             for s in solvers:
                 pool = _SolverPool(ex, SOLVERS[s])
                 t = time.perf_counter()

@@ -168,8 +168,12 @@ def run(args) -> int:
             progress=not args.quiet,
         )
         checks = check_all([s.path for s in summaries], args, executor)
+    history = {s.path: history_of_path(s.path) for s in summaries}
     if args.json:
-        rows = [{**dataclasses.asdict(s), "path": str(s.path), "numerics": checks.get(s.path)} for s in summaries]
+        rows = [
+            {**dataclasses.asdict(s), "path": str(s.path), "numerics": checks.get(s.path), "history": history[s.path]}
+            for s in summaries
+        ]
         print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
         return 0
     for s in summaries:
@@ -182,12 +186,39 @@ def run(args) -> int:
             print(*(lines if args.check_numerics else lines[:1]), sep="\n  ")
         elif isinstance(c, dict) and args.check_numerics:
             print(f"  numerics: not checked ({c['not_checked']})")
+        h = history.get(s.path)
+        if h is not None:
+            from qlab.formats.history import HistoryCheck
+
+            print(*("history: " + line for line in HistoryCheck.from_dict(h).summary_lines(worst=0)), sep="\n  ")
     built = [s for s in summaries if not s.skipped]
     if len(built) > 1:
         n = sum(s.transitions for s in built)
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0
+
+
+def history_of_path(path) -> dict | None:
+    """The database's history check: stored, else computed from its samples and tours now and stored.
+
+    A build stores it when it publishes; a database built before the check existed gets it here
+    (it takes seconds and runs nothing in PyBullet). None for an adaptive build (no tours).
+    """
+    from qlab.formats import reward_db
+    from qlab.measure.history import history_of
+
+    db = reward_db.read(path)
+    if db.history is not None:
+        return db.history.to_dict()
+    check = history_of(db)
+    if check is None:
+        return None
+    try:
+        reward_db.store_history_check(path, check)
+    except QlabError as exc:
+        print(f"qlab build: the history check of {Path(path).name} was not stored: {exc}", file=sys.stderr)
+    return check.to_dict()
 
 
 def check_all(paths, args, executor) -> dict:

@@ -106,6 +106,15 @@ def format_summary(s: dict) -> list[str]:
         rows += [("", line.strip()) for line in more]
     else:
         rows.append(("numerics", "not checked (qlab build with --check-numerics measures it and stores it)"))
+    hist = s.get("history")
+    if hist:
+        from qlab.formats.history import HistoryCheck
+
+        first, *more = HistoryCheck.from_dict(hist).summary_lines()
+        rows.append(("history", first))
+        rows += [("", line) for line in more]
+    elif not s.get("certificate"):
+        rows.append(("history", "not checked (qlab build stores it; rerun it on this database to add it)"))
     cert = s.get("certificate")
     if cert:  # written by an adaptive build
         cyc = "-".join(map(str, cert.get("cycle") or [])) or "none"

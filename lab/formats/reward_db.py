@@ -148,6 +148,14 @@ class RewardDatabase:
         return NumericsCheck.from_dict(stored) if stored is not None else None
 
     @property
+    def history(self):
+        """The stored history check (:class:`qlab.formats.history.HistoryCheck`), or None if not checked."""
+        from qlab.formats.history import ATTR, HistoryCheck
+
+        stored = self.attrs.get(ATTR)
+        return HistoryCheck.from_dict(stored) if stored is not None else None
+
+    @property
     def learning(self):
         """The robot's learning defaults (:class:`qlab.robots.LearningDefaults`), from its stored description.
 
@@ -766,7 +774,7 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
             raise QlabError(f"{path}: root attr {key!r} must be a non-negative integer")
     if not isinstance(attrs["complete"], bool):
         raise QlabError(f"{path}: root attr 'complete' must be a bool")
-    for key in ("config", "terrain_spec", "numerics_check"):
+    for key in ("config", "terrain_spec", "numerics_check", "history_check"):
         if key not in attrs:
             continue
         try:
@@ -1192,6 +1200,7 @@ def summary(db: RewardDatabase) -> dict:
             "config": _config_summary(attrs.get("config", {})),
         },
         "numerics": attrs.get("numerics_check"),  # the stored numerics check, None if not checked
+        "history": attrs.get("history_check"),  # the stored history check, None if not checked
     }
 
 
@@ -1229,6 +1238,19 @@ def store_numerics_check(path: str | os.PathLike, check) -> Path:
 
     record = check.to_dict() if isinstance(check, NumericsCheck) else dict(check)
     NumericsCheck.from_dict(record)  # refuse what could not be read back
+    return _republish(Path(path), **{ATTR: record})
+
+
+def store_history_check(path: str | os.PathLike, check) -> Path:
+    """Re-publish the database at ``path`` with its history check as the root attr ``history_check``.
+
+    ``check`` is a :class:`qlab.formats.history.HistoryCheck` (or its dict); everything else is
+    carried over and the file is replaced atomically, like :func:`store_numerics_check`.
+    """
+    from qlab.formats.history import ATTR, HistoryCheck
+
+    record = check.to_dict() if isinstance(check, HistoryCheck) else dict(check)
+    HistoryCheck.from_dict(record)  # refuse what could not be read back
     return _republish(Path(path), **{ATTR: record})
 
 

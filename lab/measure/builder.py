@@ -1018,6 +1018,14 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
     measured = int(sum(int(r["steps"].sum()) for r in job.results.values()))
     sim = int(sum(int(r["sim_steps"]) for r in job.results.values()))
     rebases = int(sum(int(r["rebases"]) for r in job.results.values()))
+    from qlab.measure.history import check_history, moving_measures, predecessors
+
+    prev = predecessors(
+        plan.n_states, plan.robot.home, config.seed, config.repeats, config.segment_length, samples["failed"]
+    )
+    history = check_history(
+        samples, plan.robot.posture_table, prev, measures=moving_measures(samples), seed=config.seed
+    )
     wcfg = config.world_config()
     cap_steps = int(round(wcfg.transition_cap / wcfg.time_step))
     try:
@@ -1035,6 +1043,7 @@ def _publish(job: Job, created_utc: str | None, t_start: float) -> BuildSummary:
                 "build_fingerprint": fp,
                 "builder": f"qlab {__version__}",
                 "timeouts": int(((flags & FLAG_TIMEOUT) != 0).sum()),
+                "history_check": history.to_dict(),
             },
             created_utc=created_utc,
             robot_files=robot_files(plan.robot, config.robot),
