@@ -368,7 +368,12 @@ def reproduce(
         "git_commit": _git_commit(),
         "versions": _versions(),
         "databases": {
-            DATABASES[r]: {"file": p.name, "sha256": ctx.sha256[r], "numerics": ctx.dbs[r].attrs.get("numerics_check")}
+            DATABASES[r]: {
+                "file": p.name,
+                "sha256": ctx.sha256[r],
+                "numerics": ctx.dbs[r].attrs.get("numerics_check"),
+                "history": ctx.dbs[r].attrs.get("history_check"),
+            }
             for r, p in ctx.paths.items()
         },
         "command": command or "qlab-analyze reproduce",

@@ -91,7 +91,8 @@ def render_html(sections, meta: dict, out: Path) -> str:
     words = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in VERDICTS.items())
     refs = "".join(f"<li>{_e(p.tag)} {_e(p.citation)} <small>({_e(p.topic)})</small></li>" for p in PAPERS.values())
     dbs = "".join(
-        f"<li>{_e(n)}: <code>{_e(d['sha256'])}</code>; {_e(_numerics(d.get('numerics')))}</li>"
+        f"<li>{_e(n)}: <code>{_e(d['sha256'])}</code>; {_e(_numerics(d.get('numerics')))}; "
+        f"{_e(_history(d.get('history')))}</li>"
         for n, d in meta["databases"].items()
     )
     vers = ", ".join(f"{k} {v}" for k, v in meta["versions"].items())
@@ -144,6 +145,22 @@ def _numerics(check) -> str:
         f"{check['transition_error_se']:.2f} standard errors of its mean, worst of the ten best cycles "
         f"{check['cycle_error_pct']:.2f} %"
     )
+
+
+def _history(check) -> str:
+    """One line on a database's stored history check."""
+    if not check:
+        return "history not checked"
+    from qlab.formats.history import HistoryCheck
+
+    parts = []
+    for m in HistoryCheck.from_dict(check).measures:
+        share = f"{100 * m.variance_share:.0f} %" if m.variance_share == m.variance_share else "n/a"
+        parts.append(
+            f"{m.flagged} of {m.tested} transitions' {m.measure} depend on the posture before them ({share} of the "
+            f"within-transition variance), {m.multimodal} have two regimes"
+        )
+    return "history check: " + "; ".join(parts)
 
 
 def write_report(sections, out: Path, meta: dict) -> dict:

@@ -74,6 +74,14 @@ def register(sub) -> None:
         help="carpet contact model: rigid Coulomb friction at 1/960 s (default; converges as the step "
         "shrinks) or the earlier bristle pile at 1/480 s (does not converge; docs/numerics.md)",
     )
+    p.add_argument(
+        "--refine",
+        type=A.count("--refine", minimum=0, maximum=4),
+        default=0,
+        metavar="N",
+        help="refine the physics N times: half the step and twice the solver iterations each time (for a "
+        "terrain whose numerics check fails; the shipped downhill database is built with 2)",
+    )
     p.add_argument("--restart", action="store_true", help="discard checkpoints and rebuild")
     p.add_argument(
         "--force", action="store_true", help="replace an existing database made with other options or robot files"
@@ -133,7 +141,7 @@ def run(args) -> int:
             raise QlabError("--terrain is empty; give one or more terrain names, e.g. --terrain flat,uphill")
         if not all(terrains):
             raise QlabError(f"--terrain {args.terrain!r} has an empty name between its commas")
-        specs = [(args.robot, t, args.repeats) for t in terrains]
+        specs = [(args.robot, t, args.repeats, args.refine) for t in terrains]
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
         raise QlabError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}")
     noise = NoiseConfig(enabled=not args.no_noise)
@@ -147,12 +155,17 @@ def run(args) -> int:
         return run_adaptive(args, specs, noise)
     from qlab.sim.world import CONTACT_MODELS
 
-    world = dict(CONTACT_MODELS[args.contact])
     configs = [
         BuildConfig(
-            robot=r, terrain=t, repeats=n, seed=args.seed, segment_length=args.segment_length, noise=noise, world=world
+            robot=r,
+            terrain=t,
+            repeats=n,
+            seed=args.seed,
+            segment_length=args.segment_length,
+            noise=noise,
+            world=refined_world(CONTACT_MODELS[args.contact], k),
         )
-        for r, t, n in specs
+        for r, t, n, k in specs
     ]
     t0 = time.perf_counter()
     if args.check_numerics and args.no_check_numerics:
@@ -197,6 +210,23 @@ def run(args) -> int:
         dt = time.perf_counter() - t0
         print(f"total: {len(built)} databases, {n} transitions in {dt:.1f} s ({n / dt:.0f} transitions/s)")
     return 0
+
+
+def refined_world(overrides: dict, times: int) -> dict:
+    """World settings: ``overrides`` over the defaults, refined ``times`` times.
+
+    Each refinement halves the step and doubles the solver iterations, keeping the rest checks and
+    the servo's correction per simulated second (:func:`qlab.measure.numerics.refined`).
+    """
+    if not times:
+        return dict(overrides)
+    from qlab.measure.numerics import refined
+    from qlab.sim.replay import checked_world_config
+
+    world = checked_world_config(dict(overrides))
+    for _ in range(times):
+        world = checked_world_config(refined(world))
+    return world.to_dict()
 
 
 def history_of_path(path) -> dict | None:
@@ -286,9 +316,9 @@ def run_adaptive(args, specs, noise) -> int:
             seed=args.seed,
             segment_length=args.segment_length,
             noise=noise,
-            world=dict(CONTACT_MODELS[args.contact]),
+            world=refined_world(CONTACT_MODELS[args.contact], k),
         )
-        for r, t, _ in specs
+        for r, t, _, k in specs
     ]
     t0 = time.perf_counter()
     results = []

@@ -42,6 +42,7 @@ class ShippedDatabase:
     repeats: int
     presets: tuple[str, ...] = ()
     role: str = ""  # the reproduce report's name for it ("" if the report does not read it)
+    refine: int = 0  # the physics refined this many times (qlab build --refine): its numerics need it
 
     @property
     def name(self) -> str:
@@ -54,7 +55,7 @@ class ShippedDatabase:
         return "".join(w.capitalize() for w in re.split(r"[-_]", self.name))
 
 
-_ENTRY_KEYS = {"robot": str, "terrain": str, "repeats": int, "presets": list, "role": str}
+_ENTRY_KEYS = {"robot": str, "terrain": str, "repeats": int, "presets": list, "role": str, "refine": int}
 
 
 def shipped(catalogue: str | os.PathLike | None = None) -> tuple[ShippedDatabase, ...]:
@@ -77,10 +78,14 @@ def shipped(catalogue: str | os.PathLike | None = None) -> tuple[ShippedDatabase
         for key, kind in _ENTRY_KEYS.items():
             if key in e and (not isinstance(e[key], kind) or isinstance(e[key], bool)):
                 raise QlabError(f"{where}: {key} must be a {kind.__name__}")
-        if e["repeats"] < 1 or not all(isinstance(p, str) for p in e.get("presets", [])):
-            raise QlabError(f"{where}: repeats must be >= 1 and presets a list of names")
+        if e["repeats"] < 1 or not all(isinstance(p, str) for p in e.get("presets", [])) or e.get("refine", 0) < 0:
+            raise QlabError(f"{where}: repeats must be >= 1, refine >= 0 and presets a list of names")
         presets_of = tuple(e.get("presets", []))
-        out.append(ShippedDatabase(e["robot"], e["terrain"], e["repeats"], presets_of, e.get("role", "")))
+        out.append(
+            ShippedDatabase(
+                e["robot"], e["terrain"], e["repeats"], presets_of, e.get("role", ""), int(e.get("refine", 0))
+            )
+        )
     names = [s.name for s in out]
     roles = [s.role for s in out if s.role]
     if len(set(names)) != len(names) or len(set(roles)) != len(roles):
@@ -88,12 +93,12 @@ def shipped(catalogue: str | os.PathLike | None = None) -> tuple[ShippedDatabase
     return tuple(out)
 
 
-def presets(catalogue: str | os.PathLike | None = None) -> dict[str, list[tuple[str, str, int]]]:
-    """Build preset name -> [(robot, terrain, repeats), ...], from the catalogue."""
-    out: dict[str, list[tuple[str, str, int]]] = {}
+def presets(catalogue: str | os.PathLike | None = None) -> dict[str, list[tuple[str, str, int, int]]]:
+    """Build preset name -> [(robot, terrain, repeats, refine), ...], from the catalogue."""
+    out: dict[str, list[tuple[str, str, int, int]]] = {}
     for e in shipped(catalogue):
         for p in e.presets:
-            out.setdefault(p, []).append((e.robot, e.terrain, e.repeats))
+            out.setdefault(p, []).append((e.robot, e.terrain, e.repeats, e.refine))
     return out
 
 

@@ -20,7 +20,7 @@ def test_the_catalogue_lists_exactly_the_shipped_files_and_the_paper_preset_is_t
 
     entries = shipped()
     assert {p.name for p in SHIPPED} == {f"{e.name}.h5" for e in entries}
-    assert sorted(presets()["paper"]) == sorted((e.robot, e.terrain, e.repeats) for e in entries)
+    assert sorted(presets()["paper"]) == sorted((e.robot, e.terrain, e.repeats, e.refine) for e in entries)
     for e in entries:  # each entry is what its file holds
         db = reward_db.read(REPO / "databases" / f"{e.name}.h5")
         assert (db.robot, db.terrain, db.n_repeats) == (e.robot, e.terrain, e.repeats)
