@@ -26,6 +26,8 @@ examples:
   qlab build caterpillar --adaptive --tolerance 0.1 --out my_certified   # certified best gait, few executions
   qlab build caterpillar --repeats 4 --out my_databases --check-numerics --json   # the numerics check again, in full
   qlab build caterpillar --repeats 4 --contact pile --out pile_databases   # the earlier carpet model
+  qlab build caterpillar --terrain uphill --repeats 16 --history   # + each candidate gait's steps in context
+  qlab build caterpillar --terrain downhill --repeats 16 --refine 2   # 1/3840 s: where the check asks for it
 
 After a build, each database of 2 or more repeats is checked: the first 150 transitions of its
 first tour and its ten best cycles are run again at half the time step and twice the solver
@@ -109,6 +111,13 @@ def register(sub) -> None:
     a.add_argument(
         "--max-repeats", type=int, default=1024, metavar="N", help="executions per transition at most (1024)"
     )
+    h = p.add_argument_group("history (docs/history.md)")
+    h.add_argument(
+        "--history",
+        action="store_true",
+        help="also measure, on the cycles that could be optimal once history counts, each step in the context "
+        "of its cycle (the second-order rewards r(previous, current, next)) and store them in the database",
+    )
     c = p.add_argument_group("numerics check (how far the numbers move when the physics is refined)")
     c.add_argument(
         "--check-numerics",
@@ -181,10 +190,17 @@ def run(args) -> int:
             progress=not args.quiet,
         )
         checks = check_all([s.path for s in summaries], args, executor)
-    history = {s.path: history_of_path(s.path) for s in summaries}
+        history = {s.path: history_of_path(s.path) for s in summaries}
+        second = {s.path: second_order_of(s.path, args, executor) for s in summaries} if args.history else {}
     if args.json:
         rows = [
-            {**dataclasses.asdict(s), "path": str(s.path), "numerics": checks.get(s.path), "history": history[s.path]}
+            {
+                **dataclasses.asdict(s),
+                "path": str(s.path),
+                "numerics": checks.get(s.path),
+                "history": history[s.path],
+                "second_order": second.get(s.path),
+            }
             for s in summaries
         ]
         print(json.dumps({"databases": rows, "seconds": time.perf_counter() - t0}))
@@ -204,6 +220,11 @@ def run(args) -> int:
             from qlab.formats.history import HistoryCheck
 
             print(*("history: " + line for line in HistoryCheck.from_dict(h).summary_lines(worst=0)), sep="\n  ")
+        so = second.get(s.path)
+        if so is not None:
+            from qlab.formats.second_order import SecondOrder
+
+            print("  history-aware: " + SecondOrder.from_dict(so).summary_line())
     built = [s for s in summaries if not s.skipped]
     if len(built) > 1:
         n = sum(s.transitions for s in built)
@@ -227,6 +248,42 @@ def refined_world(overrides: dict, times: int) -> dict:
     for _ in range(times):
         world = checked_world_config(refined(world))
     return world.to_dict()
+
+
+def second_order_of(path, args, executor) -> dict | None:
+    """``--history``: measure the candidate cycles' (previous, current, next) triples and store them."""
+    from qlab.formats import reward_db
+    from qlab.measure.second_order import candidate_cycles, measure_second_order
+
+    db = reward_db.read(path)
+    if db.attrs.get("certificate") is not None:
+        print(f"qlab build: {Path(path).name} is an adaptive build; --history needs an exhaustive one", file=sys.stderr)
+        return None
+    if db.second_order is not None:  # measured already (delete nothing: the record says what was run)
+        return db.second_order.to_dict()
+    cycles = candidate_cycles(db)
+    if not cycles:
+        return None
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=None, desc=f"history-aware runs of {Path(path).name}", unit="run", leave=False)
+
+    def progress(done, total):
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    try:
+        record = measure_second_order(
+            path, cycles=cycles, pool=executor, workers=args.workers or os.cpu_count(), progress=progress
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    return record.to_dict()
 
 
 def history_of_path(path) -> dict | None:

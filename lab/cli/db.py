@@ -115,6 +115,11 @@ def format_summary(s: dict) -> list[str]:
         rows += [("", line) for line in more]
     elif not s.get("certificate"):
         rows.append(("history", "not checked (qlab build stores it; rerun it on this database to add it)"))
+    so = s.get("second_order")
+    if so:
+        from qlab.formats.second_order import SecondOrder
+
+        rows.append(("", "history-aware: " + SecondOrder.from_dict(so).summary_line()))
     cert = s.get("certificate")
     if cert:  # written by an adaptive build
         cyc = "-".join(map(str, cert.get("cycle") or [])) or "none"

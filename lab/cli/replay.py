@@ -144,6 +144,8 @@ def run(args) -> int:
     )
     rel = res.relative_error
     rel_text = "" if rel is None else f" ({100 * rel:+.1f}% vs predicted)"
+    if res.history_steps:
+        rel_text += f"; {res.history_steps} of {res.steps} predicted steps from history-aware rewards"
     print(
         f"per step   {res.mm_per_step:.3f} mm/step along {res.along_deg:g} deg measured, "
         f"{res.predicted_mm_per_step:.3f} predicted from the {res.database_terrain} database{rel_text}"

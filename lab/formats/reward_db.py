@@ -156,6 +156,14 @@ class RewardDatabase:
         return HistoryCheck.from_dict(stored) if stored is not None else None
 
     @property
+    def second_order(self):
+        """The measured history-aware rewards (:class:`qlab.formats.second_order.SecondOrder`), or None."""
+        from qlab.formats.second_order import ATTR, SecondOrder
+
+        stored = self.attrs.get(ATTR)
+        return SecondOrder.from_dict(stored) if stored is not None else None
+
+    @property
     def learning(self):
         """The robot's learning defaults (:class:`qlab.robots.LearningDefaults`), from its stored description.
 
@@ -774,7 +782,7 @@ def _read_open(f: h5py.File, path: Path) -> RewardDatabase:
             raise QlabError(f"{path}: root attr {key!r} must be a non-negative integer")
     if not isinstance(attrs["complete"], bool):
         raise QlabError(f"{path}: root attr 'complete' must be a bool")
-    for key in ("config", "terrain_spec", "numerics_check", "history_check"):
+    for key in ("config", "terrain_spec", "numerics_check", "history_check", "second_order"):
         if key not in attrs:
             continue
         try:
@@ -1201,6 +1209,7 @@ def summary(db: RewardDatabase) -> dict:
         },
         "numerics": attrs.get("numerics_check"),  # the stored numerics check, None if not checked
         "history": attrs.get("history_check"),  # the stored history check, None if not checked
+        "second_order": attrs.get("second_order"),  # measured history-aware rewards, None if none
     }
 
 
@@ -1252,6 +1261,19 @@ def store_history_check(path: str | os.PathLike, check) -> Path:
     record = check.to_dict() if isinstance(check, HistoryCheck) else dict(check)
     HistoryCheck.from_dict(record)  # refuse what could not be read back
     return _republish(Path(path), **{ATTR: record})
+
+
+def store_second_order(path: str | os.PathLike, record) -> Path:
+    """Re-publish the database at ``path`` with its history-aware rewards as the root attr ``second_order``.
+
+    ``record`` is a :class:`qlab.formats.second_order.SecondOrder` (or its dict); everything else
+    is carried over and the file is replaced atomically, like :func:`store_numerics_check`.
+    """
+    from qlab.formats.second_order import ATTR, SecondOrder
+
+    d = record.to_dict() if isinstance(record, SecondOrder) else dict(record)
+    SecondOrder.from_dict(d)  # refuse what could not be read back
+    return _republish(Path(path), **{ATTR: d})
 
 
 def noise_warning(db: RewardDatabase, reward: str) -> str | None:

@@ -60,6 +60,19 @@ DEFAULT_THRESHOLD = 1e-4  # net change of the accumulated Q table per update, re
 TRAVEL_STEPS = 20  # [Hara] Fig. 11: cumulative travel over 20 steps
 
 
+def _triples_of(db) -> dict:
+    """The measured (previous, current, next) -> (dx, dy, dyaw) means of a database, or {}."""
+    so = getattr(db, "second_order", None)
+    return so.lookup if so is not None else {}
+
+
+def history_steps(db, sequence: Sequence[int]) -> int:
+    """How many steps of ``sequence`` :func:`predict` takes from measured history-aware triples."""
+    look = _triples_of(db)
+    seq = [int(s) for s in sequence]
+    return sum((seq[k - 2], seq[k - 1], seq[k]) in look for k in range(2, len(seq)))
+
+
 def format_form(form: Sequence[int]) -> str:
     """``(2, 14, 20)`` -> ``"2-14-20"``: the project's way of writing a motion form."""
     return "-".join(str(int(s)) for s in form)
@@ -275,14 +288,20 @@ def consensus(evals: Sequence[RunEvaluation]) -> tuple[tuple[int, ...], float, i
     return form, speed[form], counts[form]
 
 
-def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray:
+def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0, history: bool = True) -> np.ndarray:
     """Dead-reckon the database's mean transitions along a posture sequence.
+
+    Where the database holds history-aware rewards (``db.second_order``: measured means of
+    (previous, current, next) triples) and ``history`` is true, a step entered from the posture
+    before it takes its triple's mean instead of the averaged table's (:func:`history_steps`
+    counts them). The first step has no predecessor: it takes the table's.
 
     Args:
         db: anything with ``mean["dx"]``, ``mean["dy"]``, ``mean["dyaw"]`` as (S, S) arrays (a
             :class:`qlab.formats.reward_db.RewardDatabase`, or a table of means).
         sequence: posture ids; ``sequence[0]`` is the start, each next id one transition.
         yaw0_deg: heading at the start (deg, counter-clockwise from +x).
+        history: use the history-aware rewards where the database has them.
 
     Returns:
         (len(sequence), 3) float64: x, y (mm, plane frame, relative to the start) and heading
@@ -290,12 +309,14 @@ def predict(db, sequence: Sequence[int], *, yaw0_deg: float = 0.0) -> np.ndarray
     """
     seq = [int(s) for s in sequence]
     mdx, mdy, myaw = (np.asarray(db.mean[k], dtype=np.float64) for k in ("dx", "dy", "dyaw"))
+    look = _triples_of(db) if history else {}
     out = np.zeros((len(seq), 3))
     x = y = 0.0
     yaw = float(yaw0_deg)
     out[0] = (x, y, yaw)
     for k, (a, b) in enumerate(zip(seq[:-1], seq[1:], strict=True), start=1):
-        dx, dy, dw = mdx[a, b], mdy[a, b], myaw[a, b]
+        t = (seq[k - 2], a, b) if k >= 2 else None
+        dx, dy, dw = look[t] if t in look else (mdx[a, b], mdy[a, b], myaw[a, b])
         if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dw)):
             raise QlabError(f"the database has no measured mean for transition {a} -> {b}")
         c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))

@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 from qlab.errors import QlabError
 from qlab.formats import h5io
-from qlab.offline.evaluation import predict  # noqa: F401  (the dead reckoning lives off-line)
+from qlab.offline.evaluation import history_steps, predict  # noqa: F401  (the dead reckoning lives off-line)
 from qlab.robots import RobotSpec, builtin_robots, load_robot, load_robot_from_text
 from qlab.sim.world import Pose, World, WorldConfig
 from qlab.terrains import Surface, Terrain, load_terrain, terrain_names
@@ -189,6 +189,7 @@ class ReplayResult:
     world_config: dict
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
     warnings: tuple[str, ...] = ()  # e.g. a built-in robot of the same name differs from the stored one
+    history_steps: int = 0  # predicted steps that took a measured (previous, current, next) triple
 
     @property
     def travel_mm(self) -> tuple[float, float]:
@@ -280,6 +281,7 @@ class ReplayResult:
             "travel_mm": {"x": self.travel_mm[0], "y": self.travel_mm[1]},
             "direction_deg": self.direction_deg,
             "predicted_mm_per_step": self.predicted_mm_per_step,
+            "predicted_history_steps": self.history_steps,
             "predicted_mm_per_step_xy": None if pxy is None else {"x": pxy[0], "y": pxy[1]},
             "predicted_travel_mm": None if pred is None else {"x": pred[0], "y": pred[1]},
             "predicted_direction_deg": self.predicted_direction_deg,
@@ -523,6 +525,7 @@ def replay(
         world_config=cfg.to_dict(),
         frames=frames,
         warnings=tuple(notes),
+        history_steps=history_steps(db, seq) if db is not None else 0,
     )
 
 

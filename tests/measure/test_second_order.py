@@ -1,0 +1,102 @@
+"""History-aware rewards: measured (previous, current, next) triples, stored, and used by the predictions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from qlab.errors import QlabError
+from qlab.formats import reward_db
+from qlab.formats.second_order import SecondOrder
+from qlab.measure.second_order import _record, _triples, _walk, candidate_cycles, measure_second_order
+from qlab.offline.evaluation import history_steps, predict
+
+from tests.conftest import run_cli
+
+
+def _record_of(triples, dx):
+    n = len(triples)
+    z = np.zeros(n)
+    return SecondOrder(
+        np.asarray(triples), {"dx": dx, "dy": z, "dyaw": z}, {"dx": z, "dy": z, "dyaw": z}, [4] * n, ((1, 2),), 4, 3, 48
+    )
+
+
+def test_a_walk_round_a_cycle_gives_each_step_its_cycle_context():
+    walk = _walk((2, 14, 20), rounds=2)
+    assert walk == [2, 14, 20, 2, 14, 20, 2, 14, 20, 2]
+    assert _triples(walk, 3) == [(20, 2, 14), (2, 14, 20), (14, 20, 2)] * 2  # step i: walk[i] -> walk[i + 1]
+
+
+def test_record_round_trips_and_the_cycle_mean_takes_measured_triples():
+    rec = _record_of([(2, 1, 2), (1, 2, 1)], [5.0, 7.0])
+    assert SecondOrder.from_dict(rec.to_dict()) == rec
+    table = np.full((3, 3), 1.0)
+    assert rec.cycle_mean((1, 2), table) == (6.0, 2)
+    assert rec.cycle_mean((0, 1), table) == (1.0, 0)
+    with pytest.raises(QlabError, match="malformed"):
+        SecondOrder.from_dict({"format": "qlab-second-order", "triples": "x"})
+
+
+class _Table:
+    def __init__(self, so):
+        self.mean = {k: np.ones((3, 3)) for k in ("dx", "dy", "dyaw")}
+        self.mean["dyaw"] = np.zeros((3, 3))
+        self.second_order = so
+
+
+def test_predict_uses_a_triple_where_the_step_has_its_predecessor():
+    t = _Table(_record_of([(2, 1, 2)], [5.0]))
+    seq = [1, 2, 1, 2, 1]  # steps: 1->2 (no predecessor), 2->1 from 1, 1->2 from 2 (measured), 2->1 from 1
+    x = predict(t, seq)[:, 0]
+    assert list(np.diff(x)) == [1.0, 1.0, 5.0, 1.0]
+    assert history_steps(t, seq) == 1
+    assert list(np.diff(predict(t, seq, history=False)[:, 0])) == [1.0] * 4
+
+
+def test_record_from_runs_discards_the_first_round():
+    cycle = (0, 4)
+    walk = _walk(cycle, 2)  # 0 4 0 4 0 4 0: six steps, the first two discarded
+    done = {"0-4@0": {m: [99.0, 99.0, 1.0, 2.0, 1.0, 2.0] for m in ("dx", "dy", "dyaw")}}
+    rec = _record(done, [cycle], sessions=1, rounds=2)
+    look = rec.lookup
+    assert look[(4, 0, 4)][0] == 1.0 and look[(0, 4, 0)][0] == 2.0
+    assert rec.executions == len(walk) - 1 and set(rec.count.tolist()) == {2}
+
+
+def test_measured_triples_are_stored_and_replay_says_it_uses_them(tmp_path, user_robot_dir):
+    out = tmp_path / "db"
+    proc = run_cli(
+        "build",
+        user_robot_dir / "robot.toml",
+        "--repeats",
+        "6",
+        "--out",
+        out,
+        "--workers",
+        "2",
+        "--quiet",
+        "--no-check-numerics",
+    )
+    assert proc.returncode == 0, proc.stderr
+    path = next(out.glob("*.h5"))
+    rec = measure_second_order(path, cycles=[(0, 4)], sessions=2, rounds=2, workers=2)
+    db = reward_db.read(path)
+    assert db.second_order == rec and rec.executions == 2 * 6
+    assert set(rec.lookup) == {(4, 0, 4), (0, 4, 0)}
+    assert not list(out.glob(".*history-ckpt*")) and not list(out.glob(".*.lock"))
+    show = run_cli("show", path).stdout
+    assert "history-aware: 2 (previous, current, next) triples" in show
+    rep = run_cli("replay", path, "--cycle", "0,4", "--transitions", "6")
+    assert rep.returncode == 0, rep.stderr
+    assert "predicted steps from history-aware rewards" in rep.stdout
+    db_path_cycles = candidate_cycles(db)  # its history check exists: the candidates can be asked for
+    assert isinstance(db_path_cycles, list)
+
+
+def test_a_database_without_a_history_check_has_no_candidates_to_measure(tiny_db):
+    db = reward_db.read(tiny_db)
+    import dataclasses
+
+    bare = dataclasses.replace(db, attrs={k: v for k, v in db.attrs.items() if k != "history_check"})
+    with pytest.raises(QlabError, match="no history check"):
+        candidate_cycles(bare)
