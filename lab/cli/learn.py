@@ -100,6 +100,12 @@ def register(subparsers) -> None:
         type=float,
         help="treat transitions failed in at least this fraction of repeats as failures",
     )
+    p.add_argument(
+        "--history",
+        action="store_true",
+        help="learn on the history-aware MDP: a state is (previous, current posture), rewarded by the database's "
+        "measured (previous, current, next) triples where it has them (qlab build --history), else its table",
+    )
     A.add_seed(p, "run i learns from child i")
     p.add_argument("--out", type=A.output_file, help="write the runs (curves, Q tables, forms) to this results file")
     p.add_argument("--force", action="store_true", help="let --out replace an existing file")
@@ -168,8 +174,15 @@ def run(args) -> int:
     from qlab.offline.session import LearningSession
 
     compiled.ensure_built(lambda line: print(f"qlab learn: {line}", file=sys.stderr))
+    source = db
+    if args.history:
+        from qlab.offline.mdp import TabularMDP
+
+        if args.failure_threshold is not None:
+            raise QlabError("--history does not take --failure-threshold")
+        source = TabularMDP.second_order(db, args.reward, start=args.start)
     session = LearningSession(
-        db,
+        source,
         args.reward,
         args.learner,
         alpha=args.alpha,
@@ -206,10 +219,17 @@ def run(args) -> int:
         return 0
 
     unit = mdp.unit
+    start = mdp.start if mdp.posture_of is None else int(mdp.posture_of[mdp.start])
     print(
         f"database   {Path(args.db).name} ({db.robot}, {db.terrain}), reward {args.reward} "
-        f"(1.0 = {mdp.scale:.4g} {unit}), start posture {mdp.start}"
+        f"(1.0 = {mdp.scale:.4g} {unit}), start posture {start}"
     )
+    if mdp.posture_of is not None:
+        so = db.second_order
+        print(
+            f"history    the history-aware MDP: {mdp.n_states} (previous, current) states; "
+            + (f"{len(so.lookup)} measured triples" if so is not None else "no measured triples (the table's rewards)")
+        )
     print(
         f"learning   {cfg.learner}, policy {cfg.policy}, alpha {cfg.alpha:g}, gamma {cfg.gamma:g}, "
         f"{res.steps} steps x {res.n_runs} runs, seed {res.seed}, evaluated every {res.eval_every}"

@@ -134,7 +134,18 @@ def _batch(mdp: TabularMDP, greedy: np.ndarray, n_travel: int = TRAVEL_STEPS):
     travel = np.zeros(n_e)
     _forms(mdp.reset_next(), mdp.physical, greedy, mdp.start, n_travel, ids, lens, means, travel)
     forms = [tuple(int(x) for x in ids[e, : lens[e]]) for e in range(n_e)]
+    if mdp.posture_of is not None:  # states stand for postures (the history-aware MDP): forms of postures
+        forms = [as_postures(mdp, f) for f in forms]
     return forms, means, travel
+
+
+def as_postures(mdp: TabularMDP, states) -> tuple[int, ...]:
+    """A cycle of states as the cycle of postures they stand for, rotated to start at the smallest id."""
+    f = [int(mdp.posture_of[s]) for s in states] if mdp.posture_of is not None else [int(s) for s in states]
+    if not f:
+        return ()
+    k = f.index(min(f))
+    return tuple(f[k:] + f[:k])
 
 
 def motion_form(mdp: TabularMDP, greedy: np.ndarray) -> tuple[int, ...]:

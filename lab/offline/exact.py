@@ -203,7 +203,13 @@ def max_mean_cycle(mdp: TabularMDP, weight: str | np.ndarray = "physical") -> Cy
         w = np.asarray(weight, dtype=np.float64)
         if w.shape != (mdp.n_states, mdp.n_actions):
             raise QlabError(f"weight has shape {w.shape}, expected the MDP's")
-    return karp(mdp.next_state, w, mdp.valid & ~mdp.done)
+    cyc = karp(mdp.next_state, w, mdp.valid & ~mdp.done)
+    if mdp.posture_of is None:
+        return cyc
+    from qlab.offline.evaluation import as_postures
+
+    form = as_postures(mdp, cyc.states)
+    return Cycle(states=form, actions=form[1:] + form[:1], mean=cyc.mean)
 
 
 def convergence_ratio(mdp: TabularMDP, q: np.ndarray, q_star: np.ndarray) -> float:

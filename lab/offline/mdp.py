@@ -106,6 +106,7 @@ class TabularMDP:
     reward_name: str = ""
     scale: float = 1.0
     learning: dict = field(default_factory=dict)
+    posture_of: np.ndarray | None = None  # (S,) the posture a state stands for, where states are not postures
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -338,6 +339,54 @@ class TabularMDP:
             learning=db.learning.as_dict(),
             reward_name=reward,
             scale=scale,
+        )
+
+    @classmethod
+    def second_order(cls, db, reward: str = DEFAULT_REWARD, *, start: int | None = None) -> TabularMDP:
+        """The history-aware MDP of a database: a state is (previous posture, current posture).
+
+        State ``p * S + c`` stands for posture ``c`` entered from ``p``; action ``n`` moves to
+        ``c * S + n``. Its reward is the measured second-order reward r(p, c, n) where the database
+        holds that triple (``db.second_order``, normalised by the reward's scale), else the
+        averaged table's r(c, n), so without measured triples it is the first-order problem with
+        S times the states. The trial starts in (start, start). ``posture_of`` maps the states to
+        postures, so motion forms and optima come out as posture cycles.
+
+        Raises:
+            QlabError: as :meth:`from_database`, or a reward that is not a measure (rx, ry, ryaw).
+        """
+        from qlab.formats.reward_db import REWARDS
+
+        base = cls.from_database(db, reward, start=start)
+        if reward not in REWARDS:
+            raise QlabError(f"the history-aware MDP needs a measured reward ({', '.join(REWARDS)}), not {reward!r}")
+        s = base.n_states
+        cur = np.tile(np.arange(s), s)
+        nxt = cur[:, None] * s + np.arange(s)[None, :]
+        r = np.array(base.reward[cur])
+        phys = np.array(base.physical[cur])
+        so = getattr(db, "second_order", None)
+        if so is not None:
+            measure = REWARDS[reward]
+            for k, (p, c, n) in enumerate(so.triples):
+                if so.count[k] > 0 and np.isfinite(so.mean[measure][k]):
+                    phys[p * s + c, n] = so.mean[measure][k]
+                    r[p * s + c, n] = so.mean[measure][k] / base.scale
+        return cls(
+            next_state=nxt,
+            reward=r,
+            failure=np.array(base.failure[cur]),
+            terminal=np.zeros(s * s, dtype=bool),
+            start_states=np.array([base.start * s + base.start]),
+            valid=np.ones((s * s, s), dtype=bool),
+            physical=phys,
+            unit=base.unit,
+            name=base.name + " (history-aware)",
+            robot=base.robot,
+            reward_name=base.reward_name,
+            scale=base.scale,
+            learning=base.learning,
+            posture_of=cur,
         )
 
     @classmethod

@@ -100,3 +100,28 @@ def test_a_database_without_a_history_check_has_no_candidates_to_measure(tiny_db
     bare = dataclasses.replace(db, attrs={k: v for k, v in db.attrs.items() if k != "history_check"})
     with pytest.raises(QlabError, match="no history check"):
         candidate_cycles(bare)
+
+
+def test_the_history_aware_mdp_without_triples_has_the_tables_optimum_and_with_one_uses_it(tiny_db):
+    import dataclasses
+
+    from qlab.offline.exact import max_mean_cycle
+    from qlab.offline.mdp import TabularMDP
+
+    db = reward_db.read(tiny_db)
+    first = max_mean_cycle(TabularMDP.from_database(db, "rx"))
+    pairs = TabularMDP.second_order(db, "rx")
+    assert pairs.n_states == db.n_states**2 and pairs.posture_of is not None
+    second = max_mean_cycle(pairs)
+    assert second.states == first.states and second.mean == pytest.approx(first.mean)
+    # a measured triple that makes the cycle 0-4 far better than anything in the table
+    rec = _record_of([(4, 0, 4), (0, 4, 0)], [100.0, 100.0])
+    boosted = dataclasses.replace(db, attrs={**db.attrs, "second_order": rec.to_dict()})
+    best = max_mean_cycle(TabularMDP.second_order(boosted, "rx"))
+    assert best.states == (0, 4) and best.mean == pytest.approx(100.0)
+
+
+def test_learn_history_prints_the_history_aware_mdp(tiny_db):
+    proc = run_cli("learn", tiny_db, "--history", "--steps", "2000", "--runs", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "the history-aware MDP: 81 (previous, current) states; no measured triples" in proc.stdout
