@@ -348,7 +348,9 @@ def paired_p_value(diffs: Sequence[float], *, draws: int = 4096, seed: int = 0) 
 
 
 def _paired_rule(key: str, what: str, paper: str):
-    from qlab.analysis.report.claims import Outcome, Rule
+    from qlab.analysis.report.claims import Effect, Outcome, Rule
+
+    paper_effect = float(PARK_BIPED_RESULTS["two-mode"][key] - PARK_BIPED_RESULTS["q"][key])
 
     def test(ev: Mapping) -> Outcome:
         q, tm = np.asarray(ev["q"], float), np.asarray(ev["two-mode"], float)
@@ -357,12 +359,15 @@ def _paired_rule(key: str, what: str, paper: str):
         d = tm - q
         p = paired_p_value(d)
         holds = bool(d.mean() > 0 and p <= 0.05)
+        eff = Effect.of_mean(d, paper=paper_effect)
+        lo, hi = eff.ci95
         ours = (
             f"two-mode {tm.mean():.1f} vs Q-learning {q.mean():.1f} {what} of {ev.get('test_trials', 80)} "
             f"(mean over {q.size} paired seeds; two-mode ahead in {int((d > 0).sum())}, behind in "
-            f"{int((d < 0).sum())}; one-sided sign-flip p = {p:.3f})"
+            f"{int((d < 0).sum())}; one-sided sign-flip p = {p:.3f}; difference {eff.estimate:+.1f}, 95 % interval "
+            f"[{lo:+.1f}, {hi:+.1f}] against the paper's {paper_effect:+.0f})"
         )
-        return Outcome(holds, ours, float(d.mean()))
+        return Outcome(holds, ours, float(d.mean()), effect=eff)
 
     return Rule(
         key=f"biped.two_mode_more_{key}",
@@ -371,7 +376,9 @@ def _paired_rule(key: str, what: str, paper: str):
         paper=paper,
         text=(
             f"holds if two-mode's mean {what} over the seeds exceed Q-learning's, paired by seed (both "
-            "learners meet the same pushes), with a one-sided sign-flip permutation p-value <= 0.05"
+            "learners meet the same pushes), with a one-sided sign-flip permutation p-value <= 0.05; "
+            "inconclusive if the 95 % t-interval of the paired difference contains both 0 and the paper's "
+            f"difference ({paper_effect:+.0f})"
         ),
         test=test,
         null="learner labels swapped at random within each seed's pair",

@@ -35,6 +35,7 @@ __all__ = [
     "CONFIDENCE_MIN",
     "VERDICTS",
     "Outcome",
+    "Effect",
     "Rule",
     "ClaimResult",
     "judge",
@@ -55,7 +56,71 @@ VERDICTS = {
     "not reproduced": "the rule does not hold on our data",
     "uninformative": "the rule holds on our data but also on more than 5 % of null draws: it could hardly have "
     "failed, so its holding says little about the claim",
+    "inconclusive": "the claim is an effect, and the 95 % interval of our effect contains both no effect and the "
+    "paper's effect: the sample cannot decide (the row gives the number of samples 80 % power would need)",
 }
+Z_95 = 1.959963984540054  # two-sided 95 %
+Z_80 = 0.8416212335729143  # one-sided 80 % power
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A claim's effect as measured: the estimate, its 95 % interval, the sample, and the paper's effect.
+
+    Attributes:
+        estimate: our effect (e.g. the mean paired difference of successes).
+        ci95: (low, high) 95 % interval of it.
+        n: independent samples behind it (seeds, paired samples).
+        paper: the paper's effect in the same units, or None where the paper gives none.
+        sd: the per-sample standard deviation, for the sample size 80 % power would need.
+    """
+
+    estimate: float
+    ci95: tuple[float, float]
+    n: int
+    paper: float | None = None
+    sd: float | None = None
+
+    @property
+    def undecided(self) -> bool:
+        """The interval contains both no effect (0) and the paper's effect."""
+        lo, hi = self.ci95
+        return self.paper is not None and lo <= 0.0 <= hi and lo <= self.paper <= hi
+
+    @property
+    def n_needed(self) -> int | None:
+        """Samples a two-sided 5 % test needs for 80 % power at the paper's effect (normal approximation)."""
+        if self.paper is None or self.sd is None or not self.paper or not math.isfinite(self.sd):
+            return None
+        return max(2, math.ceil(((Z_95 + Z_80) * self.sd / abs(self.paper)) ** 2))
+
+    @classmethod
+    def of_mean(cls, samples, paper: float | None = None) -> Effect:
+        """The mean of independent samples with its t-interval (normal beyond 30 samples)."""
+        x = np.asarray(samples, dtype=np.float64)
+        x = x[np.isfinite(x)]
+        n = int(x.size)
+        if n < 2:
+            m = float(x.mean()) if n else math.nan
+            return cls(m, (-math.inf, math.inf), n, paper, None)
+        from qlab.stats import t_sf
+
+        sd = float(x.std(ddof=1))
+        q = _t_quantile_975(n - 1, t_sf)
+        half = q * sd / math.sqrt(n)
+        m = float(x.mean())
+        return cls(m, (m - half, m + half), n, paper, sd)
+
+
+def _t_quantile_975(df: int, t_sf) -> float:
+    lo, hi = 0.0, 100.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if t_sf(mid, df) > 0.025:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 @dataclass(frozen=True)
@@ -73,6 +138,7 @@ class Outcome:
     ours: str
     value: float | None = None
     partly: bool = False
+    effect: Effect | None = None  # where the claim is an effect: our estimate, its interval, the paper's
 
 
 @dataclass(frozen=True)
@@ -116,10 +182,16 @@ class ClaimResult:
     confidence: float | None
     bootstrap_draws: int
     extra: dict = field(default_factory=dict)
+    n: int | None = None  # independent samples behind an effect
+    ci95: tuple[float, float] | None = None  # 95 % interval of an effect
+    n_needed: int | None = None  # samples 80 % power at the paper's effect would need
+    reason: str = ""  # one measured sentence on why the claim missed (its section computes it)
 
     def to_dict(self) -> dict:
         """JSON-able dict (NaN-free), with the rule's section and whether it is graded (:data:`RULES`)."""
         d = dict(self.__dict__)
+        if d["ci95"] is not None:
+            d["ci95"] = [None if not math.isfinite(v) else float(v) for v in d["ci95"]]
         if self.key in RULES:
             d["section"], d["graded"] = RULES[self.key].section, RULES[self.key].graded
         for k in ("value", "null_pass_rate", "confidence"):
@@ -158,7 +230,10 @@ def judge(
     out = rule.test(evidence)
     null_rate, n_null = _rate(rule, null)
     conf, n_boot = _rate(rule, bootstrap)
-    if out.holds and null_rate is not None and null_rate > NULL_MAX:
+    eff = out.effect
+    if eff is not None and eff.undecided:
+        verdict = "inconclusive"  # the sample cannot tell no effect from the paper's
+    elif out.holds and null_rate is not None and null_rate > NULL_MAX:
         verdict = "uninformative"  # it holds, but it would have held on data without signal too
     elif out.holds:
         verdict = "reproduced" if conf is None or conf >= CONFIDENCE_MIN else "partly"
@@ -182,6 +257,19 @@ def judge(
         null_model=rule.null,
         confidence=conf,
         bootstrap_draws=n_boot,
+        reason=_undecided_reason(eff) if verdict == "inconclusive" else "",
+        n=None if eff is None else eff.n,
+        ci95=None if eff is None else (float(eff.ci95[0]), float(eff.ci95[1])),
+        n_needed=None if eff is None else eff.n_needed,
+    )
+
+
+def _undecided_reason(eff: Effect) -> str:
+    lo, hi = eff.ci95
+    need = f"; about {eff.n_needed} would give 80 % power at the paper's effect" if eff.n_needed else ""
+    return (
+        f"{eff.n} samples cannot decide: the 95 % interval [{lo:+.3g}, {hi:+.3g}] holds both no effect and the "
+        f"paper's {eff.paper:+.3g}{need}"
     )
 
 

@@ -22,7 +22,7 @@ table.claims td:first-child{white-space:nowrap} table.claims td:nth-child(5),tab
 th{background:#f3f3f3;text-align:left} caption{caption-side:top;text-align:left;font-weight:600;padding:.3em 0}
 figure{margin:1em 0} img{max-width:100%;border:1px solid #eee} figcaption{font-size:.9em;color:#555}
 .v-reproduced{background:#e6f4e6} .v-partly{background:#fff6d6} .v-differs,.v-not{background:#fbe3e3}
-.v-uninformative{background:#eeeeee} td.num{text-align:right;white-space:nowrap}
+.v-uninformative{background:#eeeeee} .v-inconclusive{background:#e8eefb} td.num{text-align:right;white-space:nowrap}
 code{background:#f5f5f5;padding:0 .2em} footer{margin-top:3em;font-size:.85em;color:#555}
 dl.verdicts dt{font-weight:600} dl.verdicts dd{margin:0 0 .4em 1.2em}
 """
@@ -75,6 +75,13 @@ def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.0f} %"
 
 
+def _effect_text(c) -> str:
+    """An effect claim's interval, its sample and the sample 80 % power would need."""
+    lo, hi = c.ci95
+    need = f", {c.n_needed} needed for 80 % power at the paper's effect" if c.n_needed else ""
+    return _e(f"effect 95 % interval [{lo:+.3g}, {hi:+.3g}], n = {c.n}{need}")
+
+
 def render_html(sections, meta: dict, out: Path) -> str:
     """The self-contained page."""
     claims = [c for s in sections for c in s.claims]
@@ -82,7 +89,10 @@ def render_html(sections, meta: dict, out: Path) -> str:
         f'<tr class="v-{_e(c.verdict.split()[0])}"><td>{_e(c.source)}</td><td>{_e(c.claim)}</td>'
         f"<td>{_e(c.paper)}</td><td>{_e(c.ours)}</td>"
         f"<td class='num'>{_pct(c.null_pass_rate)}</td><td class='num'>{_pct(c.confidence)}</td>"
-        f"<td><b>{_e(c.verdict)}</b><br><small>{_e(c.rule)}"
+        f"<td><b>{_e(c.verdict)}</b>"
+        + (f"<br><i>{_e(c.reason)}</i>" if c.reason else "")
+        + (f"<br>{_effect_text(c)}" if c.ci95 is not None else "")
+        + f"<br><small>{_e(c.rule)}"
         + (f"<br>null: {_e(c.null_model)}" if c.null_model else "")
         + "</small></td></tr>"
         for c in claims

@@ -49,3 +49,28 @@ def test_a_section_that_leaves_out_a_registered_rule_stops_the_report(monkeypatc
     monkeypatch.setitem(SECTIONS._items, "gridworld", (SECTIONS._items["gridworld"][0], build))
     with pytest.raises(QlabError, match="did not judge its rule.*gridworld.two_mode_better"):
         reproduce(tmp_path / "out", only=["gridworld"], progress=False, cache=False)
+
+
+def _effect_rule():
+    from qlab.analysis.report.claims import Effect, Outcome
+
+    def test(d):
+        eff = Effect.of_mean(d, paper=14.0)
+        return Outcome(eff.ci95[0] > 0, f"{eff.estimate:+.1f}", eff.estimate, effect=eff)
+
+    return Rule("x.effect", "src", "claim", "+14", "holds if the 95 % interval of the mean lies above 0", test)
+
+
+def test_a_sample_too_small_to_decide_is_inconclusive_with_its_interval_and_the_samples_needed():
+    import numpy as np
+    from qlab.analysis.report.claims import judge
+
+    small = judge(_effect_rule(), np.array([10.0, -30.0, 20.0, -5.0, 12.0]))
+    assert small.verdict == "inconclusive" and small.n == 5
+    lo, hi = small.ci95
+    assert lo < 0 < 14 < hi and small.n_needed > 5 and "cannot decide" in small.reason
+    rng = np.random.default_rng(0)
+    big = judge(_effect_rule(), 14.0 + rng.normal(0, 20, 200))
+    assert big.verdict == "reproduced" and big.ci95[0] > 0 and big.reason == ""
+    none = judge(_effect_rule(), rng.normal(0, 2, 200))  # a tight interval around 0: not the paper's effect
+    assert none.verdict == "not reproduced"
