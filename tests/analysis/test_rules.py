@@ -74,3 +74,23 @@ def test_a_sample_too_small_to_decide_is_inconclusive_with_its_interval_and_the_
     assert big.verdict == "reproduced" and big.ci95[0] > 0 and big.reason == ""
     none = judge(_effect_rule(), rng.normal(0, 2, 200))  # a tight interval around 0: not the paper's effect
     assert none.verdict == "not reproduced"
+
+
+import numpy as np  # noqa: E402
+
+
+def test_the_pooled_grid_test_reproduces_a_2_percent_effect_with_enough_samples_and_not_none():
+    from qlab.analysis.report.claims import judge
+    from qlab.analysis.report.sections import gridworld as G
+
+    rng = np.random.default_rng(1)
+    ev = G._case(0.02, n=40)
+    claim = judge(
+        G.RULE,
+        ev,
+        null=[G._shuffled(ev, rng) for _ in range(200)],
+        bootstrap=[G._resampled(ev, rng) for _ in range(200)],
+    )
+    assert claim.verdict == "reproduced" and claim.ci95[0] > 0 and claim.n == 40
+    ev0 = G._case(0.0, n=40)
+    assert judge(G.RULE, ev0, null=[G._shuffled(ev0, rng) for _ in range(200)]).verdict == "not reproduced"

@@ -1,35 +1,54 @@
 """[Park 2004] section 2.2, Fig. 3: two-mode Q-learning against Q-learning on the grid world.
 
-Rule ``two_mode_better``: at 300, 1000 and 3000 trials, on every layout, two-mode's mean
-convergence ratio exceeds Q-learning's by more than two standard errors (the library's one
-"which learner is better" rule). The paper's layout figure is lost, so three layouts of its
-kind are judged. Null model: the learner labels shuffled among the iterations of each (layout,
-trial count), so both arms come from one distribution; bootstrap: iterations resampled.
-
-The comparison at equal update counts (Q-learning given as many updates as two-mode made) is
-shown beside it; the paper does not make that comparison.
+Rules ``two_mode_better`` (per trial) and ``two_mode_better_per_update``: one pooled, paired
+test over the 3 layouts and the 3 trial counts (300, 1000, 3000). Iteration i of both learners
+is seeded alike in every cell, so for each iteration the relative paired difference
+(two-mode - Q) / mean Q is averaged over the 9 cells, and the iterations' averages, independent,
+give a t-interval. The rule holds if its 95 % interval lies above 0. Per update, Q-learning is
+given as many updates as two-mode made in the same iteration (the paper compares per trial). The
+paper's layout figure is lost, so three layouts of its kind are judged. Null model: the two
+learners' results swapped at random within each pair; bootstrap: iterations resampled (in every
+cell alike).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
-from qlab.analysis.report.claims import RULES, Outcome, Rule, judge, rng_stream
+from qlab.analysis.report.claims import RULES, Effect, Outcome, Rule, judge, rng_stream
 from qlab.offline.gridworld import better_learner
 from qlab.paper import PARK
 
 TRIALS = (300, 1000, 3000)
+ARMS = {"trial": 0, "update": 2}  # which Q-learning arm of a cell's (q, two-mode, q at equal updates)
 
 
-def _verdicts(ev) -> dict:
-    """(layout, trials) -> better_learner(...) from {(layout, trials): (q_ratios, two_mode_ratios)}."""
-    return {k: better_learner(q, tm)["better"] for k, (q, tm) in ev.items()}
+def pooled_effect(ev, against: str = "trial") -> Effect:
+    """The pooled paired effect: per iteration, (two-mode - Q) / mean Q averaged over the cells, as a t-interval."""
+    k = ARMS[against]
+    cells = [v for v in ev.values() if v[k] is not None]
+    if not cells:
+        return Effect(float("nan"), (float("-inf"), float("inf")), 0)
+    per_iter = np.mean([(np.asarray(v[1]) - np.asarray(v[k])) / np.mean(v[k]) for v in cells], axis=0)
+    return Effect.of_mean(per_iter)
 
 
-def _t_better(ev) -> Outcome:
-    v = _verdicts(ev)
-    wins = sum(b == "two-mode" for b in v.values())
-    return Outcome(wins == len(v), f"two-mode better in {wins} of {len(v)} (layout, trial count) cases")
+def _test(against: str):
+    def test(ev) -> Outcome:
+        eff = pooled_effect(ev, against)
+        lo, hi = eff.ci95
+        k = ARMS[against]
+        wins = sum(better_learner(v[k], v[1])["better"] == "two-mode" for v in ev.values() if v[k] is not None)
+        return Outcome(
+            bool(lo > 0),
+            f"two-mode - Q: {100 * eff.estimate:+.2f} % (95 % interval [{100 * lo:+.2f}, {100 * hi:+.2f}] %) pooled "
+            f"over {len(ev)} (layout, trial count) cells and {eff.n} paired iterations; two-mode ahead by more than "
+            f"2 SE in {wins} of {len(ev)} cells",
+            100 * eff.estimate,
+            effect=eff,
+        )
+
+    return test
 
 
 RULE = Rule(
@@ -37,33 +56,59 @@ RULE = Rule(
     f"{PARK.tag} 2.2",
     "two-mode Q-learning converges better than Q-learning",
     "better at 300, 1000 and 3000 trials (Fig. 3, 20 iterations)",
-    "holds if, at every trial count on every one of 3 layouts, two-mode's mean convergence ratio Q / Q* exceeds "
-    "Q-learning's by more than 2 standard errors",
-    _t_better,
-    "learner labels shuffled among the iterations of each layout and trial count",
+    "holds if the pooled paired difference of the convergence ratio Q / Q* (two-mode - Q-learning, relative to "
+    "Q-learning's mean, averaged over 3 layouts x 3 trial counts per iteration) has a 95 % t-interval above 0",
+    _test("trial"),
+    "the two learners' results swapped at random within each paired iteration",
+)
+RULE_UPDATES = Rule(
+    "gridworld.two_mode_better_per_update",
+    f"{PARK.tag} 2.2",
+    "two-mode Q-learning converges better than Q-learning, per update",
+    "not compared in the paper (it compares per trial)",
+    "holds if the same pooled paired difference, with Q-learning given as many updates as two-mode made in the "
+    "same iteration, has a 95 % t-interval above 0",
+    _test("update"),
+    "the two learners' results swapped at random within each paired iteration",
 )
 
 
-def _case(ahead: float) -> dict:
-    """Grid-world evidence: two-mode's ratios ``ahead`` above Q-learning's in every cell (spread 0.02)."""
-    q = 0.5 + 0.02 * np.linspace(-1, 1, 20)
-    return {(layout, n): (q, q + ahead) for layout in range(3) for n in TRIALS}
-
-
-RULES.add(RULE, section="gridworld", holds=lambda: _case(0.1), fails=lambda: _case(0.0))
-
-
-def _shuffled(ev, rng) -> dict:
+def _case(ahead: float, n: int = 20, seed: int = 0) -> dict:
+    """Grid-world evidence: two-mode's ratios ``ahead`` (relative) above Q-learning's, iteration noise 1 %."""
+    rng = np.random.default_rng(seed)
     out = {}
-    for k, (q, tm) in ev.items():
-        pool = np.concatenate([q, tm])
-        rng.shuffle(pool)
-        out[k] = (pool[: len(q)], pool[len(q) :])
+    for layout in range(3):
+        for t in TRIALS:
+            q = 0.9 + 0.009 * rng.standard_normal(n)
+            out[(layout, t)] = (q, q * (1 + ahead) + 0.009 * rng.standard_normal(n), q)
+    return out
+
+
+for _rule in (RULE, RULE_UPDATES):
+    RULES.add(_rule, section="gridworld", holds=lambda: _case(0.05), fails=lambda: _case(0.0))
+
+
+def _shuffled(ev, rng, against: str = "trial") -> dict:
+    """Null: within each paired iteration two-mode's and the compared Q-learning arm's results swapped (p = 1/2)."""
+    k = ARMS[against]
+    out = {}
+    for key, cell in ev.items():
+        cell = [None if v is None else np.asarray(v) for v in cell]
+        if cell[k] is not None:
+            swap = rng.random(cell[1].size) < 0.5
+            cell[k], cell[1] = np.where(swap, cell[1], cell[k]), np.where(swap, cell[k], cell[1])
+        out[key] = tuple(cell)
     return out
 
 
 def _resampled(ev, rng) -> dict:
-    return {k: (rng.choice(q, len(q)), rng.choice(tm, len(tm))) for k, (q, tm) in ev.items()}
+    """Bootstrap: the iterations resampled with replacement, the same ones in every cell (they share seeds)."""
+    n = len(next(iter(ev.values()))[1])
+    pick = rng.integers(0, n, n)
+    return {
+        key: (np.asarray(q)[pick], np.asarray(tm)[pick], None if qu is None else np.asarray(qu)[pick])
+        for key, (q, tm, qu) in ev.items()
+    }
 
 
 def plot_comparison(st: dict):
@@ -108,19 +153,25 @@ def build(ctx: Context) -> Section:
     iterations = 10 if ctx.quick else 20
     st = study(TRIALS, iterations, seed=ctx.seed)
     ev = {
-        (lay, t): (np.asarray(r["q"]["ratios"][i]), np.asarray(r["two_mode"]["ratios"][i]))
+        (lay, t): (
+            np.asarray(r["q"]["ratios"][i]),
+            np.asarray(r["two_mode"]["ratios"][i]),
+            np.asarray(r["q_equal_updates"]["ratios"][i]) if "q_equal_updates" in r else None,
+        )
         for lay, r in st["layouts"].items()
         for i, t in enumerate(r["trials"])
     }
-    rn, rb = rng_stream(ctx.seed, RULE.key + ":null"), rng_stream(ctx.seed, RULE.key + ":boot")
-    claim = judge(
-        RULE,
-        ev,
-        null=[_shuffled(ev, rn) for _ in range(ctx.draws)],
-        bootstrap=[_resampled(ev, rb) for _ in range(ctx.draws)],
-    )
     s = Section("gridworld", f"Two-mode Q-learning on the grid world ({PARK.tag} 2.2, Fig. 3)")
-    s.claims = [claim]
+    for rule, against in ((RULE, "trial"), (RULE_UPDATES, "update")):
+        rn, rb = rng_stream(ctx.seed, rule.key + ":null"), rng_stream(ctx.seed, rule.key + ":boot")
+        s.claims.append(
+            judge(
+                rule,
+                ev,
+                null=[_shuffled(ev, rn, against) for _ in range(ctx.draws)],
+                bootstrap=[_resampled(ev, rb) for _ in range(ctx.draws)],
+            )
+        )
     rows = []
     for lay, r in st["layouts"].items():
         for i, t in enumerate(r["trials"]):
