@@ -56,6 +56,8 @@ VERDICTS = {
     "not reproduced": "the rule does not hold on our data",
     "uninformative": "the rule holds on our data but also on more than 5 % of null draws: it could hardly have "
     "failed, so its holding says little about the claim",
+    "not run in quick mode": "quick mode stops before the budget the claim needs (the row says which); the full "
+    "report judges it",
     "inconclusive": "the claim is an effect, and the 95 % interval of our effect contains both no effect and the "
     "paper's effect: the sample cannot decide (the row gives the number of samples 80 % power would need)",
 }
@@ -262,6 +264,44 @@ def judge(
         ci95=None if eff is None else (float(eff.ci95[0]), float(eff.ci95[1])),
         n_needed=None if eff is None else eff.n_needed,
     )
+
+
+def not_run(rule: Rule, why: str) -> ClaimResult:
+    """The row of a claim quick mode cannot reach: no verdict about the paper, and why."""
+    return ClaimResult(
+        key=rule.key,
+        source=rule.source,
+        claim=rule.claim,
+        paper=rule.paper,
+        rule=rule.text,
+        ours="not run",
+        value=None,
+        verdict="not run in quick mode",
+        null_pass_rate=None,
+        null_draws=0,
+        null_model=rule.null,
+        confidence=None,
+        bootstrap_draws=0,
+        reason=why,
+    )
+
+
+def kendall_trend(x) -> tuple[float, float]:
+    """Mann-Kendall trend test of a series: (Kendall's tau against time, one-sided p-value of a rise).
+
+    Normal approximation of S = sum over i < j of sign(x_j - x_i), variance n (n - 1) (2n + 5) / 18
+    (no tie correction), with a continuity correction.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = x.size
+    if n < 3:
+        return 0.0, 1.0
+    d = np.sign(x[None, :] - x[:, None])
+    s = float(np.triu(d, 1).sum())
+    var = n * (n - 1) * (2 * n + 5) / 18.0
+    z = (s - 1.0) / math.sqrt(var) if s > 0 else (s + 1.0) / math.sqrt(var) if s < 0 else 0.0
+    p = 0.5 * math.erfc(z / math.sqrt(2.0))
+    return s / (n * (n - 1) / 2.0), p
 
 
 def _undecided_reason(eff: Effect) -> str:

@@ -6,6 +6,7 @@ rule can come out either way), and a section that does not judge one of its rule
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from qlab.analysis.report import SECTIONS, Section
 from qlab.analysis.report import sections as _sections  # noqa: F401  (registers every section and rule)
@@ -62,7 +63,6 @@ def _effect_rule():
 
 
 def test_a_sample_too_small_to_decide_is_inconclusive_with_its_interval_and_the_samples_needed():
-    import numpy as np
     from qlab.analysis.report.claims import judge
 
     small = judge(_effect_rule(), np.array([10.0, -30.0, 20.0, -5.0, 12.0]))
@@ -74,9 +74,6 @@ def test_a_sample_too_small_to_decide_is_inconclusive_with_its_interval_and_the_
     assert big.verdict == "reproduced" and big.ci95[0] > 0 and big.reason == ""
     none = judge(_effect_rule(), rng.normal(0, 2, 200))  # a tight interval around 0: not the paper's effect
     assert none.verdict == "not reproduced"
-
-
-import numpy as np  # noqa: E402
 
 
 def test_the_pooled_grid_test_reproduces_a_2_percent_effect_with_enough_samples_and_not_none():
@@ -94,3 +91,15 @@ def test_the_pooled_grid_test_reproduces_a_2_percent_effect_with_enough_samples_
     assert claim.verdict == "reproduced" and claim.ci95[0] > 0 and claim.n == 40
     ev0 = G._case(0.0, n=40)
     assert judge(G.RULE, ev0, null=[G._shuffled(ev0, rng) for _ in range(200)]).verdict == "not reproduced"
+
+
+@pytest.mark.parametrize("terrain", ["uphill", "downhill"])
+def test_a_standing_still_form_is_never_best_at_advancing(terrain):
+    """-0.05 mm/step against forms sliding back at -0.22: it leads, but it does not advance."""
+    from qlab.analysis.report.sections import slopes as S
+
+    key = "ascending" if terrain == "uphill" else "descending"
+    others = {f"{t}_on_{terrain}": -0.22 for t in S.TERRAINS if t != terrain}
+    ev = S._case(**{f"{terrain}_on_{terrain}": -0.05}, **others)
+    out = S.RULES[key].test(ev)
+    assert not out.holds and "does not advance" in out.ours

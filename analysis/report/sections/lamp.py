@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
-from qlab.analysis.report.claims import RULES, Outcome, Rule, judge, rng_stream
+from qlab.analysis.report.claims import RULES, Outcome, Rule, judge, kendall_trend, not_run, rng_stream
 from qlab.paper import LAMP, LAMP_PARAMS
 
 BEHAVIOURS = ("person", "light")
@@ -43,10 +43,19 @@ def _t_goal(rate: float) -> Outcome:
     return Outcome(rate >= 0.8, f"goal reached from {rate:.0%} of 25 starts", rate, partly=rate >= 0.5)
 
 
+TREND_P = 0.01  # the rank trend test's one-sided level
+
+
 def _t_rises(blocks) -> Outcome:
     r = np.asarray(blocks, dtype=np.float64)
     first, late = float(r[: max(1, r.size // 5)].mean()), float(r[r.size // 2 :].mean())
-    return Outcome(late - first >= 0.5, f"{first:.2f} in the first fifth, {late:.2f} in the latter half (per tick)")
+    tau, p = kendall_trend(r)
+    return Outcome(
+        p <= TREND_P,
+        f"Kendall's tau {tau:+.2f} over {r.size} blocks (one-sided p {p:.2g}); {first:.2f} in the first fifth, "
+        f"{late:.2f} in the latter half (per tick)",
+        tau,
+    )
 
 
 def _rules(b: str) -> dict[str, Rule]:
@@ -77,8 +86,8 @@ def _rules(b: str) -> dict[str, Rule]:
             f"{LAMP.tag} 4, Fig. 8",
             f"the reward grows while learning ({b} behaviour)",
             "rises to about 2.0",
-            "holds if the mean reward per tick of the latter half of the 10-scenario blocks exceeds the first fifth's "
-            "by at least 0.5",
+            "holds if the reward per tick of the 10-scenario blocks rises by a rank trend test (Mann-Kendall, "
+            "one-sided p <= 0.01)",
             _t_rises,
             "the 10-scenario blocks in random order",
         ),
@@ -145,7 +154,16 @@ def build(ctx: Context) -> Section:
         random_rate = float(d["random_goal_rate"])
         # null: a policy that reaches the goal as often as random actions did, from the same 25 starts
         null = [rg.binomial(25, random_rate) / 25 for _ in range(ctx.draws)]
-        s.claims.append(judge(rules["goal"], d["goal_rate"], null=null))
+        if ctx.quick:  # 500 of the full report's 2000 learning scenarios: short of what the behaviour needs
+            s.claims.append(
+                not_run(
+                    rules["goal"],
+                    f"quick mode learns for 500 scenarios, the full report for 2000; after 500 the policy reaches the "
+                    f"goal from {d['goal_rate']:.0%} of the 25 starts",
+                )
+            )
+        else:
+            s.claims.append(judge(rules["goal"], d["goal_rate"], null=null))
         blocks = np.asarray(figure_stage["behaviours"][b]["reward_per_10"], dtype=np.float64)
         rr = rng_stream(ctx.seed, f"lamp:{b}:rises")
         s.claims.append(judge(rules["rises"], blocks, null=[rr.permutation(blocks) for _ in range(ctx.draws)]))

@@ -28,6 +28,7 @@ from qlab.paper import HARA
 
 TERRAINS = ("flat", "uphill", "downhill")
 MARGIN = 0.10  # the own form must lead by this fraction of the runner-up's travel
+ADVANCE_MIN = 0.5  # mm/step: a form slower than this stands still, and cannot be "best at advancing"
 NAMES = {"flat": "normal", "uphill": "ascending", "downhill": "descending"}
 NULL = "no slope effect: the three databases' repeats pooled and dealt out to the terrains again at random"
 
@@ -57,10 +58,12 @@ def _own_best(terrain: str):
         own = sp[(terrain, terrain)]
         others = {ft: sp[(ft, terrain)] for ft in TERRAINS if ft != terrain}
         best_other = max(others.values())
+        advances = own >= ADVANCE_MIN
         return Outcome(
-            own > best_other + MARGIN * abs(best_other),
+            advances and own > best_other + MARGIN * abs(best_other),
             f"{NAMES[terrain]} form {own:.2f} mm/step on {terrain}; others "
-            + ", ".join(f"{NAMES[k]} {v:.2f}" for k, v in others.items()),
+            + ", ".join(f"{NAMES[k]} {v:.2f}" for k, v in others.items())
+            + ("" if advances else f" (it does not advance: below {ADVANCE_MIN:g} mm/step)"),
         )
 
     return test
@@ -88,7 +91,8 @@ RULES = {
         "the ascending form is best uphill",
         "best of 3 in Fig. 11a",
         "holds if, on the uphill database (odd repeats, whole cycles), the form learned uphill (on the even repeats) "
-        "travels at least 10 % further per step than the forms learned on flat and downhill",
+        "advances (at least 0.5 mm/step) and travels at least 10 % further per step than the forms learned on flat "
+        "and downhill",
         _own_best("uphill"),
         NULL,
     ),
@@ -98,7 +102,8 @@ RULES = {
         "the descending form is best downhill",
         "best of 3 in Fig. 11b",
         "holds if, on the downhill database (odd repeats, whole cycles), the form learned downhill (on the even "
-        "repeats) travels at least 10 % further per step than the forms learned on flat and uphill",
+        "repeats) advances (at least 0.5 mm/step) and travels at least 10 % further per step than the forms learned "
+        "on flat and uphill",
         _own_best("downhill"),
         NULL,
     ),
