@@ -382,6 +382,7 @@ def _paired_rule(key: str, what: str, paper: str):
         ),
         test=test,
         null="learner labels swapped at random within each seed's pair",
+        why=lambda ev: test(ev).ours,
     )
 
 

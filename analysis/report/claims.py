@@ -164,6 +164,7 @@ class Rule:
     text: str
     test: Callable[[object], Outcome]
     null: str = ""
+    why: Callable[[object], str] | None = None  # evidence -> one measured sentence on why the claim missed
 
 
 @dataclass
@@ -259,7 +260,7 @@ def judge(
         null_model=rule.null,
         confidence=conf,
         bootstrap_draws=n_boot,
-        reason=_undecided_reason(eff) if verdict == "inconclusive" else "",
+        reason=_reason(rule, evidence, verdict, eff),
         n=None if eff is None else eff.n,
         ci95=None if eff is None else (float(eff.ci95[0]), float(eff.ci95[1])),
         n_needed=None if eff is None else eff.n_needed,
@@ -302,6 +303,18 @@ def kendall_trend(x) -> tuple[float, float]:
     z = (s - 1.0) / math.sqrt(var) if s > 0 else (s + 1.0) / math.sqrt(var) if s < 0 else 0.0
     p = 0.5 * math.erfc(z / math.sqrt(2.0))
     return s / (n * (n - 1) / 2.0), p
+
+
+MISSES = ("not reproduced", "differs", "inconclusive")
+
+
+def _reason(rule: Rule, evidence, verdict: str, eff: Effect | None) -> str:
+    """The measured cause of a miss: the sample's for an undecided effect, else the rule's ``why``."""
+    if verdict not in MISSES:
+        return ""
+    if verdict == "inconclusive" and eff is not None:
+        return _undecided_reason(eff)
+    return rule.why(evidence) if rule.why is not None else ""
 
 
 def _undecided_reason(eff: Effect) -> str:

@@ -103,3 +103,14 @@ def test_a_standing_still_form_is_never_best_at_advancing(terrain):
     ev = S._case(**{f"{terrain}_on_{terrain}": -0.05}, **others)
     out = S.RULES[key].test(ev)
     assert not out.holds and "does not advance" in out.ours
+
+
+@pytest.mark.parametrize("key", KEYS)
+def test_every_rule_gives_a_measured_reason_when_it_misses(key):
+    """On its failing case every registered rule's miss carries one sentence of measured cause."""
+    from qlab.analysis.report.claims import judge
+
+    reg = RULES[key]
+    claim = judge(reg.rule, reg.fails())
+    if claim.verdict in ("not reproduced", "differs", "inconclusive"):
+        assert claim.reason and any(ch.isdigit() for ch in claim.reason), (key, claim.reason)

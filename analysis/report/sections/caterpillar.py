@@ -18,7 +18,16 @@ import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
 from qlab.analysis.report.claims import RULES as REGISTRY
 from qlab.analysis.report.claims import Outcome, Rule, graded, rng_stream
-from qlab.analysis.report.evidence import Learned, best_cycle, bootstrap, canon, case_table, learn_forms, permuted
+from qlab.analysis.report.evidence import (
+    Learned,
+    best_cycle,
+    bootstrap,
+    canon,
+    case_table,
+    cycle_mean,
+    learn_forms,
+    permuted,
+)
 from qlab.offline.evaluation import format_form as fmt
 from qlab.paper import HARA, HARA_RESULTS
 from qlab.robots import load_robot
@@ -140,6 +149,68 @@ def _type_d_table(push: float = 5.0, fast_pair: float = 0.0):
     return case_table(dx)
 
 
+# ----- the measured cause of each rule's miss (one sentence, from the rule's own evidence)
+def _steps(form):
+    f = tuple(form)
+    return list(zip(f, f[1:] + f[:1], strict=True))
+
+
+def _why_type_d(t) -> str:
+    form, best = best_cycle(t, "dx")
+    td = cycle_mean(t, TYPE_D)
+    push = max(_steps(TYPE_D), key=lambda s: t.mean["dx"][s])
+    other = max(_steps(form), key=lambda s: t.mean["dx"][s])
+    return (
+        f"{fmt(form)} beats Type D by {100 * (best - td) / abs(td):.0f} % ({best:.2f} against {td:.2f} mm/step): its "
+        f"push {other[0]} -> {other[1]} travels {t.mean['dx'][other]:.1f} mm in {len(form)} steps where Type D's "
+        f"{push[0]} -> {push[1]} travels {t.mean['dx'][push]:.1f} mm in 3"
+    )
+
+
+def _why_forms(ev: Learned) -> str:
+    counts = {f: ev.forms.count(f) for f in dict.fromkeys(ev.forms)}
+    return "the runs end in " + ", ".join(
+        f"{fmt(f)} ({ev.means[ev.forms.index(f)]:.2f} mm/step) x{n}" for f, n in counts.items()
+    )
+
+
+def _why_mm(ev: Learned) -> str:
+    v = _learned_mm(ev)
+    paper = HARA_RESULTS["caterpillar_mm_per_step"]
+    return (
+        f"the learned form {fmt(ev.consensus)} travels {v:.2f} mm/step, {100 * (v - paper) / paper:+.0f} % against the "
+        f"paper's {paper}: the simulated robot is {'faster' if v > paper else 'slower'} than theirs"
+    )
+
+
+def _why_change(ev: Learned) -> str:
+    i8, i48 = ev.history_steps.index(EARLY), ev.history_steps.index(LATE)
+    moved = [f"{fmt(h[i8])} -> {fmt(h[i48])}" for h in ev.history if h[i8] != h[i48]]
+    return f"the greedy form changes between steps 800 and 4800 in {len(moved)} run(s): " + "; ".join(moved)
+
+
+def _why_early(ev: Learned) -> str:
+    i8 = ev.history_steps.index(EARLY)
+    n = [len(set(h[1 : i8 + 1])) for h in ev.history]
+    return f"before step 800 the runs show {min(n)}-{max(n)} distinct greedy forms (the rule needs 3 in every run)"
+
+
+def _why_effective(ev) -> str:
+    t, learned = ev
+    step, share = effective_step(t, learned.consensus)
+    return f"the largest step of {fmt(learned.consensus)} is {step[0]} -> {step[1]} ({100 * share:.0f} % of its travel)"
+
+
+WHY = {
+    "type_d_best": _why_type_d,
+    "learns_type_d": _why_forms,
+    "mm_per_step": _why_mm,
+    "little_change": _why_change,
+    "several_early": _why_early,
+    "effective_action": _why_effective,
+}
+RULES = {k: replace(r, why=WHY[k]) for k, r in RULES.items()}
+
 _HISTORY_STEPS = (0, 200, 400, 600, EARLY, LATE)
 
 
@@ -227,7 +298,10 @@ def build(ctx: Context) -> list[Section]:
         return lambda ev: test(pick(ev))
 
     views = VIEWS
-    rules = [replace(RULES[k], test=on(RULES[k].test, v)) for k, v in views.items()]
+    rules = [
+        replace(RULES[k], test=on(RULES[k].test, v), why=on(RULES[k].why, v) if RULES[k].why else None)
+        for k, v in views.items()
+    ]
     for r, k in zip(rules, views, strict=True):
         if getattr(RULES[k].test, "graded", False):
             r.test.graded = True

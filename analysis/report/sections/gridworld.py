@@ -51,6 +51,18 @@ def _test(against: str):
     return test
 
 
+def _why(against: str):
+    def why(ev) -> str:
+        eff = pooled_effect(ev, against)
+        lo, hi = eff.ci95
+        return (
+            f"pooled over the cells, two-mode - Q is {100 * eff.estimate:+.2f} % (95 % interval "
+            f"[{100 * lo:+.2f}, {100 * hi:+.2f}] %) over {eff.n} paired iterations"
+        )
+
+    return why
+
+
 RULE = Rule(
     "gridworld.two_mode_better",
     f"{PARK.tag} 2.2",
@@ -60,6 +72,7 @@ RULE = Rule(
     "Q-learning's mean, averaged over 3 layouts x 3 trial counts per iteration) has a 95 % t-interval above 0",
     _test("trial"),
     "the two learners' results swapped at random within each paired iteration",
+    why=_why("trial"),
 )
 RULE_UPDATES = Rule(
     "gridworld.two_mode_better_per_update",
@@ -70,6 +83,7 @@ RULE_UPDATES = Rule(
     "same iteration, has a 95 % t-interval above 0",
     _test("update"),
     "the two learners' results swapped at random within each paired iteration",
+    why=_why("update"),
 )
 
 

@@ -58,6 +58,24 @@ def _t_rises(blocks) -> Outcome:
     )
 
 
+def _why_fastest(ev: dict) -> str:
+    med = _medians(ev)
+    best = min(med, key=med.get)
+    return (
+        f"the fastest median is alpha {best:g} ({med[best]:.0f} scenarios); alpha {TARGET:g} needs "
+        f"{med.get(TARGET, float('nan')):.0f}"
+    )
+
+
+def _why_goal(rate) -> str:
+    return f"the greedy policy reaches the goal from {float(rate):.0%} of the 25 starts"
+
+
+def _why_rises(blocks) -> str:
+    tau, p = kendall_trend(np.asarray(blocks, dtype=np.float64))
+    return f"the blocks' reward has Kendall's tau {tau:+.2f} against time (one-sided p {p:.2g})"
+
+
 def _rules(b: str) -> dict[str, Rule]:
     what = "faces the person" if b == "person" else "faces the desk and lights it"
     return {
@@ -70,6 +88,7 @@ def _rules(b: str) -> dict[str, Rule]:
             "table under the threshold 20 scenarios in a row), at least 10 % below every other rate's",
             _t_fastest,
             "learning-rate labels shuffled among the runs",
+            why=_why_fastest,
         ),
         "goal": Rule(
             f"lamp.goal.{b}",
@@ -80,6 +99,7 @@ def _rules(b: str) -> dict[str, Rule]:
             "posture from at least 80 % of them, partly from 50 %",
             lambda rate: _t_goal(float(rate)),
             "policies reaching the goal as often as random actions did (binomial over the 25 starts)",
+            why=_why_goal,
         ),
         "rises": Rule(
             f"lamp.reward_rises.{b}",
@@ -90,6 +110,7 @@ def _rules(b: str) -> dict[str, Rule]:
             "one-sided p <= 0.01)",
             _t_rises,
             "the 10-scenario blocks in random order",
+            why=_why_rises,
         ),
     }
 

@@ -18,6 +18,8 @@ databases' predictions.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
 from qlab.analysis.report.claims import RULES as REGISTRY
@@ -117,6 +119,31 @@ RULES = {
         NULL,
     ),
 }
+
+
+def _why_three(ev) -> str:
+    same = [f"{a} and {b} both converge to {fmt(ev['forms'][a])}" for a, b in (("flat", "uphill"), ("flat", "downhill"),
+            ("uphill", "downhill")) if ev["forms"][a] == ev["forms"][b]]  # fmt: skip
+    return "; ".join(same)
+
+
+def _why_best(terrain: str):
+    def why(ev) -> str:
+        sp = ev["speed"]
+        row = ", ".join(f"{NAMES[ft]} form {fmt(ev['forms'][ft])} {sp[(ft, terrain)]:+.2f}" for ft in TERRAINS)
+        return f"on the {terrain} database: {row} mm/step"
+
+    return why
+
+
+def _why_slips(ev) -> str:
+    v = ev["speed"][("downhill", "uphill")]
+    return f"the descending form {fmt(ev['forms']['downhill'])} advances uphill by {v:+.2f} mm/step"
+
+
+for _k, _w in {"three_forms": _why_three, "ascending": _why_best("uphill"), "descending": _why_best("downhill"),
+               "slips": _why_slips}.items():  # fmt: skip
+    RULES[_k] = replace(RULES[_k], why=_w)
 
 
 def _case(forms=None, **speeds) -> dict:

@@ -16,6 +16,7 @@ the robot's symmetry and any structure of the table but keeps its scale.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
@@ -143,6 +144,35 @@ RULES = [
         for w in WEIGHTS
     ],
 ]
+
+
+def _why_starfish(key: str):
+    def why(ev) -> str:
+        if key == "starfish.y_is_rotated_x":
+            turned = fmt(ev["rotated_x"] or ())
+            return f"the +x form {fmt(ev['x_form'])} turned by 90 deg is {turned}; the +y form is {fmt(ev['y_form'])}"
+        if key == "starfish.xy_same":
+            return f"+x travels {ev['x_mm']:.2f} and +y {ev['y_mm']:.2f} mm/step"
+        if key == "starfish.mm_per_step":
+            paper = HARA_RESULTS["starfish_mm_per_step"]
+            off = 100 * (ev["x_mm"] - paper) / paper
+            return f"the +x form travels {ev['x_mm']:.2f} mm/step, {off:+.0f} % against the paper's {paper}"
+        if key == "starfish.ratio":
+            return (
+                f"starfish {ev['x_mm']:.2f} over caterpillar {ev['cat_mm']:.2f} mm/step = "
+                f"{ev['x_mm'] / ev['cat_mm']:.2f}, "
+                f"against the paper's {HARA_RESULTS['starfish_over_caterpillar']}"
+            )
+        c = ev[key.removeprefix("weighting.")]
+        return (
+            f"the form {fmt(c['form'])} heads {c['direction']:.0f} deg, {c['error']:+.0f} deg off its aim of "
+            f"{c['aim']:.0f}"
+        )
+
+    return why
+
+
+RULES = [replace(r, why=_why_starfish(r.key)) for r in RULES]
 
 
 def _case(**change) -> dict:
