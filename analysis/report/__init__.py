@@ -358,8 +358,8 @@ def reproduce(
         missing = RULES.missing(key, [c.key for s in built for c in s.claims])
         if missing:  # a registered rule cannot drop out of the report
             raise QlabError(f"report section {key!r} did not judge its rule(s) {', '.join(missing)}")
-        for s in built:
-            s.seconds = time.perf_counter() - t
+        for i, s in enumerate(built):
+            s.seconds = time.perf_counter() - t if i == len(built) - 1 else 0.0
             sections.append(s)
     meta = {
         "quick": quick,

@@ -25,7 +25,43 @@ figure{margin:1em 0} img{max-width:100%;border:1px solid #eee} figcaption{font-s
 .v-uninformative{background:#eeeeee} .v-inconclusive{background:#e8eefb} td.num{text-align:right;white-space:nowrap}
 code{background:#f5f5f5;padding:0 .2em} footer{margin-top:3em;font-size:.85em;color:#555}
 dl.verdicts dt{font-weight:600} dl.verdicts dd{margin:0 0 .4em 1.2em}
+.claims-grid{display:grid;grid-template-columns:minmax(0,1fr) 15em;gap:1em;align-items:start}
+.claims-grid aside{font-size:.85em}
+@media (max-width:900px){.claims-grid{grid-template-columns:minmax(0,1fr)}}
+p.found{font-size:1.05em;background:#f7f7f7;padding:.6em .8em;border-left:4px solid #888}
 """
+
+
+def findings(claims) -> list[str]:
+    """The report's opening: what reproduces, what does not and why, what cannot be decided, with counts."""
+    by: dict[str, list] = {}
+    for c in claims:
+        by.setdefault(c.verdict, []).append(c)
+
+    def names(cs, k=4):
+        shown = "; ".join(c.claim for c in cs[:k])
+        return shown + (f"; and {len(cs) - k} more" if len(cs) > k else "")
+
+    ok = by.get("reproduced", []) + by.get("partly", [])
+    miss = by.get("not reproduced", []) + by.get("differs", [])
+    undecided = ("inconclusive", "uninformative", "not run in quick mode")
+    open_ = [c for v in undecided for c in by.get(v, [])]
+    out = [
+        f"Of {len(claims)} claims of the papers, {len(by.get('reproduced', []))} reproduce and "
+        f"{len(by.get('partly', []))} partly" + (f": {names(ok)}." if ok else ".")
+    ]
+    if miss:
+        why = "; ".join(f"{c.claim} ({c.reason})" if c.reason else c.claim for c in miss[:3])
+        more = f"; {len(miss) - 3} more in the table" if len(miss) > 3 else ""
+        out.append(f"{len(miss)} do not, each for a measured reason: {why}{more}.")
+    else:
+        out.append("None is contradicted by our data.")
+    if open_:
+        kinds = ", ".join(f"{len(by[v])} {v}" for v in undecided if by.get(v))
+        out.append(f"{len(open_)} cannot be decided here ({kinds}): {names(open_, 3)}.")
+    else:
+        out.append("Every claim could be decided on the samples we have.")
+    return out
 
 
 def finite_json(obj):
@@ -117,14 +153,16 @@ def render_html(sections, meta: dict, out: Path) -> str:
         "the papers' servo modules, not the papers' robots, so absolute distances are ours. Every verdict comes from "
         "a rule stated beside it, run also on null data that carry no signal and on bootstrap resamples of our "
         "repeats.</p>",
+        "<p class='found'>" + " ".join(_e(x) for x in findings(claims)) + "</p>",
         "<h2 id='claims'>The papers' claims beside ours</h2>",
         "<p>" + ", ".join(f"{n} {_e(v)}" for v, n in counts.items() if n) + ".</p>",
+        "<div class='claims-grid'>",
         "<table class='claims'><thead><tr><th>source</th><th>claim</th><th>paper</th><th>ours</th>"
         "<th>null pass rate</th><th>bootstrap confidence</th><th>verdict and rule</th></tr></thead>"
         f"<tbody>{rows}</tbody></table>",
-        f"<details open><summary>What the verdicts mean (null pass rate at most {100 * NULL_MAX:.0f} %, "
+        f"<aside><b>What the verdicts mean</b> (null pass rate at most {100 * NULL_MAX:.0f} %, "
         f"confidence at least {100 * CONFIDENCE_MIN:.0f} % for 'reproduced'; {meta['null_draws']} draws each)"
-        f"</summary><dl class='verdicts'>{words}</dl></details>",
+        f"<dl class='verdicts'>{words}</dl></aside></div>",
     ]
     for s in sections:
         out_html.append(f"<h2 id='{_e(s.key)}'>{_e(s.title)}</h2>")
@@ -134,7 +172,8 @@ def render_html(sections, meta: dict, out: Path) -> str:
             out_html.append(_table(caption, header, trs))
         for name, caption in s.figures:
             out_html.append(_img_tag(out / name, caption))
-        out_html.append(f"<p><small>computed in {s.seconds:.1f} s</small></p>")
+        if s.seconds:  # a section built as several parts says it once, after its last part
+            out_html.append(f"<p><small>computed in {s.seconds:.1f} s</small></p>")
     out_html += [
         f"<h2 id='references'>References</h2><ul>{refs}</ul>",
         f"<footer><p>Made by <code>{_e(meta['command'])}</code> ({'quick' if meta['quick'] else 'full'} run, seed "
@@ -178,6 +217,7 @@ def write_report(sections, out: Path, meta: dict) -> dict:
     summary = {
         "meta": meta,
         "verdict_words": VERDICTS,
+        "findings": findings([c for s in sections for c in s.claims]),
         "claims": [c.to_dict() for s in sections for c in s.claims],
         "sections": {
             s.key: {"title": s.title, "seconds": s.seconds, "data": s.data, "figures": [n for n, _ in s.figures]}

@@ -114,3 +114,16 @@ def test_every_rule_gives_a_measured_reason_when_it_misses(key):
     claim = judge(reg.rule, reg.fails())
     if claim.verdict in ("not reproduced", "differs", "inconclusive"):
         assert claim.reason and any(ch.isdigit() for ch in claim.reason), (key, claim.reason)
+
+
+def test_the_opening_says_what_reproduces_what_does_not_and_why_with_counts():
+    from qlab.analysis.report.claims import judge
+    from qlab.analysis.report.html import findings
+
+    regs = [RULES[k] for k in KEYS[:6]]
+    claims = [judge(r.rule, r.holds()) for r in regs[:3]] + [judge(r.rule, r.fails()) for r in regs[3:]]
+    text = findings(claims)
+    assert len(text) == 3 and text[0].startswith(f"Of {len(claims)} claims")
+    misses = [c for c in claims if c.verdict in ("not reproduced", "differs")]
+    if misses:
+        assert f"{len(misses)} do not" in text[1] and misses[0].reason in text[1]
