@@ -146,6 +146,7 @@ def render_html(sections, meta: dict, out: Path) -> str:
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         "<title>qlab reproduce report</title>",
+        "<link rel='icon' href='data:,'>",  # self-contained: no favicon request
         f"<style>{CSS}</style></head><body>",
         "<h1>qlab: reproducing reward-database Q-learning in simulation</h1>",
         "<p>Every experiment of the papers below, run on qlab's reward databases: learning happens off-line on the "

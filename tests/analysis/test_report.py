@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import time
 
 import pytest
 from qlab.analysis.report import SECTIONS
@@ -182,3 +183,29 @@ def test_the_report_reads_each_database_once(monkeypatch, tmp_path):
     assert ctx.dbs is dbs  # loaded once per report
     assert len(opened) == len(ctx.paths) and all(kind == "read" for kind, _ in opened)
     assert len({p for _, p in opened}) == len(ctx.paths)
+
+
+def test_the_report_in_a_real_browser_at_1280_px(report, tmp_path):
+    """Headless Chromium (the system's) over the quick report: no console errors, every image and
+    GIF loads, no horizontal overflow, the claims table and the verdict definitions are there."""
+    from tests.browser import browser_page, find_chromium, served
+
+    chromium = find_chromium()
+    if chromium is None:
+        pytest.skip("no Chromium on this machine (install Debian's chromium package to run the browser test)")
+    out, _ = report
+    with served(out) as url, browser_page(chromium) as page:
+        page.goto(f"{url}/index.html")
+        time.sleep(1.0)  # GIFs decode after the load event
+        images = page.evaluate(
+            "Array.from(document.images).map(i => [i.getAttribute('src'), i.complete && i.naturalWidth > 0])"
+        )
+        overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+        has_claims = page.evaluate("!!document.querySelector('table.claims tbody tr')")
+        has_words = page.evaluate("document.querySelectorAll('dl.verdicts dt').length")
+        found = page.evaluate("document.querySelector('p.found') && document.querySelector('p.found').innerText")
+        page.screenshot(tmp_path / "report-1280.png")
+    assert page.errors == [] and page.failed == [], (page.errors, page.failed)
+    assert images and all(ok for _, ok in images), [src for src, ok in images if not ok]
+    assert overflow <= 0, f"the page is {overflow} px wider than the window"
+    assert has_claims and has_words >= 6 and found.startswith("Of ")
