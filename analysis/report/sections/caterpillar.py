@@ -345,8 +345,7 @@ def build(ctx: Context) -> list[Section]:
         f"{fmt(best_form)} at {best_mean:.2f} "
         f"mm/step; the greedy cycle of the exact Q* at gamma {cur['gamma']:g} is {fmt(cur['q_star']['form'])} at "
         f"{cur['q_star']['mean']:.2f} mm/step. The paper's Type D is {fmt(TYPE_D)} "
-        f"({np.mean([t.mean['dx'][p, q] for p, q in zip(TYPE_D, TYPE_D[1:] + TYPE_D[:1], strict=True)]):.2f} "
-        "mm/step on this database)."
+        f"({cycle_mean(t, TYPE_D):.2f} mm/step on this database)."
     )
     forms = Section("forms", f"Motion forms during learning ({HARA.tag} 4.2, Figs. 7-8)")
     forms.claims = [c for c in claims if c not in adv.claims]
@@ -357,11 +356,14 @@ def build(ctx: Context) -> list[Section]:
     if TYPE_D in names:
         names[TYPE_D] = "D (paper's Type D)"
     rows = []
+    used = set()  # every form the runs table names is defined in the next table
     for run, h in enumerate(ours.history, start=1):
         seq = [names[f] for f in h[1:]]
         changes = sum(a != b for a, b in zip(seq, seq[1:], strict=False))
         i8, i48 = ours.history_steps.index(EARLY), ours.history_steps.index(LATE)
         rows.append([str(run), names[h[i8]], names[h[i48]], names[h[-1]], str(changes)])
+        used |= {h[i8], h[i48], h[-1]}
+    listed = [f for k, f in enumerate(names) if k < 12 or f in used]
     forms.tables.append(
         ("Greedy forms of each run", ["run", "form at step 800", "form at step 4800", "final form", "changes"], rows)
     )
@@ -369,10 +371,7 @@ def build(ctx: Context) -> list[Section]:
         (
             "The forms named above",
             ["name", "motion form", "mm/step (flat database)"],
-            [
-                [nm, fmt(f), f"{np.mean([t.mean['dx'][p, q] for p, q in zip(f, f[1:] + f[:1], strict=True)]):.2f}"]
-                for f, nm in list(names.items())[:12]
-            ],
+            [[names[f], fmt(f), f"{cycle_mean(t, f):.2f}"] for f in listed],
         )
     )
     top = [f for f in list(names)[:4]]
@@ -393,8 +392,9 @@ def build(ctx: Context) -> list[Section]:
     step, share = effective_step(t, cons)
     forms.text = (
         f"{len(names)} distinct forms were greedy at some evaluation point (every 100 steps) of the 3 runs; the "
-        f"table names the first 12. The learned form {fmt(cons)} has {len(cons)} postures; its largest step is "
-        f"{step[0]} -> {step[1]} ({100 * share:.0f} % of the cycle's travel)."
+        f"table names the first 12 and every form the runs table uses. The learned form {fmt(cons)} has "
+        f"{len(cons)} postures; its largest step is {step[0]} -> {step[1]} ({100 * share:.0f} % of the cycle's "
+        "travel)."
     )
     forms.data = {"names": {nm: list(f) for f, nm in names.items()}, "history_steps": list(ours.history_steps)}
     return [adv, forms]
