@@ -13,6 +13,16 @@ from qlab.analysis.report import SECTIONS, Context, Section
 from qlab.paper import HARA
 
 
+def _agrees(h: dict) -> str:
+    """Whether a calibration claim holds: the record's yes / no, or a number's distance from the paper's."""
+    if "holds" in h:
+        return "yes" if h["holds"] else "no"
+    ours, paper = h.get("ours"), h.get("paper")
+    if isinstance(ours, int | float) and isinstance(paper, int | float) and paper:
+        return f"{100 * (ours - paper) / abs(paper):+.0f} % off"
+    return "-"
+
+
 def _fmt(v) -> str:
     if isinstance(v, dict):
         return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items())
@@ -96,12 +106,13 @@ def build(ctx: Context) -> Section:
         (
             "Every claim beside the paper's number (fitted ones marked; the others were held out of the fit), "
             "on the converged numerics and before them (the bristle pile at 1/480 s, fitted with it)",
-            ["claim", "paper", "ours", "before: on the bristle pile", "fitted or held out"],
+            ["claim", "paper", "ours", "agrees", "before: on the bristle pile", "fitted or held out"],
             [
                 [
                     h["claim"],
                     _fmt(h["paper"]) + unit(h),
                     _fmt(h["ours"]) + unit(h),
+                    _agrees(h),
                     (_fmt(before[h["claim"]]["ours"]) + unit(h)) if h["claim"] in before else "-",
                     "fitted" if h.get("fitted") else "held out",
                 ]
