@@ -159,7 +159,7 @@ def plot_successes(runs: Sequence[Mapping]):
     n = rows[0]["test_trials"] if rows else 80
     ax.set_ylabel(f"test trials (of {n})")
     ax.set_title("biped balance: test trials after learning")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=9)
     return fig
 
 
@@ -176,7 +176,7 @@ def plot_learning_curves(runs: Sequence[Mapping], block: int = 50):
     ax.set_ylabel(f"failures per {block} trials")
     ax.set_ylim(0, block)
     ax.set_title("biped balance: failures while learning")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=9)
     return fig
 
 
@@ -242,7 +242,7 @@ def trial_frames(
     dots = a2.scatter(p0[:, 1], p0[:, 0], s=10, color="#e08000", alpha=0.8, label="pads (area ~ N)")
     (trail,) = a2.plot([], [], color="#c00000", lw=1, alpha=0.6)
     (zdot,) = a2.plot([], [], "o", color="#c00000", ms=7, label="ZMP")
-    a2.legend(fontsize=6, loc="upper right")
+    a2.legend(fontsize=9, loc="upper right")
     title2 = a2.text(0.5, 1.02, "", transform=a2.transAxes, ha="center", fontsize=9)
     movers = [(a1, x) for x in (*legs, body, arrow, force_text, title1)] + [
         (a2, x) for x in (poly, dots, trail, zdot, title2)

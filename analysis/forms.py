@@ -357,14 +357,25 @@ def type_name(index: int) -> str:
     return name
 
 
-def name_forms(histories: Sequence[RunForms], *, order: str = "run") -> dict[tuple[int, ...], str]:
+PAPER_LETTER = "D"  # [Hara]'s Type D: the one letter of the paper qlab can tie to posture ids
+
+
+def name_forms(
+    histories: Sequence[RunForms], *, order: str = "run", reserved: dict | None = None
+) -> dict[tuple[int, ...], str]:
     """Name every form seen "Type A", "B", ... by first appearance ([Hara] Fig. 7-8).
+
+    The paper's forms are named by its letters; only its Type D is given by posture ids
+    (2-14-20 of the caterpillar), so "D" is never given to another form: ``reserved`` maps the
+    caterpillar's Type D to "D" (the caller passes it for the caterpillar), and the letters of
+    the other forms skip D.
 
     Args:
         histories: from :func:`form_history`.
         order: "run": read run 0 from start to end, then run 1, ... (so the first run reads
             A, B, C in time, like Fig. 8's representative run); "step": by the earliest
             learning step in any run (ties: lower run index first).
+        reserved: form -> name for forms that carry a name of their own (e.g. the paper's Type D).
 
     Returns:
         Form -> name, in naming order.
@@ -378,7 +389,18 @@ def name_forms(histories: Sequence[RunForms], *, order: str = "run") -> dict[tup
             if form not in seen or key < seen[form]:
                 seen[form] = key
     ranked = sorted(seen, key=seen.__getitem__)
-    return {form: type_name(i) for i, form in enumerate(ranked)}
+    reserved = dict(reserved or {})
+    taken = set(reserved.values()) | {PAPER_LETTER}
+    out, k = {}, 0
+    for form in ranked:
+        if form in reserved:
+            out[form] = reserved[form]
+            continue
+        while type_name(k) in taken:
+            k += 1
+        out[form] = type_name(k)
+        k += 1
+    return out
 
 
 def form_frequency(histories: Sequence[RunForms], names: dict | None = None) -> list[FormStat]:
@@ -692,7 +714,7 @@ def plot_timeline(history: RunForms, names: dict, ax, *, color: str = "#4c72b0",
     labels = [f"{n_other} other forms"] if n_other else []
     labels += [_label(names[f], f, mean[f], history.unit) for f in shown]
     ax.set_yticks(range(len(labels)))
-    ax.set_yticklabels(labels, fontsize=7)
+    ax.set_yticklabels(labels, fontsize=8)
     ax.set_ylim(-0.6, len(labels) - 0.4)
     ax.set_xlim(0, max(history.steps) * 1.01)
     ax.set_xlabel("learning step")
@@ -743,9 +765,9 @@ def plot_timeline_runs(histories: Sequence[RunForms], names: dict, ax, *, top: i
     ]
     if len(stats) > top:
         handles.append(Patch(color=other, label=f"{len(stats) - top} other forms"))
-    ax.legend(handles=handles, fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    ax.legend(handles=handles, fontsize=9, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.set_yticks(range(len(histories)))
-    ax.set_yticklabels([f"run {h.run + 1}" for h in histories], fontsize=7)
+    ax.set_yticklabels([f"run {h.run + 1}" for h in histories], fontsize=8)
     ax.set_ylim(len(histories) - 0.5, -0.5)
     last = max(h.steps[-1] for h in histories)
     ax.set_xlim(0, last * 1.01)
@@ -770,9 +792,9 @@ def plot_form_frequency(stats: Sequence[FormStat], ax, *, top: int = 15) -> None
     ax.barh(y, [100 * s.share for s in shown], color="#4c72b0")
     for k, s in enumerate(shown):
         runs = f"{s.runs} run{'s' if s.runs != 1 else ''}"
-        ax.text(100 * s.share, k, f"  {runs}, final in {s.final_runs}", va="center", fontsize=6.5)
+        ax.text(100 * s.share, k, f"  {runs}, final in {s.final_runs}", va="center", fontsize=8)
     ax.set_yticks(y)
-    ax.set_yticklabels([_label(s.name, s.form, s.mean, s.unit) for s in shown], fontsize=7)
+    ax.set_yticklabels([_label(s.name, s.form, s.mean, s.unit) for s in shown], fontsize=8)
     ax.set_ylim(len(shown) - 0.5, -0.5)
     ax.set_xlim(0, 100 * max(s.share for s in shown) * 1.45)
     ax.set_xlabel("evaluation points with this greedy form (%)")

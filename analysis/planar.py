@@ -521,7 +521,7 @@ def plot_trajectories(study: dict, ax) -> None:
     ax.set_xlabel(LABELS["x"])
     ax.set_ylabel(LABELS["y"])
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best", title="solid: PyBullet, dotted: database", title_fontsize=7)
+    ax.legend(fontsize=9, loc="best", title="solid: PyBullet, dotted: database", title_fontsize=9)
     ax.set_title(f"{study['robot']}: {study['replay_steps']}-step trajectories of the centre", fontsize=10)
 
 
@@ -569,4 +569,4 @@ def plot_headings(sweep: dict, ax) -> None:
         f"mean |error| {s['mean_abs_error_deg']:.1f} deg, max {s['max_abs_error_deg']:.1f} deg",
         fontsize=9,
     )
-    ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.12, -0.12))
+    ax.legend(fontsize=9, loc="lower left", bbox_to_anchor=(-0.12, -0.12))

@@ -364,5 +364,5 @@ def plot_slopes(study: dict, axes) -> None:
         ax.set_xlim(-0.5, n + 0.5)
         ax.set_xticks(range(0, n + 1, max(1, n // 4)))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=9, loc="upper left")
     axes[0].set_ylabel(LABELS["travel"] + " along the slope")

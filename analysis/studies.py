@@ -354,7 +354,7 @@ def plot_learning_curves(curves: dict, ax) -> None:
     ax.set_xlim(0, steps[-1])
     lo = min(min(r["mean"]) for r in curves["runs"])
     ax.set_ylim(min(lo, 0.0) - 0.5, opt["mean"] * 1.12)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=9, loc="lower right")
     ax.set_title(
         f"{curves['database']}: greedy form during learning (alpha {curves['alpha']:g}, gamma {curves['gamma']:g})",
         fontsize=9,

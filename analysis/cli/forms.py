@@ -146,7 +146,12 @@ def run(args) -> int:
     if args.run >= len(histories):
         raise QlabError(f"--run {args.run} is out of range: the source has {len(histories)} runs")
 
-    names = F.name_forms(histories, order=args.order)
+    from qlab.analysis.report.evidence import canon
+    from qlab.paper import HARA_RESULTS
+
+    robot = db.robot if db is not None else mdp_name.split(":")[0].rsplit("-", 1)[0]  # "<robot>-<terrain>:<reward>"
+    reserved = {canon(HARA_RESULTS["type_d_form"]): F.PAPER_LETTER} if robot == "caterpillar" else None
+    names = F.name_forms(histories, order=args.order, reserved=reserved)
     summary = F.history_summary(histories, names)
     stats = F.form_frequency(histories, names)
     if args.form is not None:  # an empty --cycle is an error, not the default

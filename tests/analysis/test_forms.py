@@ -181,11 +181,13 @@ def test_type_names():
 
 
 def test_naming_by_first_appearance():
-    by_run = F.name_forms(HANDMADE)
-    assert by_run == {(4, 15): "A", (2, 14, 20): "B", (3,): "C", (1, 7): "D"}
-    assert list(by_run.values()) == ["A", "B", "C", "D"]
+    by_run = F.name_forms(HANDMADE)  # "D" is the paper's Type D alone: other forms skip it
+    assert by_run == {(4, 15): "A", (2, 14, 20): "B", (3,): "C", (1, 7): "E"}
+    assert list(by_run.values()) == ["A", "B", "C", "E"]
     by_step = F.name_forms(HANDMADE, order="step")  # step 100: runs 0, 1, 2; then step 200
-    assert by_step == {(4, 15): "A", (3,): "B", (1, 7): "C", (2, 14, 20): "D"}
+    assert by_step == {(4, 15): "A", (3,): "B", (1, 7): "C", (2, 14, 20): "E"}
+    caterpillar = F.name_forms(HANDMADE, reserved={(2, 14, 20): "D"})
+    assert caterpillar == {(4, 15): "A", (2, 14, 20): "D", (3,): "B", (1, 7): "C"}
     with pytest.raises(QlabError):
         F.name_forms(HANDMADE, order="alphabet")
 
@@ -308,7 +310,8 @@ def test_cli_database_source_learns_like_qlab_learn(db_path, results_path, capsy
     captured = capsys.readouterr()
     assert code == 0, captured.err
     out = json.loads(captured.out)
-    from_file = F.history_summary(F.form_history(results_path))
+    hist = F.form_history(results_path)  # the caterpillar's: its Type D is named D
+    from_file = F.history_summary(hist, F.name_forms(hist, reserved={(2, 14, 20): "D"}))
     assert out["timeline"] == from_file["timeline"]  # same seeds, same runs
 
 

@@ -155,7 +155,7 @@ def plot_comparison(st: dict):
         ax.set_title(f"layout {lay}", fontsize=10)
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("convergence ratio Q / Q*")
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=9)
     return fig
 
 
