@@ -321,7 +321,9 @@ def plot_learning_curves(curves: dict, ax) -> None:
     """[Hara] Fig. 6 / 14: travel per step of the greedy form vs learning step.
 
     One line per run; dashed: the exact optimum (maximum mean cycle); dotted: the greedy form
-    of Q* at the run's gamma (what Q-learning converges to).
+    of Q* at the run's gamma (what Q-learning converges to), drawn only where it differs from the
+    optimum (the optimum's label says so otherwise). The step axis ends where the last greedy
+    form changed, with room after it.
 
     Args:
         curves: from :func:`learning_curves`.
@@ -339,7 +341,8 @@ def plot_learning_curves(curves: dict, ax) -> None:
         ls="--",
         color="black",
         lw=1,
-        label=f"optimum {fmt(map(str, opt['form']))}: {opt['mean']:.2f} {unit}/step",
+        label=f"optimum {fmt(map(str, opt['form']))}: {opt['mean']:.2f} {unit}/step"
+        + (" (also Q*'s greedy form)" if star["form"] == opt["form"] else ""),
     )
     if star["form"] != opt["form"]:
         ax.axhline(
@@ -351,7 +354,18 @@ def plot_learning_curves(curves: dict, ax) -> None:
         )
     ax.set_xlabel("learning step")
     ax.set_ylabel(f"travel per step ({unit}/step)")
-    ax.set_xlim(0, steps[-1])
+    # the axis ends where the last run's greedy form last changed (with room after it), not at the step budget
+    last = 0
+    for r in curves["runs"]:
+        m = np.asarray(r["mean"])
+        moved = np.nonzero(np.diff(m) != 0)[0]
+        if moved.size:
+            last = max(last, int(steps[moved[-1] + 1]))
+    end = min(int(steps[-1]), max(1000, int(1.5 * last)))
+    ax.set_xlim(0, end)
+    if end < steps[-1]:
+        ax.text(0.99, 0.02, f"no greedy form changes after step {last:,} (of {int(steps[-1]):,})",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=8, color="#555")  # fmt: skip
     lo = min(min(r["mean"]) for r in curves["runs"])
     ax.set_ylim(min(lo, 0.0) - 0.5, opt["mean"] * 1.12)
     ax.legend(fontsize=9, loc="lower right")

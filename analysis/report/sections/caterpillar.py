@@ -319,7 +319,12 @@ def build(ctx: Context) -> list[Section]:
         (
             ctx.figure("advancement_curves.png", fig),
             f"Travel per step of the greedy motion form during learning (database means), runs 1-{len(cur['runs'])}; "
-            "dashed: the exact optimum (maximum mean cycle); dotted: the greedy cycle of Q*.",
+            "dashed: the exact optimum (maximum mean cycle)"
+            + (
+                "; dotted: the greedy cycle of Q*."
+                if cur["q_star"]["form"] != cur["optimum"]["form"]
+                else ", which is also the greedy cycle of Q*."
+            ),
         )
     )
     best_form, best_mean = best_cycle(t, "dx")
