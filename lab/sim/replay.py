@@ -609,14 +609,23 @@ def snapshot(world: World, width: int = 320, height: int = 240) -> np.ndarray:
 
 
 def _overlay(frame: np.ndarray, text: str) -> np.ndarray:
-    """The frame with ``text`` in its top-left corner on a light band (Pillow's default font)."""
-    from PIL import Image, ImageDraw
+    """The frame with ``text`` in its top-left corner on a light band, in a font sized to the frame.
+
+    Pillow's scalable default font at about 1/22 of the frame's height (at least 14 px), so the
+    overlay reads at the GIF's own size; the bitmap default where Pillow has no FreeType.
+    """
+    from PIL import Image, ImageDraw, ImageFont
 
     img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
     draw = ImageDraw.Draw(img)
-    box = draw.textbbox((6, 4), text)
-    draw.rectangle((box[0] - 3, box[1] - 2, box[2] + 3, box[3] + 2), fill=(255, 255, 255))
-    draw.text((6, 4), text, fill=(20, 20, 20))
+    size = max(14, img.height // 22)
+    try:
+        font = ImageFont.load_default(size=size)
+    except (TypeError, OSError, ImportError):  # an old Pillow or one without FreeType
+        font = ImageFont.load_default()
+    box = draw.textbbox((6, 4), text, font=font)
+    draw.rectangle((box[0] - 4, box[1] - 3, box[2] + 4, box[3] + 3), fill=(255, 255, 255))
+    draw.text((6, 4), text, fill=(20, 20, 20), font=font)
     return np.asarray(img)
 
 
