@@ -109,6 +109,24 @@ def tiny_db(tmp_path_factory) -> Path:
     return summary.path
 
 
+@pytest.fixture(scope="session")
+def six_repeat_db(tmp_path_factory) -> Path:
+    """The two-joint robot built with 6 repeats (enough for the history check), once per session.
+
+    486 transitions in PyBullet on two workers. Copy it before changing it.
+    """
+    from qlab.measure.builder import BuildConfig, build
+
+    root = tmp_path_factory.mktemp("six_repeat_db")
+    robot = root / "inchworm"
+    robot.mkdir()
+    (robot / "inchworm.urdf").write_text(TWO_JOINT_URDF)
+    (robot / "robot.toml").write_text(TWO_JOINT_TOML)
+    config = BuildConfig(str(robot / "robot.toml"), "flat", repeats=6, segment_length=40)
+    (summary,) = build([config], root / "db", workers=2, progress=False)
+    return summary.path
+
+
 # ----------------------------------------------------------------------------- factories
 
 GRID = (-52.0, -26.0, 0.0, 26.0, 52.0)

@@ -246,18 +246,13 @@ def judge(
         verdict = "differs"
     else:
         verdict = "not reproduced"
-    return ClaimResult(
-        key=rule.key,
-        source=rule.source,
-        claim=rule.claim,
-        paper=rule.paper,
-        rule=rule.text,
+    return _row(
+        rule,
         ours=out.ours,
         value=out.value,
         verdict=verdict,
         null_pass_rate=null_rate,
         null_draws=n_null,
-        null_model=rule.null,
         confidence=conf,
         bootstrap_draws=n_boot,
         reason=_reason(rule, evidence, verdict, eff),
@@ -267,20 +262,21 @@ def judge(
     )
 
 
+def _row(rule: Rule, **judged) -> ClaimResult:
+    """A claims-table row: the rule's words and what was judged."""
+    words = {"key": rule.key, "source": rule.source, "claim": rule.claim, "paper": rule.paper, "rule": rule.text}
+    return ClaimResult(**words, null_model=rule.null, **judged)
+
+
 def not_run(rule: Rule, why: str) -> ClaimResult:
     """The row of a claim quick mode cannot reach: no verdict about the paper, and why."""
-    return ClaimResult(
-        key=rule.key,
-        source=rule.source,
-        claim=rule.claim,
-        paper=rule.paper,
-        rule=rule.text,
+    return _row(
+        rule,
         ours="not run",
         value=None,
         verdict="not run in quick mode",
         null_pass_rate=None,
         null_draws=0,
-        null_model=rule.null,
         confidence=None,
         bootstrap_draws=0,
         reason=why,

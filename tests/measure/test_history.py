@@ -95,24 +95,8 @@ def test_the_check_is_deterministic_and_round_trips(prev):
     assert HistoryCheck.from_dict(check.to_dict()) == check
 
 
-def test_a_build_stores_the_check_and_show_prints_it(tmp_path, user_robot_dir):
-    out = tmp_path / "db"
-    proc = run_cli(
-        "build",
-        user_robot_dir / "robot.toml",
-        "--repeats",
-        "6",
-        "--out",
-        out,
-        "--workers",
-        "2",
-        "--quiet",
-        "--no-check-numerics",
-        "--segment-length",
-        "40",
-    )
-    assert proc.returncode == 0, proc.stderr
-    path = next(out.glob("*.h5"))
+def test_a_build_stores_the_check_and_show_prints_it(six_repeat_db):
+    path = six_repeat_db
     db = reward_db.read(path)
     stored = db.history
     assert stored is not None and stored.measure("dx").tested > 0

@@ -63,22 +63,13 @@ def test_record_from_runs_discards_the_first_round():
     assert rec.executions == len(walk) - 1 and set(rec.count.tolist()) == {2}
 
 
-def test_measured_triples_are_stored_and_replay_says_it_uses_them(tmp_path, user_robot_dir):
+def test_measured_triples_are_stored_and_replay_says_it_uses_them(tmp_path, six_repeat_db):
+    import shutil
+
     out = tmp_path / "db"
-    proc = run_cli(
-        "build",
-        user_robot_dir / "robot.toml",
-        "--repeats",
-        "6",
-        "--out",
-        out,
-        "--workers",
-        "2",
-        "--quiet",
-        "--no-check-numerics",
-    )
-    assert proc.returncode == 0, proc.stderr
-    path = next(out.glob("*.h5"))
+    out.mkdir()
+    path = out / six_repeat_db.name
+    shutil.copy(six_repeat_db, path)
     rec = measure_second_order(path, cycles=[(0, 4)], sessions=2, rounds=2, workers=2)
     db = reward_db.read(path)
     assert db.second_order == rec and rec.executions == 2 * 6
