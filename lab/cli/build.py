@@ -301,11 +301,7 @@ def history_of_path(path) -> dict | None:
     check = history_of(db)
     if check is None:
         return None
-    try:
-        reward_db.store_history_check(path, check)
-    except QlabError as exc:
-        print(f"qlab build: the history check of {Path(path).name} was not stored: {exc}", file=sys.stderr)
-    return check.to_dict()
+    return _stored(reward_db.store_history_check, path, check, "history check")
 
 
 def check_all(paths, args, executor) -> dict:
@@ -341,11 +337,16 @@ def numerics_of(path, executor, workers: int, again: bool, quiet: bool) -> dict:
     finally:
         if bar is not None:
             bar.close()
+    return _stored(reward_db.store_numerics_check, path, check, "numerics check")
+
+
+def _stored(store, path, record, what: str) -> dict:
+    """``store(path, record)``; a failure is one line on stderr (the record is still printed)."""
     try:
-        reward_db.store_numerics_check(path, check)
+        store(path, record)
     except QlabError as exc:
-        print(f"qlab build: the numerics check of {path.name} was not stored: {exc}", file=sys.stderr)
-    return check.to_dict()
+        print(f"qlab build: the {what} of {Path(path).name} was not stored: {exc}", file=sys.stderr)
+    return record.to_dict()
 
 
 def run_adaptive(args, specs, noise) -> int:

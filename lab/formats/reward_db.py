@@ -144,24 +144,26 @@ class RewardDatabase:
         """The stored numerics check (:class:`qlab.formats.numerics.NumericsCheck`), or None if not checked."""
         from qlab.formats.numerics import ATTR, NumericsCheck
 
-        stored = self.attrs.get(ATTR)
-        return NumericsCheck.from_dict(stored) if stored is not None else None
+        return self._record(ATTR, NumericsCheck)
+
+    def _record(self, attr: str, cls):
+        """The record stored as the root attr ``attr`` (a JSON object), read by ``cls.from_dict``; or None."""
+        stored = self.attrs.get(attr)
+        return cls.from_dict(stored) if stored is not None else None
 
     @property
     def history(self):
         """The stored history check (:class:`qlab.formats.history.HistoryCheck`), or None if not checked."""
         from qlab.formats.history import ATTR, HistoryCheck
 
-        stored = self.attrs.get(ATTR)
-        return HistoryCheck.from_dict(stored) if stored is not None else None
+        return self._record(ATTR, HistoryCheck)
 
     @property
     def second_order(self):
         """The measured history-aware rewards (:class:`qlab.formats.second_order.SecondOrder`), or None."""
         from qlab.formats.second_order import ATTR, SecondOrder
 
-        stored = self.attrs.get(ATTR)
-        return SecondOrder.from_dict(stored) if stored is not None else None
+        return self._record(ATTR, SecondOrder)
 
     @property
     def learning(self):
@@ -1245,9 +1247,14 @@ def store_numerics_check(path: str | os.PathLike, check) -> Path:
     """
     from qlab.formats.numerics import ATTR, NumericsCheck
 
-    record = check.to_dict() if isinstance(check, NumericsCheck) else dict(check)
-    NumericsCheck.from_dict(record)  # refuse what could not be read back
-    return _republish(Path(path), **{ATTR: record})
+    return _store_record(path, ATTR, NumericsCheck, check)
+
+
+def _store_record(path, attr: str, cls, record) -> Path:
+    """Re-publish the database with ``record`` (a ``cls`` or its dict) as the root attr ``attr``."""
+    d = record.to_dict() if isinstance(record, cls) else dict(record)
+    cls.from_dict(d)  # refuse what could not be read back
+    return _republish(Path(path), **{attr: d})
 
 
 def store_history_check(path: str | os.PathLike, check) -> Path:
@@ -1258,9 +1265,7 @@ def store_history_check(path: str | os.PathLike, check) -> Path:
     """
     from qlab.formats.history import ATTR, HistoryCheck
 
-    record = check.to_dict() if isinstance(check, HistoryCheck) else dict(check)
-    HistoryCheck.from_dict(record)  # refuse what could not be read back
-    return _republish(Path(path), **{ATTR: record})
+    return _store_record(path, ATTR, HistoryCheck, check)
 
 
 def store_second_order(path: str | os.PathLike, record) -> Path:
@@ -1271,9 +1276,7 @@ def store_second_order(path: str | os.PathLike, record) -> Path:
     """
     from qlab.formats.second_order import ATTR, SecondOrder
 
-    d = record.to_dict() if isinstance(record, SecondOrder) else dict(record)
-    SecondOrder.from_dict(d)  # refuse what could not be read back
-    return _republish(Path(path), **{ATTR: d})
+    return _store_record(path, ATTR, SecondOrder, record)
 
 
 def noise_warning(db: RewardDatabase, reward: str) -> str | None:
