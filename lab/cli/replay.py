@@ -14,6 +14,8 @@ from qlab.cli import args as A
 from qlab.errors import QlabError
 from qlab.formats import h5io
 
+DEFAULT_STEPS = 20  # [Hara] Fig. 11: travel over 20 steps (rounded up to whole cycles)
+
 EXAMPLE = """\
 examples:
   qlab replay caterpillar-flat --cycle 2,14,20
@@ -21,7 +23,8 @@ examples:
   qlab replay starfish-flat --cycle 73,52,64,35 --transitions 20 --gif starfish.gif
 
 The robot is settled in the form's first posture on the database's terrain (or --terrain) and
-the form's postures are commanded cyclically for --steps transitions, with the database's world
+the form's postures are commanded cyclically for --transitions transitions (by default whole
+cycles, at least 20, so the travel per step is the cycle's and not a part of one), with the database's world
 settings and no rig noise. Travel per step is the net displacement of the centre of mass
 projected on --along (degrees counter-clockwise from +x, the start heading; default 0), divided
 by the steps; x and y are always reported. The prediction dead-reckons the database's mean
@@ -55,7 +58,11 @@ def register(sub) -> None:
     )
     p.add_argument("--terrain", help="terrain to replay on (default: the database's)")
     p.add_argument(
-        "--transitions", dest="steps", type=int, default=20, help="transitions to execute (default 20, [Hara] Fig. 11)"
+        "--transitions",
+        dest="steps",
+        type=int,
+        default=None,
+        help="transitions to execute (default: whole cycles, the fewest that make at least 20, [Hara] Fig. 11)",
     )
     p.add_argument(
         "--along", type=float, default=0.0, metavar="DEG", help="direction of travel per step, -360..360 (default 0)"
@@ -116,7 +123,8 @@ def run(args) -> int:
         render = RenderConfig(width=w, height=h, fps=fps, realtime=not args.per_step)
         _check_writable(Path(args.gif))
     db = reward_db.read(args.db)
-    res = replay(db, form, terrain=args.terrain, steps=args.steps, along_deg=args.along, render=render)
+    steps = args.steps if args.steps is not None else -(-DEFAULT_STEPS // len(form)) * len(form)
+    res = replay(db, form, terrain=args.terrain, steps=steps, along_deg=args.along, render=render)
     for note in res.warnings:
         print(f"qlab: warning: {note}", file=sys.stderr)
     if args.gif:
