@@ -51,11 +51,11 @@ def main(argv=None) -> int:
             learned = learn_forms(t, m, runs=3, seed=0, steps=None)
             forms.append((f"learned on r{m[1]}", m, learned.consensus))
         forms += [("named cycle", "dx", f) for f in EXTRA.get(entry.name, [])]
-        seen = set()
+        labels: dict = {}  # one replay per (measure, form); a form that is both says both
         for what, m, form in forms:
-            if (m, tuple(form)) in seen:
-                continue
-            seen.add((m, tuple(form)))
+            labels.setdefault((m, tuple(form)), []).append(what)
+        for (m, form), whats in labels.items():
+            what = " = ".join(whats)
             steps = list(zip(form, form[1:] + form[:1], strict=True))
             flagged = set(hist.flagged_transitions(m)) if hist is not None else set()
             for n in (21, 60):

@@ -219,7 +219,8 @@ def run(args) -> int:
         if h is not None:
             from qlab.formats.history import HistoryCheck
 
-            print(*("history: " + line for line in HistoryCheck.from_dict(h).summary_lines(worst=0)), sep="\n  ")
+            for line in HistoryCheck.from_dict(h).summary_lines(worst=0):
+                print("  history: " + line)
         so = second.get(s.path)
         if so is not None:
             from qlab.formats.second_order import SecondOrder

@@ -21,9 +21,16 @@ def test_the_catalogue_lists_exactly_the_shipped_files_and_the_paper_preset_is_t
     entries = shipped()
     assert {p.name for p in SHIPPED} == {f"{e.name}.h5" for e in entries}
     assert sorted(presets()["paper"]) == sorted((e.robot, e.terrain, e.repeats, e.refine) for e in entries)
-    for e in entries:  # each entry is what its file holds
+    from qlab.cli.build import refined_world
+
+    for e in entries:  # each entry is what its file holds, at the physics the catalogue names
         db = reward_db.read(REPO / "databases" / f"{e.name}.h5")
         assert (db.robot, db.terrain, db.n_repeats) == (e.robot, e.terrain, e.repeats)
+        world = db.attrs["config"]["world"]
+        want = refined_world({}, e.refine)
+        assert (world["time_step"], world["solver_iterations"]) == (want["time_step"], want["solver_iterations"])
+        assert db.numerics is not None and db.numerics.passes, e.name  # every shipped database meets the criterion
+        assert db.history is not None, e.name
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
