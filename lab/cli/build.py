@@ -240,8 +240,6 @@ def refined_world(overrides: dict, times: int) -> dict:
     Each refinement halves the step and doubles the solver iterations, keeping the rest checks and
     the servo's correction per simulated second (:func:`qlab.measure.numerics.refined`).
     """
-    if not times:
-        return dict(overrides)
     from qlab.measure.numerics import refined
     from qlab.sim.replay import checked_world_config
 
