@@ -2,7 +2,8 @@
 
 For every shipped database, its optimum (Karp's maximum mean cycle of mean dx; for the starfish
 also of mean dy), the form Q-learning learns (the consensus of 3 runs at the robot's learning
-defaults, seed 0), and for the uphill caterpillar the cycles 9-14-20 and 4-14-20 are replayed in
+defaults, seed 0), the history-aware optimum where the database holds measured triples, and for
+the uphill caterpillar the cycles 9-14-20 and 4-14-20 are replayed in
 PyBullet (``qlab replay``: the database's robot, terrain and physics) over whole cycles of at
 least 21 and at least 60 steps. Printed per row: the prediction qlab prints (the database's
 means along the cycle), the replayed travel per step, their relative difference, how many of the
@@ -51,6 +52,12 @@ def main(argv=None) -> int:
             learned = learn_forms(t, m, runs=3, seed=0, steps=None)
             forms.append((f"learned on r{m[1]}", m, learned.consensus))
         forms += [("named cycle", "dx", f) for f in EXTRA.get(entry.name, [])]
+        if db.second_order is not None:  # the best cycle once the measured triples count
+            from qlab.measure.second_order import history_aware_optimum
+
+            form, _, used = history_aware_optimum(db, "dx")
+            if used:
+                forms.append(("history-aware optimum", "dx", form))
         labels: dict = {}  # one replay per (measure, form); a form that is both says both
         for what, m, form in forms:
             labels.setdefault((m, tuple(form)), []).append(what)

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         for reward in ("rx", "ry") if entry.robot == "starfish" else ("rx",):
             first = LearningSession(db, reward).run()
             mdp2 = TabularMDP.second_order(db, reward)
-            second = LearningSession(mdp2, reward, steps=first.steps * db.n_states).run()
+            second = LearningSession(mdp2, reward, steps=first.steps * db.n_states, eval_every=100 * db.n_states).run()
             so = db.second_order
             rows.append(
                 {
