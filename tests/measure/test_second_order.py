@@ -116,3 +116,29 @@ def test_learn_history_prints_the_history_aware_mdp(tiny_db):
     proc = run_cli("learn", tiny_db, "--history", "--steps", "2000", "--runs", "1")
     assert proc.returncode == 0, proc.stderr
     assert "the history-aware MDP: 81 (previous, current) states; no measured triples" in proc.stdout
+
+
+def test_history_measurement_resumes_from_its_checkpoint(tmp_path, six_repeat_db):
+    """A run kept in the checkpoint (as after an interrupt) is used, not executed again."""
+    import json
+    import shutil
+
+    from qlab.formats.reward_db import read
+    from qlab.measure.builder import BuildConfig
+    from qlab.measure.second_order import MEASURES, _Progress
+
+    path = tmp_path / six_repeat_db.name
+    shutil.copy(six_repeat_db, path)
+    db = read(path)
+    names = {f for f in BuildConfig.__dataclass_fields__}
+    cd = BuildConfig.from_dict({k: v for k, v in db.attrs["config"].items() if k in names}).to_dict()
+    key = json.dumps({"config": cd, "cycles": [(0, 4)], "sessions": 2, "rounds": 1}, sort_keys=True)
+    planted = {m: [99.0, 99.0, 123.0, 321.0] for m in MEASURES}  # walk 0 4 0 4 0: four steps, two kept
+    _Progress(path, key).save("0-4@0", planted)
+    rec = measure_second_order(path, cycles=[(0, 4)], sessions=2, rounds=1, workers=1)
+    look_counts = dict(zip(map(tuple, rec.triples.tolist()), rec.count.tolist(), strict=True))
+    assert look_counts == {(4, 0, 4): 2, (0, 4, 0): 2}
+    # session 0's kept steps are the planted ones: the mean of (4, 0, 4) mixes 123 with session 1's value
+    i = [tuple(t) for t in rec.triples.tolist()].index((4, 0, 4))
+    assert rec.mean["dx"][i] > 50
+    assert not _Progress(path, key).path.exists()
