@@ -529,7 +529,7 @@ def plot_headings(sweep: dict, ax) -> None:
     """Aimed vs reached direction of a :func:`heading_sweep` on a polar ``ax``.
 
     Open grey circle: the aim; filled dot: the direction reached; radius: net speed (mm/step);
-    a thin arc joins the two.
+    a thin arc joins the two, and an error over 10 degrees is written beside its dot.
     """
     if getattr(ax, "name", "") != "polar":
         raise QlabError("plot_headings needs a polar Axes (subplot_kw={'projection': 'polar'})")
@@ -560,6 +560,16 @@ def plot_headings(sweep: dict, ax) -> None:
         label="reached (PyBullet)",
     )
     ax.set_rlim(0, 1.15 * max(max(speeds), 1e-6))
+    for r in rows:  # name every error the markers could hide (over 10 deg)
+        if abs(r["error_deg"]) > 10:
+            ax.annotate(
+                f"{r['error_deg']:+.1f} deg",
+                (math.radians(r["direction_deg"]), r["speed_mm_per_step"]),
+                textcoords="offset points",
+                xytext=(6, 6),
+                fontsize=8,
+                color="#c44e52",
+            )
     ax.set_thetagrids(range(0, 360, 45))
     ax.set_rlabel_position(100)
     ax.tick_params(labelsize=8)
