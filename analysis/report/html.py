@@ -25,7 +25,8 @@ figure{margin:1em 0} img{max-width:100%;border:1px solid #eee} figcaption{font-s
 .v-uninformative{background:#eeeeee} .v-inconclusive{background:#e8eefb} td.num{text-align:right;white-space:nowrap}
 code{background:#f5f5f5;padding:0 .2em} footer{margin-top:3em;font-size:.85em;color:#555}
 dl.verdicts dt{font-weight:600} dl.verdicts dd{margin:0 0 .4em 1.2em}
-.claims-grid{display:grid;grid-template-columns:minmax(0,1fr) 15em;gap:1em;align-items:start}
+.claims-grid{display:grid;grid-template-columns:minmax(0,1fr) 13em;gap:1em;align-items:start}
+table.claims td:nth-child(7){width:34%} table.claims td:nth-child(2){width:14%}
 .claims-grid aside{font-size:.85em}
 @media (max-width:900px){.claims-grid{grid-template-columns:minmax(0,1fr)}}
 p.found{font-size:1.05em;background:#f7f7f7;padding:.6em .8em;border-left:4px solid #888}
