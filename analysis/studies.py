@@ -363,9 +363,8 @@ def plot_learning_curves(curves: dict, ax) -> None:
             last = max(last, int(steps[moved[-1] + 1]))
     end = min(int(steps[-1]), max(1000, int(1.5 * last)))
     ax.set_xlim(0, end)
-    if end < steps[-1]:
-        ax.text(0.99, 0.02, f"no greedy form changes after step {last:,} (of {int(steps[-1]):,})",
-                transform=ax.transAxes, ha="right", va="bottom", fontsize=8, color="#555")  # fmt: skip
+    if end < steps[-1]:  # said under the axis, where no legend or curve can hide it
+        ax.set_xlabel(f"learning step (no greedy form changes after step {last:,} of {int(steps[-1]):,})")
     lo = min(min(r["mean"]) for r in curves["runs"])
     ax.set_ylim(min(lo, 0.0) - 0.5, opt["mean"] * 1.12)
     ax.legend(fontsize=9, loc="lower right")
