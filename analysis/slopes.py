@@ -364,5 +364,5 @@ def plot_slopes(study: dict, axes) -> None:
         ax.set_xlim(-0.5, n + 0.5)
         ax.set_xticks(range(0, n + 1, max(1, n // 4)))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=9, loc="upper left")
+        ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)  # under the axes
     axes[0].set_ylabel(LABELS["travel"] + " along the slope")
