@@ -219,8 +219,10 @@ def run(args) -> int:
         if h is not None:
             from qlab.formats.history import HistoryCheck
 
-            for line in HistoryCheck.from_dict(h).summary_lines(worst=0):
-                print("  history: " + line)
+            check = HistoryCheck.from_dict(h)
+            if any(m.tested for m in check.measures):  # a build of fewer than 6 repeats has nothing to say
+                for line in check.summary_lines(worst=0):
+                    print("  history: " + line)
         so = second.get(s.path)
         if so is not None:
             from qlab.formats.second_order import SecondOrder
