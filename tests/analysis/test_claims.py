@@ -173,13 +173,13 @@ def test_gridworld_rule_passes_and_fails():
 
     rng = np.random.default_rng(0)
     q = rng.normal(0.03, 0.001, 20)
-    ahead = {(lay, t): (q, q + 0.01) for lay in ("a", "b") for t in gridworld.TRIALS}
-    tied = {k: (q, q + rng.normal(0, 0.001, 20)) for k in ahead}
-    assert gridworld.RULE.test(ahead).holds
+    ahead = {(lay, t): (q, q + 0.01, q) for lay in ("a", "b") for t in gridworld.TRIALS}
+    tied = {k: (q, q + rng.normal(0, 0.001, 20), q) for k in ahead}
+    assert gridworld.RULE.test(ahead).holds and gridworld.RULE_UPDATES.test(ahead).holds
     assert not gridworld.RULE.test(tied).holds
-    # the null (labels shuffled) almost never passes on clearly separated arms either
-    null = [gridworld._shuffled(ahead, rng) for _ in range(50)]
-    assert sum(gridworld.RULE.test(n).holds for n in null) == 0
+    # the null (the learners swapped within each pair) passes at about the test's level, not more
+    null = [gridworld._shuffled(ahead, rng) for _ in range(200)]
+    assert sum(gridworld.RULE.test(n).holds for n in null) <= 20
 
 
 def test_fast_q_star_form_equals_value_iteration_on_shipped_and_null_tables():
