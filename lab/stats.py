@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["betainc", "t_sf", "f_sf"]
+__all__ = ["betainc", "t_sf", "t_quantile", "f_sf"]
 
 
 def _betacf(a: float, b: float, x: float) -> float:
@@ -62,3 +62,19 @@ def f_sf(f: float, d1: float, d2: float) -> float:
     if math.isinf(f):
         return 0.0
     return betainc(0.5 * d2, 0.5 * d1, d2 / (d2 + d1 * f))
+
+
+def t_quantile(p: float, df: float) -> float:
+    """The p-quantile of Student's t (p in [0.5, 1)), by bisection on :func:`t_sf`."""
+    lo, hi = 0.0, 1.0
+    while t_sf(hi, df) > 1.0 - p:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if t_sf(mid, df) > 1.0 - p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-10 * max(1.0, hi):
+            break
+    return 0.5 * (lo + hi)

@@ -105,24 +105,13 @@ class Effect:
         if n < 2:
             m = float(x.mean()) if n else math.nan
             return cls(m, (-math.inf, math.inf), n, paper, None)
-        from qlab.stats import t_sf
+        from qlab.stats import t_quantile
 
         sd = float(x.std(ddof=1))
-        q = _t_quantile_975(n - 1, t_sf)
+        q = t_quantile(0.975, n - 1)
         half = q * sd / math.sqrt(n)
         m = float(x.mean())
         return cls(m, (m - half, m + half), n, paper, sd)
-
-
-def _t_quantile_975(df: int, t_sf) -> float:
-    lo, hi = 0.0, 100.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        if t_sf(mid, df) > 0.025:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
 
 
 @dataclass(frozen=True)

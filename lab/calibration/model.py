@@ -8,6 +8,7 @@ import math
 import numpy as np
 from qlab.errors import QlabError
 from qlab.measure.pools import worker_pool
+from qlab.measure.tours import cycle_walk  # noqa: F401  (re-exported: calibration walks cycles)
 from qlab.robots import RobotSpec
 from qlab.terrains import Terrain
 
@@ -136,9 +137,3 @@ def best_cycle(dx: np.ndarray) -> tuple[tuple[int, ...], float]:
     ok = np.isfinite(dx)
     cyc = karp(np.tile(np.arange(S), (S, 1)), np.where(ok, dx, 0.0), ok)
     return cyc.states, cyc.mean
-
-
-def cycle_walk(cycle, n_cycles: int) -> list[int]:
-    """A walk that settles in cycle[0] and goes round the cycle ``n_cycles`` times."""
-    c = list(cycle)
-    return [c[0]] + (c[1:] + c[:1]) * n_cycles

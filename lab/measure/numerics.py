@@ -109,6 +109,7 @@ def check_numerics(
     """
     from qlab.measure.builder import BuildConfig, check_worker, make_plan, repeat_tour, run_walk, worker_identity
     from qlab.measure.pools import worker_pool
+    from qlab.measure.tours import cycle_walk
 
     config = db.attrs.get("config")
     if not isinstance(config, dict) or "robot" not in config:
@@ -140,7 +141,7 @@ def check_numerics(
     # the sample walk at both settings (none for an adaptive build), then each cycle at both
     jobs = [("walk", None, cd_base, walk), ("walk", None, cd_ref, walk)] if sample else []
     for c, _ in cycles:
-        w = [c[0]] + (list(c[1:]) + [c[0]]) * cycle_reps
+        w = cycle_walk(c, cycle_reps)
         jobs += [("cycle", c, cd_base, w), ("cycle", c, cd_ref, w)]
     results: list = [None] * len(jobs)
     with worker_pool(workers) if pool is None else _borrowed(pool) as ex:

@@ -32,6 +32,7 @@ import numpy as np
 from qlab.errors import QlabError
 from qlab.formats import h5io
 from qlab.formats.second_order import MEASURES, SecondOrder
+from qlab.measure.tours import cycle_walk
 
 TOP = 200  # cycles considered as candidates (the best by mean dx)
 SESSIONS = 16  # rig sessions per candidate (the database's repeats' perturbations)
@@ -71,8 +72,8 @@ def candidate_cycles(db, *, top: int = TOP, limit: int = MAX_CANDIDATES) -> list
 
 
 def _walk(cycle, rounds: int) -> list[int]:
-    c = [int(p) for p in cycle]
-    return [c[0]] + (c[1:] + [c[0]]) * (rounds + 1)
+    """The walk of one session: the discarded first time round, then ``rounds`` more."""
+    return cycle_walk(cycle, rounds + 1)
 
 
 def _triples(walk: list[int], skip: int) -> list[tuple[int, int, int]]:

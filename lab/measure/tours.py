@@ -50,3 +50,9 @@ def tour_pairs(tour: np.ndarray) -> np.ndarray:
     """(len-1, 2) array of the (from, to) transitions of a walk."""
     tour = np.asarray(tour)
     return np.stack([tour[:-1], tour[1:]], axis=1)
+
+
+def cycle_walk(cycle, n_cycles: int) -> list[int]:
+    """A walk that settles in ``cycle[0]`` and goes round the cycle ``n_cycles`` times."""
+    c = [int(p) for p in cycle]
+    return [c[0]] + (c[1:] + c[:1]) * n_cycles

@@ -55,7 +55,7 @@ import numpy as np
 from qlab.errors import QlabError
 from qlab.offline.exact import Cycle, karp
 from qlab.offline.mdp import TabularMDP
-from qlab.stats import t_sf
+from qlab.stats import t_quantile, t_sf  # noqa: F401  (t_quantile is part of this module's API)
 
 __all__ = [
     "t_quantile",
@@ -94,22 +94,6 @@ def normal_quantile(p: float) -> float:
         else:
             hi = mid
         if hi - lo < 1e-12:
-            break
-    return 0.5 * (lo + hi)
-
-
-def t_quantile(p: float, df: float) -> float:
-    """The p-quantile of Student's t (p in [0.5, 1)), by bisection on :func:`t_sf`."""
-    lo, hi = 0.0, 1.0
-    while t_sf(hi, df) > 1.0 - p:
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if t_sf(mid, df) > 1.0 - p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-10 * max(1.0, hi):
             break
     return 0.5 * (lo + hi)
 
