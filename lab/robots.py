@@ -115,16 +115,11 @@ def builtin_robots(task: str | None = None) -> list[str]:
 def task_of(name_or_path: str | Path) -> str:
     """The task of a robot (by name, folder or robot.toml), from its robot.toml's ``task`` key."""
     path = _resolve(name_or_path)
-    entry = _entry(path.parent) if path.name == DESCRIPTION_FILE else None
-    if entry is None:
-        try:
-            d = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise QlabError(f"cannot read {path.name}: {exc}") from None
-        return str(d.get("task", DEFAULT_TASK))
-    if entry.error:
-        raise QlabError(entry.error)
-    return entry.task
+    try:
+        d = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"cannot read {path.parent.name}/{path.name}: {exc}") from None
+    return str(d.get("task", DEFAULT_TASK))
 
 
 def resolve_description(name_or_path: str | Path | None, task: str, legacy: str | None = None) -> Path:
