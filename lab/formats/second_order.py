@@ -33,7 +33,8 @@ class SecondOrder:
         count: (N,) executions of each triple.
         cycles: the cycles that were executed to measure them (posture ids), each as a tuple.
         sessions: rig sessions each cycle ran in (the database's repeats' perturbations).
-        rounds: times round each cycle per session after the first (which is discarded).
+        rounds: times round each cycle per session after the first (which is discarded); 0 for the
+            triples of an adaptive build's own walks.
         executions: transitions executed in PyBullet in all (the discarded first rounds included).
         candidates_rule: how the cycles were chosen, in words.
     """
@@ -137,6 +138,11 @@ class SecondOrder:
 
     def summary_line(self) -> str:
         """One line for ``qlab show``."""
+        if self.rounds == 0:  # an adaptive build's own walks
+            return (
+                f"{self.triples.shape[0]} (previous, current, next) triples executed at least twice in the "
+                f"adaptive build's walks (of its {self.executions} executions)"
+            )
         return (
             f"{self.triples.shape[0]} (previous, current, next) triples measured on {len(self.cycles)} candidate "
             f"cycles x {self.sessions} sessions x {self.rounds} rounds ({self.executions} executions)"

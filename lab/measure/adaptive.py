@@ -44,6 +44,7 @@ databases (every sample against its bound).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import hashlib
 import json
 import math
@@ -58,8 +59,20 @@ from qlab import __version__
 from qlab.errors import QlabError
 from qlab.formats import h5io
 from qlab.formats import reward_db as dbfile
+from qlab.formats.second_order import SecondOrder
 from qlab.measure import builder
-from qlab.offline.certify import OWN_SPREAD_MIN, Certificate, certify, edge_bounds, next_cycles
+from qlab.offline.certify import (
+    OWN_SPREAD_MIN,
+    Bounds,
+    Certificate,
+    anytime_error,
+    certify,
+    edge_bounds,
+    next_cycles,
+    normal_quantile,
+    t_quantile,
+)
+from qlab.offline.exact import Cycle
 
 __all__ = [
     "AdaptiveConfig",
@@ -69,6 +82,9 @@ __all__ = [
     "bound_violations",
     "run_loop",
     "replay_build",
+    "context_intervals",
+    "pair_bounds",
+    "certify_pairs",
     "adaptive_build",
 ]
 
@@ -90,6 +106,9 @@ class AdaptiveConfig:
         cycles_per_batch: cycles chosen per batch (0: max(16, S / 2)).
         unit_length: transitions per work unit (walk), about.
         slack_mm: mm, the physical bound's allowance for settling without joint motion.
+        history: history-aware certificate (:func:`certify_pairs`) on the graph of (previous,
+            current) posture pairs, each step bounded in the context it was executed in; used
+            where the robot has at most 1024 pairs (the caterpillar's 625), else first order.
     """
 
     tolerance: float = 0.02
@@ -99,6 +118,7 @@ class AdaptiveConfig:
     cycles_per_batch: int = 0
     unit_length: int = 200
     slack_mm: float = 1.0
+    history: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.tolerance, float | int) and 0.0 < self.tolerance < 1.0):
@@ -197,9 +217,11 @@ class Measurements:
         from qlab.sim.world import FAILED_FLAGS
 
         failed = (np.asarray(res["flags"]) & FAILED_FLAGS) != 0
-        for i, (s, t) in enumerate(zip(res["start"].tolist(), res["target"].tolist(), strict=True)):
+        starts = res["start"].tolist()
+        for i, (s, t) in enumerate(zip(starts, res["target"].tolist(), strict=True)):
             vals = tuple(math.nan if failed[i] else float(res[k][i]) for k in self.KEYS)
-            self.runs.setdefault((s, t), []).append((*vals, int(res["steps"][i]), bool(failed[i])))
+            prev = starts[i - 1] if i > 0 else -1  # the walk's first step starts from a settle
+            self.runs.setdefault((s, t), []).append((*vals, int(res["steps"][i]), bool(failed[i]), prev))
         self.executions += len(res["start"])
         self.sessions += 1
         self.settles += 1
@@ -230,6 +252,18 @@ class Measurements:
                 std[s, t] = x[ok].std(ddof=1)
         return mean, std, count, failed
 
+    def contexts(self) -> dict[tuple[int, int, int], np.ndarray]:
+        """(previous, start, target) -> the finite dx of the executions entered from ``previous``.
+
+        The first step of each walk (entered from a settle, previous -1) is in no context.
+        """
+        out: dict[tuple[int, int, int], list[float]] = {}
+        for (s, t), r in self.runs.items():
+            for v in r:
+                if v[6] >= 0 and math.isfinite(v[0]):
+                    out.setdefault((v[6], s, t), []).append(v[0])
+        return {k: np.asarray(v) for k, v in out.items()}
+
     def samples(self) -> dict[str, np.ndarray]:
         """(R, S, S) sample arrays for the database, R = most executions of one transition."""
         n = self.n
@@ -244,6 +278,215 @@ class Measurements:
                 out["steps"][i, s, t] = v[4]
                 out["failed"][i, s, t] = v[5]
         return out
+
+
+# ----- history-aware bounds --------------------------------------------------------------
+HISTORY_MAX_PAIRS = 1024  # (previous, current) pairs up to which the certificate runs on the pair graph
+HISTORY_RULE = (
+    "history-aware: the certificate on the graph of (previous, current) posture pairs, each step c -> n "
+    "entered from p bounded by the interval of the triple (p, c, n) where it was executed (anytime, "
+    "simultaneous over all S^3 triples: Student's t from 16 executions, below it the normal quantile "
+    "with the larger of its own and the pooled spread), elsewhere by the transition's interval widened "
+    "to cover every context it was executed in; the error budget split in half between transitions "
+    "and triples. Assumed: a context never executed lies within its transition's widened interval"
+)
+
+
+def history_applies(acfg: AdaptiveConfig, n_states: int) -> bool:
+    """Whether the build's certificate runs on the pair graph (history on, at most 1024 pairs)."""
+    return bool(acfg.history and n_states * n_states <= HISTORY_MAX_PAIRS)
+
+
+def context_intervals(
+    ctx: dict, pooled: float, confidence: float, n_states: int, physical: np.ndarray
+) -> dict[tuple[int, int, int], tuple[float, float, float, int]]:
+    """(previous, current, next) -> (mean, lower, upper, count) of the executions in that context.
+
+    Anytime intervals like the transitions' (:func:`qlab.offline.certify.edge_bounds`), simultaneous
+    over all S^3 triples: Student's t from ``OWN_SPREAD_MIN`` executions, the normal quantile with
+    the larger of its own and the pooled spread below; clipped to the physical bound.
+    """
+    out = {}
+    n_int = n_states**3
+    for (p, s, t), x in ctx.items():
+        n = int(x.size)
+        m = float(x.mean())
+        sd = float(x.std(ddof=1)) if n >= 2 else math.nan
+        pr = 1.0 - float(anytime_error(confidence, n_int, n)) / 2.0
+        if n >= OWN_SPREAD_MIN and math.isfinite(sd):
+            half = t_quantile(pr, n - 1.0) * sd / math.sqrt(n)
+        elif math.isfinite(pooled):
+            half = normal_quantile(pr) * max(0.0 if math.isnan(sd) else sd, pooled) / math.sqrt(n)
+        else:
+            half = math.inf
+        b = float(physical[s, t])
+        out[(p, s, t)] = (m, max(m - half, -b), min(m + half, b), n)
+    return out
+
+
+@dataclass(frozen=True)
+class PairBounds:
+    """Bounds on the pair graph: state p*S + c (previous p, current c), action n (the next posture).
+
+    Attributes:
+        lower, upper, mean: (S^2, S) per triple (p, c, n).
+        executed: (S^2, S) bool, the triple was executed (its own interval).
+        allowed: (S^2, S) bool, the triple may be part of a gait (p -> c and c -> n allowed).
+        measured: (S^2, S) bool, c -> n was measured (some context).
+        n_states: S.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    mean: np.ndarray
+    executed: np.ndarray
+    allowed: np.ndarray
+    measured: np.ndarray
+    n_states: int
+
+    @property
+    def next_state(self) -> np.ndarray:
+        """(S^2, S) edge heads: (p, c) --n--> (c, n)."""
+        n = self.n_states
+        return (np.arange(n * n, dtype=np.int64) % n)[:, None] * n + np.arange(n, dtype=np.int64)[None, :]
+
+
+def pair_bounds(bounds: Bounds, intervals: dict, mean: np.ndarray) -> PairBounds:
+    """The triples' bounds: their own interval where executed, else the widened transition's."""
+    n = bounds.lower.shape[0]
+    lo_t, hi_t = bounds.lower.copy(), bounds.upper.copy()
+    for (_p, c, t), (_m, lo, hi, _k) in intervals.items():  # widen each transition to its contexts
+        if bounds.measured[c, t]:
+            lo_t[c, t] = min(lo_t[c, t], lo)
+            hi_t[c, t] = max(hi_t[c, t], hi)
+    rep = lambda a: np.tile(a, (n, 1))  # noqa: E731  row p*S + c holds transition c's row
+    lower, upper, m2 = rep(lo_t), rep(hi_t), rep(np.where(np.isfinite(mean), mean, 0.0))
+    executed = np.zeros((n * n, n), bool)
+    for (p, c, t), (m, lo, hi, _k) in intervals.items():
+        v = p * n + c
+        lower[v, t], upper[v, t], m2[v, t], executed[v, t] = lo, hi, m, True
+    allowed = rep(bounds.allowed) & np.repeat(bounds.allowed.reshape(-1), n).reshape(n * n, n)
+    measured = rep(bounds.measured) & allowed
+    return PairBounds(lower, upper, m2, executed & allowed, allowed, measured, n)
+
+
+def _posture_cycle(c: Cycle, n: int) -> Cycle:
+    """A cycle of the pair graph as a cycle of postures (the current posture of each pair)."""
+    states = [v % n for v in c.states]
+    acts = list(c.actions)
+    r = states.index(min(states))
+    states, acts = states[r:] + states[:r], acts[r:] + acts[:r]
+    return Cycle(tuple(int(x) for x in states), tuple(int(a) for a in acts), float(c.mean))
+
+
+def _pair_edges(form) -> list[tuple[int, int, int]]:
+    f = list(form)
+    return [(f[i - 1], f[i], f[(i + 1) % len(f)]) for i in range(len(f))]
+
+
+def certify_pairs(pb: PairBounds, bounds: Bounds, *, tolerance: float) -> Certificate:
+    """The certificate on the pair graph (the incumbent over measured transitions, in context)."""
+    from qlab.offline.exact import karp
+
+    n = pb.n_states
+    nxt = pb.next_state
+    challenger = _posture_cycle(karp(nxt, pb.upper, pb.allowed), n)
+    incumbent, lower, inc_mean = None, -math.inf, math.nan
+    if pb.measured.any() and _has_pair_cycle(pb):
+        incumbent = _posture_cycle(karp(nxt, np.where(pb.measured, pb.lower, 0.0), pb.measured), n)
+        lower = incumbent.mean
+        inc_mean = float(np.mean([pb.mean[p * n + c, t] for p, c, t in _pair_edges(incumbent.states)]))
+    upper = challenger.mean
+    ok = bool(incumbent is not None and lower > 0 and upper - lower <= tolerance * lower)
+    unmeasured = sum(1 for p, c, t in _pair_edges(challenger.states) if not bounds.measured[c, t])
+    used = 0 if incumbent is None else sum(pb.executed[p * n + c, t] for p, c, t in _pair_edges(incumbent.states))
+    return Certificate(
+        incumbent,
+        lower,
+        inc_mean,
+        challenger,
+        upper,
+        float(tolerance),
+        bounds.confidence,
+        ok,
+        bounds.z,
+        unmeasured,
+        extra={"history": {"rule": HISTORY_RULE, "steps_in_context": int(used)}},
+        anytime=bounds.anytime,
+        t_max=bounds.t_max,
+    )
+
+
+def _has_pair_cycle(pb: PairBounds) -> bool:
+    from qlab.offline.certify import _has_cycle
+
+    n = pb.n_states
+    return _has_cycle(pb.measured.reshape(n, n, n).any(axis=0))
+
+
+def next_cycles_pairs(
+    pb: PairBounds, cert: Certificate, *, max_cycles: int, max_repeats: int, count: np.ndarray
+) -> list[tuple[int, ...]]:
+    """:func:`qlab.offline.certify.next_cycles` on the pair graph: the cycles that can still change the answer."""
+    from qlab.offline.exact import karp
+
+    n = pb.n_states
+    nxt = pb.next_state
+    upper = pb.upper.copy()
+    full = np.tile(np.asarray(count) >= max_repeats, (n, 1)) & pb.measured
+    threshold = cert.lower + cert.tolerance * max(cert.lower, 0.0) if cert.incumbent is not None else -math.inf
+    out: list[tuple[int, ...]] = []
+    seen: set[tuple[int, ...]] = set()
+    if cert.incumbent is not None:
+        width = pb.upper - pb.lower
+        idx = lambda e: (e[0] * n + e[1], e[2])  # noqa: E731
+        w_inc = np.mean([width[idx(e)] for e in _pair_edges(cert.incumbent.states)])
+        w_ch = np.mean([width[idx(e)] for e in _pair_edges(cert.challenger.states)])
+        if w_inc >= w_ch and not all(full[idx(e)] for e in _pair_edges(cert.incumbent.states)):
+            out.append(cert.incumbent.states)
+            seen.add(cert.incumbent.states)
+    for _ in range(50 * max_cycles):
+        if len(out) >= max_cycles:
+            break
+        c = karp(nxt, upper, pb.allowed)
+        if c.mean <= threshold:
+            break
+        form = _posture_cycle(c, n).states
+        edges = [(p * n + cc, t) for p, cc, t in _pair_edges(form)]
+        for e in edges:
+            upper[e] = pb.lower[e] if pb.measured[e] else min(pb.lower[e], 0.0)
+        if all(full[e] for e in edges) or form in seen:
+            continue
+        out.append(form)
+        seen.add(form)
+    return out
+
+
+def second_order_of(meas: Measurements, cycles) -> SecondOrder | None:
+    """The triples the build executed at least twice, as a history-aware reward record."""
+    acc: dict[tuple[int, int, int], list[tuple]] = {}
+    for (s, t), r in meas.runs.items():
+        for v in r:
+            if v[6] >= 0 and all(math.isfinite(x) for x in v[:3]):
+                acc.setdefault((v[6], s, t), []).append(v[:3])
+    keys = sorted(k for k, v in acc.items() if len(v) >= 2)
+    if not keys:
+        return None
+    names = ("dx", "dy", "dyaw")
+    arr = {k: np.asarray(acc[k]) for k in keys}
+    return SecondOrder(
+        triples=np.asarray(keys, dtype=np.int64).reshape(-1, 3),
+        mean={m: [float(arr[k][:, j].mean()) for k in keys] for j, m in enumerate(names)},
+        std={m: [float(arr[k][:, j].std(ddof=1)) for k in keys] for j, m in enumerate(names)},
+        count=[len(acc[k]) for k in keys],
+        cycles=tuple(tuple(int(x) for x in c) for c in cycles),
+        sessions=meas.sessions,
+        rounds=0,
+        executions=meas.executions,
+        candidates_rule=(
+            "the adaptive build's own walks: every (previous, current, next) triple it executed at least twice"
+        ),
+    )
 
 
 # ----- the loop ----------------------------------------------------------------------------
@@ -350,12 +593,20 @@ def run_loop(
     t0 = time.perf_counter()
     meas = Measurements(n_states)
     per_batch = acfg.cycles_per_batch or max(16, n_states // 2)
+    pairs = history_applies(acfg, n_states)
     history = []
     batch = units = 0
     while True:
         mean, std, count, failed = meas.stats()
-        bounds = edge_bounds(mean, std, count, bound, confidence=acfg.confidence, failed=failed, anytime=True)
-        cert = certify(bounds, mean, tolerance=acfg.tolerance)
+        each = 1.0 - (1.0 - acfg.confidence) / 2.0 if pairs else acfg.confidence
+        bounds = edge_bounds(mean, std, count, bound, confidence=each, failed=failed, anytime=True)
+        if pairs:
+            bounds = dataclasses.replace(bounds, confidence=float(acfg.confidence))
+            intervals = context_intervals(meas.contexts(), bounds.pooled_std, each, n_states, bound)
+            pb = pair_bounds(bounds, intervals, mean)
+            cert = certify_pairs(pb, bounds, tolerance=acfg.tolerance)
+        else:
+            cert = certify(bounds, mean, tolerance=acfg.tolerance)
         history.append({"executions": meas.executions, "lower": cert.lower, "upper": cert.upper})
         if cert.certified:  # the bounds hold at any stopping time: the build may stop at any batch
             stop = "certified"
@@ -365,7 +616,10 @@ def run_loop(
             stop = "budget"
             break
         executed = meas.executed()
-        cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
+        if pairs:
+            cycles = next_cycles_pairs(pb, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
+        else:
+            cycles = next_cycles(bounds, cert, max_cycles=per_batch, max_repeats=acfg.max_repeats, count=executed)
         if not cycles:
             stop = "repeat cap reached on every transition that could change the answer"
             break
@@ -440,11 +694,14 @@ def replay_build(db, acfg: AdaptiveConfig, *, bound: np.ndarray, seed: int = 0) 
 
     Args:
         db: an exhaustive reward database (the ground truth).
-        acfg: decision settings (``max_repeats`` is capped at the database's repeats).
+        acfg: decision settings (``max_repeats`` is capped at the database's repeats; first order,
+            ``history`` off: the stored repeats carry no context of the walks drawn).
         bound: (S, S) physical bound in mm for the database's posture ids.
         seed: seeds the order in which stored repeats are drawn.
     """
-    acfg = AdaptiveConfig(**{**asdict(acfg), "max_repeats": min(acfg.max_repeats, db.n_repeats)})
+    # the stored repeats were executed in the exhaustive build's tours, not in the walks drawn here:
+    # they carry no context, so the replay's certificate is first order
+    acfg = AdaptiveConfig(**{**asdict(acfg), "max_repeats": min(acfg.max_repeats, db.n_repeats), "history": False})
     return run_loop(db.n_states, bound, ReplaySource(db, seed), acfg)
 
 
@@ -607,6 +864,10 @@ def adaptive_build(
             "transitions' spreads) below; unmeasured transitions at +/- B",
         }
         samples = meas.samples()
+        extra = {}
+        so = second_order_of(meas, [] if cert.incumbent is None else [cert.incumbent.states])
+        if history_applies(acfg, robot.n_postures) and so is not None:
+            extra["second_order"] = json.dumps(so.to_dict(), sort_keys=True)
         try:
             dbfile.write(
                 target,
@@ -622,6 +883,7 @@ def adaptive_build(
                     "build_fingerprint": fp,
                     "builder": f"qlab {__version__} (adaptive)",
                     "certificate": json.dumps(record, sort_keys=True),
+                    **extra,
                 },
                 created_utc=created_utc,
                 robot_files=builder.robot_files(robot, config.robot),

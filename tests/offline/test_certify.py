@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -125,15 +126,23 @@ def test_certificate_bounds_contain_the_truth_on_noisy_graphs():
             assert true_inc >= (1 - 0.2) * opt
 
 
-def synthetic_executor(truth: np.ndarray, noise: float, seed: int):
-    """An execute callable of run_loop drawing N(truth, noise) per execution."""
+def synthetic_executor(truth: np.ndarray, noise: float, seed: int, context=None):
+    """An execute callable of run_loop drawing N(truth, noise) per execution.
+
+    ``context``: optional {(previous, current, next): value} overriding ``truth`` for a step
+    entered from ``previous`` (a robot that remembers its last step, by construction).
+    """
     rng = np.random.default_rng(seed)
+    context = context or {}
 
     def execute(walks, batch, meas):
         out = []
         for w in walks:
             s, t = np.array(w[:-1]), np.array(w[1:])
-            dx = rng.normal(truth[s, t], noise)
+            mu = truth[s, t].astype(float)
+            for i in range(1, len(s)):
+                mu[i] = context.get((w[i - 1], w[i], w[i + 1]), mu[i])
+            dx = rng.normal(mu, noise)
             out.append(
                 {
                     "start": s.astype(np.int32),
@@ -156,7 +165,7 @@ def test_adaptive_loop_stops_early_on_a_dominant_cycle_and_is_deterministic():
     truth = np.full((n, n), -2.0)
     truth[0, 1] = truth[1, 0] = 10.0  # the dominant gait
     truth[2, 3] = truth[3, 2] = 6.0
-    acfg = AdaptiveConfig(tolerance=0.05, confidence=0.95, max_repeats=64)
+    acfg = AdaptiveConfig(tolerance=0.05, confidence=0.95, max_repeats=64, history=False)
     bound = np.full((n, n), 20.0)
     res, meas = run_loop(n, bound, synthetic_executor(truth, 0.3, 0), acfg)
     assert res.certificate.certified and res.stop == "certified"
@@ -369,3 +378,71 @@ def test_own_spread_uses_student_t_and_few_repeats_the_pooled_normal():
     assert bd.t_max > bd.z
     half_few = (bd.upper[0, 1] - bd.lower[0, 1]) / 2
     assert half_few == pytest.approx(bd.z * 1.0 / np.sqrt(2))
+
+
+def _in_context_mean(cycle, truth, context):
+    f = list(cycle)
+    return float(
+        np.mean(
+            [
+                context.get((f[i - 1], f[i], f[(i + 1) % len(f)]), truth[f[i], f[(i + 1) % len(f)]])
+                for i in range(len(f))
+            ]
+        )
+    )
+
+
+def test_history_aware_loop_values_the_gait_in_the_context_it_runs_in():
+    """A robot whose step 1 -> 0 travels 16 mm when entered from 2 and 4 mm from anywhere else.
+
+    Gait 0-1 runs at 7 mm/step; gait 2-1-0, where 1 -> 0 is entered from 2, at 9.33. A first-order
+    certificate knows 1 -> 0 from the gait 0-1's laps and certifies 0-1; the history-aware one
+    bounds each step in the context it was executed in, finds 2-1-0 and values it in its own
+    context, and its bracket holds the best gait's true travel.
+    """
+    n = 6
+    truth = np.full((n, n), -2.0)
+    truth[0, 1] = 10.0
+    truth[1, 0] = 4.0
+    truth[2, 1] = truth[0, 2] = 6.0
+    context = {(2, 1, 0): 16.0}
+    bound = np.full((n, n), 20.0)
+    acfg = AdaptiveConfig(tolerance=0.1, max_repeats=256)
+    res, meas = run_loop(n, bound, synthetic_executor(truth, 0.3, 3, context), acfg)
+    cert = res.certificate
+    best = 28.0 / 3.0
+    assert cert.certified and sorted(cert.incumbent.states) == [0, 1, 2]
+    assert cert.extra["history"]["steps_in_context"] == 3
+    assert abs(cert.incumbent_mean - best) < 0.3  # in context
+    assert cert.lower <= best <= cert.upper
+    ctx = meas.contexts()
+    assert abs(ctx[(2, 1, 0)].mean() - 16.0) < 0.3 and len(ctx[(2, 1, 0)]) >= 16
+    # the same robot, first order
+    first, meas1 = run_loop(n, bound, synthetic_executor(truth, 0.3, 3, context), replace(acfg, history=False))
+    fc = first.certificate
+    assert fc.upper < best  # first order, the bracket misses the best gait: 1 -> 0 is known from 0 only
+    assert abs(fc.incumbent_mean - _in_context_mean(fc.incumbent.states, truth, context)) < 0.3
+    assert res.executions > first.executions  # what knowing the history costs here
+
+
+def test_pair_bounds_use_each_triple_where_executed_and_the_widened_transition_elsewhere():
+    from qlab.measure.adaptive import certify_pairs, context_intervals, pair_bounds
+
+    n = 3
+    mean = np.full((n, n), 1.0)
+    std = np.full((n, n), 0.1)
+    count = np.full((n, n), 32)
+    b = edge_bounds(mean, std, count, np.full((n, n), 20.0), anytime=True)
+    rng = np.random.default_rng(0)
+    ctx = {(2, 0, 1): rng.normal(3.0, 0.1, 16), (1, 0, 1): np.array([-1.0])}
+    iv = context_intervals(ctx, b.pooled_std, 0.975, n, np.full((n, n), 20.0))
+    pb = pair_bounds(b, iv, mean)
+    assert pb.lower[2 * n + 0, 1] == iv[(2, 0, 1)][1] and pb.upper[2 * n + 0, 1] == iv[(2, 0, 1)][2]
+    assert pb.executed[2 * n, 1] and pb.executed[1 * n, 1] and not pb.executed[0, 1]
+    # the context never executed, (0, 0, 1): the transition's interval widened to both contexts
+    assert pb.upper[0, 1] == iv[(2, 0, 1)][2] > 3.0 > b.upper[0, 1]
+    assert pb.lower[0, 1] == iv[(1, 0, 1)][1] < -1.0 < b.lower[0, 1]
+    assert iv[(1, 0, 1)][2] - iv[(1, 0, 1)][1] > iv[(2, 0, 1)][2] - iv[(2, 0, 1)][1]  # one execution: wider
+    assert (pb.lower[:, 2] == b.lower[np.arange(n * n) % n, 2]).all()  # untouched transitions
+    cert = certify_pairs(pb, b, tolerance=0.1)
+    assert cert.lower <= cert.incumbent_mean <= cert.upper and "history" in cert.extra
