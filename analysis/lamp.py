@@ -198,22 +198,39 @@ def plot_learning(results: Mapping):
 
 
 def plot_sweep(sweep: Mapping, ax=None):
-    """Fig. 10: box plot of scenarios to converge per learning rate (censored runs at the cap).
+    """Fig. 10: box plots of scenarios to converge per learning rate (censored runs at the cap).
 
     Under each rate: the mean fraction of 25 starts from which the greedy policy at convergence
-    ends in the goal posture.
+    ends in the goal posture. Where the sweep timed the goal-reaching criterion too, its boxes
+    stand beside the paper's criterion's (hatched), one pair per rate.
     """
     fig, ax = _new_ax(ax)
     per = sweep["per_alpha"]
     cap = sweep["max_scenarios"]
     data = [[cap if c is None else c for c in p["scenarios"]] for p in per]
-    ax.boxplot(data)
+    pos = np.arange(1, len(per) + 1, dtype=float)
+    goal = all("goal_reached" in p for p in per)
+    width = 0.35 if goal else 0.5
+    b1 = ax.boxplot(data, positions=pos - (0.2 if goal else 0.0), widths=width, patch_artist=True)
+    for box in b1["boxes"]:
+        box.set_facecolor("#cfe0f3")
+    handles = [b1["boxes"][0]]
+    names = ["Q table calm (the paper's criterion)"]
+    if goal:
+        g = [[cap if c is None else c for c in p["goal_reached"]] for p in per]
+        b2 = ax.boxplot(g, positions=pos + 0.2, widths=width, patch_artist=True)
+        for box in b2["boxes"]:
+            box.set_facecolor("#f6d7b8")
+            box.set_hatch("//")
+        handles.append(b2["boxes"][0])
+        names.append(f"goal from {sweep.get('goal_level', 0.8):.0%} of 25 starts")
+        ax.legend(handles, names, fontsize=9, loc="upper right")
     labels = [f"{p['alpha']:g}" for p in per]
     if all("goal_rate_mean" in p for p in per):
         labels = [f"{lab}\ngoal {p['goal_rate_mean']:.0%}" for lab, p in zip(labels, per, strict=True)]
-    ax.set_xticks(range(1, len(per) + 1), labels)
+    ax.set_xticks(pos, labels)
     ax.set_xlabel("learning rate alpha (goal: greedy policy at convergence ends at the goal)")
-    ax.set_ylabel("scenarios to converge")
+    ax.set_ylabel(f"scenarios (runs not done by {cap} at {cap})")
     ax.set_title(f"{sweep['behaviour']}: {sweep['seeds']} seeds per rate (cf. {TAG} Fig. 10)")
     return fig
 

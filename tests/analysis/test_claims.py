@@ -134,6 +134,48 @@ def test_slope_rules_pass_and_fail():
         assert not slopes.RULES[key].test(_slope_ev(forms, bad)).holds, key
 
 
+def _study(speed: dict, forms: dict, steps: int = 12) -> dict:
+    """A slopes study's replay part: each (form, terrain) replayed ``steps`` steps at ``speed`` mm/step."""
+    table = {
+        ft: {
+            rt: {"mm_per_step": v, "cumulative_mm": list(np.arange(steps + 1) * v)}
+            for (f2, rt), v in speed.items()
+            if f2 == ft
+        }
+        for ft in slopes.TERRAINS
+    }
+    return {"forms": {t: {"motion_form": list(f)} for t, f in forms.items()}, "table": table}
+
+
+def test_slope_rules_judged_on_the_replay_read_the_replayed_travel_and_resample_its_cycles():
+    forms = {"flat": (1, 2), "uphill": (3, 4, 5), "downhill": (5, 6)}
+    speed = {(a, b): (5.0 if a == b else 1.0) for a in slopes.TERRAINS for b in slopes.TERRAINS}
+    speed[("downhill", "uphill")] = -2.0
+    ev = slopes.replay_evidence(_study(speed, forms))
+    assert ev["basis"] == "replay" and ev["forms"]["uphill"] == (3, 4, 5)
+    assert ev["cycles"][("uphill", "uphill")].size == 4  # 12 steps: 4 whole cycles of 3
+    out = slopes.RULES["ascending"].test(ev)
+    assert out.holds and "PyBullet replay" in out.ours
+    still = {**speed, ("uphill", "uphill"): 0.2}  # the replayed ascending form stands still: never best
+    assert not slopes.RULES["ascending"].test(slopes.replay_evidence(_study(still, forms))).holds
+    b = slopes.replay_bootstrap(ev, np.random.default_rng(0))
+    assert b["speed"][("uphill", "uphill")] == pytest.approx(5.0)  # every cycle the same: resampling keeps it
+
+
+def test_flagged_steps_are_the_forms_steps_the_history_check_flags():
+    class H:
+        def flagged_transitions(self, measure):
+            return [(20, 9), (4, 14)]
+
+    class DB:
+        history = H()
+
+    assert slopes.flagged_steps(DB(), [(9, 14, 20), (4, 14, 20)]) == [(20, 9), (4, 14)]
+    assert slopes.flagged_steps(DB(), [(2, 24)]) == []
+    DB.history = None
+    assert slopes.flagged_steps(DB(), [(9, 14, 20)]) == []
+
+
 # ----- starfish rules
 
 

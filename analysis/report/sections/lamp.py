@@ -6,6 +6,11 @@ Rules:
   to converge of 0.25, 0.5, 0.75 and 1.0, at least 10 % below every other rate's median. Null
   model: the learning-rate labels shuffled among the runs (every rate equally fast); bootstrap:
   the seeds resampled.
+- ``fastest_goal_0.5`` (per behaviour, Fig. 10 read by a goal-reaching criterion, beside the
+  paper's): alpha 0.5 has the lowest median number of scenarios until the greedy policy ends at
+  the goal from 80 % of 25 starts (checked every 20 scenarios), at least 10 % below every other
+  rate's; the same null model and bootstrap. Under the paper's criterion (the Q table stops
+  changing) a small learning rate can "converge" before anything is learned; this one cannot.
 - ``goal`` (per behaviour, Figs. 4-5): run greedily in the scene from 25 starts, the learned
   behaviour ends in its goal posture (light on, for the light) from at least 80 % of them. Null
   model: policies reaching the goal as often as random actions did (binomial over the 25 starts).
@@ -37,6 +42,15 @@ def _t_fastest(ev: dict) -> Outcome:
     holds = TARGET in med and best == TARGET and all(med[TARGET] <= 0.9 * m for m in others)
     txt = f"fastest median at alpha {best:g}; " + ", ".join(f"{a:g}: {m:.0f}" for a, m in med.items())
     return Outcome(holds, txt + " scenarios")
+
+
+def _why_fastest_goal(ev: dict) -> str:
+    med = _medians(ev)
+    best = min(med, key=med.get)
+    return (
+        f"the goal criterion is met fastest at alpha {best:g} (median {med[best]:.0f} scenarios); alpha "
+        f"{TARGET:g} needs {med.get(TARGET, float('nan')):.0f}"
+    )
 
 
 def _t_goal(rate: float) -> Outcome:
@@ -90,6 +104,17 @@ def _rules(b: str) -> dict[str, Rule]:
             "learning-rate labels shuffled among the runs",
             why=_why_fastest,
         ),
+        "fastest_goal": Rule(
+            f"lamp.fastest_goal_0.5.{b}",
+            f"{LAMP.tag} 4, Fig. 10",
+            f"learning is fastest at a learning rate of 0.5, by a goal-reaching criterion ({b} behaviour)",
+            "alpha 0.5 fastest of 0.25, 0.5, 0.75, 1.0",
+            "holds if alpha 0.5 has the lowest median scenarios until the greedy policy ends at the goal from 80 % of "
+            "25 starts (checked every 20 scenarios), at least 10 % below every other rate's",
+            _t_fastest,
+            "learning-rate labels shuffled among the runs",
+            why=_why_fastest_goal,
+        ),
         "goal": Rule(
             f"lamp.goal.{b}",
             f"{LAMP.tag} 3-1, Figs. 4-5",
@@ -123,12 +148,14 @@ def _sweep_case(fastest: float) -> dict:
 for _b in BEHAVIOURS:
     _r = _rules(_b)
     RULES.add(_r["fastest"], section="lamp", holds=lambda: _sweep_case(0.5), fails=lambda: _sweep_case(0.75))
+    RULES.add(_r["fastest_goal"], section="lamp", holds=lambda: _sweep_case(0.5), fails=lambda: _sweep_case(0.75))
     RULES.add(_r["goal"], section="lamp", holds=lambda: 0.9, fails=lambda: 0.1)
     RULES.add(_r["rises"], section="lamp", holds=lambda: np.linspace(0.0, 2.0, 20), fails=lambda: np.ones(20))
 
 
-def _sweep_evidence(sweep: dict) -> dict:
-    return {"cap": sweep["max_scenarios"], "runs": {p["alpha"]: list(p["scenarios"]) for p in sweep["per_alpha"]}}
+def _sweep_evidence(sweep: dict, key: str = "scenarios") -> dict:
+    """The runs' scenarios to convergence (``key`` "scenarios") or to the goal criterion ("goal_reached")."""
+    return {"cap": sweep["max_scenarios"], "runs": {p["alpha"]: list(p[key]) for p in sweep["per_alpha"]}}
 
 
 def _shuffled(ev: dict, rng) -> dict:
@@ -143,6 +170,11 @@ def _resampled(ev: dict, rng) -> dict:
     n = len(next(iter(ev["runs"].values())))
     pick = rng.integers(0, n, size=n)
     return {"cap": ev["cap"], "runs": {a: [runs[j] for j in pick] for a, runs in ev["runs"].items()}}
+
+
+def _median_reached(reached: list, cap: int) -> str:
+    vals = [cap if r is None else r for r in reached]
+    return f"{np.median(vals):.0f} ({sum(r is None for r in reached)})"
 
 
 @SECTIONS.add("lamp", order=70)
@@ -168,6 +200,16 @@ def build(ctx: Context) -> Section:
                 ev,
                 null=[_shuffled(ev, rn) for _ in range(ctx.draws)],
                 bootstrap=[_resampled(ev, rb) for _ in range(ctx.draws)],
+            )
+        )
+        eg = _sweep_evidence(sweeps[b], "goal_reached")
+        rn, rb = rng_stream(ctx.seed, f"lamp:{b}:goal-null"), rng_stream(ctx.seed, f"lamp:{b}:goal-boot")
+        s.claims.append(
+            judge(
+                rules["fastest_goal"],
+                eg,
+                null=[_shuffled(eg, rn) for _ in range(ctx.draws)],
+                bootstrap=[_resampled(eg, rb) for _ in range(ctx.draws)],
             )
         )
         d = learned["behaviours"][b]
@@ -225,6 +267,7 @@ def build(ctx: Context) -> Section:
                     f"{p['q1']:.0f}-{p['q3']:.0f}",
                     str(p["censored"]),
                     f"{100 * p['goal_rate_mean']:.0f} %",
+                    _median_reached(p["goal_reached"], sweeps[b]["max_scenarios"]),
                 ]
             )
     s.tables.append(
@@ -238,6 +281,7 @@ def build(ctx: Context) -> Section:
                 "interquartile range",
                 "runs not converged",
                 "goal reached at convergence",
+                "scenarios to the goal criterion: median (not met)",
             ],
             rows,
         )
@@ -246,7 +290,10 @@ def build(ctx: Context) -> Section:
         "The lamp's two learned behaviours each have their own Q table (1000 states: shoulder, head and distance in "
         "10 bins each; actions servo up or down and light on or off; alpha 0.5, gamma 0.5, epsilon 0.1), learned "
         "off-line from the lamp's reward database of every (posture, action) outcome in the scene. The sweep is the "
-        "paper's experiment on the paper's robot; the convergence criterion is the one the off-line learners use."
+        "paper's experiment on the paper's robot; the convergence criterion is the one the off-line learners use. "
+        "Beside it, the same runs are timed by a goal-reaching criterion (the greedy policy ends at the goal from "
+        "80 % of 25 starts, checked every 20 scenarios; a run goes on after convergence until it is met or 1000 "
+        "scenarios): a calm Q table is not yet a good policy, and a small learning rate calms early."
     )
     s.data.update(
         {

@@ -12,8 +12,15 @@ each terrain (the greedy cycle of Q* at the paper's gamma; the same procedure fo
 Forms are chosen on the even repeats of each database and judged on the odd ones (no winner's
 curse). Null model "the slope changes nothing": the three databases' repeats pooled and dealt out
 to the terrains again at random, so forms differ only by noise (a permutation test). The
-PyBullet replays (whole cycles, at least 20 steps) are shown beside the rule as a check of the
-databases' predictions.
+PyBullet replays (whole cycles, at least 20 steps; 60 in the full report) are shown beside the
+rule as a check of the databases' predictions.
+
+**Where the table cannot be trusted, the replay judges.** A terrain's database whose history check
+flags a step of one of the learned forms (its travel depends on the posture before it, so the
+averaged table may mispredict the form) has the rules that read travel on it judged on the
+PyBullet replays instead: the forms learned on the full databases, each replayed on each terrain,
+the confidence from the replayed cycles resampled; the null control stays the databases' (how
+often the rule would pass if the slope changed nothing).
 """
 
 from __future__ import annotations
@@ -54,6 +61,10 @@ def _t_three(ev) -> Outcome:
     return Outcome(n == 3, f"{n} different forms: " + ", ".join(f"{t} {fmt(f)}" for t, f in ev["forms"].items()))
 
 
+def _basis(ev) -> str:
+    return " (PyBullet replay)" if ev.get("basis") == "replay" else ""
+
+
 def _own_best(terrain: str):
     def test(ev) -> Outcome:
         sp = ev["speed"]
@@ -65,7 +76,8 @@ def _own_best(terrain: str):
             advances and own > best_other + MARGIN * abs(best_other),
             f"{NAMES[terrain]} form {own:.2f} mm/step on {terrain}; others "
             + ", ".join(f"{NAMES[k]} {v:.2f}" for k, v in others.items())
-            + ("" if advances else f" (it does not advance: below {ADVANCE_MIN:g} mm/step)"),
+            + ("" if advances else f" (it does not advance: below {ADVANCE_MIN:g} mm/step)")
+            + _basis(ev),
         )
 
     return test
@@ -73,7 +85,7 @@ def _own_best(terrain: str):
 
 def _t_slips(ev) -> Outcome:
     v = ev["speed"][("downhill", "uphill")]
-    return Outcome(v < 0, f"descending form uphill: {v:+.2f} mm/step")
+    return Outcome(v < 0, f"descending form uphill: {v:+.2f} mm/step{_basis(ev)}")
 
 
 RULES = {
@@ -131,14 +143,15 @@ def _why_best(terrain: str):
     def why(ev) -> str:
         sp = ev["speed"]
         row = ", ".join(f"{NAMES[ft]} form {fmt(ev['forms'][ft])} {sp[(ft, terrain)]:+.2f}" for ft in TERRAINS)
-        return f"on the {terrain} database: {row} mm/step"
+        where = "replayed on the" if ev.get("basis") == "replay" else "on the"
+        return f"{where} {terrain} {'carpet' if ev.get('basis') == 'replay' else 'database'}: {row} mm/step"
 
     return why
 
 
 def _why_slips(ev) -> str:
     v = ev["speed"][("downhill", "uphill")]
-    return f"the descending form {fmt(ev['forms']['downhill'])} advances uphill by {v:+.2f} mm/step"
+    return f"the descending form {fmt(ev['forms']['downhill'])} advances uphill by {v:+.2f} mm/step{_basis(ev)}"
 
 
 for _k, _w in {"three_forms": _why_three, "ascending": _why_best("uphill"), "descending": _why_best("downhill"),
@@ -166,6 +179,50 @@ CASES = {
 for _k, (_holds, _fails) in CASES.items():
     REGISTRY.add(RULES[_k], section="slopes", holds=_holds, fails=_fails)
 
+READS = {"ascending": "uphill", "descending": "downhill", "slips": "uphill"}  # the terrain whose travel a rule reads
+
+
+def flagged_steps(db, forms) -> list[tuple[int, int]]:
+    """The steps of ``forms`` that ``db``'s history check flags (dx), in order; [] if it has none."""
+    hist = db.history
+    if hist is None:
+        return []
+    flagged = set(hist.flagged_transitions("dx"))
+    out = []
+    for f in forms:
+        f = list(f)
+        for e in zip(f, f[1:] + f[:1], strict=True):
+            if e in flagged and e not in out:
+                out.append(e)
+    return out
+
+
+def replay_evidence(st: dict) -> dict:
+    """The slope rules' evidence from the PyBullet replays: forms learned on the full databases."""
+    forms = {t: tuple(st["forms"][t]["motion_form"]) for t in TERRAINS}
+    speed = {(ft, rt): float(st["table"][ft][rt]["mm_per_step"]) for ft in TERRAINS for rt in TERRAINS}
+    return {"forms": forms, "speed": speed, "basis": "replay", "cycles": _cycles(st, forms)}
+
+
+def _cycles(st: dict, forms: dict) -> dict:
+    """(form terrain, replay terrain) -> travel of each whole replayed cycle, mm per step."""
+    out = {}
+    for ft in TERRAINS:
+        n = len(forms[ft])
+        for rt in TERRAINS:
+            cum = np.asarray(st["table"][ft][rt]["cumulative_mm"], dtype=np.float64)
+            k = (cum.size - 1) // n
+            out[(ft, rt)] = np.diff(cum[: k * n + 1 : n]) / n
+    return out
+
+
+def replay_bootstrap(ev: dict, rng) -> dict:
+    """The replay evidence with each replay's whole cycles resampled."""
+    speed = {}
+    for key, c in ev["cycles"].items():
+        speed[key] = float(c[rng.integers(0, c.size, c.size)].mean()) if c.size else ev["speed"][key]
+    return {**ev, "speed": speed}
+
 
 @SECTIONS.add("slopes", order=30)
 def build(ctx: Context) -> Section:
@@ -188,7 +245,22 @@ def build(ctx: Context) -> Section:
 
     s.claims = ctx.judge_all(RULES.values(), ours, depends=list(TERRAINS), null=nulls, bootstrap=boots)
 
-    st = slopes_study(ctx.paths["flat"].parent, runs=2 if ctx.quick else 3, seed=ctx.seed)
+    st = slopes_study(
+        ctx.paths["flat"].parent, runs=2 if ctx.quick else 3, seed=ctx.seed, replay_steps=20 if ctx.quick else 60
+    )
+    forms = [st["forms"][t]["motion_form"] for t in TERRAINS] + [ours["forms"][t] for t in TERRAINS]
+    flags = {t: flagged_steps(ctx.dbs[t], forms) for t in TERRAINS}
+    on_replay = {k: t for k, t in READS.items() if flags[t]}
+    if on_replay:
+        from qlab.analysis.report.claims import judge
+
+        ev_r = replay_evidence(st)
+        rb = rng_stream(ctx.seed, "slopes:replay-boot")
+        boot_r = [replay_bootstrap(ev_r, rb) for _ in range(ctx.draws)]
+        null_r = nulls(ctx.draws)
+        keys = list(RULES)
+        for k in on_replay:
+            s.claims[keys.index(k)] = judge(RULES[k], ev_r, null=null_r, bootstrap=boot_r)
     fig, axes = new_figure(12, 3.8, ncols=3)
     plot_slopes(st, axes)
     s.figures.append(
@@ -238,7 +310,21 @@ def build(ctx: Context) -> Section:
         "The rules judge the databases over whole cycles; the replays execute each learned form again in PyBullet "
         f"and differ from the database's prediction for the same sequence by up to {100 * max(devs):.0f} %."
     )
+    notes = []
+    for t in TERRAINS:
+        if flags[t]:
+            steps = ", ".join(f"{a} -> {b}" for a, b in flags[t])
+            judged = [RULES[k].claim for k, rt in on_replay.items() if rt == t]
+            notes.append(
+                f"On the {t} database the history check flags {len(flags[t])} step(s) of the learned forms ({steps}): "
+                + ("the rules reading its travel (" + "; ".join(judged) + ") are judged on the replays." if judged
+                   else "no rule reads its travel.")
+            )  # fmt: skip
+    if notes:
+        s.text += " " + " ".join(notes)
     s.data = {
+        "judged_on_replay": {k: t for k, t in on_replay.items()},
+        "history_flagged_steps": {t: [list(e) for e in v] for t, v in flags.items()},
         "forms": {t: list(f) for t, f in ours["forms"].items()},
         "database_mm_per_step": {f"{a}->{b}": v for (a, b), v in ours["speed"].items()},
         "replay": st,

@@ -48,6 +48,8 @@ __all__ = [
 
 GOAL_STARTS = tuple((i, j) for i in range(0, 10, 2) for j in range(0, 10, 2))  # 25 starts over the posture grid
 THRESHOLD = 1e-3  # reward units per Q entry between scenarios (qlab's; docs/lamp.md shows the curves)
+GOAL_LEVEL = 0.8  # the goal-reaching criterion: the greedy policy ends at the goal from this fraction of GOAL_STARTS
+GOAL_EVERY = 20  # ... checked every this many learning scenarios
 DEFAULTS = {k: float(LAMP_PARAMS[k]) for k in ("alpha", "gamma", "epsilon")}
 
 
@@ -101,6 +103,11 @@ class LearningResult:
         at_goal: (n,) the scenario ended in the behaviour's goal posture.
         converged: scenario of convergence (1-based), None if not within the run.
         threshold: perturbation threshold; window: points in a row.
+        goal_reached: the goal-reaching criterion's scenario (the first check, every ``goal_every``
+            scenarios, at which the greedy policy ends at the goal from ``GOAL_LEVEL`` of the 25
+            starts), None if not reached or not checked.
+        q_converged: the Q table at convergence where the run went on after it (to meet the
+            goal-reaching criterion), else None (``q`` is it).
         wall_s: wall time of the run (s).
         cpu_s: CPU time of the process during the run (s; the fair figure on a shared machine).
     """
@@ -121,6 +128,8 @@ class LearningResult:
     window: int
     wall_s: float
     cpu_s: float = float("nan")
+    goal_reached: int | None = None
+    q_converged: np.ndarray | None = None
 
     @property
     def scenarios(self) -> int:
@@ -143,6 +152,7 @@ class LearningResult:
             "seed": self.seed,
             "scenarios": self.scenarios,
             "converged": self.converged,
+            "goal_reached": self.goal_reached,
             "threshold": self.threshold,
             "window": self.window,
             "wall_s": self.wall_s,
@@ -168,6 +178,8 @@ def learn(
     window: int = CONVERGENCE_WINDOW,
     stop_when_converged: bool = False,
     progress: bool = False,
+    goal_judge=None,
+    goal_every: int = GOAL_EVERY,
 ) -> LearningResult:
     """Learn ``behaviour`` by Q-learning over repeated learning scenarios on ``backend``.
 
@@ -182,8 +194,13 @@ def learn(
             noise stream).
         threshold: perturbation threshold (reward units per Q entry).
         window: scenarios in a row under the threshold that mean convergence.
-        stop_when_converged: end the run at convergence, as the paper "finished learning".
+        stop_when_converged: end the run at convergence, as the paper "finished learning" (with
+            ``goal_judge``, once the goal-reaching criterion is met too).
         progress: progress bar on stderr.
+        goal_judge: a backend on which to check the goal-reaching criterion every ``goal_every``
+            scenarios (:func:`goal_rate` of the greedy policy from the 25 starts >= ``GOAL_LEVEL``);
+            None: not checked.
+        goal_every: scenarios between checks.
     """
     from tqdm import tqdm
 
@@ -201,7 +218,9 @@ def learn(
     goal = goal_posture(behaviour)[:2]
     acc, rew, at_goal = [], [], []
     pert = []
-    conv = None
+    conv = goal_at = q_conv = None
+    if goal_judge is not None and (isinstance(goal_every, bool) or not isinstance(goal_every, int) or goal_every < 1):
+        raise QlabError(f"goal_every must be an integer >= 1, got {goal_every!r}")
     t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(
         total=scenarios,
@@ -231,12 +250,18 @@ def learn(
             at_goal.append((obs.shoulder_bin, obs.head_bin) == goal and (behaviour != "light" or obs.light))
             pert.append(float("nan") if i == 0 else abs(acc[-1] - acc[-2]) / (N_STATES * N_ACTIONS))
             bar.update()
-            if stop_when_converged and i >= window:
+            if goal_judge is not None and goal_at is None and (i + 1) % goal_every == 0:
+                rate = goal_rate(goal_judge, behaviour, agent.q, GOAL_STARTS, seed=seed + i)
+                if rate >= GOAL_LEVEL:
+                    goal_at = i + 1
+            if stop_when_converged and conv is None and i >= window:
                 # the criterion on the last window + 1 points holds exactly when the full run's first holds here
                 tail = np.asarray(pert[-(window + 1) :])
                 if converged_at(tail, threshold, window) is not None:
                     conv = i + 1
-                    break
+                    q_conv = agent.q.copy()
+            if stop_when_converged and conv is not None and (goal_judge is None or goal_at is not None):
+                break
     finally:
         bar.close()  # also on an interrupt
     pert_arr = perturbation(np.asarray(acc))
@@ -259,6 +284,8 @@ def learn(
         window=int(window),
         wall_s=time.perf_counter() - t0,
         cpu_s=time.process_time() - c0,
+        goal_reached=goal_at,
+        q_converged=None if q_conv is None or conv == len(acc) else q_conv,
     )
 
 
@@ -324,6 +351,7 @@ def sweep(
     threshold: float = THRESHOLD,
     seed: int = 0,
     progress: bool = False,
+    goal: bool = True,
 ) -> dict:
     """Fig. 10 of [Lamp robot]: scenarios to converge per learning rate, many seeds, on the database.
 
@@ -331,7 +359,10 @@ def sweep(
     ``max_scenarios`` in the statistics and reported). Each run stops at convergence, as the
     paper's did; its greedy policy is then judged on the database from 25 starts over the
     posture grid (``goal_rate``: the fraction ending in the goal posture), since a calm Q table
-    is not yet a good policy.
+    is not yet a good policy. With ``goal`` each run also checks the goal-reaching criterion
+    every 20 scenarios (the greedy policy ends at the goal from 80 % of the 25 starts) and goes on
+    after convergence until it is met (or ``max_scenarios``): ``goal_reached`` per seed, the
+    criterion that a small learning rate's early "convergence" cannot meet.
 
     Returns:
         JSON-able dict: per learning rate the scenarios of every seed, median, quartiles, min,
@@ -351,7 +382,7 @@ def sweep(
     per = []
     bar = tqdm(total=len(alphas) * seeds, desc="lamp sweep", unit="run", disable=not progress)
     for a in alphas:
-        conv, goals = [], []
+        conv, goals, reached = [], [], []
         for k in range(seeds):
             run_seed = int(children[k].generate_state(1)[0])
             backend = DatabaseBackend(db, noise_rng=make_rng(run_seed + 1))
@@ -363,10 +394,13 @@ def sweep(
                 seed=run_seed,
                 threshold=threshold,
                 stop_when_converged=True,
+                goal_judge=DatabaseBackend(db, noise_rng=make_rng(run_seed + 3)) if goal else None,
             )
             conv.append(res.converged)
+            reached.append(res.goal_reached)
             judge = DatabaseBackend(db, noise_rng=make_rng(run_seed + 2))
-            goals.append(goal_rate(judge, behaviour, res.q, GOAL_STARTS, seed=run_seed))
+            q_conv = res.q if res.q_converged is None else res.q_converged  # the policy at convergence
+            goals.append(goal_rate(judge, behaviour, q_conv, GOAL_STARTS, seed=run_seed))
             bar.update()
         vals = np.asarray([max_scenarios if c is None else c for c in conv], dtype=np.float64)
         q1, med, q3 = np.percentile(vals, [25, 50, 75])
@@ -382,6 +416,7 @@ def sweep(
                 "censored": int(sum(c is None for c in conv)),
                 "goal_rate": goals,
                 "goal_rate_mean": float(np.mean(goals)),
+                **({"goal_reached": reached} if goal else {}),
             }
         )
     bar.close()
@@ -392,6 +427,8 @@ def sweep(
         "max_scenarios": max_scenarios,
         "threshold": threshold,
         "window": CONVERGENCE_WINDOW,
+        "goal_level": GOAL_LEVEL if goal else None,
+        "goal_every": GOAL_EVERY if goal else None,
         "gamma": DEFAULTS["gamma"],
         "epsilon": DEFAULTS["epsilon"],
         "per_alpha": per,
