@@ -62,8 +62,8 @@ from qlab.formats import h5io
 from qlab.units import REWARD_MEASURE, UNITS
 
 FORMAT = "qlab-reward-db"
-FORMAT_VERSION = 2
-SUPPORTED_FORMAT_VERSIONS = (1, 2)  # versions read() accepts
+FORMAT_VERSION = 3  # 3: may hold history-aware rewards (root attr second_order), checked on read
+SUPPORTED_FORMAT_VERSIONS = (1, 2, 3)  # versions read() accepts
 LABEL = "qlab reward database"  # what messages call a file of this format
 ROBOT_FILES = "robot_files"  # group of the robot's description files (format version 2)
 ROBOT_DESCRIPTION = "robot.toml"  # the file of robot_files that names the others
@@ -753,9 +753,16 @@ def read(path: str | os.PathLike, *, verify: bool = True) -> RewardDatabase:
                     f"{path}: labelled format version {version} but holds version-2 contents (stored robot files "
                     "or terrain); refused: a file is read by the rules of what it holds"
                 )
+            if version < 3 and "second_order" in f.attrs:
+                raise QlabError(
+                    f"{path}: labelled format version {version} but holds version-3 contents (history-aware rewards); "
+                    "refused: a file is read by the rules of what it holds"
+                )
             if version >= 2 or h5io.DIGEST_ATTR in f.attrs:  # a v2 file relabelled v1 keeps its digest
                 h5io.check_digest(f, path, LABEL)
             db = _read_open(f, path)
+            if version >= 3:
+                _check_records(db, path)
     except QlabError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
@@ -771,6 +778,17 @@ def read(path: str | os.PathLike, *, verify: bool = True) -> RewardDatabase:
             more = f" (and {len(problems) - 1} more; see qlab verify)" if len(problems) > 1 else ""
             raise QlabError(f"{path}: not sound: {problems[0]}{more}")
     return db
+
+
+def _check_records(db: RewardDatabase, path: Path) -> None:
+    """Version 3: the history check and the history-aware rewards are part of the schema, read on open."""
+    for name, prop in (("history_check", "history"), ("second_order", "second_order")):
+        try:
+            rec = getattr(db, prop)
+        except QlabError as exc:
+            raise QlabError(f"{path}: root attr {name!r}: {_strip_path(str(exc), path)}") from None
+        if name == "second_order" and rec is not None and rec.triples.size and int(rec.triples.max()) >= db.n_states:
+            raise QlabError(f"{path}: root attr 'second_order' names a posture beyond the {db.n_states} postures")
 
 
 def _read_open(f: h5py.File, path: Path) -> RewardDatabase:

@@ -142,3 +142,38 @@ def test_history_measurement_resumes_from_its_checkpoint(tmp_path, six_repeat_db
     i = [tuple(t) for t in rec.triples.tolist()].index((4, 0, 4))
     assert rec.mean["dx"][i] > 50
     assert not _Progress(path, key).path.exists()
+
+
+def test_history_aware_rewards_are_format_version_3_and_checked_on_read(tmp_path, six_repeat_db):
+    """A file with triples is version 3; relabelled 2 it is refused, and a malformed record is refused on read."""
+    import json
+    import shutil
+
+    import h5py
+    from qlab.formats import h5io
+
+    path = tmp_path / six_repeat_db.name
+    shutil.copy(six_repeat_db, path)
+    measure_second_order(path, cycles=[(0, 4)], sessions=1, rounds=1, workers=1)
+    assert reward_db.read(path).attrs["format_version"] == 3
+
+    def edited(name, edit):
+        p = tmp_path / name
+        shutil.copy(path, p)
+        with h5py.File(p, "r+") as f:
+            edit(f)
+            h5io.write_digest(f)  # a consistent file, not a damaged one
+        return p
+
+    old = edited("v2.h5", lambda f: f.attrs.__setitem__("format_version", np.int64(2)))
+    with pytest.raises(QlabError, match="version-3 contents") as exc:
+        reward_db.read(old)
+    assert "\n" not in str(exc.value)
+
+    def bad_record(f):
+        d = json.loads(f.attrs["second_order"])
+        d["triples"] = [[0, 4, 99]]
+        f.attrs["second_order"] = json.dumps(d)
+
+    with pytest.raises(QlabError, match="second_order"):
+        reward_db.read(edited("bad.h5", bad_record))
