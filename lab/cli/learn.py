@@ -209,10 +209,13 @@ def run(args) -> int:
     mdp, cfg = res.mdp, res.config
     if args.out:
         _write(args, db, res)
+    aware = _history_aware(db, args.reward, res) if mdp.posture_of is None else None
     if args.json:
         from qlab.offline.compiled import backend
 
         out = {"database": Path(args.db).name, "terrain": db.terrain, **res.summary(curves=True), "kernels": backend()}
+        if aware is not None:
+            out["history_aware"] = aware
         if args.out:
             out["out"] = str(args.out)
         print(json.dumps(out))
@@ -256,6 +259,13 @@ def run(args) -> int:
         f"optimum    motion form {format_form(res.optimum.states)}  {res.optimum.mean:.3f} {unit}/step "
         "(maximum mean cycle, Karp)"
     )
+    if aware is not None:
+        print(
+            f"history    with the database's {aware['triples']} measured (previous, current, next) triples: optimum "
+            f"{aware['optimum']} {aware['optimum_per_step']:.3f} {unit}/step ({aware['optimum_steps_from_triples']} of "
+            f"{len(aware['optimum'].split('-'))} steps from triples); the learned form "
+            f"{aware['learned_per_step']:.3f} {unit}/step ({aware['learned_steps_from_triples']} from triples)"
+        )
     n_conv = sum(c is not None for c in res.converged_steps)
     cs = f"{n_conv}/{res.n_runs} runs" + ("" if res.converged_step is None else f", all by step {res.converged_step}")
     late = int(res.changed_after_convergence.sum())
@@ -270,6 +280,32 @@ def run(args) -> int:
     if args.out:
         print(f"wrote      {args.out}")
     return 0
+
+
+def _history_aware(db, reward: str, res) -> dict | None:
+    """The optimum and the learned form valued with the database's measured triples, or None if it has none."""
+    import numpy as np
+    from qlab.measure.second_order import history_aware_optimum
+    from qlab.offline.evaluation import format_form
+    from qlab.units import REWARD_MEASURE
+
+    so = db.second_order
+    measure = REWARD_MEASURE.get(reward)
+    if so is None or measure not in ("dx", "dy", "dyaw"):
+        return None
+    form, per_step, _ = history_aware_optimum(db, measure)
+    table = np.asarray(db.mean[measure], dtype=np.float64)
+    _, used_opt = so.cycle_mean(form, table, measure)
+    learned, used = so.cycle_mean(res.consensus_form, table, measure)
+    return {
+        "triples": len(so.lookup),
+        "optimum": format_form(form),
+        "optimum_per_step": per_step,
+        "optimum_steps_from_triples": used_opt,
+        "learned_form": format_form(res.consensus_form),
+        "learned_per_step": learned,
+        "learned_steps_from_triples": used,
+    }
 
 
 def _write(args, db, res) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from qlab.errors import QlabError
@@ -80,6 +82,9 @@ def test_measured_triples_are_stored_and_replay_says_it_uses_them(tmp_path, six_
     rep = run_cli("replay", path, "--cycle", "0,4", "--transitions", "6")
     assert rep.returncode == 0, rep.stderr
     assert "predicted steps from history-aware rewards" in rep.stdout
+    learn = run_cli("learn", path, "--steps", "2000", "--runs", "1", "--json")
+    aware = json.loads(learn.stdout)["history_aware"]
+    assert aware["triples"] == 2 and aware["optimum_steps_from_triples"] <= len(aware["optimum"].split("-"))
     db_path_cycles = candidate_cycles(db)  # its history check exists: the candidates can be asked for
     assert isinstance(db_path_cycles, list)
 

@@ -271,7 +271,31 @@ def build(ctx: Context) -> list[Section]:
         f"caterpillar's makes {cat_mm:.2f} mm/step, a ratio of {ours['x_mm'] / cat_mm:.2f}. The replay table below "
         "learns with the paper's parameters and executes the learned forms in PyBullet."
     )
+    so = db.second_order
+    aware = None
+    if so is not None:
+        from qlab.measure.second_order import history_aware_optimum
+
+        form, per_step, _ = history_aware_optimum(db, "dx")
+        table = np.asarray(db.mean["dx"], dtype=np.float64)
+        used_opt = so.cycle_mean(form, table, "dx")[1]
+        x_aware, used_x = so.cycle_mean(ours["x_form"], table, "dx")
+        aware = {
+            "triples": len(so.lookup),
+            "optimum": list(form),
+            "optimum_mm_per_step": per_step,
+            "x_form_mm_per_step": x_aware,
+            "x_form_steps_from_triples": used_x,
+        }
+        a.text += (
+            f" The database holds {len(so.lookup)} measured history-aware rewards (each step in the context of the "
+            f"posture before it): with them the best +x cycle is {fmt(form)} at {per_step:.2f} mm/step ({used_opt} of "
+            f"its {len(form)} steps from them); the +x form above takes {used_x} of its {len(ours['x_form'])} steps "
+            f"from them ({x_aware:.2f} mm/step), and the replay table's database column uses them wherever a step "
+            "has one."
+        )
     a.data = {k: (list(v) if isinstance(v, tuple) else v) for k, v in ours.items() if not k.startswith("w")}
+    a.data["history_aware"] = aware
     a.data["replay"] = {k: v for k, v in st.items() if k != "cases"} | {"cases": st["cases"]}
 
     b = Section("weighting", f"Planar motion by reward manipulation ({HARA.tag} 5.2, Fig. 16)")
