@@ -46,6 +46,9 @@ __all__ = [
     "null_draws",
     "bootstrap_draws",
     "claims",
+    "TAU_GRID",
+    "tau_preset",
+    "tau_sensitivity",
 ]
 
 TAG = PARK.tag
@@ -55,6 +58,28 @@ PRESET_COMMAND = (
     "--out databases/presets/biped-balance.h5"
 )
 PRESET_SHA256 = "f57ff13f8dd86bee4d74d1a7d072735853fbb2640c52910f4fff788e772c4c3a"  # content of the shipped preset
+# The Boltzmann temperature, which [Park 2004] does not give: a grid declared before its runs were
+# made (a factor of about 3 either side of the default, 10 reward units), each point 10 paired seeds
+# (seeds 0..9); the verdict is the one at the declared default, the grid a sensitivity table beside it.
+TAU_DEFAULT = 10.0
+TAU_GRID = (3.0, 10.0, 30.0)
+TAU_SEEDS = 10
+
+
+def tau_preset(tau: float) -> Path:
+    """The shipped results of the sensitivity run at ``tau`` (the default's are :data:`PRESET_PATH`)."""
+    return presets_dir() / f"biped-balance-tau{tau:g}.h5"
+
+
+def tau_command(tau: float) -> str:
+    """The command that rebuilds :func:`tau_preset`."""
+    return (
+        f"qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs {TAU_SEEDS} --tau {tau:g} "
+        f"--workers 2 --out databases/presets/biped-balance-tau{tau:g}.h5"
+    )
+
+
+TAU_SHA256: dict[float, str] = {}  # content fingerprints of the shipped sensitivity presets
 LEARNER_NAMES = {"q": "Q-learning", "two-mode": "two-mode Q-learning"}
 COLORS = {"q": "#4c72b0", "two-mode": "#c44e52"}
 
@@ -426,3 +451,42 @@ def claims(runs: Sequence[Mapping], *, null: int = 200, bootstrap: int = 200, se
         ev = _evidence(runs, key)
         out.append(judge(rule, ev, null=null_draws(ev, null, seed), bootstrap=bootstrap_draws(ev, bootstrap, seed)))
     return out
+
+
+def tau_sensitivity(runs_default: Sequence[Mapping], *, null: int = 200, bootstrap: int = 200, seed: int = 0) -> list:
+    """One row per tau of :data:`TAU_GRID`: each rule judged on that tau's paired seeds.
+
+    The default's row uses the first :data:`TAU_SEEDS` seeds of ``runs_default`` (the same seeds
+    as the other rows); a tau whose preset is not shipped gets a row saying so.
+
+    Returns:
+        [{"tau", "seeds", "command", "claims": {rule key: {"verdict", "estimate", "ci95", "n"}}} or
+        {"tau", "missing": command}].
+    """
+    from qlab.analysis.report.claims import judge
+
+    rows = []
+    for tau in TAU_GRID:
+        if tau == TAU_DEFAULT:
+            keep = set(range(TAU_SEEDS))
+            runs = [r for r in runs_default if int(r["seed"]) in keep]
+            command = PRESET_COMMAND
+        else:
+            path = tau_preset(tau)
+            if not path.exists():
+                rows.append({"tau": tau, "missing": tau_command(tau)})
+                continue
+            res = load_results(path, expect_sha256=TAU_SHA256.get(tau, ""))
+            runs, command = res["runs"], res["command"]
+        row = {"tau": tau, "seeds": len({int(r["seed"]) for r in runs}), "command": command, "claims": {}}
+        for key, rule in RULES.items():
+            ev = _evidence(runs, key)
+            c = judge(rule, ev, null=null_draws(ev, null, seed), bootstrap=bootstrap_draws(ev, bootstrap, seed))
+            row["claims"][rule.key] = {
+                "verdict": c.verdict,
+                "estimate": c.value,
+                "ci95": None if c.ci95 is None else [float(v) for v in c.ci95],
+                "n": c.n,
+            }
+        rows.append(row)
+    return rows

@@ -74,11 +74,46 @@ def build(ctx: Context) -> Section:
                 "the soles from above with the pads' forces, the support polygon and the ZMP.",
             )
         )
+    sens = B.tau_sensitivity(runs, null=ctx.draws, bootstrap=ctx.draws, seed=ctx.seed)
+    trows = []
+    for row in sens:
+        if "missing" in row:
+            trows.append([f"{row['tau']:g}", "-", "not shipped; build with: " + row["missing"], "", "", ""])
+            continue
+        cells = []
+        for key in ("biped.two_mode_more_successes", "biped.two_mode_more_longer_than_100"):
+            c = row["claims"][key]
+            lo, hi = c["ci95"] if c["ci95"] else (float("nan"), float("nan"))
+            cells += [f"{c['estimate']:+.1f} [{lo:+.1f}, {hi:+.1f}]", c["verdict"]]
+        default = " (declared default)" if row["tau"] == B.TAU_DEFAULT else ""
+        trows.append([f"{row['tau']:g}{default}", str(row["seeds"]), *cells])
+    s.tables.append(
+        (
+            f"Sensitivity to the Boltzmann temperature tau, which {PARK.tag} does not give: the grid "
+            f"{', '.join(f'{t:g}' for t in B.TAU_GRID)} was declared before its runs, {B.TAU_SEEDS} paired seeds each "
+            "(seeds 0-9; the default's row uses the same seeds of the preset). The verdicts above are those at the "
+            "declared default on all its seeds; this table is what a different reading of tau would have said.",
+            [
+                "tau",
+                "seeds",
+                "successes: two-mode - Q, 95 % interval",
+                "verdict",
+                "longer than 100 ticks: two-mode - Q, 95 % interval",
+                "verdict",
+            ],
+            trows,
+        )
+    )
     s.text = (
         "The HSR-IV-like lower body (12 servos; the legs move in parallel and the hip roll mirrors the ankle roll, so "
         "the ankle roll is the one actuator) is pushed in its frontal plane by a force that decreases gradually; the "
         "ZMP comes from four force pads per sole as the paper's eq. (6). States, actions and rewards are the paper's "
         "section 3.2 (297 states, 3 actions). Results from the shipped preset run, rebuilt by: " + res["command"]
     )
-    s.data = {"table": B.success_table(runs), "command": res["command"], "content_sha256": res["content_sha256"]}
+    s.data = {
+        "table": B.success_table(runs),
+        "command": res["command"],
+        "content_sha256": res["content_sha256"],
+        "tau_sensitivity": sens,
+    }
     return s
