@@ -552,10 +552,13 @@ def _camera(world: World, coms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     distance = 0.55 + 1.3 * extent  # m: the robot (~0.25 m) and its whole path stay in view
     g = np.asarray(world.terrain.gravity(1.0))
     up = -g / np.linalg.norm(g)
-    yaw, pitch = math.radians(-90.0 + 20.0), math.radians(35.0)  # camera at -y (right side), looking down
+    a = math.radians(world.terrain.slope_deg)
+    if a:  # a slope: from the side and nearly level, so the ground runs across the frame at the slope's angle
+        yaw, pitch = math.radians(-90.0), math.radians(9.0)
+    else:
+        yaw, pitch = math.radians(-90.0 + 20.0), math.radians(35.0)  # camera at -y (right side), looking down
     eye_dir = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
     # express the camera offset in the terrain's frame (tilted like gravity) so a slope looks tilted
-    a = math.radians(world.terrain.slope_deg)
     rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
     return target + distance * (rot @ eye_dir), target, up, distance
 
