@@ -23,6 +23,8 @@ PARAMETERS = {
     "carpet.pile_stiffness": ("surface", "pile_stiffness", "N/m"),
     "carpet.pile_damping": ("surface", "pile_damping", "N*s/m"),
     "carpet.lateral_friction": ("surface", "lateral_friction", "1"),
+    "carpet.contact_stiffness": ("surface", "contact_stiffness", "N/m"),
+    "carpet.contact_damping": ("surface", "contact_damping", "N*s/m"),
 }
 
 

@@ -29,6 +29,7 @@ VERB_MODULES = [
     "lamp",
     "calibrate",
     "balance",
+    "study",
 ]
 
 

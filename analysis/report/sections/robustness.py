@@ -1,0 +1,120 @@
+"""Which findings are robust: every claim over the box of plausible robots (qlab's study).
+
+The study takes hours of simulation, so the report reads its shipped results (one file per robot
+under ``databases/presets``, with their fingerprints and the commands that rebuild them) and
+draws the map: per claim the fraction of plausible robots on which its rule holds, its 95 %
+interval, the repeat-noise flip rate of the shipped robot and the parameters that decide it; and
+per deciding parameter a figure of the holding fraction along its range. It judges no claim of
+the papers itself (its rows are the other sections' rules, over many robots).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.packaged import presets_dir
+
+STUDIES = ("caterpillar", "starfish")
+
+
+def preset(robot: str):
+    """The shipped study result of ``robot`` (may not exist)."""
+    return presets_dir() / f"robustness-{robot}.json"
+
+
+def command(robot: str, res: dict) -> str:
+    """The command that rebuilds a shipped study result."""
+    n, k = len(res["points"]), len(res.get("noise", []))
+    return (
+        f"qlab study robustness --robot {robot} --points {n} --noise {k} --seed {res['seed']} --workers 2 "
+        "--out databases/presets"
+    )
+
+
+def _plot(res: dict, summary: dict, rows: list[dict]):
+    """Holding fraction along each deciding parameter's range (quartiles of the sampled values)."""
+    from qlab.analysis.style import new_figure
+
+    pairs = [(r["key"], d["parameter"]) for r in rows for d in r["deciding"][:1]]
+    pairs = [(k, p) for k, p in pairs if p in res["points"][0]["values"]][:6]  # the continuous ones
+    if not pairs:
+        return None
+    ncols = min(3, len(pairs))
+    nrows = -(-len(pairs) // ncols)
+    fig, axes = new_figure(4.2 * ncols, 3.2 * nrows, ncols=ncols, nrows=nrows)
+    axes = np.atleast_1d(axes).ravel()
+    for ax, (key, param) in zip(axes, pairs, strict=False):
+        x = np.array([p["values"][param] for p in res["points"]], dtype=float)
+        y = np.array([p["claims"][key]["holds"] for p in res["points"]], dtype=float)
+        edges = np.quantile(x, [0, 0.25, 0.5, 0.75, 1.0])
+        mids, frac = [], []
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            sel = (x >= a) & (x <= b)
+            if sel.any():
+                mids.append(float(np.median(x[sel])))
+                frac.append(float(y[sel].mean()))
+        ax.plot(mids, frac, "o-", color="#4c72b0")
+        jitter = np.random.default_rng(0).uniform(-0.04, 0.04, y.size)
+        ax.plot(x, y + jitter, ".", color="0.6", ms=4)
+        ax.set_ylim(-0.1, 1.1)
+        ax.set_xlabel(param, fontsize=9)
+        ax.set_ylabel("fraction holding", fontsize=9)
+        ax.set_title(key, fontsize=9)
+    for ax in axes[len(pairs) :]:
+        ax.set_visible(False)
+    return fig
+
+
+@SECTIONS.add("robustness", order=90)
+def build(ctx: Context) -> Section:
+    """The claim-robustness map from the shipped study results."""
+    from qlab.studies.robustness import summarize
+
+    s = Section("robustness", "Which findings are robust: every claim over the box of plausible robots (qlab's study)")
+    table, data = [], {}
+    for robot in STUDIES:
+        path = preset(robot)
+        if not path.exists():
+            continue
+        res = json.loads(path.read_text())
+        summary = summarize(res, seed=0)
+        data[robot] = {"command": command(robot, res), "map": summary}
+        for r in summary["claims"]:
+            lo, hi = r["ci95"]
+            flip = "-" if r["noise_flip_rate"] is None else f"{r['noise_flip_rate']:.0%} of {r['noise_runs']}"
+            dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in r["deciding"][:3]) or "none found"
+            table.append(
+                [r["key"], robot, f"{r['holding']} of {r['points']}", f"{100 * lo:.0f}-{100 * hi:.0f} %", flip, dec]
+            )
+        fig = _plot(res, summary, summary["claims"])
+        if fig is not None:
+            s.figures.append(
+                (
+                    ctx.figure(f"robustness_{robot}.png", fig),
+                    f"{robot}: for the claims a parameter decides, the fraction of points holding in each quarter "
+                    "of the parameter's sampled values (line) and every point (grey, 1 holds, 0 does not).",
+                )
+            )
+    if not table:
+        s.text = "No study results are shipped with this installation; run qlab study robustness (docs/robustness.md)."
+        return s
+    s.tables.append(
+        (
+            "Claim-robustness map: per claim, the points of the box where its rule holds, the 95 % Wilson interval, "
+            "how often the shipped robot's verdict flips on repeat noise alone, and the parameters that decide it "
+            "(holding fraction in the upper half of the range minus the lower half's, Holm-adjusted permutation "
+            "p <= 0.05)",
+            ["claim", "robot", "holds on", "95 % interval", "noise flips", "deciding parameters"],
+            table,
+        )
+    )
+    s.text = (
+        "Each point of the box is a robot of this build with servo, carpet and rest-detection numbers within their "
+        "plausible ranges and a choice of its structural options (the box, its sources and what is not tuned: "
+        "docs/robustness.md), built with one repeat of every transition on each terrain and judged by the other "
+        "sections' own rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
+    )
+    s.data = {"robustness": {k: {"command": v["command"], **v["map"]} for k, v in data.items()}}
+    return s

@@ -1,0 +1,531 @@
+"""Which of the papers' findings are robust: every claim over the box of plausible robots.
+
+The box (:func:`load_box`, ``qlab/data/robustness-box.toml`` by default) gives every quantity the
+papers do not give a range and a source, and every structural choice its alternatives. The study:
+
+1. **Points.** A scrambled Sobol sequence (``scipy.stats.qmc``, seeded) over the box's dimensions
+   for the robot, one coordinate per structural option (its values in equal parts of [0, 1)).
+   The first N points of a sequence do not depend on N, so a study grows by asking for more.
+2. **Tables.** Each point is a robot: its servo, carpet and rest-detection numbers set, its
+   structural options chosen, then one repeat of every transition (a random Euler tour, cut into
+   work units of a fixed length, so the table does not depend on the number of workers) on every
+   terrain the robot's claims read: the caterpillar on flat, uphill and downhill; the starfish on
+   flat, with the caterpillar (box tips) on flat at the same numbers for the claims that compare
+   the two.
+3. **Claims.** Every rule of the report that a robot's tables decide is judged on the point's
+   tables by the report's own rule and evidence functions (the caterpillar section's, the slopes
+   section's with forms from the whole table, the starfish and weighting sections'): holds or not.
+4. **Noise.** One repeat is noisy; the shipped robot itself is measured with ``noise`` seeds, and
+   a claim's flip rate among them (how often it disagrees with its own majority) says how much of
+   the map is repeat noise.
+5. **Map.** Per claim: the fraction of points where it holds with a 95 % Wilson interval, and the
+   parameters that decide it: per dimension, the holding fraction in the upper half of its range
+   minus that in the lower half (per option: between its values), with a permutation p-value
+   (Holm-adjusted over the dimensions); a parameter decides a claim at adjusted p <= 0.05.
+
+The result file (JSON) is written after every point, atomically, under a lock; a killed study
+resumes from it when rerun with the same box, robot and seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+from qlab.errors import QlabError
+
+__all__ = [
+    "Dimension",
+    "Option",
+    "Box",
+    "load_box",
+    "points",
+    "ROBOTS",
+    "run_study",
+    "summarize",
+    "judge_tables",
+    "DEFAULT_BOX",
+]
+
+BOX_FORMAT = "qlab-robustness-box"
+RESULT_FORMAT = "qlab-robustness"
+RESULT_VERSION = 1
+STUDY_VERSION = 1  # part of a result file's identity: a change of what a point computes bumps it
+DEFAULT_BOX = Path(__file__).resolve().parents[1] / "data" / "robustness-box.toml"
+ROBOTS = {  # the robot a study is over -> the (robot, terrain) tables each point measures
+    "caterpillar": (("caterpillar", "flat"), ("caterpillar", "uphill"), ("caterpillar", "downhill")),
+    "starfish": (("starfish", "flat"), ("caterpillar", "flat")),
+}
+DECIDE_P = 0.05
+PERMUTATIONS = 2000
+
+
+# ----- the box --------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Dimension:
+    """One quantity of the box: its range, how it is sampled, where the range comes from."""
+
+    name: str
+    low: float
+    high: float
+    scale: str
+    unit: str
+    robots: tuple[str, ...]
+    source: str
+
+    def value(self, u: float) -> float:
+        """The value at ``u`` in [0, 1): evenly in the range, or in its logarithm."""
+        if self.scale == "log":
+            return float(math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low))))
+        return float(self.low + u * (self.high - self.low))
+
+
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """A structural choice: a robot description per value."""
+
+    name: str
+    robot: str
+    values: dict
+    source: str
+
+    def value(self, u: float) -> str:
+        """The value at ``u`` in [0, 1): the values in equal parts, in the file's order."""
+        keys = list(self.values)
+        return keys[min(len(keys) - 1, int(u * len(keys)))]
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    """The box of plausible robots (see the module's description)."""
+
+    dimensions: tuple[Dimension, ...]
+    options: tuple[Option, ...]
+    refine: dict
+    segment_length: int
+    path: str
+    sha256: str
+
+    def for_robot(self, robot: str) -> tuple[list[Dimension], list[Option]]:
+        """The dimensions and options of a study over ``robot``."""
+        return [d for d in self.dimensions if robot in d.robots], [o for o in self.options if o.robot == robot]
+
+
+def load_box(path: str | Path | None = None) -> Box:
+    """Read and check a box file (a QlabError names the first problem)."""
+    from qlab.calibration.model import PARAMETERS
+
+    path = Path(path) if path is not None else DEFAULT_BOX
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise QlabError(f"--box {path}: no such file") from None
+    except OSError as exc:
+        raise QlabError(f"--box {path}: cannot read it ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(raw.decode())
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise QlabError(f"--box {path}: not a TOML file ({str(exc).splitlines()[0]})") from None
+    if data.get("format") != BOX_FORMAT:
+        raise QlabError(f"--box {path}: not a robustness box (format must be {BOX_FORMAT!r})")
+    known = set(PARAMETERS) | {f"world.{f.name}" for f in dataclasses.fields(_world_type())}
+    dims = []
+    for i, d in enumerate(data.get("dimension", [])):
+        where = f"--box {path}: dimension {i + 1}"
+        try:
+            name, low, high = str(d["name"]), float(d["low"]), float(d["high"])
+            scale, robots, source = d.get("scale", "linear"), tuple(d["robots"]), str(d["source"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise QlabError(f"{where}: needs name, low, high, robots and source ({exc})") from None
+        if name not in known:
+            raise QlabError(f"{where}: unknown quantity {name!r}; valid: {', '.join(sorted(known))}")
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise QlabError(f"{where} ({name}): low must be below high, both finite, got {low!r} and {high!r}")
+        if scale not in ("linear", "log") or (scale == "log" and low <= 0):
+            raise QlabError(f"{where} ({name}): scale must be 'linear' or 'log' (log needs low > 0)")
+        bad = [r for r in robots if r not in ROBOTS]
+        if bad:
+            raise QlabError(f"{where} ({name}): unknown robot(s) {', '.join(bad)}; valid: {', '.join(ROBOTS)}")
+        if not source.strip():
+            raise QlabError(f"{where} ({name}): a range needs its source")
+        dims.append(Dimension(name, low, high, scale, str(d.get("unit", "")), robots, source))
+    if len({d.name for d in dims}) != len(dims):
+        raise QlabError(f"--box {path}: a dimension is named twice")
+    opts = []
+    for i, o in enumerate(data.get("option", [])):
+        where = f"--box {path}: option {i + 1}"
+        try:
+            opt = Option(str(o["name"]), str(o["robot"]), dict(o["values"]), str(o["source"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise QlabError(f"{where}: needs name, robot, values and source ({exc})") from None
+        if opt.robot not in ROBOTS or len(opt.values) < 2:
+            raise QlabError(f"{where} ({opt.name}): needs a known robot and at least two values")
+        opts.append(opt)
+    settings = data.get("settings", {})
+    refine = {str(k): int(v) for k, v in dict(settings.get("refine", {})).items()}
+    seg = int(settings.get("segment_length", 160))
+    if seg < 2 or any(v < 0 or v > 4 for v in refine.values()):
+        raise QlabError(f"--box {path}: settings.segment_length must be >= 2 and refine levels 0..4")
+    return Box(tuple(dims), tuple(opts), refine, seg, str(path), hashlib.sha256(raw).hexdigest())
+
+
+def _world_type():
+    from qlab.sim.world import WorldConfig
+
+    return WorldConfig
+
+
+def points(box: Box, robot: str, n: int, seed: int = 0) -> list[dict]:
+    """The first ``n`` quasi-random points of the box for ``robot``: {"values": {...}, "options": {...}}."""
+    from scipy.stats import qmc
+
+    dims, opts = box.for_robot(robot)
+    d = len(dims) + len(opts)
+    if n < 1:
+        return []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy: balance properties need a power of 2
+        u = qmc.Sobol(d, scramble=True, seed=np.random.default_rng(np.random.SeedSequence([seed, 28]))).random(n)
+    out = []
+    for row in u:
+        values = {dim.name: dim.value(float(x)) for dim, x in zip(dims, row[: len(dims)], strict=True)}
+        options = {o.name: o.value(float(x)) for o, x in zip(opts, row[len(dims) :], strict=True)}
+        out.append({"values": values, "options": options})
+    return out
+
+
+# ----- one point --------------------------------------------------------------------------------
+def _model(box: Box, robot_name: str, terrain_name: str, point: dict | None):
+    """(robot, terrain, world config) of a point; None: the shipped robot as it is."""
+    from qlab.calibration.model import PARAMETERS, with_parameters
+    from qlab.measure.numerics import refined
+    from qlab.robots import load_robot
+    from qlab.sim.replay import checked_world_config
+    from qlab.terrains import load_terrain
+
+    name = robot_name
+    if point is not None:
+        for o in box.options:
+            if o.robot == robot_name and o.name in point["options"]:
+                name = o.values[point["options"][o.name]]
+    robot, terrain = load_robot(name), load_terrain(terrain_name)
+    world = checked_world_config({})
+    for _ in range(box.refine.get(terrain_name, 0)):
+        world = checked_world_config(refined(world))
+    if point is not None:
+        values = point["values"]
+        robot, terrain = with_parameters(robot, terrain, {k: v for k, v in values.items() if k in PARAMETERS})
+        w = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("world.")}
+        if w:
+            world = dataclasses.replace(world, **w)
+    return robot, terrain, world
+
+
+def measure(robot, terrain, world, *, seed, segment_length: int, executor=None) -> dict[str, np.ndarray]:
+    """One repeat of every transition: (S, S) mean dx, dy (mm), dyaw (deg); failed ones 0, counted in "failed"."""
+    from qlab.calibration.model import _run_walk
+    from qlab.measure.tours import random_euler_tour
+
+    S = robot.n_postures
+    tour = random_euler_tour(S, np.random.SeedSequence([seed, 29]), start=robot.home)
+    cuts = list(range(0, len(tour) - 1, segment_length)) + [len(tour) - 1]
+    jobs = [(robot, terrain, world, tour[a : b + 1]) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    results = list(executor.map(_run_walk, jobs)) if executor is not None else [_run_walk(j) for j in jobs]
+    out = {k: np.zeros((S, S)) for k in ("dx", "dy", "dyaw")}
+    failed = np.zeros((S, S), dtype=np.int64)
+    for res in results:
+        for s, t, dx, dy, dyaw, _flags in res:
+            if math.isfinite(dx):
+                out["dx"][s, t], out["dy"][s, t], out["dyaw"][s, t] = dx, dy, dyaw
+            else:
+                failed[s, t] += 1
+    out["failed"] = failed
+    return out
+
+
+def _tables(robot, name: str, table: dict):
+    from qlab.analysis.report.evidence import Tables
+
+    return Tables(
+        name=name,
+        robot=robot.name,
+        home=int(robot.home),
+        mean={k: table[k] for k in ("dx", "dy", "dyaw")},
+        samples=None,
+        learning=robot.learning.as_dict(),
+    )
+
+
+def judge_tables(kind: str, tables: dict, seed: int = 0) -> dict[str, dict]:
+    """Every claim a ``kind`` robot's tables decide, by the report's rules: key -> {holds, partly, ours}.
+
+    ``tables``: (robot, terrain) -> :class:`qlab.analysis.report.evidence.Tables` (the point's).
+    """
+    from qlab.analysis.report.evidence import q_star_form
+    from qlab.analysis.report.sections import caterpillar as C
+    from qlab.analysis.report.sections import slopes as SL
+    from qlab.analysis.report.sections import starfish as SF
+
+    out = {}
+
+    def put(rule, ev):
+        o = rule.test(ev)
+        out[rule.key] = {"holds": bool(o.holds), "partly": bool(getattr(o, "partly", False)), "ours": o.ours}
+
+    if kind == "caterpillar":
+        t = tables[("caterpillar", "flat")]
+        ev = {"t": t, "learned": C._learn(t, seed, history=True)}
+        for k, view in C.VIEWS.items():
+            put(C.RULES[k], view(ev))
+        sev = SL.evidence({tr: tables[("caterpillar", tr)] for tr in SL.TERRAINS}, seed, split=False)
+        for rule in SL.RULES.values():
+            put(rule, sev)
+    elif kind == "starfish":
+        star = tables[("starfish", "flat")]
+        cat_mm = q_star_form(tables[("caterpillar", "flat")], "dx")[1]
+        ev = SF.evidence(star, cat_mm)
+        for rule in SF.RULES:
+            put(rule, ev)
+    else:
+        raise QlabError(f"unknown study robot {kind!r}; valid: {', '.join(ROBOTS)}")
+    return out
+
+
+def _numbers(kind: str, tables: dict) -> dict:
+    """The quantities the calibration targets: Type D's travel, the best cycle, per terrain."""
+    from qlab.analysis.report.evidence import best_cycle, cycle_mean
+    from qlab.paper import HARA_RESULTS
+
+    out = {}
+    for (robot, terrain), t in tables.items():
+        form, mm = best_cycle(t, "dx")
+        key = f"{robot}-{terrain}"
+        out[key] = {"best_cycle": list(form), "best_mm_per_step": mm}
+        if robot == "caterpillar":
+            out[key]["type_d_mm_per_step"] = cycle_mean(t, tuple(HARA_RESULTS["type_d_form"]))
+    return out
+
+
+def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=None) -> dict:
+    """Measure and judge one point (``point`` None: the shipped robot, the noise runs)."""
+    t0 = time.perf_counter()
+    tables, raw, failed = {}, {}, 0
+    for robot_name, terrain in ROBOTS[kind]:
+        robot, terr, world = _model(box, robot_name, terrain, point)
+        tab = measure(robot, terr, world, seed=seed, segment_length=box.segment_length, executor=executor)
+        failed += int(tab["failed"].sum())
+        tables[(robot_name, terrain)] = _tables(robot, f"{robot_name}-{terrain}", tab)
+        raw[f"{robot_name}-{terrain}"] = tab
+    return {
+        "claims": judge_tables(kind, tables, seed),
+        "numbers": _numbers(kind, tables),
+        "failed_transitions": failed,
+        "seconds": time.perf_counter() - t0,
+        "_tables": raw,
+    }
+
+
+# ----- the study --------------------------------------------------------------------------------
+def _identity(box: Box, kind: str, seed: int) -> dict:
+    return {"box_sha256": box.sha256, "robot": kind, "seed": int(seed), "study_version": STUDY_VERSION}
+
+
+def _read_result(path: Path, ident: dict) -> dict | None:
+    if not path.exists():
+        return None
+    try:
+        res = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise QlabError(f"{path}: not a readable study result ({exc}); move it away to start afresh") from None
+    if res.get("format") != RESULT_FORMAT:
+        raise QlabError(f"{path}: not a robustness study result; choose another --out")
+    if {k: res.get(k) for k in ident} != ident:
+        raise QlabError(
+            f"{path}: a study of another box, robot or seed; choose another --out (or remove it to start afresh)"
+        )
+    return res
+
+
+def _write(path: Path, res: dict) -> None:
+    from qlab.formats.h5io import write_bytes_atomic
+
+    write_bytes_atomic(path, (json.dumps(res, indent=1, allow_nan=False) + "\n").encode(), suffix=".json")
+
+
+def run_study(
+    box: Box,
+    kind: str,
+    n_points: int,
+    out_dir: str | Path,
+    *,
+    noise: int = 0,
+    seed: int = 0,
+    executor=None,
+    progress=None,
+) -> dict:
+    """Run (or resume, or extend) the study; returns the result dict written to ``out_dir``.
+
+    Args:
+        box: the box.
+        kind: "caterpillar" or "starfish".
+        n_points: points of the box (the first ``n_points`` of the sequence).
+        out_dir: folder of ``robustness-<kind>.json`` and the points' tables (``.npz``).
+        noise: runs of the shipped robot with seeds 1..noise (the repeat-noise floor).
+        seed: the sequence's seed and each table's tour seed (point i: seed + i).
+        executor: where the work units run (a ``concurrent.futures`` executor; None: in-process).
+        progress: called with (done, total, label) after each point.
+    """
+    from qlab.formats.h5io import write_npz_atomic
+    from qlab.measure.builder import BuildLock
+
+    if kind not in ROBOTS:
+        raise QlabError(f"unknown study robot {kind!r}; valid: {', '.join(ROBOTS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"robustness-{kind}.json"
+    ident = _identity(box, kind, seed)
+    dims, opts = box.for_robot(kind)
+    lock = BuildLock(path).acquire()
+    try:
+        res = _read_result(path, ident) or {
+            "format": RESULT_FORMAT,
+            "format_version": RESULT_VERSION,
+            **ident,
+            "box": box.path,
+            "dimensions": [dataclasses.asdict(d) for d in dims],
+            "options": [dataclasses.asdict(o) for o in opts],
+            "points": [],
+            "noise": [],
+        }
+        todo = [("point", i, p) for i, p in enumerate(points(box, kind, n_points, seed)) if i >= len(res["points"])]
+        todo += [("noise", k, None) for k in range(len(res["noise"]), noise)]
+        total, done = len(todo), 0
+        tables_dir = out_dir / f"robustness-{kind}-tables"
+        tables_dir.mkdir(exist_ok=True)
+        for what, i, p in todo:
+            s = seed + i if what == "point" else seed + 1_000_000 + i
+            r = run_point(box, kind, p, seed=s, executor=executor)
+            raw = r.pop("_tables")
+            write_npz_atomic(
+                tables_dir / f"{what}-{i:04d}.npz",
+                {f"{name}/{k}": v for name, tab in raw.items() for k, v in tab.items()},
+            )
+            entry = {"index": i, "seed": s, **(p or {"values": {}, "options": {}}), **r}
+            res["points" if what == "point" else "noise"].append(entry)
+            _write(path, res)
+            done += 1
+            if progress is not None:
+                progress(done, total, f"{what} {i}")
+        res["path"] = str(path)
+        return res
+    finally:
+        lock.release()
+
+
+# ----- the map ----------------------------------------------------------------------------------
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson interval of a proportion k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def _holm(p: list[float]) -> list[float]:
+    order = np.argsort(p)
+    m = len(p)
+    adj = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj.tolist()
+
+
+def summarize(res: dict, *, seed: int = 0) -> dict:
+    """The claim-robustness map of a study result (see the module's description)."""
+    pts = res["points"]
+    dims = [Dimension(**{**d, "robots": tuple(d["robots"])}) for d in res["dimensions"]]
+    opts = [Option(**o) for o in res["options"]]
+    keys = list(pts[0]["claims"]) if pts else []
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 30]))
+    rows = []
+    for key in keys:
+        holds = np.array([p["claims"][key]["holds"] for p in pts], dtype=float)
+        k, n = int(holds.sum()), holds.size
+        effects = []
+        for d in dims:
+            x = np.array([p["values"][d.name] for p in pts], dtype=float)
+            mid = d.value(0.5)
+            effects.append((d.name, x >= mid))
+        for o in opts:
+            first, *others = list(o.values)
+            label = f"{o.name}: {'/'.join(others)} - {first}"
+            effects.append((label, np.array([p["options"][o.name] != first for p in pts])))
+        eff, pv = [], []
+        for name, upper in effects:
+            if upper.all() or not upper.any():
+                eff.append((name, None))
+                pv.append(1.0)
+                continue
+            obs = holds[upper].mean() - holds[~upper].mean()
+            perm = np.array(
+                [(lambda u: holds[u].mean() - holds[~u].mean())(rng.permutation(upper)) for _ in range(PERMUTATIONS)]
+            )
+            eff.append((name, float(obs)))
+            pv.append(float((np.abs(perm) >= abs(obs) - 1e-12).mean()))
+        adj = _holm(pv) if pv else []
+        deciding = sorted(
+            [
+                {"parameter": nm, "effect": e, "p_adjusted": a}
+                for (nm, e), a in zip(eff, adj, strict=True)
+                if a <= DECIDE_P
+            ],
+            key=lambda r: -abs(r["effect"] or 0.0),
+        )
+        noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
+        flip = None
+        if noise:
+            major = sum(noise) * 2 >= len(noise)
+            flip = sum(v != major for v in noise) / len(noise)
+        lo, hi = wilson(k, n)
+        rows.append(
+            {
+                "key": key,
+                "points": n,
+                "holding": k,
+                "fraction": k / n if n else None,
+                "ci95": [lo, hi],
+                "deciding": deciding,
+                "effects": [
+                    {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
+                ],
+                "noise_runs": len(noise),
+                "noise_flip_rate": flip,
+                "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
+            }
+        )
+    return {
+        "robot": res["robot"],
+        "points": len(pts),
+        "noise_runs": len(res.get("noise", [])),
+        "box_sha256": res["box_sha256"],
+        "seed": res["seed"],
+        "rule": (
+            "fraction of the box's points on which the claim's rule holds (95 % Wilson interval); a parameter "
+            "decides a claim when the holding fraction in the upper half of its range differs from the lower "
+            f"half's with a permutation p-value <= {DECIDE_P} after Holm's adjustment over the parameters "
+            f"({PERMUTATIONS} permutations)"
+        ),
+        "claims": rows,
+    }
