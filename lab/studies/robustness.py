@@ -515,7 +515,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
             }
         )
-    return {
+    out = {
         "robot": res["robot"],
         "points": len(pts),
         "noise_runs": len(res.get("noise", [])),
@@ -529,3 +529,54 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
         ),
         "claims": rows,
     }
+    if res["robot"] == "caterpillar":
+        out["targets"] = targets(res)
+    return out
+
+
+TARGET_BAND = 0.25  # Type D's travel within 25 % of the paper's 4.3 mm/step (the report's band)
+
+
+def targets(res: dict) -> dict:
+    """Where the flat targets can be met: Type D the best cycle and travelling about 4.3 mm/step.
+
+    Per point on flat: Type D's travel, the best cycle's, and Type D's shortfall (best - Type D) /
+    best. Returns the points meeting both targets, those meeting each, and the five closest to
+    meeting both (smallest shortfall) with their parameters: the region a calibration would search.
+    """
+    from qlab.paper import HARA_RESULTS
+
+    paper = float(HARA_RESULTS["caterpillar_mm_per_step"])
+    rows = []
+    for p in res["points"]:
+        n = p["numbers"]["caterpillar-flat"]
+        td, best = n["type_d_mm_per_step"], n["best_mm_per_step"]
+        short = (best - td) / abs(best) if best else float("inf")
+        rows.append(
+            {
+                "index": p["index"],
+                "type_d_mm_per_step": td,
+                "best_cycle": n["best_cycle"],
+                "best_mm_per_step": best,
+                "type_d_shortfall": short,
+                "type_d_best": bool(p["claims"]["caterpillar.type_d_best"]["holds"]),
+                "speed_within_band": abs(td - paper) <= TARGET_BAND * paper,
+                "values": p["values"],
+                "options": p["options"],
+            }
+        )
+    both = [r for r in rows if r["type_d_best"] and r["speed_within_band"]]
+    closest = sorted(rows, key=lambda r: (r["type_d_shortfall"], abs(r["type_d_mm_per_step"] - paper)))[:5]
+    return {
+        "paper_mm_per_step": paper,
+        "band": TARGET_BAND,
+        "points": len(rows),
+        "type_d_best": sum(r["type_d_best"] for r in rows),
+        "speed_within_band": sum(r["speed_within_band"] for r in rows),
+        "both": [r["index"] for r in both],
+        "closest": closest,
+        "type_d_mm_per_step_range": [min((r["type_d_mm_per_step"] for r in rows), default=None),
+                                     max((r["type_d_mm_per_step"] for r in rows), default=None)],
+        "shortfall_range": [min((r["type_d_shortfall"] for r in rows), default=None),
+                            max((r["type_d_shortfall"] for r in rows), default=None)],
+    }  # fmt: skip

@@ -108,8 +108,14 @@ def _result(n=48, seed=0):
     for i, p in enumerate(pts):
         f = p["values"]["carpet.lateral_friction"]
         claims = {"a": {"holds": f > 0.75}, "b": {"holds": bool(rng.random() < 0.5)}, "c": {"holds": True}}
-        entries.append({"index": i, **p, "claims": claims})
+        td = 3.0 + 4.0 * (f - 0.5)  # Type D 3.0 .. 5.0 mm/step, best (by construction) at friction above 0.9
+        best = td if f > 0.9 else td + 1.0
+        claims["caterpillar.type_d_best"] = {"holds": f > 0.9}
+        flat = {"type_d_mm_per_step": td, "best_mm_per_step": best, "best_cycle": [2, 14, 20] if f > 0.9 else [14, 20]}
+        entries.append({"index": i, **p, "claims": claims, "numbers": {"caterpillar-flat": flat}})
     noise = [{"claims": {"a": {"holds": True}, "b": {"holds": k % 2 == 0}, "c": {"holds": True}}} for k in range(4)]
+    for n in noise:
+        n["claims"]["caterpillar.type_d_best"] = {"holds": False}
     return {
         "robot": "caterpillar", "seed": seed, "box_sha256": box.sha256, "points": entries, "noise": noise,
         "dimensions": [dataclasses.asdict(d) for d in dims], "options": [dataclasses.asdict(o) for o in opts],
@@ -147,3 +153,15 @@ def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, mon
     with pytest.raises(QlabError, match="another box, robot or seed"):
         R.run_study(box, "caterpillar", 5, tmp_path, seed=6)
     assert not list(tmp_path.glob(".*.lock"))
+
+
+def test_the_targets_region_is_where_type_d_is_best_and_travels_about_4_3_mm_per_step():
+    res = _result()
+    t = R.summarize(res)["targets"]
+    f = {p["index"]: p["values"]["carpet.lateral_friction"] for p in res["points"]}
+    want = [i for i, v in f.items() if v > 0.9 and abs(3.0 + 4.0 * (v - 0.5) - 4.3) <= 0.25 * 4.3]
+    assert t["both"] == want and want  # by construction: friction above 0.9 (Type D best) and within the band
+    assert t["type_d_best"] == sum(v > 0.9 for v in f.values())
+    assert t["closest"][0]["type_d_shortfall"] == 0.0 and t["closest"][0]["index"] in t["both"] + [
+        i for i, v in f.items() if v > 0.9
+    ]

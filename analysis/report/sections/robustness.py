@@ -116,5 +116,10 @@ def build(ctx: Context) -> Section:
         "docs/robustness.md), built with one repeat of every transition on each terrain and judged by the other "
         "sections' own rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
     )
+    cat = data.get("caterpillar", {}).get("map", {})
+    if cat.get("targets"):
+        from qlab.cli.study import targets_line
+
+        s.text += " Where the paper's flat measurements can be met, " + targets_line(cat["targets"]) + "."
     s.data = {"robustness": {k: {"command": v["command"], **v["map"]} for k, v in data.items()}}
     return s
