@@ -63,7 +63,7 @@ def run(args) -> int:
     """Run, resume or extend the study; print the claim-robustness map."""
     from qlab.cli.build import scheduler_executor
     from qlab.measure.pools import worker_pool
-    from qlab.studies.robustness import load_box, run_study, summarize
+    from qlab.studies.robustness import load_box, run_study, summarize, targets_line
     from tqdm import tqdm
 
     box = load_box(args.box)
@@ -112,20 +112,3 @@ def run(args) -> int:
     if t:
         print(targets_line(t))
     return 0
-
-
-def targets_line(t: dict) -> str:
-    """One sentence on where the flat targets (Type D best, about 4.3 mm/step) can be met."""
-    lo, hi = t["type_d_mm_per_step_range"]
-    c = t["closest"][0] if t["closest"] else None
-    near = (
-        ""
-        if c is None
-        else f"; closest: point {c['index']}, Type D {c['type_d_mm_per_step']:.2f} mm/step, "
-        f"{100 * c['type_d_shortfall']:.0f} % short of its best cycle {'-'.join(map(str, c['best_cycle']))}"
-    )
-    return (
-        f"flat targets (Type D the best cycle and within {100 * t['band']:.0f} % of {t['paper_mm_per_step']} mm/step): "
-        f"{len(t['both'])} of {t['points']} points; Type D best on {t['type_d_best']}, within the band on "
-        f"{t['speed_within_band']}; Type D travels {lo:.2f}-{hi:.2f} mm/step over the box{near}"
-    )

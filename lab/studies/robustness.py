@@ -52,6 +52,8 @@ __all__ = [
     "summarize",
     "judge_tables",
     "DEFAULT_BOX",
+    "targets",
+    "targets_line",
 ]
 
 BOX_FORMAT = "qlab-robustness-box"
@@ -580,3 +582,20 @@ def targets(res: dict) -> dict:
         "shortfall_range": [min((r["type_d_shortfall"] for r in rows), default=None),
                             max((r["type_d_shortfall"] for r in rows), default=None)],
     }  # fmt: skip
+
+
+def targets_line(t: dict) -> str:
+    """One sentence on where the flat targets (Type D best, about 4.3 mm/step) can be met."""
+    lo, hi = t["type_d_mm_per_step_range"]
+    c = t["closest"][0] if t["closest"] else None
+    near = (
+        ""
+        if c is None
+        else f"; closest: point {c['index']}, Type D {c['type_d_mm_per_step']:.2f} mm/step, "
+        f"{100 * c['type_d_shortfall']:.0f} % short of its best cycle {'-'.join(map(str, c['best_cycle']))}"
+    )
+    return (
+        f"flat targets (Type D the best cycle and within {100 * t['band']:.0f} % of {t['paper_mm_per_step']} mm/step): "
+        f"{len(t['both'])} of {t['points']} points; Type D best on {t['type_d_best']}, within the band on "
+        f"{t['speed_within_band']}; Type D travels {lo:.2f}-{hi:.2f} mm/step over the box{near}"
+    )

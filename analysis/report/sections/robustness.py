@@ -118,7 +118,7 @@ def build(ctx: Context) -> Section:
     )
     cat = data.get("caterpillar", {}).get("map", {})
     if cat.get("targets"):
-        from qlab.cli.study import targets_line
+        from qlab.studies.robustness import targets_line
 
         s.text += " Where the paper's flat measurements can be met, " + targets_line(cat["targets"]) + "."
     s.data = {"robustness": {k: {"command": v["command"], **v["map"]} for k, v in data.items()}}
