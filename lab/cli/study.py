@@ -44,7 +44,9 @@ def register(subparsers) -> None:
     )
     p.add_argument("study", choices=("robustness",), help="the study (robustness)")
     p.add_argument("--box", help="the box file (default: the shipped box of plausible robots)")
-    p.add_argument("--robot", default="caterpillar", choices=("caterpillar", "starfish"), help="default: caterpillar")
+    p.add_argument(
+        "--robot", default="caterpillar", choices=("caterpillar", "starfish", "lamp"), help="default: caterpillar"
+    )
     p.add_argument("--points", type=count("--points", maximum=4096), default=16, help="points of the box (default 16)")
     p.add_argument(
         "--noise", type=count("--noise", minimum=0, maximum=64), default=0, help="runs of the shipped robot (default 0)"

@@ -64,7 +64,10 @@ DEFAULT_BOX = Path(__file__).resolve().parents[1] / "data" / "robustness-box.tom
 ROBOTS = {  # the robot a study is over -> the (robot, terrain) tables each point measures
     "caterpillar": (("caterpillar", "flat"), ("caterpillar", "uphill"), ("caterpillar", "downhill")),
     "starfish": (("starfish", "flat"), ("caterpillar", "flat")),
+    "lamp": (),  # the lamp's points are the readings of its paper, every combination (seconds each)
 }
+READING_ROBOTS = ("lamp",)
+LAMP_SEEDS = 10  # seeds per learning rate of a lamp point's sweep
 DECIDE_P = 0.05
 PERMUTATIONS = 2000
 
@@ -110,10 +113,23 @@ class Box:
 
     dimensions: tuple[Dimension, ...]
     options: tuple[Option, ...]
+    readings: tuple
     refine: dict
     segment_length: int
     path: str
     sha256: str
+
+    def fingerprint(self, robot: str) -> str:
+        """SHA-256 of what a study over ``robot`` reads from the box (another robot's entries may change)."""
+        dims, opts = self.for_robot(robot)
+        blob = {
+            "dimensions": [dataclasses.asdict(d) for d in dims],
+            "options": [dataclasses.asdict(o) for o in opts],
+            "readings": [list(r) for r in self.readings if r[1] == robot],
+            "refine": self.refine,
+            "segment_length": self.segment_length,
+        }
+        return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()
 
     def for_robot(self, robot: str) -> tuple[list[Dimension], list[Option]]:
         """The dimensions and options of a study over ``robot``."""
@@ -170,12 +186,25 @@ def load_box(path: str | Path | None = None) -> Box:
         if opt.robot not in ROBOTS or len(opt.values) < 2:
             raise QlabError(f"{where} ({opt.name}): needs a known robot and at least two values")
         opts.append(opt)
+    readings = []
+    for i, r in enumerate(data.get("reading", [])):
+        where = f"--box {path}: reading {i + 1}"
+        try:
+            rd = (str(r["name"]), str(r["robot"]), tuple(str(v) for v in r["values"]), str(r["source"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise QlabError(f"{where}: needs name, robot, values and source ({exc})") from None
+        if rd[1] not in READING_ROBOTS or len(rd[2]) < 2:
+            raise QlabError(f"{where} ({rd[0]}): needs a robot of {', '.join(READING_ROBOTS)} and at least two values")
+        readings.append(rd)
     settings = data.get("settings", {})
     refine = {str(k): int(v) for k, v in dict(settings.get("refine", {})).items()}
     seg = int(settings.get("segment_length", 160))
     if seg < 2 or any(v < 0 or v > 4 for v in refine.values()):
         raise QlabError(f"--box {path}: settings.segment_length must be >= 2 and refine levels 0..4")
-    return Box(tuple(dims), tuple(opts), refine, seg, str(path), hashlib.sha256(raw).hexdigest())
+    box = Box(tuple(dims), tuple(opts), tuple(readings), refine, seg, str(path), hashlib.sha256(raw).hexdigest())
+    for p in points(box, "lamp", 1) if any(r[1] == "lamp" for r in readings) else []:
+        _lamp_reading(p)  # every reading value is one qlab knows
+    return box
 
 
 def _world_type():
@@ -185,8 +214,19 @@ def _world_type():
 
 
 def points(box: Box, robot: str, n: int, seed: int = 0) -> list[dict]:
-    """The first ``n`` quasi-random points of the box for ``robot``: {"values": {...}, "options": {...}}."""
+    """The first ``n`` quasi-random points of the box for ``robot``: {"values": {...}, "options": {...}}.
+
+    A robot of readings (the lamp) has every combination of its readings as its points, in order,
+    whatever ``n`` asks for (``n`` caps them).
+    """
     from scipy.stats import qmc
+
+    if robot in READING_ROBOTS:
+        import itertools
+
+        rd = [r for r in box.readings if r[1] == robot]
+        combos = itertools.product(*(r[2] for r in rd))
+        return [{"values": {}, "options": dict(zip([r[0] for r in rd], c, strict=True))} for c in combos][:n]
 
     dims, opts = box.for_robot(robot)
     d = len(dims) + len(opts)
@@ -315,8 +355,56 @@ def _numbers(kind: str, tables: dict) -> dict:
     return out
 
 
+def _lamp_reading(point: dict | None):
+    from qlab.tasks.lamp.rewards import Reading
+
+    return Reading() if point is None else Reading(**point["options"])
+
+
+def _lamp_point(point: dict | None, *, seed: int) -> dict:
+    """The lamp's claims under one reading of its paper: the sweep (both criteria), the goal, the rise."""
+    from qlab.analysis.report.sections import lamp as LS
+    from qlab.paper import LAMP_PARAMS
+    from qlab.seeding import make_rng
+    from qlab.tasks.lamp.backends import DatabaseBackend, build_database
+    from qlab.tasks.lamp.learning import GOAL_STARTS, goal_rate, learn, sweep
+    from qlab.tasks.lamp.scenarios import database_configurations
+
+    t0 = time.perf_counter()
+    reading = _lamp_reading(point)
+    db = build_database(database_configurations(), seed=seed)
+    claims, numbers = {}, {}
+    for b in LS.BEHAVIOURS:
+        rules = LS._rules(b)
+        sw = sweep(db, b, seeds=LAMP_SEEDS, seed=seed, reading=reading)
+        for key, field in (("fastest", "scenarios"), ("fastest_goal", "goal_reached")):
+            o = rules[key].test(LS._sweep_evidence(sw, field))
+            claims[rules[key].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
+        learned = learn(
+            DatabaseBackend(db, noise_rng=make_rng(seed + 1)), b, scenarios=2000, seed=seed, reading=reading
+        )
+        judge = DatabaseBackend(db, noise_rng=make_rng(seed + 7))
+        rate = goal_rate(judge, b, learned.q, GOAL_STARTS, seed=seed, reading=reading)
+        o = rules["goal"].test(rate)
+        claims[rules["goal"].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
+        stage = learn(
+            DatabaseBackend(db, noise_rng=make_rng(seed + 1)),
+            b,
+            scenarios=int(LAMP_PARAMS["figure_scenarios"]),
+            seed=seed,
+            reading=reading,
+        )
+        o = rules["rises"].test(stage.reward_per())
+        claims[rules["rises"].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
+        numbers[b] = {"goal_rate": rate, "medians": {p["alpha"]: p["median"] for p in sw["per_alpha"]}}
+    return {"claims": claims, "numbers": numbers, "failed_transitions": 0, "seconds": time.perf_counter() - t0,
+            "_tables": {}}  # fmt: skip
+
+
 def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=None) -> dict:
     """Measure and judge one point (``point`` None: the shipped robot, the noise runs)."""
+    if kind == "lamp":
+        return _lamp_point(point, seed=seed)
     t0 = time.perf_counter()
     tables, raw, failed = {}, {}, 0
     for robot_name, terrain in ROBOTS[kind]:
@@ -336,7 +424,7 @@ def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=No
 
 # ----- the study --------------------------------------------------------------------------------
 def _identity(box: Box, kind: str, seed: int) -> dict:
-    return {"box_sha256": box.sha256, "robot": kind, "seed": int(seed), "study_version": STUDY_VERSION}
+    return {"box_fingerprint": box.fingerprint(kind), "robot": kind, "seed": int(seed), "study_version": STUDY_VERSION}
 
 
 def _read_result(path: Path, ident: dict) -> dict | None:
@@ -401,8 +489,14 @@ def run_study(
             "format_version": RESULT_VERSION,
             **ident,
             "box": box.path,
+            "box_sha256": box.sha256,
             "dimensions": [dataclasses.asdict(d) for d in dims],
-            "options": [dataclasses.asdict(o) for o in opts],
+            "options": [dataclasses.asdict(o) for o in opts]
+            + [
+                {"name": r[0], "robot": r[1], "values": {v: v for v in r[2]}, "source": r[3]}
+                for r in box.readings
+                if r[1] == kind
+            ],
             "points": [],
             "noise": [],
         }
@@ -410,15 +504,17 @@ def run_study(
         todo += [("noise", k, None) for k in range(len(res["noise"]), noise)]
         total, done = len(todo), 0
         tables_dir = out_dir / f"robustness-{kind}-tables"
-        tables_dir.mkdir(exist_ok=True)
+        if ROBOTS[kind]:
+            tables_dir.mkdir(exist_ok=True)
         for what, i, p in todo:
             s = seed + i if what == "point" else seed + 1_000_000 + i
             r = run_point(box, kind, p, seed=s, executor=executor)
             raw = r.pop("_tables")
-            write_npz_atomic(
-                tables_dir / f"{what}-{i:04d}.npz",
-                {f"{name}/{k}": v for name, tab in raw.items() for k, v in tab.items()},
-            )
+            if raw:
+                write_npz_atomic(
+                    tables_dir / f"{what}-{i:04d}.npz",
+                    {f"{name}/{k}": v for name, tab in raw.items() for k, v in tab.items()},
+                )
             entry = {"index": i, "seed": s, **(p or {"values": {}, "options": {}}), **r}
             res["points" if what == "point" else "noise"].append(entry)
             _write(path, res)
@@ -521,7 +617,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
         "robot": res["robot"],
         "points": len(pts),
         "noise_runs": len(res.get("noise", [])),
-        "box_sha256": res["box_sha256"],
+        "box_fingerprint": res["box_fingerprint"],
         "seed": res["seed"],
         "rule": (
             "fraction of the box's points on which the claim's rule holds (95 % Wilson interval); a parameter "

@@ -117,7 +117,7 @@ def _result(n=48, seed=0):
     for n in noise:
         n["claims"]["caterpillar.type_d_best"] = {"holds": False}
     return {
-        "robot": "caterpillar", "seed": seed, "box_sha256": box.sha256, "points": entries, "noise": noise,
+        "robot": "caterpillar", "seed": seed, "box_fingerprint": box.fingerprint("caterpillar"), "points": entries, "noise": noise,
         "dimensions": [dataclasses.asdict(d) for d in dims], "options": [dataclasses.asdict(o) for o in opts],
     }  # fmt: skip
 
@@ -165,3 +165,15 @@ def test_the_targets_region_is_where_type_d_is_best_and_travels_about_4_3_mm_per
     assert t["closest"][0]["type_d_shortfall"] == 0.0 and t["closest"][0]["index"] in t["both"] + [
         i for i, v in f.items() if v > 0.9
     ]
+
+
+def test_a_study_s_identity_is_its_own_robot_s_part_of_the_box(tmp_path):
+    text = R.DEFAULT_BOX.read_text()
+    more = tmp_path / "box.toml"
+    more.write_text(
+        text.replace('values = ["at the desk", "whenever off", "none"]', 'values = ["at the desk", "none"]')
+    )
+    a, b = R.load_box(), R.load_box(more)
+    assert a.sha256 != b.sha256 and a.fingerprint("caterpillar") == b.fingerprint("caterpillar")
+    assert a.fingerprint("lamp") != b.fingerprint("lamp")
+    assert len(R.points(a, "lamp", 99)) == 6 and len(R.points(b, "lamp", 99)) == 4  # every combination of readings

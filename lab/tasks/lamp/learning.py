@@ -26,7 +26,7 @@ from qlab.offline.agents import QAgent
 from qlab.offline.evaluation import CONVERGENCE_WINDOW, convergence_step
 from qlab.paper import LAMP_PARAMS
 from qlab.seeding import make_rng, spawn
-from qlab.tasks.lamp.rewards import LEARNED, goal_posture, reward
+from qlab.tasks.lamp.rewards import LEARNED, QLAB_READING, Reading, goal_posture, reward
 from qlab.tasks.lamp.scenarios import draw_start, learning_timeline
 from qlab.tasks.lamp.spaces import N_ACTIONS, N_STATES, distance_bin, encode
 
@@ -180,6 +180,7 @@ def learn(
     progress: bool = False,
     goal_judge=None,
     goal_every: int = GOAL_EVERY,
+    reading: Reading = QLAB_READING,
 ) -> LearningResult:
     """Learn ``behaviour`` by Q-learning over repeated learning scenarios on ``backend``.
 
@@ -201,6 +202,7 @@ def learn(
             scenarios (:func:`goal_rate` of the greedy policy from the 25 starts >= ``GOAL_LEVEL``);
             None: not checked.
         goal_every: scenarios between checks.
+        reading: how Table 2 is read (:class:`qlab.tasks.lamp.rewards.Reading`; default qlab's).
     """
     from tqdm import tqdm
 
@@ -215,7 +217,8 @@ def learn(
         N_STATES, N_ACTIONS, alpha=alpha, gamma=gamma, policy="egreedy", epsilon=epsilon, rng=make_rng(agent_seq)
     )
     scen_rng = make_rng(scen_seq)
-    goal = goal_posture(behaviour)[:2]
+    goal_full = goal_posture(behaviour, reading)
+    goal = goal_full[:2]
     acc, rew, at_goal = [], [], []
     pert = []
     conv = goal_at = q_conv = None
@@ -239,7 +242,7 @@ def learn(
             for t in range(timeline.n_ticks):
                 a = agent.act(s)
                 obs = backend.step(a, timeline.ticks[t + 1])
-                r = reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light)
+                r = reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light, reading)
                 s2 = state_of(obs)
                 agent.update(s, a, r, s2, False)
                 s = s2
@@ -247,11 +250,11 @@ def learn(
             agent.end_trial(False)
             acc.append(float(agent.q.sum()))
             rew.append(total / timeline.n_ticks)
-            at_goal.append((obs.shoulder_bin, obs.head_bin) == goal and (behaviour != "light" or obs.light))
+            at_goal.append((obs.shoulder_bin, obs.head_bin) == goal and (goal_full[2] is None or obs.light))
             pert.append(float("nan") if i == 0 else abs(acc[-1] - acc[-2]) / (N_STATES * N_ACTIONS))
             bar.update()
             if goal_judge is not None and goal_at is None and (i + 1) % goal_every == 0:
-                rate = goal_rate(goal_judge, behaviour, agent.q, GOAL_STARTS, seed=seed + i)
+                rate = goal_rate(goal_judge, behaviour, agent.q, GOAL_STARTS, seed=seed + i, reading=reading)
                 if rate >= GOAL_LEVEL:
                     goal_at = i + 1
             if stop_when_converged and conv is None and i >= window:
@@ -289,7 +292,15 @@ def learn(
     )
 
 
-def greedy_episode(backend, behaviour: str, q: np.ndarray | None, start: tuple[int, int], placement: int = 0, rng=None):
+def greedy_episode(
+    backend,
+    behaviour: str,
+    q: np.ndarray | None,
+    start: tuple[int, int],
+    placement: int = 0,
+    rng=None,
+    reading: Reading = QLAB_READING,
+):
     """Run one learning scenario greedily on ``q`` (None: uniformly random actions drawn from ``rng``).
 
     Returns:
@@ -307,20 +318,26 @@ def greedy_episode(backend, behaviour: str, q: np.ndarray | None, start: tuple[i
             a = int(np.argmax(q[state_of(obs)]))
         actions.append(a)
         obs = backend.step(a, timeline.ticks[t + 1])
-        total += reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light)
+        total += reward(behaviour, obs.shoulder_bin, obs.head_bin, obs.light, reading)
     return obs, total / timeline.n_ticks, actions
 
 
 def goal_rate(
-    backend, behaviour: str, q: np.ndarray | None, starts: Sequence[tuple[int, int]], *, seed: int = 0
+    backend,
+    behaviour: str,
+    q: np.ndarray | None,
+    starts: Sequence[tuple[int, int]],
+    *,
+    seed: int = 0,
+    reading: Reading = QLAB_READING,
 ) -> float:
     """Fraction of ``starts`` from which a greedy (or, with ``q`` None, random) scenario ends at the goal."""
-    goal = goal_posture(behaviour)
+    goal = goal_posture(behaviour, reading)
     rng = make_rng(seed)
     hits = 0
     for k, start in enumerate(starts):
         obs, _, _ = greedy_episode(
-            backend, behaviour, q, start, placement=k % 4 if behaviour == "light" else 0, rng=rng
+            backend, behaviour, q, start, placement=k % 4 if behaviour == "light" else 0, rng=rng, reading=reading
         )
         ok = (obs.shoulder_bin, obs.head_bin) == goal[:2] and (goal[2] is None or obs.light == goal[2])
         hits += ok
@@ -352,6 +369,7 @@ def sweep(
     seed: int = 0,
     progress: bool = False,
     goal: bool = True,
+    reading: Reading = QLAB_READING,
 ) -> dict:
     """Fig. 10 of [Lamp robot]: scenarios to converge per learning rate, many seeds, on the database.
 
@@ -395,12 +413,13 @@ def sweep(
                 threshold=threshold,
                 stop_when_converged=True,
                 goal_judge=DatabaseBackend(db, noise_rng=make_rng(run_seed + 3)) if goal else None,
+                reading=reading,
             )
             conv.append(res.converged)
             reached.append(res.goal_reached)
             judge = DatabaseBackend(db, noise_rng=make_rng(run_seed + 2))
             q_conv = res.q if res.q_converged is None else res.q_converged  # the policy at convergence
-            goals.append(goal_rate(judge, behaviour, q_conv, GOAL_STARTS, seed=run_seed))
+            goals.append(goal_rate(judge, behaviour, q_conv, GOAL_STARTS, seed=run_seed, reading=reading))
             bar.update()
         vals = np.asarray([max_scenarios if c is None else c for c in conv], dtype=np.float64)
         q1, med, q3 = np.percentile(vals, [25, 50, 75])

@@ -26,10 +26,56 @@ to) and 2.5 for the person behaviour.
 
 from __future__ import annotations
 
+import dataclasses
+
 from qlab.errors import QlabError
 from qlab.tasks.lamp.spaces import ANGLE_BINS
 
-__all__ = ["LEARNED", "reward", "goal_posture", "best_reward", "shoulder_term", "head_term", "light_term"]
+__all__ = [
+    "LEARNED",
+    "Reading",
+    "QLAB_READING",
+    "SHOULDER_READINGS",
+    "LIGHT_READINGS",
+    "reward",
+    "goal_posture",
+    "best_reward",
+    "shoulder_term",
+    "head_term",
+    "light_term",
+]
+
+# The readings of Table 2 a robustness study varies, each with what the paper prints (docs/lamp.md).
+SHOULDER_READINGS = {
+    "centred": "Table 2 prints the shoulder term as '((s/2) - abs(s)) - s/2'; read with s/2 as the middle of the "
+    "1-10 scale inside abs: ((10/2) - abs(s - 10/2)) - 10/2 = -|s - 5|, best with the shoulder upright (qlab's)",
+    "as printed": "the shoulder term exactly as Table 2 prints it, ((s/2) - abs(s)) - s/2 = -s for s >= 1, best at "
+    "s = 1 (the shoulder at the end of its range)",
+}
+LIGHT_READINGS = {
+    "at the desk": "Table 2 has no light term; the light behaviour 'turns on the lamp light on the desk' (Fig. 5): "
+    "-1 with the head at the desk (scale 1) and the light off (qlab's)",
+    "whenever off": "the same sentence read as 'a lit lamp is better': -1 in the light behaviour whenever the light "
+    "is off",
+    "none": "Table 2 as printed: no light term (the light is then not part of the light behaviour's goal)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Reading:
+    """How Table 2 is read: the shoulder term and the light term (see the two tables above)."""
+
+    shoulder: str = "centred"
+    light: str = "at the desk"
+
+    def __post_init__(self):
+        if self.shoulder not in SHOULDER_READINGS:
+            raise QlabError(f"unknown shoulder reading {self.shoulder!r}; choose {', '.join(SHOULDER_READINGS)}")
+        if self.light not in LIGHT_READINGS:
+            raise QlabError(f"unknown light reading {self.light!r}; choose {', '.join(LIGHT_READINGS)}")
+
+
+QLAB_READING = Reading()
 
 LEARNED = ("person", "light")  # the learned behaviours, each with its own Q table
 _HALF = ANGLE_BINS / 2  # 10/2 in Table 2
@@ -40,9 +86,11 @@ def _check(behaviour: str) -> None:
         raise QlabError(f"unknown learned behaviour {behaviour!r}; choose one of {', '.join(LEARNED)}")
 
 
-def shoulder_term(behaviour: str, s: int) -> float:
-    """Table 2's shoulder term at scale ``s`` (1-10): -|s - 5| for both behaviours."""
+def shoulder_term(behaviour: str, s: int, reading: Reading = QLAB_READING) -> float:
+    """Table 2's shoulder term at scale ``s`` (1-10): -|s - 5| for both behaviours (as printed: -s)."""
     _check(behaviour)
+    if reading.shoulder == "as printed":
+        return (s / 2 - abs(s)) - s / 2
     return (_HALF - abs(s - _HALF)) - _HALF
 
 
@@ -54,31 +102,33 @@ def head_term(behaviour: str, s: int) -> float:
     return (_HALF - s) / 2
 
 
-def light_term(behaviour: str, light: bool, head_s: int) -> float:
+def light_term(behaviour: str, light: bool, head_s: int, reading: Reading = QLAB_READING) -> float:
     """The light term (qlab's): -1 in the light behaviour with the head at scale 1 and the light off."""
     _check(behaviour)
-    return -1.0 if (behaviour == "light" and head_s == 1 and not light) else 0.0
+    if behaviour != "light" or light or reading.light == "none":
+        return 0.0
+    return -1.0 if (reading.light == "whenever off" or head_s == 1) else 0.0
 
 
-def reward(behaviour: str, shoulder_bin: int, head_bin: int, light: bool) -> float:
+def reward(behaviour: str, shoulder_bin: int, head_bin: int, light: bool, reading: Reading = QLAB_READING) -> float:
     """Reward of ending a tick in these servo bins (0-9) with the light on / off."""
     return (
-        shoulder_term(behaviour, shoulder_bin + 1)
+        shoulder_term(behaviour, shoulder_bin + 1, reading)
         + head_term(behaviour, head_bin + 1)
-        + light_term(behaviour, light, head_bin + 1)
+        + light_term(behaviour, light, head_bin + 1, reading)
     )
 
 
-def goal_posture(behaviour: str) -> tuple[int, int, bool | None]:
+def goal_posture(behaviour: str, reading: Reading = QLAB_READING) -> tuple[int, int, bool | None]:
     """(shoulder bin, head bin, light) where ``reward`` is largest (light None: either)."""
     _check(behaviour)
     bins = range(ANGLE_BINS)
-    sh = max(bins, key=lambda b: (shoulder_term(behaviour, b + 1), -b))
+    sh = max(bins, key=lambda b: (shoulder_term(behaviour, b + 1, reading), -b))
     hd = max(bins, key=lambda b: (head_term(behaviour, b + 1), -b))
-    return sh, hd, (True if behaviour == "light" else None)
+    return sh, hd, (True if behaviour == "light" and reading.light != "none" else None)
 
 
-def best_reward(behaviour: str) -> float:
+def best_reward(behaviour: str, reading: Reading = QLAB_READING) -> float:
     """The largest reward of a tick in ``behaviour``."""
-    sh, hd, light = goal_posture(behaviour)
-    return reward(behaviour, sh, hd, bool(light))
+    sh, hd, light = goal_posture(behaviour, reading)
+    return reward(behaviour, sh, hd, bool(light), reading)
