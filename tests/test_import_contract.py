@@ -5,7 +5,10 @@
 - only ``qlab.sim`` and ``qlab.tasks`` import pybullet;
 - the lab (``lab/``) never imports ``qlab.analysis``; nothing imports ``benchmarks``;
 - ``qlab.calibration`` is a wing above ``qlab.sim`` and ``qlab.measure``: only the command line
-  (``qlab.cli``) and the analysis import it.
+  (``qlab.cli``), the studies (``qlab.studies``, which set a robot's parameters the calibration's
+  way) and the analysis import it;
+- ``qlab.studies`` is the wing above the calibration: only the command line and the analysis
+  import it.
 
 Every import counts, including ones inside functions: a lazy import is still a dependency.
 Source folders map to module names as the package installs them: ``lab/`` is ``qlab``,
@@ -70,7 +73,8 @@ RULES = [
     (("qlab.analysis",), ("benchmarks",)),
 ]
 PYBULLET_ALLOWED = ("qlab.sim", "qlab.tasks")
-CALIBRATION_USERS = ("qlab.calibration", "qlab.cli", "qlab.analysis")  # the wing above sim and measure
+CALIBRATION_USERS = ("qlab.calibration", "qlab.studies", "qlab.cli", "qlab.analysis")  # above sim and measure
+STUDIES_USERS = ("qlab.studies", "qlab.cli", "qlab.analysis")  # the wing above the calibration
 
 
 def violations(sources, root: Path = ROOT) -> list[str]:
@@ -90,6 +94,8 @@ def violations(sources, root: Path = ROOT) -> list[str]:
             bad += [f"{mod} imports {n}" for n in names if _starts(n, "pybullet") or _starts(n, "pybullet_utils")]
         if not any(_starts(mod, s) for s in CALIBRATION_USERS):
             bad += [f"{mod} imports {n}" for n in names if _starts(n, "qlab.calibration")]
+        if not any(_starts(mod, s) for s in STUDIES_USERS):
+            bad += [f"{mod} imports {n}" for n in names if _starts(n, "qlab.studies")]
     return sorted(set(bad))
 
 
@@ -108,6 +114,8 @@ def test_wings_keep_their_import_rights():
         ("lab/measure/builder.py", "from qlab.calibration import load_record"),
         ("lab/sim/world.py", "def f():\n    from qlab import calibration\n"),
         ("lab/robots.py", "import qlab.calibration.records"),
+        ("lab/calibration/fit.py", "from qlab.studies import robustness"),
+        ("lab/studies/robustness.py", "import qlab.analysis.robustness"),
     ],
 )
 def test_contract_catches_a_forbidden_import(tmp_path, where, line):

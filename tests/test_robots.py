@@ -135,7 +135,7 @@ def test_user_robot_needs_no_code(user_robot_dir):
 
 
 def test_unknown_robot_lists_valid():
-    with pytest.raises(QlabError, match="caterpillar, caterpillar6, starfish"):
+    with pytest.raises(QlabError, match="caterpillar, caterpillar-rounded, caterpillar6, starfish"):
         load_robot("snake")
 
 

@@ -12,7 +12,7 @@ import sys
 from qlab import __version__
 from qlab.cli import _Parser, register_verbs, run_parser
 
-VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "reproduce"]
+VERB_MODULES = ["forms", "combine", "headings", "slopes", "studies", "robustness", "reproduce"]
 
 
 def build_parser() -> argparse.ArgumentParser:

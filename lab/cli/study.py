@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -17,18 +18,20 @@ examples:
   qlab study robustness --points 4 --out my_study                      # a first look: 4 caterpillars
   qlab study robustness --points 64 --noise 4 --workers 2 --out study  # the map in docs/robustness.md
   qlab study robustness --robot starfish --points 16 --workers 2 --out study
+  qlab study robustness --robot lamp --noise 3 --out study            # every reading of Table 2
   qlab study robustness --box my-box.toml --points 32 --scheduler tcp://host:8786 --out study
+  qlab-analyze robustness study                                        # judge the claims: the map
 
 Each point of the box (a scrambled Sobol sequence over its dimensions, seeded by --seed) is one
 robot: its servo, carpet and rest-detection numbers and its structural options set, then one
 repeat of every transition on each terrain its claims read (the caterpillar: flat, uphill,
-downhill, about 2 CPU-minutes; the starfish: flat, with the caterpillar on flat at the same
-numbers, about 6). Every claim of the report those tables decide is judged by the report's own
-rule. --noise K also measures the shipped robot K times (seeds 1..K): how often a claim flips
-on repeat noise alone. The result (robustness-ROBOT.json, written after every point) resumes
-when rerun with the same box, robot and seed; asking for more points extends it. The map (per
-claim: the fraction of points where it holds, its interval, the parameters that decide it) is
-printed at the end and kept in the file (docs/robustness.md).
+downhill, about 3 CPU-minutes; the starfish: flat, with the caterpillar on flat at the same
+numbers, about 6; the lamp: every reading of its paper's Table 2, about 1.5). --noise K also
+measures the shipped robot K times with other seeds: how often a claim flips on repeat noise
+alone. The result (robustness-ROBOT.json and the points' tables, written after every point)
+resumes when rerun with the same box, robot and seed; asking for more points extends it. Then
+qlab-analyze robustness judges every claim of the report on every point by the report's own
+rules and prints the map (docs/robustness.md).
 """
 
 
@@ -62,10 +65,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    """Run, resume or extend the study; print the claim-robustness map."""
+    """Run, resume or extend the study; print what each point measured and how to judge it."""
     from qlab.cli.build import scheduler_executor
     from qlab.measure.pools import worker_pool
-    from qlab.studies.robustness import load_box, run_study, summarize, targets_line
+    from qlab.studies.robustness import load_box, run_study
     from tqdm import tqdm
 
     box = load_box(args.box)
@@ -73,14 +76,10 @@ def run(args) -> int:
         raise QlabError(f"--out {args.out} exists and is not a folder")
     total = args.points + args.noise
     bar = tqdm(total=total, unit="point", desc=f"robustness ({args.robot})", file=sys.stderr, disable=None)
-    with scheduler_executor(args.scheduler) as dask:
-        pool = None
-        executor = dask
-        n = args.workers or os.cpu_count() or 1
-        if executor is None and n > 1:
-            pool = worker_pool(n)
-            executor = pool
-        try:
+    n = args.workers or os.cpu_count() or 1
+    local = args.scheduler is None and n > 1 and args.robot != "lamp"  # the lamp's points run in-process
+    with scheduler_executor(args.scheduler) as dask, worker_pool(n) if local else contextlib.nullcontext() as pool:
+        try:  # the pool's with block stops its workers at once on an interrupt
             res = run_study(
                 box,
                 args.robot,
@@ -88,29 +87,28 @@ def run(args) -> int:
                 args.out,
                 noise=args.noise,
                 seed=args.seed,
-                executor=executor,
+                executor=dask or pool,
                 progress=lambda done, tot, label: (setattr(bar, "total", tot), bar.update(1)),
             )
         finally:
             bar.close()
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
-    summary = summarize(res, seed=args.seed)
+    judge = f"qlab-analyze robustness {args.out} --robot {args.robot}"
     if args.json:
-        print(json.dumps({"path": res["path"], "summary": summary}))
+        print(
+            json.dumps({"path": res["path"], "points": len(res["points"]), "noise": len(res["noise"]), "judge": judge})
+        )
         return 0
     print(
-        f"robustness of {args.robot}: {summary['points']} points of {box.path} (sha256 {box.sha256[:12]}), "
-        f"{summary['noise_runs']} noise runs; {res['path']}"
+        f"robustness of {args.robot}: {len(res['points'])} points of {box.path} (fingerprint "
+        f"{res['box_fingerprint'][:12]}), {len(res['noise'])} noise runs: {res['path']}"
     )
-    print(f"{'claim':<44} {'holds':>11} {'95 % interval':>15} {'noise flips':>11}  deciding parameters")
-    for row in summary["claims"]:
-        lo, hi = row["ci95"]
-        flip = "-" if row["noise_flip_rate"] is None else f"{row['noise_flip_rate']:.0%}"
-        dec = ", ".join(f"{d['parameter']} ({d['effect']:+.2f})" for d in row["deciding"][:3]) or "none"
-        share = f"{row['holding']:>4} of {row['points']:<4}"
-        print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
-    t = summary.get("targets")
-    if t:
-        print(targets_line(t))
+    for p in res["points"][-8:]:
+        nums = "; ".join(
+            f"{k} best {'-'.join(map(str, v['best_cycle']))} {v['best_mm_per_step']:.2f}"
+            + (f", Type D {v['type_d_mm_per_step']:.2f}" if "type_d_mm_per_step" in v else "")
+            for k, v in p["numbers"].items()
+        )
+        opts = ", ".join(f"{k} {v}" for k, v in p["options"].items())
+        print(f"  point {p['index']:>3} ({opts}; {p['seconds']:.0f} s): {nums or 'evidence stored'}")
+    print(f"judge the claims and draw the map: {judge}")
     return 0

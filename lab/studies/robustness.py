@@ -12,16 +12,14 @@ papers do not give a range and a source, and every structural choice its alterna
    terrain the robot's claims read: the caterpillar on flat, uphill and downhill; the starfish on
    flat, with the caterpillar (box tips) on flat at the same numbers for the claims that compare
    the two.
-3. **Claims.** Every rule of the report that a robot's tables decide is judged on the point's
-   tables by the report's own rule and evidence functions (the caterpillar section's, the slopes
-   section's with forms from the whole table, the starfish and weighting sections'): holds or not.
+3. **Claims** are the analysis's: ``qlab-analyze robustness`` judges every rule of the report that
+   a robot's tables decide on each point's tables, by the report's own rule and evidence
+   functions (:mod:`qlab.analysis.robustness`); this module measures.
 4. **Noise.** One repeat is noisy; the shipped robot itself is measured with ``noise`` seeds, and
    a claim's flip rate among them (how often it disagrees with its own majority) says how much of
    the map is repeat noise.
-5. **Map.** Per claim: the fraction of points where it holds with a 95 % Wilson interval, and the
-   parameters that decide it: per dimension, the holding fraction in the upper half of its range
-   minus that in the lower half (per option: between its values), with a permutation p-value
-   (Holm-adjusted over the dimensions); a parameter decides a claim at adjusted p <= 0.05.
+5. **Map**: the analysis's too (the fraction of points where each claim holds, the parameters
+   that decide it).
 
 The result file (JSON) is written after every point, atomically, under a lock; a killed study
 resumes from it when rerun with the same box, robot and seed.
@@ -49,11 +47,8 @@ __all__ = [
     "points",
     "ROBOTS",
     "run_study",
-    "summarize",
-    "judge_tables",
+    "tables_of",
     "DEFAULT_BOX",
-    "targets",
-    "targets_line",
 ]
 
 BOX_FORMAT = "qlab-robustness-box"
@@ -68,8 +63,6 @@ ROBOTS = {  # the robot a study is over -> the (robot, terrain) tables each poin
 }
 READING_ROBOTS = ("lamp",)
 LAMP_SEEDS = 10  # seeds per learning rate of a lamp point's sweep
-DECIDE_P = 0.05
-PERMUTATIONS = 2000
 
 
 # ----- the box --------------------------------------------------------------------------------
@@ -292,66 +285,17 @@ def measure(robot, terrain, world, *, seed, segment_length: int, executor=None) 
     return out
 
 
-def _tables(robot, name: str, table: dict):
-    from qlab.analysis.report.evidence import Tables
-
-    return Tables(
-        name=name,
-        robot=robot.name,
-        home=int(robot.home),
-        mean={k: table[k] for k in ("dx", "dy", "dyaw")},
-        samples=None,
-        learning=robot.learning.as_dict(),
-    )
-
-
-def judge_tables(kind: str, tables: dict, seed: int = 0) -> dict[str, dict]:
-    """Every claim a ``kind`` robot's tables decide, by the report's rules: key -> {holds, partly, ours}.
-
-    ``tables``: (robot, terrain) -> :class:`qlab.analysis.report.evidence.Tables` (the point's).
-    """
-    from qlab.analysis.report.evidence import q_star_form
-    from qlab.analysis.report.sections import caterpillar as C
-    from qlab.analysis.report.sections import slopes as SL
-    from qlab.analysis.report.sections import starfish as SF
-
-    out = {}
-
-    def put(rule, ev):
-        o = rule.test(ev)
-        out[rule.key] = {"holds": bool(o.holds), "partly": bool(getattr(o, "partly", False)), "ours": o.ours}
-
-    if kind == "caterpillar":
-        t = tables[("caterpillar", "flat")]
-        ev = {"t": t, "learned": C._learn(t, seed, history=True)}
-        for k, view in C.VIEWS.items():
-            put(C.RULES[k], view(ev))
-        sev = SL.evidence({tr: tables[("caterpillar", tr)] for tr in SL.TERRAINS}, seed, split=False)
-        for rule in SL.RULES.values():
-            put(rule, sev)
-    elif kind == "starfish":
-        star = tables[("starfish", "flat")]
-        cat_mm = q_star_form(tables[("caterpillar", "flat")], "dx")[1]
-        ev = SF.evidence(star, cat_mm)
-        for rule in SF.RULES:
-            put(rule, ev)
-    else:
-        raise QlabError(f"unknown study robot {kind!r}; valid: {', '.join(ROBOTS)}")
-    return out
-
-
-def _numbers(kind: str, tables: dict) -> dict:
-    """The quantities the calibration targets: Type D's travel, the best cycle, per terrain."""
-    from qlab.analysis.report.evidence import best_cycle, cycle_mean
+def _numbers(tables: dict) -> dict:
+    """The quantities the calibration targets: Type D's travel and the best cycle, per table."""
+    from qlab.calibration.model import best_cycle, cycle_speed
     from qlab.paper import HARA_RESULTS
 
     out = {}
-    for (robot, terrain), t in tables.items():
-        form, mm = best_cycle(t, "dx")
-        key = f"{robot}-{terrain}"
-        out[key] = {"best_cycle": list(form), "best_mm_per_step": mm}
-        if robot == "caterpillar":
-            out[key]["type_d_mm_per_step"] = cycle_mean(t, tuple(HARA_RESULTS["type_d_form"]))
+    for key, tab in tables.items():
+        form, mm = best_cycle(tab["dx"])
+        out[key] = {"best_cycle": [int(x) for x in form], "best_mm_per_step": float(mm)}
+        if key.startswith("caterpillar-"):
+            out[key]["type_d_mm_per_step"] = cycle_speed(tab["dx"], tuple(HARA_RESULTS["type_d_form"]))
     return out
 
 
@@ -362,31 +306,30 @@ def _lamp_reading(point: dict | None):
 
 
 def _lamp_point(point: dict | None, *, seed: int) -> dict:
-    """The lamp's claims under one reading of its paper: the sweep (both criteria), the goal, the rise."""
-    from qlab.analysis.report.sections import lamp as LS
+    """The evidence of the lamp's claims under one reading of its paper (the analysis judges it).
+
+    Per behaviour: the learning-rate sweep (scenarios to converge and to the goal criterion per
+    rate and seed), the goal rate of 2000 scenarios' greedy policy from the 25 starts (on the
+    lamp's database), and the reward per 10-scenario block of the figures' 300 scenarios.
+    """
     from qlab.paper import LAMP_PARAMS
     from qlab.seeding import make_rng
     from qlab.tasks.lamp.backends import DatabaseBackend, build_database
     from qlab.tasks.lamp.learning import GOAL_STARTS, goal_rate, learn, sweep
+    from qlab.tasks.lamp.rewards import LEARNED
     from qlab.tasks.lamp.scenarios import database_configurations
 
     t0 = time.perf_counter()
     reading = _lamp_reading(point)
     db = build_database(database_configurations(), seed=seed)
-    claims, numbers = {}, {}
-    for b in LS.BEHAVIOURS:
-        rules = LS._rules(b)
+    evidence = {}
+    for b in LEARNED:
         sw = sweep(db, b, seeds=LAMP_SEEDS, seed=seed, reading=reading)
-        for key, field in (("fastest", "scenarios"), ("fastest_goal", "goal_reached")):
-            o = rules[key].test(LS._sweep_evidence(sw, field))
-            claims[rules[key].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
         learned = learn(
             DatabaseBackend(db, noise_rng=make_rng(seed + 1)), b, scenarios=2000, seed=seed, reading=reading
         )
         judge = DatabaseBackend(db, noise_rng=make_rng(seed + 7))
         rate = goal_rate(judge, b, learned.q, GOAL_STARTS, seed=seed, reading=reading)
-        o = rules["goal"].test(rate)
-        claims[rules["goal"].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
         stage = learn(
             DatabaseBackend(db, noise_rng=make_rng(seed + 1)),
             b,
@@ -394,10 +337,18 @@ def _lamp_point(point: dict | None, *, seed: int) -> dict:
             seed=seed,
             reading=reading,
         )
-        o = rules["rises"].test(stage.reward_per())
-        claims[rules["rises"].key] = {"holds": bool(o.holds), "partly": bool(o.partly), "ours": o.ours}
-        numbers[b] = {"goal_rate": rate, "medians": {p["alpha"]: p["median"] for p in sw["per_alpha"]}}
-    return {"claims": claims, "numbers": numbers, "failed_transitions": 0, "seconds": time.perf_counter() - t0,
+        evidence[b] = {
+            "sweep": {
+                "max_scenarios": sw["max_scenarios"],
+                "per_alpha": [
+                    {"alpha": p["alpha"], "scenarios": p["scenarios"], "goal_reached": p["goal_reached"]}
+                    for p in sw["per_alpha"]
+                ],
+            },
+            "goal_rate": rate,
+            "reward_per_10": stage.reward_per().tolist(),
+        }
+    return {"evidence": evidence, "numbers": {}, "failed_transitions": 0, "seconds": time.perf_counter() - t0,
             "_tables": {}}  # fmt: skip
 
 
@@ -406,16 +357,16 @@ def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=No
     if kind == "lamp":
         return _lamp_point(point, seed=seed)
     t0 = time.perf_counter()
-    tables, raw, failed = {}, {}, 0
+    raw, failed, robots = {}, 0, {}
     for robot_name, terrain in ROBOTS[kind]:
         robot, terr, world = _model(box, robot_name, terrain, point)
         tab = measure(robot, terr, world, seed=seed, segment_length=box.segment_length, executor=executor)
         failed += int(tab["failed"].sum())
-        tables[(robot_name, terrain)] = _tables(robot, f"{robot_name}-{terrain}", tab)
         raw[f"{robot_name}-{terrain}"] = tab
+        robots[f"{robot_name}-{terrain}"] = robot.name
     return {
-        "claims": judge_tables(kind, tables, seed),
-        "numbers": _numbers(kind, tables),
+        "robots": robots,
+        "numbers": _numbers(raw),
         "failed_transitions": failed,
         "seconds": time.perf_counter() - t0,
         "_tables": raw,
@@ -527,171 +478,17 @@ def run_study(
         lock.release()
 
 
-# ----- the map ----------------------------------------------------------------------------------
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson interval of a proportion k / n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
-
-
-def _holm(p: list[float]) -> list[float]:
-    order = np.argsort(p)
-    m = len(p)
-    adj = np.empty(m)
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p[i]))
-        adj[i] = running
-    return adj.tolist()
-
-
-def summarize(res: dict, *, seed: int = 0) -> dict:
-    """The claim-robustness map of a study result (see the module's description)."""
-    pts = res["points"]
-    dims = [Dimension(**{**d, "robots": tuple(d["robots"])}) for d in res["dimensions"]]
-    opts = [Option(**o) for o in res["options"]]
-    keys = list(pts[0]["claims"]) if pts else []
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 30]))
-    rows = []
-    for key in keys:
-        holds = np.array([p["claims"][key]["holds"] for p in pts], dtype=float)
-        k, n = int(holds.sum()), holds.size
-        effects = []
-        for d in dims:
-            x = np.array([p["values"][d.name] for p in pts], dtype=float)
-            mid = d.value(0.5)
-            effects.append((d.name, x >= mid))
-        for o in opts:
-            first, *others = list(o.values)
-            label = f"{o.name}: {'/'.join(others)} - {first}"
-            effects.append((label, np.array([p["options"][o.name] != first for p in pts])))
-        eff, pv = [], []
-        for name, upper in effects:
-            if upper.all() or not upper.any():
-                eff.append((name, None))
-                pv.append(1.0)
-                continue
-            obs = holds[upper].mean() - holds[~upper].mean()
-            perm = np.array(
-                [(lambda u: holds[u].mean() - holds[~u].mean())(rng.permutation(upper)) for _ in range(PERMUTATIONS)]
-            )
-            eff.append((name, float(obs)))
-            pv.append(float((np.abs(perm) >= abs(obs) - 1e-12).mean()))
-        adj = _holm(pv) if pv else []
-        deciding = sorted(
-            [
-                {"parameter": nm, "effect": e, "p_adjusted": a}
-                for (nm, e), a in zip(eff, adj, strict=True)
-                if a <= DECIDE_P
-            ],
-            key=lambda r: -abs(r["effect"] or 0.0),
-        )
-        noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
-        flip = None
-        if noise:
-            major = sum(noise) * 2 >= len(noise)
-            flip = sum(v != major for v in noise) / len(noise)
-        lo, hi = wilson(k, n)
-        rows.append(
-            {
-                "key": key,
-                "points": n,
-                "holding": k,
-                "fraction": k / n if n else None,
-                "ci95": [lo, hi],
-                "deciding": deciding,
-                "effects": [
-                    {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
-                ],
-                "noise_runs": len(noise),
-                "noise_flip_rate": flip,
-                "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
-            }
-        )
-    out = {
-        "robot": res["robot"],
-        "points": len(pts),
-        "noise_runs": len(res.get("noise", [])),
-        "box_fingerprint": res["box_fingerprint"],
-        "seed": res["seed"],
-        "rule": (
-            "fraction of the box's points on which the claim's rule holds (95 % Wilson interval); a parameter "
-            "decides a claim when the holding fraction in the upper half of its range differs from the lower "
-            f"half's with a permutation p-value <= {DECIDE_P} after Holm's adjustment over the parameters "
-            f"({PERMUTATIONS} permutations)"
-        ),
-        "claims": rows,
-    }
-    if res["robot"] == "caterpillar":
-        out["targets"] = targets(res)
+def tables_of(out_dir: str | Path, kind: str, what: str, index: int) -> dict[str, dict[str, np.ndarray]]:
+    """A point's stored tables: "<robot>-<terrain>" -> {"dx", "dy", "dyaw", "failed"} (S, S) arrays."""
+    path = Path(out_dir) / f"robustness-{kind}-tables" / f"{what}-{index:04d}.npz"
+    try:
+        with np.load(path) as z:
+            out: dict[str, dict[str, np.ndarray]] = {}
+            for k in z.files:
+                name, measure_ = k.split("/", 1)
+                out.setdefault(name, {})[measure_] = z[k]
+    except FileNotFoundError:
+        raise QlabError(f"{path}: the point's tables are missing; rerun qlab study robustness to measure it") from None
+    except (OSError, ValueError) as exc:
+        raise QlabError(f"{path}: damaged tables ({exc}); remove it and rerun qlab study robustness") from None
     return out
-
-
-TARGET_BAND = 0.25  # Type D's travel within 25 % of the paper's 4.3 mm/step (the report's band)
-
-
-def targets(res: dict) -> dict:
-    """Where the flat targets can be met: Type D the best cycle and travelling about 4.3 mm/step.
-
-    Per point on flat: Type D's travel, the best cycle's, and Type D's shortfall (best - Type D) /
-    best. Returns the points meeting both targets, those meeting each, and the five closest to
-    meeting both (smallest shortfall) with their parameters: the region a calibration would search.
-    """
-    from qlab.paper import HARA_RESULTS
-
-    paper = float(HARA_RESULTS["caterpillar_mm_per_step"])
-    rows = []
-    for p in res["points"]:
-        n = p["numbers"]["caterpillar-flat"]
-        td, best = n["type_d_mm_per_step"], n["best_mm_per_step"]
-        short = (best - td) / abs(best) if best else float("inf")
-        rows.append(
-            {
-                "index": p["index"],
-                "type_d_mm_per_step": td,
-                "best_cycle": n["best_cycle"],
-                "best_mm_per_step": best,
-                "type_d_shortfall": short,
-                "type_d_best": bool(p["claims"]["caterpillar.type_d_best"]["holds"]),
-                "speed_within_band": abs(td - paper) <= TARGET_BAND * paper,
-                "values": p["values"],
-                "options": p["options"],
-            }
-        )
-    both = [r for r in rows if r["type_d_best"] and r["speed_within_band"]]
-    closest = sorted(rows, key=lambda r: (r["type_d_shortfall"], abs(r["type_d_mm_per_step"] - paper)))[:5]
-    return {
-        "paper_mm_per_step": paper,
-        "band": TARGET_BAND,
-        "points": len(rows),
-        "type_d_best": sum(r["type_d_best"] for r in rows),
-        "speed_within_band": sum(r["speed_within_band"] for r in rows),
-        "both": [r["index"] for r in both],
-        "closest": closest,
-        "type_d_mm_per_step_range": [min((r["type_d_mm_per_step"] for r in rows), default=None),
-                                     max((r["type_d_mm_per_step"] for r in rows), default=None)],
-        "shortfall_range": [min((r["type_d_shortfall"] for r in rows), default=None),
-                            max((r["type_d_shortfall"] for r in rows), default=None)],
-    }  # fmt: skip
-
-
-def targets_line(t: dict) -> str:
-    """One sentence on where the flat targets (Type D best, about 4.3 mm/step) can be met."""
-    lo, hi = t["type_d_mm_per_step_range"]
-    c = t["closest"][0] if t["closest"] else None
-    near = (
-        ""
-        if c is None
-        else f"; closest: point {c['index']}, Type D {c['type_d_mm_per_step']:.2f} mm/step, "
-        f"{100 * c['type_d_shortfall']:.0f} % short of its best cycle {'-'.join(map(str, c['best_cycle']))}"
-    )
-    return (
-        f"flat targets (Type D the best cycle and within {100 * t['band']:.0f} % of {t['paper_mm_per_step']} mm/step): "
-        f"{len(t['both'])} of {t['points']} points; Type D best on {t['type_d_best']}, within the band on "
-        f"{t['speed_within_band']}; Type D travels {lo:.2f}-{hi:.2f} mm/step over the box{near}"
-    )

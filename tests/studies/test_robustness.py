@@ -1,8 +1,7 @@
-"""The robustness study: the box, its points, the claims judged per point, the map, resume.
+"""The robustness study's measuring side: the box, its points, the lamp's readings, resume.
 
 The real study builds a robot per point (minutes each); here the points' measurement is replaced
-by hand-made tables where a test needs a study's worth of them, and the map is computed on
-synthetic results whose answer is known by construction.
+where a test needs a study's worth of them. Judging and the map: tests/analysis/test_robustness.py.
 """
 
 from __future__ import annotations
@@ -74,73 +73,14 @@ def test_a_bad_box_is_refused_with_one_line(tmp_path, text, fragment):
     assert_one_line_error(run_cli("study", "robustness", "--box", p, "--points", "1", "--out", tmp_path / "o"))
 
 
-def _type_d_tables(push: float):
-    from qlab.analysis.report.evidence import case_table
-
-    dx = np.full((25, 25), -1.0)
-    dx[2, 14] = dx[20, 2] = 1.0
-    dx[14, 20] = push
-    return case_table(dx)
-
-
-def test_each_point_is_judged_by_the_report_s_own_rules():
-    from qlab.analysis.report.sections import caterpillar as C
-    from qlab.analysis.report.sections import slopes as SL
-
-    tables = {("caterpillar", t): _type_d_tables(5.0) for t in ("flat", "uphill", "downhill")}
-    out = R.judge_tables("caterpillar", tables)
-    assert set(out) == {r.key for r in C.RULES.values()} | {r.key for r in SL.RULES.values()}
-    assert out["caterpillar.type_d_best"]["holds"] and "2-14-20" in out["caterpillar.type_d_best"]["ours"]
-    assert not out["slopes.three_forms"]["holds"]  # the same table on every terrain: one form
-    weak = {**tables, ("caterpillar", "flat"): _type_d_tables(-5.0)}
-    assert not R.judge_tables("caterpillar", weak)["caterpillar.type_d_best"]["holds"]
-
-
-def _result(n=48, seed=0):
-    """A synthetic study: claim a holds where friction > 0.75, b at random, c everywhere."""
-    box = R.load_box()
-    pts = R.points(box, "caterpillar", n, seed=seed)
-    rng = np.random.default_rng(1)
-    dims, opts = box.for_robot("caterpillar")
-    import dataclasses
-
-    entries = []
-    for i, p in enumerate(pts):
-        f = p["values"]["carpet.lateral_friction"]
-        claims = {"a": {"holds": f > 0.75}, "b": {"holds": bool(rng.random() < 0.5)}, "c": {"holds": True}}
-        td = 3.0 + 4.0 * (f - 0.5)  # Type D 3.0 .. 5.0 mm/step, best (by construction) at friction above 0.9
-        best = td if f > 0.9 else td + 1.0
-        claims["caterpillar.type_d_best"] = {"holds": f > 0.9}
-        flat = {"type_d_mm_per_step": td, "best_mm_per_step": best, "best_cycle": [2, 14, 20] if f > 0.9 else [14, 20]}
-        entries.append({"index": i, **p, "claims": claims, "numbers": {"caterpillar-flat": flat}})
-    noise = [{"claims": {"a": {"holds": True}, "b": {"holds": k % 2 == 0}, "c": {"holds": True}}} for k in range(4)]
-    for n in noise:
-        n["claims"]["caterpillar.type_d_best"] = {"holds": False}
-    return {
-        "robot": "caterpillar", "seed": seed, "box_fingerprint": box.fingerprint("caterpillar"), "points": entries, "noise": noise,
-        "dimensions": [dataclasses.asdict(d) for d in dims], "options": [dataclasses.asdict(o) for o in opts],
-    }  # fmt: skip
-
-
-def test_the_map_finds_the_parameter_that_decides_a_claim_by_construction_and_none_for_noise():
-    m = {r["key"]: r for r in R.summarize(_result())["claims"]}
-    a, b, c = m["a"], m["b"], m["c"]
-    assert [d["parameter"] for d in a["deciding"]] == ["carpet.lateral_friction"]
-    assert a["deciding"][0]["effect"] > 0.8
-    assert b["deciding"] == []  # holding at random: nothing decides it
-    assert c["fraction"] == 1.0 and c["ci95"][0] > 0.9 and c["deciding"] == []
-    assert a["ci95"][0] < a["fraction"] < a["ci95"][1]
-    assert b["noise_flip_rate"] == 0.5 and a["noise_flip_rate"] == 0.0
-
-
 def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, monkeypatch):
     box = R.load_box()
     calls = []
 
     def fake(box_, kind, point, *, seed, executor=None):
         calls.append(seed)
-        return {"claims": {"k": {"holds": seed % 2 == 0}}, "numbers": {}, "failed_transitions": 0, "seconds": 0.0,
-                "_tables": {"caterpillar-flat": {"dx": np.zeros((2, 2))}}}  # fmt: skip
+        return {"robots": {"caterpillar-flat": "caterpillar"}, "numbers": {}, "failed_transitions": 0, "seconds": 0.0,
+                "_tables": {"caterpillar-flat": {"dx": np.full((2, 2), float(seed))}}}  # fmt: skip
 
     monkeypatch.setattr(R, "run_point", fake)
     res = R.run_study(box, "caterpillar", 3, tmp_path, noise=1, seed=5)
@@ -150,21 +90,12 @@ def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, mon
     assert calls == [8, 9] and [p["index"] for p in res["points"]] == [0, 1, 2, 3, 4]
     on_disk = json.loads((tmp_path / "robustness-caterpillar.json").read_text())
     assert on_disk["points"] == res["points"]
+    assert R.tables_of(tmp_path, "caterpillar", "point", 4)["caterpillar-flat"]["dx"][0, 0] == 9.0  # point 4: seed 9
+    with pytest.raises(QlabError, match="missing"):
+        R.tables_of(tmp_path, "caterpillar", "point", 7)
     with pytest.raises(QlabError, match="another box, robot or seed"):
         R.run_study(box, "caterpillar", 5, tmp_path, seed=6)
     assert not list(tmp_path.glob(".*.lock"))
-
-
-def test_the_targets_region_is_where_type_d_is_best_and_travels_about_4_3_mm_per_step():
-    res = _result()
-    t = R.summarize(res)["targets"]
-    f = {p["index"]: p["values"]["carpet.lateral_friction"] for p in res["points"]}
-    want = [i for i, v in f.items() if v > 0.9 and abs(3.0 + 4.0 * (v - 0.5) - 4.3) <= 0.25 * 4.3]
-    assert t["both"] == want and want  # by construction: friction above 0.9 (Type D best) and within the band
-    assert t["type_d_best"] == sum(v > 0.9 for v in f.values())
-    assert t["closest"][0]["type_d_shortfall"] == 0.0 and t["closest"][0]["index"] in t["both"] + [
-        i for i, v in f.items() if v > 0.9
-    ]
 
 
 def test_a_study_s_identity_is_its_own_robot_s_part_of_the_box(tmp_path):

@@ -16,12 +16,12 @@ import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
 from qlab.packaged import presets_dir
 
-STUDIES = ("caterpillar", "starfish")
+STUDIES = ("caterpillar", "starfish", "lamp")
 
 
 def preset(robot: str):
-    """The shipped study result of ``robot`` (may not exist)."""
-    return presets_dir() / f"robustness-{robot}.json"
+    """The shipped judged study of ``robot`` (``qlab-analyze robustness``'s claims file; may not exist)."""
+    return presets_dir() / f"robustness-{robot}-claims.json"
 
 
 def command(robot: str, res: dict) -> str:
@@ -29,7 +29,7 @@ def command(robot: str, res: dict) -> str:
     n, k = len(res["points"]), len(res.get("noise", []))
     return (
         f"qlab study robustness --robot {robot} --points {n} --noise {k} --seed {res['seed']} --workers 2 "
-        "--out databases/presets"
+        f"--out study && qlab-analyze robustness study --robot {robot}"
     )
 
 
@@ -70,7 +70,7 @@ def _plot(res: dict, summary: dict, rows: list[dict]):
 @SECTIONS.add("robustness", order=90)
 def build(ctx: Context) -> Section:
     """The claim-robustness map from the shipped study results."""
-    from qlab.studies.robustness import summarize
+    from qlab.analysis.robustness import summarize
 
     s = Section("robustness", "Which findings are robust: every claim over the box of plausible robots (qlab's study)")
     table, data = [], {}
@@ -118,7 +118,7 @@ def build(ctx: Context) -> Section:
     )
     cat = data.get("caterpillar", {}).get("map", {})
     if cat.get("targets"):
-        from qlab.studies.robustness import targets_line
+        from qlab.analysis.robustness import targets_line
 
         s.text += " Where the paper's flat measurements can be met, " + targets_line(cat["targets"]) + "."
     s.data = {"robustness": {k: {"command": v["command"], **v["map"]} for k, v in data.items()}}

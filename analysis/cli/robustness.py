@@ -1,0 +1,77 @@
+"""``qlab-analyze robustness DIR``: judge every claim on every point of a robustness study; the map."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from qlab.cli import args as A
+
+EXAMPLE = """\
+examples:
+  qlab study robustness --points 4 --out my_study && qlab-analyze robustness my_study
+  qlab-analyze robustness study --robot starfish
+  qlab-analyze robustness study --robot lamp --json
+
+Judges every claim of the report that a study's points decide, on each point, by the report's own
+rules (the caterpillar's: its six flat claims and the four slope claims; the starfish's and the
+weighting rule's; the lamp's eight), writes DIR/robustness-ROBOT-claims.json (a point judged
+before is not judged again) and prints the map: per claim the points where it holds, a 95 %
+Wilson interval, the shipped robot's flip rate on repeat noise, and the parameters that decide
+it (holding fraction in the upper half of a range minus the lower half's, Holm-adjusted
+permutation p <= 0.05). For the caterpillar, also where the flat targets can be met (Type D the
+best cycle and within 25 % of 4.3 mm/step).
+"""
+
+
+def register(sub) -> None:
+    """Add the ``robustness`` verb."""
+    p = sub.add_parser(
+        "robustness",
+        help="judge every claim on every point of a robustness study (qlab study robustness): the map",
+        description="Judge the report's claims on each point of a robustness study and print the claim-robustness "
+        "map: the fraction of plausible robots on which each claim holds, and the parameters that decide it.",
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("dir", type=Path, help="the study's folder (qlab study robustness --out)")
+    p.add_argument(
+        "--robot", default="caterpillar", choices=("caterpillar", "starfish", "lamp"), help="default: caterpillar"
+    )
+    A.add_seed(p, "the permutations' seed")
+    A.add_json(p, "the map")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the verb."""
+    from qlab.analysis.robustness import judge_study, summarize, targets_line
+    from tqdm import tqdm
+
+    bar = tqdm(unit="point", desc="judging", file=sys.stderr, disable=None)
+
+    def progress(done, total):
+        bar.total = total
+        bar.update(1)
+
+    try:
+        res = judge_study(args.dir, args.robot, progress=progress)
+    finally:
+        bar.close()
+    summary = summarize(res, seed=args.seed)
+    if args.json:
+        print(json.dumps({"path": res["path"], "summary": summary}))
+        return 0
+    print(f"robustness of {args.robot}: {summary['points']} points, {summary['noise_runs']} noise runs; {res['path']}")
+    print(f"{'claim':<44} {'holds on':>11} {'95 % interval':>14} {'noise flips':>11}  deciding parameters")
+    for row in summary["claims"]:
+        lo, hi = row["ci95"]
+        flip = "-" if row["noise_flip_rate"] is None else f"{row['noise_flip_rate']:.0%}"
+        dec = ", ".join(f"{d['parameter']} ({d['effect']:+.2f})" for d in row["deciding"][:3]) or "none"
+        share = f"{row['holding']:>4} of {row['points']:<4}"
+        print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
+    if summary.get("targets"):
+        print(targets_line(summary["targets"]))
+    return 0

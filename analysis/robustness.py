@@ -1,0 +1,324 @@
+"""The claim-robustness map: every claim of the report judged on each point of a robustness study.
+
+``qlab study robustness`` (:mod:`qlab.studies.robustness`) measures the points of the box of
+plausible robots: per point its tables (one repeat of every transition per terrain) or, for the
+lamp, the evidence of its claims under one reading of its paper. This module judges them with the
+report's own rules and evidence functions and draws the map:
+
+- per point and claim, whether its rule holds (:func:`judge_point`);
+- per claim, the fraction of points where it holds with a 95 % Wilson interval, the flip rate of
+  the shipped robot's verdict on repeat noise alone, and the parameters that decide it: per
+  dimension, the holding fraction in the upper half of its range minus that in the lower half
+  (per option, between its values), with a permutation p-value adjusted by Holm over the
+  parameters; a parameter decides a claim at adjusted p <= 0.05 (:func:`summarize`);
+- for the caterpillar, where the flat targets can be met: Type D the best cycle and travelling
+  within 25 % of 4.3 mm/step (:func:`targets`).
+
+``qlab-analyze robustness DIR`` runs it on a study's folder and writes ``robustness-ROBOT-claims.json``
+beside the study (the report's robustness section reads the shipped one).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from qlab.errors import QlabError
+
+__all__ = ["judge_point", "judge_study", "summarize", "targets", "targets_line", "wilson", "CLAIMS_FORMAT"]
+
+CLAIMS_FORMAT = "qlab-robustness-claims"
+DECIDE_P = 0.05
+PERMUTATIONS = 2000
+TARGET_BAND = 0.25  # Type D's travel within 25 % of the paper's 4.3 mm/step (the report's band)
+
+
+def _tables(key: str, robot: str, tab: dict):
+    from qlab.analysis.report.evidence import Tables
+    from qlab.robots import load_robot
+
+    spec = load_robot(robot)
+    return Tables(
+        name=key,
+        robot=spec.name,
+        home=int(spec.home),
+        mean={k: np.asarray(tab[k], dtype=np.float64) for k in ("dx", "dy", "dyaw")},
+        samples=None,
+        learning=spec.learning.as_dict(),
+    )
+
+
+def _outcome(rule, ev) -> dict:
+    o = rule.test(ev)
+    return {"holds": bool(o.holds), "partly": bool(getattr(o, "partly", False)), "ours": o.ours}
+
+
+def judge_point(kind: str, entry: dict, tables: dict | None, seed: int = 0) -> dict[str, dict]:
+    """Every claim a point decides, by the report's rules: key -> {holds, partly, ours}.
+
+    Args:
+        kind: the study's robot ("caterpillar", "starfish" or "lamp").
+        entry: the point as the study stored it (its robots, or for the lamp its evidence).
+        tables: "<robot>-<terrain>" -> {"dx", "dy", "dyaw"} (S, S) arrays (None for the lamp).
+        seed: seed of the learning runs some rules need.
+    """
+    from qlab.analysis.report.evidence import q_star_form
+
+    out = {}
+    robots = entry.get("robots", {})
+    t = {k: _tables(k, robots.get(k, k.split("-")[0]), v) for k, v in (tables or {}).items()}
+    if kind == "caterpillar":
+        from qlab.analysis.report.sections import caterpillar as C
+        from qlab.analysis.report.sections import slopes as SL
+
+        flat = t["caterpillar-flat"]
+        ev = {"t": flat, "learned": C._learn(flat, seed, history=True)}
+        for k, view in C.VIEWS.items():
+            out[C.RULES[k].key] = _outcome(C.RULES[k], view(ev))
+        sev = SL.evidence({tr: t[f"caterpillar-{tr}"] for tr in SL.TERRAINS}, seed, split=False)
+        for rule in SL.RULES.values():
+            out[rule.key] = _outcome(rule, sev)
+    elif kind == "starfish":
+        from qlab.analysis.report.sections import starfish as SF
+
+        cat_mm = q_star_form(t["caterpillar-flat"], "dx")[1]
+        ev = SF.evidence(t["starfish-flat"], cat_mm)
+        for rule in SF.RULES:
+            out[rule.key] = _outcome(rule, ev)
+    elif kind == "lamp":
+        from qlab.analysis.report.sections import lamp as LS
+
+        for b, ev in entry["evidence"].items():
+            rules = LS._rules(b)
+            for key, field in (("fastest", "scenarios"), ("fastest_goal", "goal_reached")):
+                out[rules[key].key] = _outcome(rules[key], LS._sweep_evidence(ev["sweep"], field))
+            out[rules["goal"].key] = _outcome(rules["goal"], float(ev["goal_rate"]))
+            out[rules["rises"].key] = _outcome(rules["rises"], np.asarray(ev["reward_per_10"], dtype=np.float64))
+    else:
+        raise QlabError(f"unknown study robot {kind!r}; valid: caterpillar, starfish, lamp")
+    return out
+
+
+def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
+    """Judge every point of the study in ``out_dir``; write and return ``robustness-<kind>-claims.json``.
+
+    The file holds the study's points (parameters, options, numbers) with each point's claims,
+    the same for the noise runs, and the study's identity; a point judged before (same study) is
+    not judged again.
+    """
+    from qlab.formats.h5io import write_bytes_atomic
+    from qlab.studies.robustness import tables_of
+
+    out_dir = Path(out_dir)
+    path = out_dir / f"robustness-{kind}.json"
+    try:
+        res = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise QlabError(
+            f"{path}: no study of {kind} here; run qlab study robustness --robot {kind} --out {out_dir}"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise QlabError(f"{path}: not a readable study result ({exc})") from None
+    if res.get("format") != "qlab-robustness" or res.get("robot") != kind:
+        raise QlabError(f"{path}: not a robustness study of {kind}")
+    target = out_dir / f"robustness-{kind}-claims.json"
+    ident = {k: res.get(k) for k in ("box_fingerprint", "robot", "seed", "study_version")}
+    done: dict = {}
+    if target.exists():
+        try:
+            old = json.loads(target.read_text())
+            if {k: old.get(k) for k in ident} == ident:
+                done = {(w, p["index"]): p["claims"] for w in ("points", "noise") for p in old.get(w, [])}
+        except (OSError, ValueError):
+            done = {}
+    out = {**{k: v for k, v in res.items() if k not in ("points", "noise")}, "format": CLAIMS_FORMAT}
+    total = len(res["points"]) + len(res.get("noise", []))
+    n = 0
+    for what, name in (("points", "point"), ("noise", "noise")):
+        rows = []
+        for p in res.get(what, []):
+            claims = done.get((what, p["index"]))
+            if claims is None:
+                tables = None if kind == "lamp" else tables_of(out_dir, kind, name, p["index"])
+                claims = judge_point(kind, p, tables, seed=int(p.get("seed", 0)))
+            rows.append({**{k: v for k, v in p.items() if k not in ("evidence", "claims")}, "claims": claims})
+            n += 1
+            if progress is not None:
+                progress(n, total)
+        out[what] = rows
+    write_bytes_atomic(target, (json.dumps(out, indent=1, allow_nan=False) + "\n").encode(), suffix=".json")
+    out["path"] = str(target)
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson interval of a proportion k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def _holm(p: list[float]) -> list[float]:
+    order = np.argsort(p)
+    m = len(p)
+    adj = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj.tolist()
+
+
+def summarize(res: dict, *, seed: int = 0) -> dict:
+    """The claim-robustness map of a judged study (:func:`judge_study`'s result; see the module's description)."""
+    pts = res["points"]
+    from qlab.studies.robustness import Dimension, Option
+
+    dims = [Dimension(**{**d, "robots": tuple(d["robots"])}) for d in res["dimensions"]]
+    opts = [Option(**o) for o in res["options"]]
+    keys = list(pts[0]["claims"]) if pts else []
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 30]))
+    rows = []
+    for key in keys:
+        holds = np.array([p["claims"][key]["holds"] for p in pts], dtype=float)
+        k, n = int(holds.sum()), holds.size
+        effects = []
+        for d in dims:
+            x = np.array([p["values"][d.name] for p in pts], dtype=float)
+            mid = d.value(0.5)
+            effects.append((d.name, x >= mid))
+        for o in opts:
+            first, *others = list(o.values)
+            label = f"{o.name}: {'/'.join(others)} - {first}"
+            effects.append((label, np.array([p["options"][o.name] != first for p in pts])))
+        eff, pv = [], []
+        for name, upper in effects:
+            if upper.all() or not upper.any():
+                eff.append((name, None))
+                pv.append(1.0)
+                continue
+            obs = holds[upper].mean() - holds[~upper].mean()
+            perm = np.array(
+                [(lambda u: holds[u].mean() - holds[~u].mean())(rng.permutation(upper)) for _ in range(PERMUTATIONS)]
+            )
+            eff.append((name, float(obs)))
+            pv.append(float((np.abs(perm) >= abs(obs) - 1e-12).mean()))
+        adj = _holm(pv) if pv else []
+        deciding = sorted(
+            [
+                {"parameter": nm, "effect": e, "p_adjusted": a}
+                for (nm, e), a in zip(eff, adj, strict=True)
+                if a <= DECIDE_P
+            ],
+            key=lambda r: -abs(r["effect"] or 0.0),
+        )
+        noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
+        flip = None
+        if noise:
+            major = sum(noise) * 2 >= len(noise)
+            flip = sum(v != major for v in noise) / len(noise)
+        lo, hi = wilson(k, n)
+        rows.append(
+            {
+                "key": key,
+                "points": n,
+                "holding": k,
+                "fraction": k / n if n else None,
+                "ci95": [lo, hi],
+                "deciding": deciding,
+                "effects": [
+                    {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
+                ],
+                "noise_runs": len(noise),
+                "noise_flip_rate": flip,
+                "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
+            }
+        )
+    out = {
+        "robot": res["robot"],
+        "points": len(pts),
+        "noise_runs": len(res.get("noise", [])),
+        "box_fingerprint": res["box_fingerprint"],
+        "seed": res["seed"],
+        "rule": (
+            "fraction of the box's points on which the claim's rule holds (95 % Wilson interval); a parameter "
+            "decides a claim when the holding fraction in the upper half of its range differs from the lower "
+            f"half's with a permutation p-value <= {DECIDE_P} after Holm's adjustment over the parameters "
+            f"({PERMUTATIONS} permutations)"
+        ),
+        "claims": rows,
+    }
+    if res["robot"] == "caterpillar":
+        out["targets"] = targets(res)
+    return out
+
+
+TARGET_BAND = 0.25  # Type D's travel within 25 % of the paper's 4.3 mm/step (the report's band)
+
+
+def targets(res: dict) -> dict:
+    """Where the flat targets can be met: Type D the best cycle and travelling about 4.3 mm/step.
+
+    Per point on flat: Type D's travel, the best cycle's, and Type D's shortfall (best - Type D) /
+    best. Returns the points meeting both targets, those meeting each, and the five closest to
+    meeting both (smallest shortfall) with their parameters: the region a calibration would search.
+    """
+    from qlab.paper import HARA_RESULTS
+
+    paper = float(HARA_RESULTS["caterpillar_mm_per_step"])
+    rows = []
+    for p in res["points"]:
+        n = p["numbers"]["caterpillar-flat"]
+        td, best = n["type_d_mm_per_step"], n["best_mm_per_step"]
+        short = (best - td) / abs(best) if best else float("inf")
+        rows.append(
+            {
+                "index": p["index"],
+                "type_d_mm_per_step": td,
+                "best_cycle": n["best_cycle"],
+                "best_mm_per_step": best,
+                "type_d_shortfall": short,
+                "type_d_best": bool(p["claims"]["caterpillar.type_d_best"]["holds"]),
+                "speed_within_band": abs(td - paper) <= TARGET_BAND * paper,
+                "values": p["values"],
+                "options": p["options"],
+            }
+        )
+    both = [r for r in rows if r["type_d_best"] and r["speed_within_band"]]
+    closest = sorted(rows, key=lambda r: (r["type_d_shortfall"], abs(r["type_d_mm_per_step"] - paper)))[:5]
+    return {
+        "paper_mm_per_step": paper,
+        "band": TARGET_BAND,
+        "points": len(rows),
+        "type_d_best": sum(r["type_d_best"] for r in rows),
+        "speed_within_band": sum(r["speed_within_band"] for r in rows),
+        "both": [r["index"] for r in both],
+        "closest": closest,
+        "type_d_mm_per_step_range": [min((r["type_d_mm_per_step"] for r in rows), default=None),
+                                     max((r["type_d_mm_per_step"] for r in rows), default=None)],
+        "shortfall_range": [min((r["type_d_shortfall"] for r in rows), default=None),
+                            max((r["type_d_shortfall"] for r in rows), default=None)],
+    }  # fmt: skip
+
+
+def targets_line(t: dict) -> str:
+    """One sentence on where the flat targets (Type D best, about 4.3 mm/step) can be met."""
+    lo, hi = t["type_d_mm_per_step_range"]
+    c = t["closest"][0] if t["closest"] else None
+    near = (
+        ""
+        if c is None
+        else f"; closest: point {c['index']}, Type D {c['type_d_mm_per_step']:.2f} mm/step, "
+        f"{100 * c['type_d_shortfall']:.0f} % short of its best cycle {'-'.join(map(str, c['best_cycle']))}"
+    )
+    return (
+        f"flat targets (Type D the best cycle and within {100 * t['band']:.0f} % of {t['paper_mm_per_step']} mm/step): "
+        f"{len(t['both'])} of {t['points']} points; Type D best on {t['type_d_best']}, within the band on "
+        f"{t['speed_within_band']}; Type D travels {lo:.2f}-{hi:.2f} mm/step over the box{near}"
+    )

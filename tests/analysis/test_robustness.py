@@ -1,0 +1,95 @@
+"""The claim-robustness map: each point judged by the report's own rules, the map, the targets.
+
+The map is computed on synthetic studies whose answer is known by construction: a claim decided
+by one parameter, one holding at random, one holding everywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from qlab.analysis import robustness as A
+from qlab.studies import robustness as R
+
+
+def _type_d_tables(push: float) -> dict:
+    dx = np.full((25, 25), -1.0)
+    dx[2, 14] = dx[20, 2] = 1.0
+    dx[14, 20] = push
+    return {"dx": dx, "dy": np.zeros_like(dx), "dyaw": np.zeros_like(dx)}
+
+
+def test_each_point_is_judged_by_the_report_s_own_rules():
+    from qlab.analysis.report.sections import caterpillar as C
+    from qlab.analysis.report.sections import slopes as SL
+
+    tables = {f"caterpillar-{t}": _type_d_tables(5.0) for t in ("flat", "uphill", "downhill")}
+    out = A.judge_point("caterpillar", {}, tables)
+    assert set(out) == {r.key for r in C.RULES.values()} | {r.key for r in SL.RULES.values()}
+    assert out["caterpillar.type_d_best"]["holds"] and "2-14-20" in out["caterpillar.type_d_best"]["ours"]
+    assert not out["slopes.three_forms"]["holds"]  # the same table on every terrain: one form
+    weak = {**tables, "caterpillar-flat": _type_d_tables(-5.0)}
+    assert not A.judge_point("caterpillar", {}, weak)["caterpillar.type_d_best"]["holds"]
+
+
+def _result(n=48, seed=0):
+    """A synthetic study: claim a holds where friction > 0.75, b at random, c everywhere."""
+    box = R.load_box()
+    pts = R.points(box, "caterpillar", n, seed=seed)
+    rng = np.random.default_rng(1)
+    dims, opts = box.for_robot("caterpillar")
+    import dataclasses
+
+    entries = []
+    for i, p in enumerate(pts):
+        f = p["values"]["carpet.lateral_friction"]
+        claims = {"a": {"holds": f > 0.75}, "b": {"holds": bool(rng.random() < 0.5)}, "c": {"holds": True}}
+        td = 3.0 + 4.0 * (f - 0.5)  # Type D 3.0 .. 5.0 mm/step, best (by construction) at friction above 0.9
+        best = td if f > 0.9 else td + 1.0
+        claims["caterpillar.type_d_best"] = {"holds": f > 0.9}
+        flat = {"type_d_mm_per_step": td, "best_mm_per_step": best, "best_cycle": [2, 14, 20] if f > 0.9 else [14, 20]}
+        entries.append({"index": i, **p, "claims": claims, "numbers": {"caterpillar-flat": flat}})
+    noise = [{"claims": {"a": {"holds": True}, "b": {"holds": k % 2 == 0}, "c": {"holds": True}}} for k in range(4)]
+    for n in noise:
+        n["claims"]["caterpillar.type_d_best"] = {"holds": False}
+    return {
+        "robot": "caterpillar", "seed": seed, "box_fingerprint": box.fingerprint("caterpillar"), "points": entries, "noise": noise,
+        "dimensions": [dataclasses.asdict(d) for d in dims], "options": [dataclasses.asdict(o) for o in opts],
+    }  # fmt: skip
+
+
+def test_the_map_finds_the_parameter_that_decides_a_claim_by_construction_and_none_for_noise():
+    m = {r["key"]: r for r in A.summarize(_result())["claims"]}
+    a, b, c = m["a"], m["b"], m["c"]
+    assert [d["parameter"] for d in a["deciding"]] == ["carpet.lateral_friction"]
+    assert a["deciding"][0]["effect"] > 0.8
+    assert b["deciding"] == []  # holding at random: nothing decides it
+    assert c["fraction"] == 1.0 and c["ci95"][0] > 0.9 and c["deciding"] == []
+    assert a["ci95"][0] < a["fraction"] < a["ci95"][1]
+    assert b["noise_flip_rate"] == 0.5 and a["noise_flip_rate"] == 0.0
+
+
+def test_the_targets_region_is_where_type_d_is_best_and_travels_about_4_3_mm_per_step():
+    res = _result()
+    t = A.summarize(res)["targets"]
+    f = {p["index"]: p["values"]["carpet.lateral_friction"] for p in res["points"]}
+    want = [i for i, v in f.items() if v > 0.9 and abs(3.0 + 4.0 * (v - 0.5) - 4.3) <= 0.25 * 4.3]
+    assert t["both"] == want and want  # by construction: friction above 0.9 (Type D best) and within the band
+    assert t["type_d_best"] == sum(v > 0.9 for v in f.values())
+    assert t["closest"][0]["type_d_shortfall"] == 0.0 and t["closest"][0]["index"] in t["both"] + [
+        i for i, v in f.items() if v > 0.9
+    ]
+
+
+def test_a_lamp_point_is_judged_from_its_stored_evidence():
+    sweep = {"max_scenarios": 100, "per_alpha": [
+        {"alpha": a, "scenarios": [m] * 5, "goal_reached": [g] * 5}
+        for a, m, g in ((0.25, 50, 90), (0.5, 10, 20), (0.75, 40, 30), (1.0, 60, 40))
+    ]}  # fmt: skip
+    ev = {
+        b: {"sweep": sweep, "goal_rate": 0.9, "reward_per_10": list(np.linspace(0, 2, 30))} for b in ("person", "light")
+    }
+    out = A.judge_point("lamp", {"evidence": ev}, None)
+    assert out["lamp.fastest_0.5.person"]["holds"] and out["lamp.fastest_goal_0.5.light"]["holds"]
+    assert out["lamp.goal.person"]["holds"] and out["lamp.reward_rises.light"]["holds"]
+    ev["light"]["goal_rate"] = 0.1
+    assert not A.judge_point("lamp", {"evidence": ev}, None)["lamp.goal.light"]["holds"]
