@@ -476,14 +476,19 @@ def _check_form(db, form) -> tuple[int, ...]:
     return form
 
 
-def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, ...]:
+def form_travels(db, form: Sequence[int], measure: str = "dx", *, history: bool = True) -> tuple[float, ...]:
     """Mean travel of each step of a motion form, read from the database ([Hara] Fig. 7, 10).
+
+    Where the database holds history-aware rewards (measured (previous, current, next) triples)
+    and ``history`` is true, a step entered from the form's previous posture takes its triple's
+    mean instead of the averaged table's: the travel the step makes when the form runs round.
 
     Args:
         db: a :class:`qlab.formats.reward_db.RewardDatabase` or a path to one.
         form: posture ids of the cycle; step i goes from ``form[i]`` to ``form[i + 1]`` (the
             last step closes the cycle back to ``form[0]``).
         measure: "dx" (mm, forward), "dy" (mm, left) or "dyaw" (deg).
+        history: use the history-aware rewards where the database has them.
 
     Returns:
         One value per step, in the measure's unit.
@@ -493,7 +498,14 @@ def form_travels(db, form: Sequence[int], measure: str = "dx") -> tuple[float, .
         raise QlabError(f"unknown measure {measure!r}; choose one of {', '.join(_MEASURE_UNITS)}")
     form = _check_form(db, form)
     m = np.asarray(db.mean[measure], dtype=np.float64)
-    vals = [float(m[s, form[(i + 1) % len(form)]]) for i, s in enumerate(form)]
+    so = getattr(db, "second_order", None) if history else None
+    look = so.lookup if so is not None else {}
+    k = ("dx", "dy", "dyaw").index(measure)
+    n = len(form)
+    vals = []
+    for i, s in enumerate(form):
+        key = (form[i - 1], s, form[(i + 1) % n])
+        vals.append(float(look[key][k]) if key in look else float(m[s, form[(i + 1) % n]]))
     if not np.isfinite(vals).all():
         raise QlabError(f"the database has no measured {measure} for a step of {format_form(form)}")
     return tuple(vals)

@@ -182,3 +182,16 @@ def test_history_aware_rewards_are_format_version_3_and_checked_on_read(tmp_path
 
     with pytest.raises(QlabError, match="second_order"):
         reward_db.read(edited("bad.h5", bad_record))
+
+
+def test_a_forms_step_travel_takes_its_measured_triple(tiny_db):
+    import dataclasses
+
+    from qlab.analysis.forms import form_travels
+
+    db = reward_db.read(tiny_db)
+    plain = form_travels(db, (0, 4))
+    rec = _record_of([(4, 0, 4)], [42.0])  # step 0 -> 4 entered from 4, as the form runs it
+    aware = dataclasses.replace(db, attrs={**db.attrs, "second_order": rec.to_dict()})
+    assert form_travels(aware, (0, 4)) == (42.0, plain[1])
+    assert form_travels(aware, (0, 4), history=False) == plain
