@@ -61,6 +61,12 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=count("--workers", maximum=64), default=1, help="processes (default 1)")
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
     p.add_argument(
+        "--step-length",
+        choices=("c", "m/c"),
+        default="c",
+        help="how two-mode's step length l(c) is read: c (default) or the failed trial's length over c",
+    )
+    p.add_argument(
         "--robot", help="another biped: its name (qlab list), folder or robot.toml; default: the shipped biped"
     )
     A.add_json(p)
@@ -102,6 +108,8 @@ def run(args) -> int:
     base = RunConfig(trials=args.trials, test_trials=args.test_trials, task=task)
     if args.tau is not None:
         base = replace(base, tau=args.tau)
+    if args.step_length != "c":
+        base = replace(base, step_length=args.step_length)
     configs, seeds = [], []
     for learner in learners:
         for i in range(args.runs):
@@ -118,6 +126,7 @@ def run(args) -> int:
         for a in (
             "--learner", ",".join(learners), "--trials", str(args.trials), "--test-trials", str(args.test_trials),
             "--seed", str(args.seed), "--runs", str(args.runs), "--tau", str(base.tau),
+            *(("--step-length", base.step_length) if base.step_length != "c" else ()),
         )
     )  # fmt: skip
     out = {

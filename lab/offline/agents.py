@@ -193,8 +193,12 @@ class TwoModeAgent(QAgent):
     (eq. (1)); QN learns by Watkins' update. Extra args (besides :class:`QAgent`'s):
 
     Args:
-        c: step length l(c) = c of the failure ramp (>= 1): the failing step and the c steps
-            before it are recorded.
+        c: the constant c of the failure ramp's step length l(c) (>= 1).
+        step_length: how l(c) is read. [Park 2004] eq. (4) calls l(c) "the step length of the
+            state-action trace counted from the fail state", with "c the constant value" (c = 4):
+            ``"c"`` reads l(c) = c (the failing step and the c steps before it are recorded;
+            qlab's), ``"m/c"`` reads it as the trace's length m over c (the last round(m / c)
+            steps and the failing one; a longer trial spreads the blame further back).
         p_min: minimum failure probability pNmin, in [0, 1).
         eta: decay of the maximum failure probability per trial, in (0, 1].
         p_cap: the cap 1 - epsilon of the failure probability, in (p_min, 1).
@@ -222,6 +226,7 @@ class TwoModeAgent(QAgent):
         p_min: float = PARK_GRID["p_min"],
         eta: float = PARK_GRID["eta"],
         p_cap: float = PARK_GRID["p_cap"],
+        step_length: str = "c",
     ):
         if policy != "boltzmann":
             raise QlabError(
@@ -240,6 +245,9 @@ class TwoModeAgent(QAgent):
             rng=rng,
         )
         self.c = _count("c", c, 1)
+        if step_length not in STEP_LENGTHS:
+            raise QlabError(f"step_length must be one of {', '.join(STEP_LENGTHS)}, got {step_length!r}")
+        self.step_length = step_length
         self.p_min = _number("p_min", p_min, 0.0, 1.0, lo_open=False, hi_open=True)
         self.eta = _number("eta", eta, 0.0, 1.0, lo_open=True, hi_open=False)
         self.p_cap = _number("p_cap", p_cap, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -274,17 +282,19 @@ class TwoModeAgent(QAgent):
 
     def _observe(self, s: int, a: int) -> None:
         self._trace.append((s, a))
-        if len(self._trace) > self.c + 1:
-            del self._trace[0]
+        if self.step_length == "c" and len(self._trace) > self.c + 1:
+            del self._trace[0]  # l(c) = c: only the last c + 1 are ever recorded
 
     def end_trial(self, failed: bool) -> None:
-        """End the trial; on a failure record its last c + 1 state-actions (eq. (4)-(5))."""
+        """End the trial; on a failure record its last l(c) + 1 state-actions (eq. (4)-(5))."""
         if failed and self._trace:
-            n = len(self._trace)
+            length = self.c if self.step_length == "c" else max(1, round(len(self._trace) / self.c))
+            trace = self._trace[-(length + 1) :]
+            n = len(trace)
             for i in range(n - 1, -1, -1):  # far to near: the nearest occurrence wins
-                s, a = self._trace[n - 1 - i]
+                s, a = trace[n - 1 - i]
                 self.kf[s, a] = self.trial + 1
-                self.wf[s, a] = (self.c - i) / self.c
+                self.wf[s, a] = (length - i) / length
         self._trace = []
         self.trial += 1
 
@@ -300,6 +310,7 @@ class TwoModeAgent(QAgent):
         return self.q + self.q_failure()
 
 
+STEP_LENGTHS = ("c", "m/c")  # the readings of [Park 2004]'s l(c) (TwoModeAgent's step_length)
 AGENTS = {"q": QAgent, "two-mode": TwoModeAgent}
 
 
@@ -315,6 +326,6 @@ def make_agent(learner: str, n_states: int, n_actions: int, **kwargs) -> QAgent:
     if learner not in AGENTS:
         raise QlabError(f"unknown learner {learner!r}; choose one of {', '.join(AGENTS)}")
     if learner == "q":
-        for key in ("c", "p_min", "eta", "p_cap"):
+        for key in ("c", "p_min", "eta", "p_cap", "step_length"):
             kwargs.pop(key, None)
     return AGENTS[learner](n_states, n_actions, **kwargs)

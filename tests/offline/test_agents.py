@@ -136,6 +136,24 @@ def test_nearest_occurrence_wins_and_short_traces():
     assert ag.wf[1, 1] == pytest.approx(3 / 4)
 
 
+def test_the_step_length_read_as_m_over_c_blames_a_share_of_the_trial():
+    """[Park 2004]'s l(c) read as m / c: a 20-step failed trial with c = 4 records its last 5 + 1 steps."""
+    ag = TwoModeAgent(30, 1, alpha=0.1, gamma=0.9, c=4, rng=make_rng(0), step_length="m/c")
+    for s in range(20):
+        ag.update(s, 0, 0.0, s + 1, False)
+    ag.end_trial(failed=True)
+    recorded = [s for s in range(30) if ag.kf[s, 0] >= 0]
+    assert recorded == list(range(14, 20))  # round(20 / 4) = 5 steps before the failing one, and it
+    assert ag.wf[19, 0] == 1.0 and ag.wf[14, 0] == 0.0 and ag.wf[17, 0] == pytest.approx(3 / 5)
+    c_reading = TwoModeAgent(30, 1, alpha=0.1, gamma=0.9, c=4, rng=make_rng(0))
+    for s in range(20):
+        c_reading.update(s, 0, 0.0, s + 1, False)
+    c_reading.end_trial(failed=True)
+    assert [s for s in range(30) if c_reading.kf[s, 0] >= 0] == list(range(15, 20))
+    with pytest.raises(QlabError, match="step_length"):
+        TwoModeAgent(3, 2, alpha=0.1, gamma=0.9, rng=make_rng(0), step_length="m")
+
+
 def test_same_seed_same_choices():
     a = QAgent(5, 3, alpha=0.1, gamma=0.9, tau=1.0, rng=make_rng(11))
     b = QAgent(5, 3, alpha=0.1, gamma=0.9, tau=1.0, rng=make_rng(11))

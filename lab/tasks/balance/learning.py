@@ -51,7 +51,9 @@ class RunConfig:
         alpha: learning rate (0.1).
         gamma: discount rate (0.9).
         tau: Boltzmann temperature, reward units (the paper gives none: qlab's assumption).
-        c: two-mode step length l(c) = c (4).
+        c: the constant c of two-mode's step length l(c) (4).
+        step_length: how l(c) is read: "c" (l(c) = c, qlab's) or "m/c" (the failed trial's length m
+            over c; :class:`qlab.offline.agents.TwoModeAgent`).
         p_min: two-mode pNmin (0.1).
         eta: two-mode decay of the maximum failure probability (0.9).
         p_cap: two-mode cap 1 - epsilon (0.99).
@@ -68,6 +70,7 @@ class RunConfig:
     p_min: float = PARK_BIPED["p_min"]
     eta: float = PARK_BIPED["eta"]
     p_cap: float = PARK_BIPED["p_cap"]
+    step_length: str = "c"
     task: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self):
@@ -89,6 +92,7 @@ class RunConfig:
             "p_min": self.p_min,
             "eta": self.eta,
             "p_cap": self.p_cap,
+            "step_length": self.step_length,
         }
 
     def to_dict(self) -> dict:
