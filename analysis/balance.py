@@ -59,11 +59,12 @@ PRESET_COMMAND = (
 )
 PRESET_SHA256 = "f57ff13f8dd86bee4d74d1a7d072735853fbb2640c52910f4fff788e772c4c3a"  # content of the shipped preset
 # The Boltzmann temperature, which [Park 2004] does not give: a grid declared before its runs were
-# made (a factor of about 3 either side of the default, 10 reward units), each point 10 paired seeds
-# (seeds 0..9); the verdict is the one at the declared default, the grid a sensitivity table beside it.
+# made (a factor of about 3 either side of the default, 10 reward units), each point 5 paired seeds
+# (seeds 0..4; declared with 10, cut to 5 for machine time before any of its runs); the verdict is
+# the one at the declared default, the grid a sensitivity table beside it.
 TAU_DEFAULT = 10.0
 TAU_GRID = (3.0, 10.0, 30.0)
-TAU_SEEDS = 10
+TAU_SEEDS = 5
 
 
 def tau_preset(tau: float) -> Path:

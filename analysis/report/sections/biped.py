@@ -91,8 +91,9 @@ def build(ctx: Context) -> Section:
         (
             f"Sensitivity to the Boltzmann temperature tau, which {PARK.tag} does not give: the grid "
             f"{', '.join(f'{t:g}' for t in B.TAU_GRID)} was declared before its runs, {B.TAU_SEEDS} paired seeds each "
-            "(seeds 0-9; the default's row uses the same seeds of the preset). The verdicts above are those at the "
-            "declared default on all its seeds; this table is what a different reading of tau would have said.",
+            f"(seeds 0-{B.TAU_SEEDS - 1}; the default's row uses the same seeds of the preset). The verdicts above "
+            "are those at the declared default on all its seeds; this table is what another reading of tau would "
+            "have said.",
             [
                 "tau",
                 "seeds",
