@@ -18,7 +18,8 @@ KEYS = list(RULES)
 
 def test_every_section_with_claims_registered_rules():
     assert len(RULES) >= 20
-    assert {RULES[k].section for k in KEYS} == set(SECTIONS) - {"calibration"}
+    # calibration judges its targets by its own record; robustness judges the other sections' rules over many robots
+    assert {RULES[k].section for k in KEYS} == set(SECTIONS) - {"calibration", "robustness"}
     assert {k for k in KEYS if RULES[k].graded} >= {"caterpillar.mm_per_step", "starfish.mm_per_step", "starfish.ratio"}
 
 
