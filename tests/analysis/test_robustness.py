@@ -93,3 +93,18 @@ def test_a_lamp_point_is_judged_from_its_stored_evidence():
     assert out["lamp.goal.person"]["holds"] and out["lamp.reward_rises.light"]["holds"]
     ev["light"]["goal_rate"] = 0.1
     assert not A.judge_point("lamp", {"evidence": ev}, None)["lamp.goal.light"]["holds"]
+
+
+def test_a_starfish_point_is_judged_by_the_starfish_and_weighting_rules():
+    from qlab.analysis.report.sections import starfish as SF
+
+    rng = np.random.default_rng(0)
+    star = {m: rng.normal(0.0, 3.0, (81, 81)) for m in ("dx", "dy", "dyaw")}
+    cat = _type_d_tables(5.0)
+    out = A.judge_point(
+        "starfish",
+        {"robots": {"starfish-flat": "starfish-module-legs"}},
+        {"starfish-flat": star, "caterpillar-flat": cat},
+    )
+    assert set(out) == {r.key for r in SF.RULES}
+    assert all(isinstance(v["holds"], bool) and v["ours"] for v in out.values())
