@@ -14,6 +14,7 @@ import json
 
 import numpy as np
 from qlab.analysis.report import SECTIONS, Context, Section
+from qlab.analysis.report.claims import RULES
 from qlab.packaged import presets_dir
 
 STUDIES = ("caterpillar", "starfish", "lamp")
@@ -85,8 +86,17 @@ def build(ctx: Context) -> Section:
             lo, hi = r["ci95"]
             flip = "-" if r["noise_flip_rate"] is None else f"{r['noise_flip_rate']:.0%} of {r['noise_runs']}"
             dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in r["deciding"][:3]) or "none found"
+            claim = RULES[r["key"]].claim if r["key"] in RULES else r["key"]
+            unit = "readings" if robot == "lamp" else "robots"
             table.append(
-                [r["key"], robot, f"{r['holding']} of {r['points']}", f"{100 * lo:.0f}-{100 * hi:.0f} %", flip, dec]
+                [
+                    f"{claim} ({r['key']})",
+                    robot,
+                    f"{r['holding']} of {r['points']} {unit}",
+                    f"{100 * lo:.0f}-{100 * hi:.0f} %",
+                    flip,
+                    dec,
+                ]
             )
         fig = _plot(res, summary, summary["claims"])
         if fig is not None:
@@ -111,10 +121,12 @@ def build(ctx: Context) -> Section:
         )
     )
     s.text = (
-        "Each point of the box is a robot of this build with servo, carpet and rest-detection numbers within their "
-        "plausible ranges and a choice of its structural options (the box, its sources and what is not tuned: "
-        "docs/robustness.md), built with one repeat of every transition on each terrain and judged by the other "
-        "sections' own rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
+        "For the caterpillar and the starfish, each point of the box is a robot of this build with servo, carpet and "
+        "rest-detection numbers within their plausible ranges and a choice of its structural options (the box, its "
+        "sources and what is not tuned: docs/robustness.md), built with one repeat of every transition on each "
+        "terrain; for the lamp, each point is one reading of its paper's Table 2 (the shoulder term as printed or "
+        "centred, the light term at the desk, whenever off or none). Every point is judged by the other sections' own "
+        "rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
     )
     cat = data.get("caterpillar", {}).get("map", {})
     if cat.get("targets"):
