@@ -96,8 +96,15 @@ def judge_point(kind: str, entry: dict, tables: dict | None, seed: int = 0) -> d
                 out[rules[key].key] = _outcome(rules[key], LS._sweep_evidence(ev["sweep"], field))
             out[rules["goal"].key] = _outcome(rules["goal"], float(ev["goal_rate"]))
             out[rules["rises"].key] = _outcome(rules["rises"], np.asarray(ev["reward_per_10"], dtype=np.float64))
+    elif kind == "biped":
+        from qlab.analysis import balance as B
+
+        ev = entry["evidence"]
+        for key, rule in B.RULES.items():
+            paired = {lr: np.asarray(ev[lr][key], dtype=float) for lr in ("q", "two-mode")}
+            out[rule.key] = _outcome(rule, {**paired, "test_trials": ev.get("test_trials", 80)})
     else:
-        raise QlabError(f"unknown study robot {kind!r}; valid: caterpillar, starfish, lamp")
+        raise QlabError(f"unknown study robot {kind!r}; valid: caterpillar, starfish, lamp, biped")
     return out
 
 
@@ -141,7 +148,7 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
         for p in res.get(what, []):
             claims = done.get((what, p["index"]))
             if claims is None:
-                tables = None if kind == "lamp" else tables_of(out_dir, kind, name, p["index"])
+                tables = None if kind in ("lamp", "biped") else tables_of(out_dir, kind, name, p["index"])
                 claims = judge_point(kind, p, tables, seed=int(p.get("seed", 0)))
             rows.append({**{k: v for k, v in p.items() if k not in ("evidence", "claims")}, "claims": claims})
             n += 1

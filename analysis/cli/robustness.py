@@ -17,7 +17,7 @@ examples:
 
 Judges every claim of the report that a study's points decide, on each point, by the report's own
 rules (the caterpillar's: its six flat claims and the four slope claims; the starfish's and the
-weighting rule's; the lamp's eight), writes DIR/robustness-ROBOT-claims.json (a point judged
+weighting rule's; the lamp's eight; the biped's two), writes DIR/robustness-ROBOT-claims.json (a point judged
 before is not judged again) and prints the map: per claim the points where it holds, a 95 %
 Wilson interval, the shipped robot's flip rate on repeat noise, and the parameters that decide
 it (holding fraction in the upper half of a range minus the lower half's, Holm-adjusted
@@ -38,7 +38,10 @@ def register(sub) -> None:
     )
     p.add_argument("dir", type=Path, help="the study's folder (qlab study robustness --out)")
     p.add_argument(
-        "--robot", default="caterpillar", choices=("caterpillar", "starfish", "lamp"), help="default: caterpillar"
+        "--robot",
+        default="caterpillar",
+        choices=("caterpillar", "starfish", "lamp", "biped"),
+        help="default: caterpillar",
     )
     A.add_seed(p, "the permutations' seed")
     A.add_json(p, "the map")

@@ -19,6 +19,7 @@ examples:
   qlab study robustness --points 64 --noise 4 --workers 2 --out study  # the map in docs/robustness.md
   qlab study robustness --robot starfish --points 16 --workers 2 --out study
   qlab study robustness --robot lamp --noise 3 --out study            # every reading of Table 2
+  qlab study robustness --robot biped --points 8 --workers 2 --out study  # 8 of the 24 readings
   qlab study robustness --box my-box.toml --points 32 --scheduler tcp://host:8786 --out study
   qlab-analyze robustness study                                        # judge the claims: the map
 
@@ -26,7 +27,8 @@ Each point of the box (a scrambled Sobol sequence over its dimensions, seeded by
 robot: its servo, carpet and rest-detection numbers and its structural options set, then one
 repeat of every transition on each terrain its claims read (the caterpillar: flat, uphill,
 downhill, about 3 CPU-minutes; the starfish: flat, with the caterpillar on flat at the same
-numbers, about 6; the lamp: every reading of its paper's Table 2, about 1.5). --noise K also
+numbers, about 6; the lamp: every reading of its paper's Table 2, about 1.5; the biped: its
+paper's open readings, 8 paired seeds of both learners, about 35). --noise K also
 measures the shipped robot K times with other seeds: how often a claim flips on repeat noise
 alone. The result (robustness-ROBOT.json and the points' tables, written after every point)
 resumes when rerun with the same box, robot and seed; asking for more points extends it. Then
@@ -48,7 +50,10 @@ def register(subparsers) -> None:
     p.add_argument("study", choices=("robustness",), help="the study (robustness)")
     p.add_argument("--box", help="the box file (default: the shipped box of plausible robots)")
     p.add_argument(
-        "--robot", default="caterpillar", choices=("caterpillar", "starfish", "lamp"), help="default: caterpillar"
+        "--robot",
+        default="caterpillar",
+        choices=("caterpillar", "starfish", "lamp", "biped"),
+        help="default: caterpillar",
     )
     p.add_argument("--points", type=count("--points", maximum=4096), default=16, help="points of the box (default 16)")
     p.add_argument(
@@ -77,7 +82,7 @@ def run(args) -> int:
     total = args.points + args.noise
     bar = tqdm(total=total, unit="point", desc=f"robustness ({args.robot})", file=sys.stderr, disable=None)
     n = args.workers or os.cpu_count() or 1
-    local = args.scheduler is None and n > 1 and args.robot != "lamp"  # the lamp's points run in-process
+    local = args.scheduler is None and n > 1 and args.robot in ("caterpillar", "starfish")  # the others: their own
     with scheduler_executor(args.scheduler) as dask, worker_pool(n) if local else contextlib.nullcontext() as pool:
         try:  # the pool's with block stops its workers at once on an interrupt
             res = run_study(
@@ -88,6 +93,7 @@ def run(args) -> int:
                 noise=args.noise,
                 seed=args.seed,
                 executor=dask or pool,
+                workers=n,
                 progress=lambda done, tot, label: (setattr(bar, "total", tot), bar.update(1)),
             )
         finally:

@@ -60,9 +60,22 @@ ROBOTS = {  # the robot a study is over -> the (robot, terrain) tables each poin
     "caterpillar": (("caterpillar", "flat"), ("caterpillar", "uphill"), ("caterpillar", "downhill")),
     "starfish": (("starfish", "flat"), ("caterpillar", "flat")),
     "lamp": (),  # the lamp's points are the readings of its paper, every combination (seconds each)
+    "biped": (),  # the biped's too (minutes each)
 }
-READING_ROBOTS = ("lamp",)
+READING_ROBOTS = ("lamp", "biped")
 LAMP_SEEDS = 10  # seeds per learning rate of a lamp point's sweep
+BIPED_SEEDS = 8  # paired seeds per biped point (the sign-flip test needs at least 5 to reach p <= 0.05)
+FEW_COMBINATIONS = 8  # readings with at most this many combinations are run in order; more in a seeded order
+# The settings of each biped reading (the box names them; [Park 2004]'s sentences are in the box file).
+BIPED_READINGS = {
+    "step_length": {"c": {"step_length": "c"}, "m/c": {"step_length": "m/c"}},
+    "failure_limits": {
+        "on the outermost edges": {"angle_limit_deg": 10.0, "zmp_limit_mm": 70.0},
+        "one bin beyond": {"angle_limit_deg": 14.0, "zmp_limit_mm": 95.0},  # the outer bins as wide as the next
+    },
+    "push_decay": {"15 ticks": {"push_decay_ticks": 15}, "30 ticks": {"push_decay_ticks": 30}},
+    "tau": {"3": {"tau": 3.0}, "10": {"tau": 10.0}, "30": {"tau": 30.0}},
+}
 
 
 # ----- the box --------------------------------------------------------------------------------
@@ -218,7 +231,10 @@ def points(box: Box, robot: str, n: int, seed: int = 0) -> list[dict]:
         import itertools
 
         rd = [r for r in box.readings if r[1] == robot]
-        combos = itertools.product(*(r[2] for r in rd))
+        combos = list(itertools.product(*(r[2] for r in rd)))
+        if len(combos) > FEW_COMBINATIONS:  # a study of n points samples the combinations evenly
+            order = np.random.default_rng(np.random.SeedSequence([seed, 31])).permutation(len(combos))
+            combos = [combos[i] for i in order]
         return [{"values": {}, "options": dict(zip([r[0] for r in rd], c, strict=True))} for c in combos][:n]
 
     dims, opts = box.for_robot(robot)
@@ -352,10 +368,38 @@ def _lamp_point(point: dict | None, *, seed: int) -> dict:
             "_tables": {}}  # fmt: skip
 
 
-def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=None) -> dict:
-    """Measure and judge one point (``point`` None: the shipped robot, the noise runs)."""
+def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None) -> dict:
+    """The evidence of the biped's two claims under one reading: successes per learner and paired seed."""
+    from dataclasses import replace
+
+    from qlab.tasks.balance.learning import RunConfig, run_many
+    from qlab.tasks.balance.task import BalanceConfig
+
+    t0 = time.perf_counter()
+    run_kw, task_kw = {}, {}
+    for name, value in (point or {"options": {}})["options"].items():
+        for k, v in BIPED_READINGS[name][value].items():
+            (task_kw if k in {f.name for f in dataclasses.fields(BalanceConfig)} else run_kw)[k] = v
+    base = RunConfig(task=BalanceConfig(**task_kw), **run_kw)
+    if trials is not None:
+        base = replace(base, trials=trials, test_trials=max(1, trials // 10))
+    configs = [replace(base, learner=lr) for lr in ("q", "two-mode") for _ in range(BIPED_SEEDS)]
+    seeds = [seed + i for _ in range(2) for i in range(BIPED_SEEDS)]
+    runs = run_many(configs, seeds, workers=workers, record_test=0)
+    ev = {lr: {k: [int(r[k]) for r in runs if r["learner"] == lr] for k in ("successes", "longer_than_100")}
+          for lr in ("q", "two-mode")}  # fmt: skip
+    ev["seeds"] = seeds[:BIPED_SEEDS]
+    ev["test_trials"] = base.test_trials
+    return {"evidence": ev, "numbers": {}, "failed_transitions": 0, "seconds": time.perf_counter() - t0,
+            "_tables": {}}  # fmt: skip
+
+
+def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=None, workers: int = 1) -> dict:
+    """Measure one point (``point`` None: the shipped robot, the noise runs)."""
     if kind == "lamp":
         return _lamp_point(point, seed=seed)
+    if kind == "biped":
+        return _biped_point(point, seed=seed, workers=workers)
     t0 = time.perf_counter()
     raw, failed, robots = {}, 0, {}
     for robot_name, terrain in ROBOTS[kind]:
@@ -409,6 +453,7 @@ def run_study(
     noise: int = 0,
     seed: int = 0,
     executor=None,
+    workers: int = 1,
     progress=None,
 ) -> dict:
     """Run (or resume, or extend) the study; returns the result dict written to ``out_dir``.
@@ -421,6 +466,7 @@ def run_study(
         noise: runs of the shipped robot with seeds 1..noise (the repeat-noise floor).
         seed: the sequence's seed and each table's tour seed (point i: seed + i).
         executor: where the work units run (a ``concurrent.futures`` executor; None: in-process).
+        workers: processes of a biped point's learning runs (they make their own pool).
         progress: called with (done, total, label) after each point.
     """
     from qlab.formats.h5io import write_npz_atomic
@@ -459,7 +505,7 @@ def run_study(
             tables_dir.mkdir(exist_ok=True)
         for what, i, p in todo:
             s = seed + i if what == "point" else seed + 1_000_000 + i
-            r = run_point(box, kind, p, seed=s, executor=executor)
+            r = run_point(box, kind, p, seed=s, executor=executor, workers=workers)
             raw = r.pop("_tables")
             if raw:
                 write_npz_atomic(

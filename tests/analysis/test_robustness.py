@@ -108,3 +108,10 @@ def test_a_starfish_point_is_judged_by_the_starfish_and_weighting_rules():
     )
     assert set(out) == {r.key for r in SF.RULES}
     assert all(isinstance(v["holds"], bool) and v["ours"] for v in out.values())
+
+
+def test_a_biped_point_is_judged_by_the_paired_rules():
+    ev = {"q": {"successes": [10, 20, 15, 25, 12, 18, 22, 16], "longer_than_100": [5] * 8}, "test_trials": 80}
+    ev["two-mode"] = {"successes": [x + 20 for x in ev["q"]["successes"]], "longer_than_100": [5] * 8}
+    out = A.judge_point("biped", {"evidence": ev}, None)
+    assert out["biped.two_mode_more_successes"]["holds"] and not out["biped.two_mode_more_longer_than_100"]["holds"]

@@ -77,7 +77,7 @@ def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, mon
     box = R.load_box()
     calls = []
 
-    def fake(box_, kind, point, *, seed, executor=None):
+    def fake(box_, kind, point, *, seed, executor=None, workers=1):
         calls.append(seed)
         return {"robots": {"caterpillar-flat": "caterpillar"}, "numbers": {}, "failed_transitions": 0, "seconds": 0.0,
                 "_tables": {"caterpillar-flat": {"dx": np.full((2, 2), float(seed))}}}  # fmt: skip
@@ -108,3 +108,35 @@ def test_a_study_s_identity_is_its_own_robot_s_part_of_the_box(tmp_path):
     assert a.sha256 != b.sha256 and a.fingerprint("caterpillar") == b.fingerprint("caterpillar")
     assert a.fingerprint("lamp") != b.fingerprint("lamp")
     assert len(R.points(a, "lamp", 99)) == 6 and len(R.points(b, "lamp", 99)) == 4  # every combination of readings
+
+
+def test_the_biped_s_readings_are_sampled_evenly_and_each_sets_what_it_names(monkeypatch):
+    box = R.load_box()
+    pts = R.points(box, "biped", 24, seed=0)
+    assert len(pts) == 24 and len({tuple(p["options"].values()) for p in pts}) == 24  # every combination once
+    first8 = R.points(box, "biped", 8, seed=0)
+    assert first8 == pts[:8] and {p["options"]["tau"] for p in first8} == {"3", "10", "30"}
+    seen = {}
+
+    def fake_runs(configs, seeds, *, workers=1, record_test=None, progress=None):
+        seen["configs"], seen["seeds"] = configs, seeds
+        return [{"learner": c.learner, "successes": 1, "longer_than_100": 2} for c in configs]
+
+    import qlab.tasks.balance.learning as L
+
+    monkeypatch.setattr(L, "run_many", fake_runs)
+    p = {
+        "values": {},
+        "options": {"step_length": "m/c", "failure_limits": "one bin beyond", "push_decay": "30 ticks", "tau": "3"},
+    }
+    out = R.run_point(box, "biped", p, seed=5)
+    c = seen["configs"][0]
+    assert (c.step_length, c.tau, c.task.angle_limit_deg, c.task.zmp_limit_mm, c.task.push_decay_ticks) == (
+        "m/c",
+        3.0,
+        14.0,
+        95.0,
+        30,
+    )
+    assert seen["seeds"][: R.BIPED_SEEDS] == seen["seeds"][R.BIPED_SEEDS :] == list(range(5, 5 + R.BIPED_SEEDS))
+    assert out["evidence"]["q"]["successes"] == [1] * R.BIPED_SEEDS
