@@ -129,7 +129,13 @@ def test_every_output_option_follows_the_rule():
         for a in p._actions:
             if a.type is A.output_file:
                 assert any("--force" in b.option_strings for b in p._actions), path
-            elif set(a.option_strings) & names and path.split()[-1] not in ("build", "forms", "studies", "reproduce"):
+            elif set(a.option_strings) & names and path.split()[-1] not in (
+                "build",
+                "forms",
+                "studies",
+                "reproduce",
+                "study",
+            ):  # folders
                 pytest.fail(f"{path} {a.option_strings[0]} writes a file but is not an output_file")
 
 
