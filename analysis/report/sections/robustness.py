@@ -86,7 +86,7 @@ def build(ctx: Context) -> Section:
             lo, hi = r["ci95"]
             flip = "-" if r["noise_flip_rate"] is None else f"{r['noise_flip_rate']:.0%} of {r['noise_runs']}"
             dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in r["deciding"][:3]) or "none found"
-            claim = RULES[r["key"]].claim if r["key"] in RULES else r["key"]
+            claim = RULES[r["key"]].rule.claim if r["key"] in RULES else r["key"]
             unit = "readings" if robot == "lamp" else "robots"
             table.append(
                 [
