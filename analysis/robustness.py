@@ -27,7 +27,16 @@ from pathlib import Path
 import numpy as np
 from qlab.errors import QlabError
 
-__all__ = ["judge_point", "judge_study", "summarize", "targets", "targets_line", "wilson", "CLAIMS_FORMAT"]
+__all__ = [
+    "judge_point",
+    "judge_study",
+    "summarize",
+    "targets",
+    "targets_line",
+    "region_targets",
+    "wilson",
+    "CLAIMS_FORMAT",
+]
 
 CLAIMS_FORMAT = "qlab-robustness-claims"
 DECIDE_P = 0.05
@@ -329,3 +338,58 @@ def targets_line(t: dict) -> str:
         f"{len(t['both'])} of {t['points']} points; Type D best on {t['type_d_best']}, within the band on "
         f"{t['speed_within_band']}; Type D travels {lo:.2f}-{hi:.2f} mm/step over the box{near}"
     )
+
+
+REGION_POINTS = 5  # points that make the region when none meets both targets: the closest ones
+
+
+def region_targets(claims: dict, *, robot_targets: str | Path | None = None) -> tuple[str, dict]:
+    """A targets file for ``qlab calibrate`` that searches the region of the box the map found.
+
+    The region is the points meeting both flat targets (Type D the best cycle, within 25 % of 4.3
+    mm/step) or, if none does, the :data:`REGION_POINTS` closest to meeting them: every box
+    dimension the calibration can free (servo and carpet numbers) spans those points' values,
+    and the structural option most of them share names the robot. The targets are the robot's
+    own flat targets (the calibration stays fitted on caterpillar-flat only).
+
+    Returns:
+        (TOML text, {"robot", "points", "basis", "free": {name: [low, high]}}).
+    """
+    import tomllib
+
+    from qlab.calibration.model import PARAMETERS
+    from qlab.robots import load_robot
+
+    t = targets(claims)
+    by_index = {p["index"]: p for p in claims["points"]}
+    chosen = t["both"] or [r["index"] for r in t["closest"][:REGION_POINTS]]
+    basis = "meet both flat targets" if t["both"] else f"the {len(chosen)} closest to meeting both"
+    pts = [by_index[i] for i in chosen]
+    opts = [p["options"].get("tip_shape", "box") for p in pts]
+    shape = max(set(opts), key=opts.count)
+    option = next((o for o in claims["options"] if o["name"] == "tip_shape"), None)
+    robot = option["values"][shape] if option else "caterpillar"
+    free = {}
+    for d in claims["dimensions"]:
+        if d["name"] in PARAMETERS:
+            v = [p["values"][d["name"]] for p in pts]
+            free[d["name"]] = [min(v), max(v)] if max(v) > min(v) else [d["low"], d["high"]]
+    src = Path(robot_targets) if robot_targets else load_robot("caterpillar").urdf_path.parent / "targets.toml"
+    own = tomllib.loads(src.read_text())
+    lines = [
+        "# The region of the box of plausible robots where the flat targets can be met, from the robustness",
+        f"# study ({len(claims['points'])} points; the region: the points that {basis}:",
+        f"# {', '.join(map(str, chosen))}).",
+        "# Written by qlab-analyze robustness --region-targets; the targets are the robot's own flat ones.",
+        f'robot = "{robot}"',
+        'terrain = "flat"',
+        "",
+    ]
+    for name, (lo, hi) in free.items():
+        lines += ["[[free]]", f'name = "{name}"', f"low = {lo:.6g}", f"high = {hi:.6g}", ""]
+    for tg in own.get("target", []):
+        lines.append("[[target]]")
+        for k, v in tg.items():
+            lines.append(f"{k} = {json.dumps(v)}")
+        lines.append("")
+    return "\n".join(lines), {"robot": robot, "points": chosen, "basis": basis, "free": free}

@@ -14,6 +14,7 @@ examples:
   qlab study robustness --points 4 --out my_study && qlab-analyze robustness my_study
   qlab-analyze robustness study --robot starfish
   qlab-analyze robustness study --robot lamp --json
+  qlab-analyze robustness study --region-targets region.toml && qlab calibrate caterpillar --targets region.toml
 
 Judges every claim of the report that a study's points decide, on each point, by the report's own
 rules (the caterpillar's: its six flat claims and the four slope claims; the starfish's and the
@@ -22,7 +23,9 @@ before is not judged again) and prints the map: per claim the points where it ho
 Wilson interval, the shipped robot's flip rate on repeat noise, and the parameters that decide
 it (holding fraction in the upper half of a range minus the lower half's, Holm-adjusted
 permutation p <= 0.05). For the caterpillar, also where the flat targets can be met (Type D the
-best cycle and within 25 % of 4.3 mm/step).
+best cycle and within 25 % of 4.3 mm/step); --region-targets writes a targets file for qlab
+calibrate whose free ranges span that region (or the five points closest to it), fitted on the
+flat caterpillar's own targets only.
 """
 
 
@@ -44,6 +47,13 @@ def register(sub) -> None:
         help="default: caterpillar",
     )
     A.add_seed(p, "the permutations' seed")
+    p.add_argument(
+        "--region-targets",
+        type=A.output_file,
+        metavar="TOML",
+        help="caterpillar: write a qlab calibrate targets file that searches the region where the flat targets "
+        "can be met (or the points closest to meeting them)",
+    )
     A.add_json(p, "the map")
     p.set_defaults(func=run)
 
@@ -77,4 +87,14 @@ def run(args) -> int:
         print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
     if summary.get("targets"):
         print(targets_line(summary["targets"]))
+    if args.region_targets:
+        from qlab.analysis.robustness import region_targets
+        from qlab.formats.h5io import write_bytes_atomic
+
+        text, info = region_targets(res)
+        write_bytes_atomic(args.region_targets, text.encode(), suffix=".toml")
+        print(
+            f"wrote {args.region_targets}: robot {info['robot']}, the points that {info['basis']} "
+            f"({', '.join(map(str, info['points']))}); qlab calibrate {info['robot']} --targets {args.region_targets}"
+        )
     return 0

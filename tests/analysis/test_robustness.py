@@ -115,3 +115,26 @@ def test_a_biped_point_is_judged_by_the_paired_rules():
     ev["two-mode"] = {"successes": [x + 20 for x in ev["q"]["successes"]], "longer_than_100": [5] * 8}
     out = A.judge_point("biped", {"evidence": ev}, None)
     assert out["biped.two_mode_more_successes"]["holds"] and not out["biped.two_mode_more_longer_than_100"]["holds"]
+
+
+def test_the_region_targets_file_spans_the_points_meeting_both_targets_and_reads_as_a_calibration(tmp_path):
+    import dataclasses
+
+    from qlab.calibration.targets import read_targets
+
+    res = _result()
+    text, info = A.region_targets(res)
+    f = {p["index"]: p["values"] for p in res["points"]}
+    chosen = info["points"]
+    assert chosen == A.targets(res)["both"] and info["robot"] in ("caterpillar", "caterpillar-rounded")
+    lo, hi = info["free"]["carpet.lateral_friction"]
+    assert lo == min(f[i]["carpet.lateral_friction"] for i in chosen) and lo > 0.9
+    assert "world.rest_linear_speed" not in info["free"]  # not a calibration parameter
+    p = tmp_path / "region.toml"
+    p.write_text(text)
+    t = read_targets(p)
+    assert {x.name for x in t.free} == set(info["free"]) and [x.kind for x in t.targets] == [
+        "cycle_speed",
+        "cycle_is_best",
+    ]
+    assert dataclasses.is_dataclass(t)
