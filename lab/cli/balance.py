@@ -21,7 +21,7 @@ Each run learns for --trials trials (800 in [Park 2004]) with alpha 0.1, gamma 0
 Boltzmann selection (two-mode: pNmin 0.1, eta 0.9, c 4), then counts the successes (the whole
 4 s trial within the angle and ZMP constraints) and the trials longer than 100 ticks in
 --test-trials test trials (80) with the learned table. Run i uses seed S + i for both learners,
-so they meet the same pushes. One 800 + 80 trial run costs about 2 CPU-minutes (seeds 0-19: 124
+so they meet the same pushes. One 800 + 80 trial run costs about 2-3 CPU-minutes (seeds 0-9: 124
 CPU-s on average; runs that learn to balance last longer).
 """
 
