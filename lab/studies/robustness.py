@@ -128,10 +128,10 @@ class Box:
     def fingerprint(self, robot: str) -> str:
         """SHA-256 of what a study over ``robot`` reads from the box (another robot's entries may change)."""
         dims, opts = self.for_robot(robot)
-        blob = {
-            "dimensions": [dataclasses.asdict(d) for d in dims],
-            "options": [dataclasses.asdict(o) for o in opts],
-            "readings": [list(r) for r in self.readings if r[1] == robot],
+        blob = {  # what is computed, not how it is described (a source's wording may change)
+            "dimensions": [[d.name, d.low, d.high, d.scale, list(d.robots)] for d in dims],
+            "options": [[o.name, o.robot, o.values] for o in opts],
+            "readings": [[r[0], r[1], list(r[2])] for r in self.readings if r[1] == robot],
             "refine": self.refine,
             "segment_length": self.segment_length,
         }

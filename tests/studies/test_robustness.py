@@ -140,3 +140,14 @@ def test_the_biped_s_readings_are_sampled_evenly_and_each_sets_what_it_names(mon
     )
     assert seen["seeds"][: R.BIPED_SEEDS] == seen["seeds"][R.BIPED_SEEDS :] == list(range(5, 5 + R.BIPED_SEEDS))
     assert out["evidence"]["q"]["successes"] == [1] * R.BIPED_SEEDS
+
+
+def test_rewording_a_source_keeps_a_study_s_identity_and_a_new_range_changes_it(tmp_path):
+    text = R.DEFAULT_BOX.read_text()
+    reworded = tmp_path / "a.toml"
+    reworded.write_text(text.replace("published carpet coefficients", "carpet coefficients in the literature"))
+    moved = tmp_path / "b.toml"
+    moved.write_text(text.replace("low = 0.5\nhigh = 1.0", "low = 0.4\nhigh = 1.0", 1))
+    box = R.load_box()
+    assert R.load_box(reworded).fingerprint("caterpillar") == box.fingerprint("caterpillar")
+    assert R.load_box(moved).fingerprint("caterpillar") != box.fingerprint("caterpillar")
