@@ -340,6 +340,17 @@ def test_per_seed_files_merge_into_the_single_calls_content(tmp_path):
     assert read_balance_results(merged)["content_sha256"] == read_balance_results(whole)["content_sha256"]
     with pytest.raises(QlabError):
         merge_balance_results([parts[0], parts[0]], tmp_path / "twice.h5", "c")
+    # a file older than a setting (it does not record the step length's reading) merges with a newer one at its
+    # default, and not with one at another value
+    runs = run_many([RunConfig(learner="q", **TINY)], [2], record_test=0)
+    cfg = RunConfig(**TINY).to_dict()
+    old = write_balance_results(tmp_path / "old.h5", runs, {k: v for k, v in cfg.items() if k != "step_length"}, "c")
+    runs3 = run_many([RunConfig(learner="q", **TINY)], [3], record_test=0)
+    new = write_balance_results(tmp_path / "new.h5", runs3, cfg, "c")
+    assert len(read_balance_results(merge_balance_results([old, new], tmp_path / "on.h5", "c"))["runs"]) == 2
+    other = write_balance_results(tmp_path / "other.h5", runs3, {**cfg, "step_length": "m/c"}, "c")
+    with pytest.raises(QlabError, match="other settings"):
+        merge_balance_results([old, other], tmp_path / "no.h5", "c")
 
 
 # ------------------------------------------------------------------------------------ analysis

@@ -165,6 +165,20 @@ def read_balance_results(path: str | os.PathLike, *, verify: bool = True) -> dic
     return out
 
 
+def with_defaults(config: dict) -> dict:
+    """``config`` with every run setting it does not record at its default (a file older than the setting).
+
+    A setting added to the runs later (the two-mode step length's reading) had, in every older
+    file, the value its default still is; filling it in lets old and new files of the same runs merge.
+    """
+    from qlab.tasks.balance.learning import RunConfig
+
+    defaults = RunConfig().to_dict()
+    defaults.pop("learner", None)
+    defaults.pop("task", None)
+    return {**{k: v for k, v in defaults.items() if k not in config}, **config}
+
+
 def merge_balance_results(paths: list[str | os.PathLike], out: str | os.PathLike, command: str) -> Path:
     """Merge results files of the same settings into one, runs in the order ``qlab balance`` makes.
 
@@ -178,6 +192,8 @@ def merge_balance_results(paths: list[str | os.PathLike], out: str | os.PathLike
     if not paths:
         raise QlabError("nothing to merge")
     parts = [read_balance_results(p) for p in paths]
+    for part in parts:
+        part["config"] = with_defaults(part["config"])
     config = parts[0]["config"]
     for p, part in zip(paths, parts, strict=True):
         if part["config"] != config:
