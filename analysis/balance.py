@@ -54,10 +54,10 @@ __all__ = [
 TAG = PARK.tag
 PRESET_PATH = presets_dir() / "biped-balance.h5"
 PRESET_COMMAND = (
-    "qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs 5 --workers 2 "
+    "qlab balance --learner q,two-mode --trials 800 --test-trials 80 --seed 0 --runs 40 --workers 2 "
     "--out databases/presets/biped-balance.h5"
 )
-PRESET_SHA256 = "f57ff13f8dd86bee4d74d1a7d072735853fbb2640c52910f4fff788e772c4c3a"  # content of the shipped preset
+PRESET_SHA256 = "08880c8d231866efaa4932f6fa67d454808a45f8909117a64b7441d0a1d64390"  # content of the shipped preset
 # The Boltzmann temperature, which [Park 2004] does not give: a grid declared before its runs were
 # made (a factor of about 3 either side of the default, 10 reward units), each point 5 paired seeds
 # (seeds 0..4; declared with 10, cut to 5 for machine time before any of its runs); the verdict is

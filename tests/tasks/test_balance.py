@@ -372,12 +372,12 @@ def test_shipped_preset_matches_its_fingerprint_and_settings():
 
     res = load_results()  # recomputes the content fingerprint and compares it with the pinned one
     assert res["command"] == PRESET_COMMAND
-    assert len(res["runs"]) == 10 and {r["learner"] for r in res["runs"]} == {"q", "two-mode"}
+    assert len(res["runs"]) == 80 and {r["learner"] for r in res["runs"]} == {"q", "two-mode"}  # 40 paired seeds
     for r in res["runs"]:
         assert r["learning_failures"].size == 800 and r["test_ticks"].size == 80 and r["trace"] is not None
         assert r["successes"] == int((r["test_failed"] == 0).sum())
     assert res["config"]["alpha"] == 0.1 and res["config"]["c"] == 4 and res["config"]["tau"] == 10.0
-    assert [row["runs"] for row in success_table(res["runs"])] == [5, 5]
+    assert [row["runs"] for row in success_table(res["runs"])] == [40, 40]
     from qlab.analysis.balance import pick_trace
 
     tr = pick_trace(res["runs"])
