@@ -11,10 +11,12 @@ from qlab.cli import args as A
 
 EXAMPLE = """\
 examples:
-  qlab study robustness --points 4 --out my_study && qlab-analyze robustness my_study
+  qlab study robustness --points 4 --out my_study
+  qlab-analyze robustness my_study
   qlab-analyze robustness study --robot starfish
   qlab-analyze robustness study --robot lamp --json
-  qlab-analyze robustness study --region-targets region.toml && qlab calibrate caterpillar --targets region.toml
+  qlab-analyze robustness study --region-targets region.toml
+  qlab calibrate caterpillar --targets region.toml   # or the robot the line above names
 
 Judges every claim of the report that a study's points decide, on each point, by the report's own
 rules (the caterpillar's: its six flat claims and the four slope claims; the starfish's and the
