@@ -485,7 +485,7 @@ def run_study(
             "format": RESULT_FORMAT,
             "format_version": RESULT_VERSION,
             **ident,
-            "box": box.path,
+            "box": "qlab/data/robustness-box.toml" if Path(box.path) == DEFAULT_BOX else Path(box.path).name,
             "box_sha256": box.sha256,
             "dimensions": [dataclasses.asdict(d) for d in dims],
             "options": [dataclasses.asdict(o) for o in opts]
