@@ -124,7 +124,7 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
     the same for the noise runs, and the study's identity; a point judged before (same study) is
     not judged again.
     """
-    from qlab.formats.h5io import write_bytes_atomic
+    from qlab.formats.h5io import write_json_atomic
     from qlab.studies.robustness import tables_of
 
     out_dir = Path(out_dir)
@@ -164,7 +164,7 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
             if progress is not None:
                 progress(n, total)
         out[what] = rows
-    write_bytes_atomic(target, (json.dumps(out, indent=1, allow_nan=False) + "\n").encode(), suffix=".json")
+    write_json_atomic(target, out)
     out["path"] = str(target)
     return out
 

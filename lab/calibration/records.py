@@ -43,10 +43,9 @@ def write_record(record: dict, path: str | Path) -> Path:
 
     A full or read-only disk is a one-line error and leaves no temporary file.
     """
-    from qlab.formats.h5io import write_bytes_atomic
+    from qlab.formats.h5io import write_json_atomic
 
-    data = (json.dumps(_jsonable(record), indent=1, allow_nan=False) + "\n").encode()
-    return write_bytes_atomic(Path(path), data, suffix=".json")
+    return write_json_atomic(Path(path), _jsonable(record))
 
 
 HELD_OUT_FILE = "held_out.json"

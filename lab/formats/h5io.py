@@ -206,6 +206,13 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, suffix: str = ".
     return path
 
 
+def write_json_atomic(path: str | os.PathLike, obj) -> Path:
+    """Publish ``obj`` as indented JSON (NaN refused) at ``path``, the way every qlab file is published."""
+    import json
+
+    return write_bytes_atomic(path, (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode(), suffix=".json")
+
+
 def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
     """Publish a compressed ``.npz`` of ``arrays`` at ``path`` the way every qlab file is published.
 

@@ -439,9 +439,9 @@ def _read_result(path: Path, ident: dict) -> dict | None:
 
 
 def _write(path: Path, res: dict) -> None:
-    from qlab.formats.h5io import write_bytes_atomic
+    from qlab.formats.h5io import write_json_atomic
 
-    write_bytes_atomic(path, (json.dumps(res, indent=1, allow_nan=False) + "\n").encode(), suffix=".json")
+    write_json_atomic(path, res)
 
 
 def run_study(
