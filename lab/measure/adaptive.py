@@ -67,6 +67,7 @@ from qlab.offline.certify import (
     Certificate,
     anytime_error,
     certify,
+    closes,
     edge_bounds,
     next_cycles,
     normal_quantile,
@@ -397,7 +398,7 @@ def certify_pairs(pb: PairBounds, bounds: Bounds, *, tolerance: float) -> Certif
         lower = incumbent.mean
         inc_mean = float(np.mean([pb.mean[p * n + c, t] for p, c, t in _pair_edges(incumbent.states)]))
     upper = challenger.mean
-    ok = bool(incumbent is not None and lower > 0 and upper - lower <= tolerance * lower)
+    ok = incumbent is not None and closes(lower, upper, tolerance)
     unmeasured = sum(1 for p, c, t in _pair_edges(challenger.states) if not bounds.measured[c, t])
     used = 0 if incumbent is None else sum(pb.executed[p * n + c, t] for p, c, t in _pair_edges(incumbent.states))
     return Certificate(

@@ -66,6 +66,7 @@ __all__ = [
     "bonferroni_z",
     "edge_bounds",
     "certify",
+    "closes",
     "next_cycles",
     "partial_mdp",
     "OWN_SPREAD_MIN",
@@ -278,6 +279,11 @@ def _cycle_edges(c: Cycle) -> list[tuple[int, int]]:
     return list(zip(s, s[1:] + s[:1], strict=True))
 
 
+def closes(lower: float, upper: float, tolerance: float) -> bool:
+    """The certificate's rule: L > 0 and U - L <= tolerance x L (the incumbent within tolerance of the optimum)."""
+    return bool(lower > 0 and upper - lower <= tolerance * lower)
+
+
 def certify(bounds: Bounds, mean: np.ndarray, *, tolerance: float = 0.02) -> Certificate:
     """The certificate of the bounds (module docstring).
 
@@ -300,7 +306,7 @@ def certify(bounds: Bounds, mean: np.ndarray, *, tolerance: float = 0.02) -> Cer
         lower = incumbent.mean
         inc_mean = float(np.mean([mean[s, t] for s, t in _cycle_edges(incumbent)]))
     upper = challenger.mean
-    ok = bool(incumbent is not None and lower > 0 and upper - lower <= tolerance * lower)
+    ok = incumbent is not None and closes(lower, upper, tolerance)
     unmeasured = sum(1 for s, t in _cycle_edges(challenger) if not bounds.measured[s, t])
     return Certificate(
         incumbent,
