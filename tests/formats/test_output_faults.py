@@ -54,7 +54,8 @@ def test_kills_at_random_moments_leave_the_output_absent_or_complete(tmp_path, v
     args, name, complete = CASES[verb]
     out = tmp_path / name
     argv = [sys.executable, "-m", "qlab.cli", *(a.format(out=out) for a in args), "--force"]
-    # how long an undisturbed run takes here, so the kills spread over the whole of it
+    # how long an undisturbed run takes here, so the kills spread over the whole of it (the fastest
+    # undisturbed run so far: on a loaded machine one slow run would put the kills after the end)
     t0 = time.monotonic()
     done = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     full = time.monotonic() - t0
@@ -86,7 +87,9 @@ def test_kills_at_random_moments_leave_the_output_absent_or_complete(tmp_path, v
         if sig != signal.SIGKILL:
             assert _temps(tmp_path) == [], f"{verb}: temp files after {sig.name}"
         # the next run cleans up after a killed one and publishes a complete output
+        t0 = time.monotonic()
         again = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        full = min(full, time.monotonic() - t0)
         assert again.returncode == 0, again.stderr
         assert complete(out) and _temps(tmp_path) == []
     assert killed >= 4, f"only {killed} of 8 runs were still running when killed; lengthen the runs"

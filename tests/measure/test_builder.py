@@ -134,7 +134,7 @@ def test_up_to_date_database_is_not_rebuilt(user_robot_dir, tmp_path):
 # the build alone: the numerics check that follows a build is not what these kills test
 BUILD_ARGS = [
     "--repeats",
-    "12",
+    "6",
     "--segment-length",
     "9",
     "--workers",

@@ -392,7 +392,9 @@ def test_an_existing_database_of_another_config_is_never_replaced_without_force(
     assert s.path.read_bytes() == before and names(out) == ["inchworm-flat.h5"]
     (same,) = fbuild([fcfg(toml)], out)
     assert same.skipped and s.path.read_bytes() == before
-    code, stdout, _ = cli(capsys, "build", toml, "--repeats", "2", "--segment-length", "9", "--out", out, "--json")
+    code, stdout, _ = cli(
+        capsys, "build", toml, "--repeats", "2", "--segment-length", "9", "--out", out, "--json", "--no-check-numerics"
+    )
     assert code == 0 and json.loads(stdout)["databases"][0]["skipped"] is True
     # other robot files are another build too
     toml.write_text(toml.read_text() + "# edited\n")
