@@ -479,13 +479,14 @@ def run_study(
     path = out_dir / f"robustness-{kind}.json"
     ident = _identity(box, kind, seed)
     dims, opts = box.for_robot(kind)
+    named = "qlab/data/robustness-box.toml" if Path(box.path) == DEFAULT_BOX else Path(box.path).name
     lock = BuildLock(path).acquire()
     try:
         res = _read_result(path, ident) or {
             "format": RESULT_FORMAT,
             "format_version": RESULT_VERSION,
             **ident,
-            "box": "qlab/data/robustness-box.toml" if Path(box.path) == DEFAULT_BOX else Path(box.path).name,
+            "box": named,
             "box_sha256": box.sha256,
             "dimensions": [dataclasses.asdict(d) for d in dims],
             "options": [dataclasses.asdict(o) for o in opts]
@@ -497,6 +498,7 @@ def run_study(
             "points": [],
             "noise": [],
         }
+        res["box"] = named  # a description (the identity is the fingerprint): as this run names it
         todo = [("point", i, p) for i, p in enumerate(points(box, kind, n_points, seed)) if i >= len(res["points"])]
         todo += [("noise", k, None) for k in range(len(res["noise"]), noise)]
         total, done = len(todo), 0

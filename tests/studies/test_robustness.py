@@ -86,7 +86,12 @@ def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, mon
     res = R.run_study(box, "caterpillar", 3, tmp_path, noise=1, seed=5)
     assert calls == [5, 6, 7, 1_000_005] and len(res["points"]) == 3 and len(res["noise"]) == 1
     calls.clear()
+    on_disk = tmp_path / "robustness-caterpillar.json"
+    old = json.loads(on_disk.read_text())
+    assert old["box"] == "qlab/data/robustness-box.toml"
+    on_disk.write_text(json.dumps({**old, "box": "/somewhere/on/another/machine/robustness-box.toml"}))
     res = R.run_study(box, "caterpillar", 5, tmp_path, noise=1, seed=5)  # extends: only the two new points
+    assert res["box"] == "qlab/data/robustness-box.toml"  # the resumed file names the box as this run does
     assert calls == [8, 9] and [p["index"] for p in res["points"]] == [0, 1, 2, 3, 4]
     on_disk = json.loads((tmp_path / "robustness-caterpillar.json").read_text())
     assert on_disk["points"] == res["points"]
