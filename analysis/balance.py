@@ -80,7 +80,10 @@ def tau_command(tau: float) -> str:
     )
 
 
-TAU_SHA256: dict[float, str] = {}  # content fingerprints of the shipped sensitivity presets
+TAU_SHA256: dict[float, str] = {  # content fingerprints of the shipped sensitivity presets
+    3.0: "98cfc15c9f55a6ea8aa001b6b4aa0a23cf3a2f6d60c319b39fcf47764c3c791e",
+    30.0: "8aa51448e5065771170e54656eef8b87a965b2b7d469e105a17b7e48d0d704f2",
+}
 LEARNER_NAMES = {"q": "Q-learning", "two-mode": "two-mode Q-learning"}
 COLORS = {"q": "#4c72b0", "two-mode": "#c44e52"}
 

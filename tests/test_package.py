@@ -71,6 +71,8 @@ def test_wheel_holds_qlab_and_nothing_else(wheel):
         "qlab/data/terrains.toml",
     ):
         assert member in names, member
+    shipped = {f"qlab/databases/presets/{p.name}" for p in presets_dir().iterdir() if p.is_file()}
+    assert shipped - set(names) == set()  # every results preset the report reads (studies' claims too)
     entry = zipfile.ZipFile(wheel).read(f"qlab-{qlab.__version__}.dist-info/entry_points.txt").decode()
     assert "gymnasium" not in entry  # no plugin entry point that Gymnasium 1.x ignores
     assert "qlab = qlab.cli:main" in entry and "qlab-analyze = qlab.analysis.cli:main" in entry

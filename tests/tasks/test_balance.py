@@ -386,6 +386,26 @@ def test_shipped_preset_matches_its_fingerprint_and_settings():
         load_results(expect_sha256="0" * 64)
 
 
+def test_every_point_of_the_tau_grid_is_shipped_with_its_fingerprint_command_and_seeds(monkeypatch, tmp_path):
+    from qlab.analysis import balance as B
+
+    assert B.TAU_DEFAULT in B.TAU_GRID and set(B.TAU_SHA256) == set(B.TAU_GRID) - {B.TAU_DEFAULT}
+    for tau in B.TAU_SHA256:
+        res = B.load_results(B.tau_preset(tau), expect_sha256=B.TAU_SHA256[tau])
+        assert res["command"] == B.tau_command(tau) and res["config"]["tau"] == tau
+        assert sorted((r["learner"], int(r["seed"])) for r in res["runs"]) == sorted(
+            (ln, s) for ln in ("q", "two-mode") for s in range(B.TAU_SEEDS)
+        )
+    rows = B.tau_sensitivity(B.load_results()["runs"], null=50, bootstrap=50)
+    assert [r["tau"] for r in rows] == list(B.TAU_GRID) and all(r["seeds"] == B.TAU_SEEDS for r in rows)
+    assert {c["verdict"] for r in rows for c in r["claims"].values()} <= {"reproduced", "not reproduced", "inconclusive"}
+    # a point whose file is not there is a row that says how to build it, not a verdict
+    monkeypatch.setattr(B, "tau_preset", lambda tau: tmp_path / f"none-{tau:g}.h5")
+    missing = [r for r in B.tau_sensitivity(B.load_results()["runs"], null=20, bootstrap=20) if "missing" in r]
+    assert [r["tau"] for r in missing] == [t for t in B.TAU_GRID if t != B.TAU_DEFAULT]
+    assert all(r["missing"] == B.tau_command(r["tau"]) for r in missing)
+
+
 def test_claim_holds_on_a_clear_signal_and_fails_on_the_reverse():
     from qlab.analysis.balance import claims
 
