@@ -398,7 +398,8 @@ def test_every_point_of_the_tau_grid_is_shipped_with_its_fingerprint_command_and
         )
     rows = B.tau_sensitivity(B.load_results()["runs"], null=50, bootstrap=50)
     assert [r["tau"] for r in rows] == list(B.TAU_GRID) and all(r["seeds"] == B.TAU_SEEDS for r in rows)
-    assert {c["verdict"] for r in rows for c in r["claims"].values()} <= {"reproduced", "not reproduced", "inconclusive"}
+    verdicts = {c["verdict"] for r in rows for c in r["claims"].values()}
+    assert verdicts <= {"reproduced", "not reproduced", "inconclusive"}
     # a point whose file is not there is a row that says how to build it, not a verdict
     monkeypatch.setattr(B, "tau_preset", lambda tau: tmp_path / f"none-{tau:g}.h5")
     missing = [r for r in B.tau_sensitivity(B.load_results()["runs"], null=20, bootstrap=20) if "missing" in r]
