@@ -7,8 +7,8 @@ A :class:`Rule` is a function from evidence (whatever its section measures) to a
 2. on ``null`` draws, evidence of the same shape that carries no signal (rewards permuted among
    transitions, terrains made exchangeable, learner labels shuffled): the **null pass rate**. A
    rule that passes on more than :data:`NULL_MAX` of null draws could not have failed, so where
-   it holds it can never give "reproduced" — its verdict is "uninformative" (where it does not
-   hold, our data contradict the claim whatever the null says);
+   it holds (or holds partly) it can never give "reproduced" or "partly" — its verdict is
+   "uninformative" (where it does not hold, our data contradict the claim whatever the null says);
 3. on ``bootstrap`` draws, our evidence resampled over its repeats (or runs): the
    **confidence**, the fraction of resamples in which the rule still holds. "reproduced" needs
    at least :data:`CONFIDENCE_MIN`.
@@ -54,8 +54,8 @@ VERDICTS = {
     "falls in its second, wider tolerance band (stated in the rule)",
     "differs": "a graded rule's value falls outside both tolerance bands: our number is a different number",
     "not reproduced": "the rule does not hold on our data",
-    "uninformative": "the rule holds on our data but also on more than 5 % of null draws: it could hardly have "
-    "failed, so its holding says little about the claim",
+    "uninformative": "the rule holds (or partly holds) on our data but also holds on more than 5 % of null draws: it "
+    "could hardly have failed, so its holding says little about the claim",
     "not run in quick mode": "quick mode stops before the budget the claim needs (the row says which); the full "
     "report judges it",
     "inconclusive": "the claim is an effect, and the 95 % interval of our effect contains both no effect and the "
@@ -225,8 +225,8 @@ def judge(
     eff = out.effect
     if eff is not None and eff.undecided:
         verdict = "inconclusive"  # the sample cannot tell no effect from the paper's
-    elif out.holds and null_rate is not None and null_rate > NULL_MAX:
-        verdict = "uninformative"  # it holds, but it would have held on data without signal too
+    elif (out.holds or out.partly) and null_rate is not None and null_rate > NULL_MAX:
+        verdict = "uninformative"  # it holds (partly), but it would have held on data without signal too
     elif out.holds:
         verdict = "reproduced" if conf is None or conf >= CONFIDENCE_MIN else "partly"
     elif out.partly:

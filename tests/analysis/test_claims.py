@@ -67,6 +67,8 @@ def test_verdict_words():
     g = Rule("g", "[x]", "c", "p", "rule", graded(lambda ev: ev, 4.3, 0.25))
     assert judge(g, 4.4).verdict == "reproduced"
     assert judge(g, 6.0).verdict == "partly"
+    assert judge(g, 6.0, null=[4.3] * 10 + [20.0] * 90).verdict == "uninformative"  # null holds in full 10 %
+    assert judge(g, 6.0, null=[4.3] * 5 + [20.0] * 95).verdict == "partly"
     assert judge(g, 11.6).verdict == "differs"
 
 
