@@ -24,12 +24,12 @@ ARMS = {"trial": 0, "update": 2}  # which Q-learning arm of a cell's (q, two-mod
 
 
 def pooled_effect(ev, against: str = "trial") -> Effect:
-    """The pooled paired effect: per iteration, (two-mode - Q) / mean Q averaged over the cells, as a t-interval."""
+    """The pooled paired effect in %: per iteration, 100 (two-mode - Q) / mean Q over the cells, as a t-interval."""
     k = ARMS[against]
     cells = [v for v in ev.values() if v[k] is not None]
     if not cells:
         return Effect(float("nan"), (float("-inf"), float("inf")), 0)
-    per_iter = np.mean([(np.asarray(v[1]) - np.asarray(v[k])) / np.mean(v[k]) for v in cells], axis=0)
+    per_iter = 100 * np.mean([(np.asarray(v[1]) - np.asarray(v[k])) / np.mean(v[k]) for v in cells], axis=0)
     return Effect.of_mean(per_iter)
 
 
@@ -41,10 +41,10 @@ def _test(against: str):
         wins = sum(better_learner(v[k], v[1])["better"] == "two-mode" for v in ev.values() if v[k] is not None)
         return Outcome(
             bool(lo > 0),
-            f"two-mode - Q: {100 * eff.estimate:+.2f} % (95 % interval [{100 * lo:+.2f}, {100 * hi:+.2f}] %) pooled "
+            f"two-mode - Q: {eff.estimate:+.2f} % (95 % interval [{lo:+.2f}, {hi:+.2f}] %) pooled "
             f"over {len(ev)} (layout, trial count) cells and {eff.n} paired iterations; two-mode ahead by more than "
             f"2 SE in {wins} of {len(ev)} cells",
-            100 * eff.estimate,
+            eff.estimate,
             effect=eff,
         )
 
@@ -56,8 +56,8 @@ def _why(against: str):
         eff = pooled_effect(ev, against)
         lo, hi = eff.ci95
         return (
-            f"pooled over the cells, two-mode - Q is {100 * eff.estimate:+.2f} % (95 % interval "
-            f"[{100 * lo:+.2f}, {100 * hi:+.2f}] %) over {eff.n} paired iterations"
+            f"pooled over the cells, two-mode - Q is {eff.estimate:+.2f} % (95 % interval "
+            f"[{lo:+.2f}, {hi:+.2f}] %) over {eff.n} paired iterations"
         )
 
     return why
