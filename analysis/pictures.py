@@ -422,13 +422,14 @@ def draw_form_strip(
             color="#444444",
         )
     n_slots = max(len(form), int(slots or 0))
+    room = 0.5 * pitch if scale_bar_mm else 0.0  # the scale bar's own place, right of the last slot
     if scale_bar_mm:
-        x1 = (n_slots - 0.5) * pitch - 0.05 * pitch
+        x1 = (n_slots - 0.5) * pitch + room - 0.05 * pitch
         y = bottom - 0.12 * pitch
         ax.plot([x1 - scale_bar_mm, x1], [y, y], color="#222222", lw=2, solid_capstyle="butt")
-        ax.text(x1 - scale_bar_mm / 2, y - 0.01 * pitch, f"{scale_bar_mm:g} mm", ha="center", va="top", fontsize=7)
+        ax.text(x1 - scale_bar_mm / 2, y - 0.03 * pitch, f"{scale_bar_mm:g} mm", ha="center", va="top", fontsize=7)
     ax.set_aspect("equal")
-    ax.set_xlim(-pitch / 2, (n_slots - 0.5) * pitch)
+    ax.set_xlim(-pitch / 2, (n_slots - 0.5) * pitch + room)
     legend_room = 0.1 * pitch if views[0].view == "top" else 0.0
     ax.set_ylim(bottom - 0.16 * pitch - legend_room, top + 0.13 * pitch)
     ax.set_axis_off()

@@ -44,7 +44,8 @@ def build(ctx: Context) -> Section:
     edge = {name for st in stages for name in st.get("at_range_edge", [])}
     s.tables.append(
         (
-            "Fitted targets (caterpillar on flat carpet), after each stage of the fit",
+            "Fitted targets (caterpillar on flat carpet), after each stage of the fit, as the fit evaluated them "
+            "(its own tables, one repeat of each transition; the shipped databases' numbers are the claims')",
             ["stage", "target", "paper", "model", "residual"],
             [
                 [
@@ -135,9 +136,10 @@ def build(ctx: Context) -> Section:
         "inertia reflected through the gears (the calibration page of the docs gives each number's source and "
         "range). Only the caterpillar on flat "
         "carpet was fitted (its Type D speed and Type D being the best cycle); the slopes, the starfish and the "
-        f"learning claims are predictions. The fit{', in stages' if len(stages) > 1 else ''}: {how}. The best "
-        "cycle of the fitted model is "
-        f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step."
+        f"learning claims are predictions. The fit{', in stages' if len(stages) > 1 else ''}: {how}. In the fit's "
+        "own last evaluation the best cycle of the fitted model is "
+        f"{_fmt(rec['best_cycle'])} at {rec['best_mm_per_step']:.2f} mm/step (one repeat; the shipped database, "
+        "built with the fitted numbers and more repeats, gives the claims' figures)."
         + (f" At the edge of its range: {', '.join(sorted(edge))}." if edge else "")
     )
     s.data = {k: v for k, v in rec.items() if k not in ("history", "world")}

@@ -387,6 +387,9 @@ def build(ctx: Context) -> list[Section]:
     for ax, f in zip(np.atleast_1d(axes), top, strict=True):
         draw_form_strip(robot, f, form_travels(db, f), ax, pitch=pitch, slots=slots)
         ax.set_title(f"{names[f]}: {fmt(f)}", fontsize=10, loc="left")
+    first = np.atleast_1d(axes)[0]
+    (x0, x1), (y0, y1) = first.get_xlim(), first.get_ylim()
+    fig.set_size_inches(10, len(top) * (10 * (y1 - y0) / (x1 - x0) + 0.35))  # rows at their drawn aspect
     forms.figures.append(
         (
             ctx.figure("forms_strips.png", fig),
