@@ -529,7 +529,7 @@ def plot_headings(sweep: dict, ax) -> None:
     """Aimed vs reached direction of a :func:`heading_sweep` on a polar ``ax``.
 
     Open grey circle: the aim; filled dot: the direction reached; radius: net speed (mm/step);
-    a thin arc joins the two, and an error over 10 degrees is written beside its dot.
+    a thin arc joins the two, and an error over 10 degrees is written just outside its aim.
     """
     if getattr(ax, "name", "") != "polar":
         raise QlabError("plot_headings needs a polar Axes (subplot_kw={'projection': 'polar'})")
@@ -559,15 +559,17 @@ def plot_headings(sweep: dict, ax) -> None:
         linestyle="none",
         label="reached (PyBullet)",
     )
-    ax.set_rlim(0, 1.15 * max(max(speeds), 1e-6))
-    for r in rows:  # name every error the markers could hide (over 10 deg)
-        if abs(r["error_deg"]) > 10:
-            ax.annotate(
-                f"{r['error_deg']:+.1f} deg",
-                (math.radians(r["direction_deg"]), r["speed_mm_per_step"]),
-                textcoords="offset points",
-                xytext=(6, 6),
-                fontsize=8,
+    rmax = 1.25 * max(max(speeds), 1e-6)
+    ax.set_rlim(0, rmax)
+    for r in rows:  # name every error the markers could hide (over 10 deg), outside its own aim: aims
+        if abs(r["error_deg"]) > 10:  # are distinct where several reached dots coincide
+            ax.text(
+                math.radians(r["aimed_deg"]),
+                r["speed_mm_per_step"] + 0.1 * rmax,
+                f"{r['error_deg']:+.0f}\u00b0",
+                ha="center",
+                va="center",
+                fontsize=7,
                 color="#c44e52",
             )
     ax.set_thetagrids(range(0, 360, 45))

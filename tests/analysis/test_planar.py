@@ -228,6 +228,20 @@ def test_figures(study, db, tmp_path):
     plot_headings(sweep, ax)
     save_figure(fig, tmp_path / "p.png")
     assert (tmp_path / "t.png").stat().st_size > 1000 and (tmp_path / "p.png").stat().st_size > 1000
+    # four aims that all reach 45 deg: each error is written once, at its own aim, none on another
+    same = {
+        "step_deg": 15.0,
+        "headings": [
+            {"aimed_deg": a, "direction_deg": 45.0, "error_deg": 45.0 - a, "speed_mm_per_step": 18.0}
+            for a in (15.0, 30.0, 60.0, 75.0)
+        ],
+        "summary": {"mean_abs_error_deg": 22.5, "max_abs_error_deg": 30.0},
+    }
+    fig, ax = new_figure(subplot_kw={"projection": "polar"})
+    plot_headings(same, ax)
+    labels = {t.get_text(): t.get_position() for t in ax.texts}
+    assert sorted(labels) == ["+15\u00b0", "+30\u00b0", "-15\u00b0", "-30\u00b0"]
+    assert len({round(p[0], 6) for p in labels.values()}) == 4
 
 
 def test_cli_headings_smoke(tmp_path):

@@ -317,7 +317,8 @@ def build(ctx: Context) -> list[Section]:
         (
             ctx.figure("weighting_headings.png", fig),
             "Heading form cos(theta) rx + sin(theta) ry: aimed heading (open) and direction reached in PyBullet "
-            "(filled), radius = speed (mm/step).",
+            "(filled), radius = speed (mm/step); an arc joins them, and an error over 10 degrees is written just "
+            "outside its aim (several aims reach the same diagonal gait).",
         )
     )
     sm = sweep["summary"]
