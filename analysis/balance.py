@@ -171,7 +171,7 @@ def plot_successes(runs: Sequence[Mapping]):
     from qlab.analysis.style import new_figure
 
     rows = success_table(runs)
-    fig, ax = new_figure(6.4, 3.8)
+    fig, ax = new_figure(8.4, 3.8)
     keys = (("successes", "successes"), ("longer_than_100", "longer than 100 ticks"))
     width = 0.35
     for i, (key, _label) in enumerate(keys):
@@ -187,8 +187,10 @@ def plot_successes(runs: Sequence[Mapping]):
     ax.set_xticks(range(len(keys)), [lab for _, lab in keys])
     n = rows[0]["test_trials"] if rows else 80
     ax.set_ylabel(f"test trials (of {n})")
+    ax.set_ylim(0, n)
     ax.set_title("biped balance: test trials after learning")
-    ax.legend(fontsize=9)
+    ax.legend(fontsize=9, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)  # clear of the runs' dots
+    fig.subplots_adjust(right=0.68)
     return fig
 
 
