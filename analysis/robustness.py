@@ -146,13 +146,13 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
         try:
             old = json.loads(target.read_text())
             if {k: old.get(k) for k in ident} == ident:
-                done = {(w, p["index"]): p["claims"] for w in ("points", "noise") for p in old.get(w, [])}
+                done = {(w, p["index"]): p["claims"] for w in ("points", "noise", "calibrated") for p in old.get(w, [])}
         except (OSError, ValueError):
             done = {}
-    out = {**{k: v for k, v in res.items() if k not in ("points", "noise")}, "format": CLAIMS_FORMAT}
-    total = len(res["points"]) + len(res.get("noise", []))
+    out = {**{k: v for k, v in res.items() if k not in ("points", "noise", "calibrated")}, "format": CLAIMS_FORMAT}
+    total = len(res["points"]) + len(res.get("noise", [])) + len(res.get("calibrated", []))
     n = 0
-    for what, name in (("points", "point"), ("noise", "noise")):
+    for what, name in (("points", "point"), ("noise", "noise"), ("calibrated", "calibrated")):
         rows = []
         for p in res.get(what, []):
             claims = done.get((what, p["index"]))
@@ -272,6 +272,18 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
     }
     if res["robot"] == "caterpillar":
         out["targets"] = targets(res)
+    out["calibrated"] = [
+        {
+            "record": c["record"],
+            "record_sha256": c["record_sha256"],
+            "values": c["values"],
+            "options": c["options"],
+            "numbers": c.get("numbers", {}),
+            "claims": {k: bool(v["holds"]) for k, v in c["claims"].items()},
+            "ours": {k: v["ours"] for k, v in c["claims"].items()},
+        }
+        for c in res.get("calibrated", [])
+    ]
     return out
 
 

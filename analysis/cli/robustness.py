@@ -89,6 +89,15 @@ def run(args) -> int:
         print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
     if summary.get("targets"):
         print(targets_line(summary["targets"]))
+    for c in summary["calibrated"]:
+        held = sum(c["claims"].values())
+        opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"
+        print(f"at the robot of {c['record']} ({opts}): {held} of {len(c['claims'])} claims hold")
+        shipped = {r["key"]: r["shipped_robot_holds"] for r in summary["claims"]}
+        for key, holds in c["claims"].items():
+            was = shipped.get(key)
+            was = "" if was is None else f" (shipped robot: {'holds' if was else 'does not hold'})"
+            print(f"  {key:<44} {'holds' if holds else 'does not hold':<14} {c['ours'][key]}{was}")
     if args.region_targets:
         from qlab.analysis.robustness import region_targets
         from qlab.formats.h5io import write_bytes_atomic

@@ -21,6 +21,7 @@ examples:
   qlab study robustness --robot lamp --noise 3 --out study            # every reading of Table 2
   qlab study robustness --robot biped --points 8 --workers 2 --out study  # 8 of the 24 readings
   qlab study robustness --box my-box.toml --points 32 --scheduler tcp://host:8786 --out study
+  qlab study robustness --at region.json --workers 2 --out study     # the robot a calibration record fitted
   qlab-analyze robustness study                                        # judge the claims: the map
 
 Each point of the box (a scrambled Sobol sequence over its dimensions, seeded by --seed) is one
@@ -55,7 +56,12 @@ def register(subparsers) -> None:
         choices=("caterpillar", "starfish", "lamp", "biped"),
         help="default: caterpillar",
     )
-    p.add_argument("--points", type=count("--points", maximum=4096), default=16, help="points of the box (default 16)")
+    p.add_argument(
+        "--points",
+        type=count("--points", maximum=4096),
+        default=None,
+        help="points of the box (default 16; with --at, the points the study already has)",
+    )
     p.add_argument(
         "--noise", type=count("--noise", minimum=0, maximum=64), default=0, help="runs of the shipped robot (default 0)"
     )
@@ -64,6 +70,14 @@ def register(subparsers) -> None:
         "--workers", type=count("--workers", maximum=64), default=None, help="processes (default: all cores)"
     )
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786 (extra [cluster])")
+    p.add_argument(
+        "--at",
+        action="append",
+        default=[],
+        metavar="RECORD",
+        help="also measure the robot a calibration record (qlab calibrate --out) describes: its fitted values and "
+        "robot, once; qlab-analyze robustness judges every claim on it (repeatable)",
+    )
     p.add_argument("--out", type=Path, default=Path("study"), help="output folder (default: study/)")
     A.add_json(p)
     p.set_defaults(func=run)
@@ -79,7 +93,11 @@ def run(args) -> int:
     box = load_box(args.box)
     if args.out.exists() and not args.out.is_dir():
         raise QlabError(f"--out {args.out} exists and is not a folder")
-    total = args.points + args.noise
+    if args.at and args.robot not in ("caterpillar", "starfish"):
+        raise QlabError("--at measures a calibrated caterpillar or starfish; the lamp and the biped are not calibrated")
+    if args.points is None:
+        args.points = 0 if args.at else 16
+    total = args.points + args.noise + len(args.at)
     bar = tqdm(total=total, unit="point", desc=f"robustness ({args.robot})", file=sys.stderr, disable=None)
     n = args.workers or os.cpu_count() or 1
     local = args.scheduler is None and n > 1 and args.robot in ("caterpillar", "starfish")  # the others: their own
@@ -95,6 +113,7 @@ def run(args) -> int:
                 executor=dask or pool,
                 workers=n,
                 progress=lambda done, tot, label: (setattr(bar, "total", tot), bar.update(1)),
+                at=args.at,
             )
         finally:
             bar.close()
@@ -116,5 +135,12 @@ def run(args) -> int:
         )
         opts = ", ".join(f"{k} {v}" for k, v in p["options"].items())
         print(f"  point {p['index']:>3} ({opts}; {p['seconds']:.0f} s): {nums or 'evidence stored'}")
+    for c in res.get("calibrated", []):
+        nums = "; ".join(
+            f"{k} best {'-'.join(map(str, v['best_cycle']))} {v['best_mm_per_step']:.2f}"
+            + (f", Type D {v['type_d_mm_per_step']:.2f}" if "type_d_mm_per_step" in v else "")
+            for k, v in c["numbers"].items()
+        )
+        print(f"  calibrated robot of {c['record']} ({c['seconds']:.0f} s): {nums}")
     print(f"judge the claims and draw the map: {judge}")
     return 0

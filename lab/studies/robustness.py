@@ -34,6 +34,7 @@ import math
 import time
 import tomllib
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -444,6 +445,55 @@ def _write(path: Path, res: dict) -> None:
     write_json_atomic(path, res)
 
 
+def record_point(box: Box, kind: str, path: str | Path) -> dict:
+    """The robot a calibration record describes, as a study point: its fitted (and held) values.
+
+    The record's robot names the structural options (``caterpillar-rounded`` is the rounded tip);
+    every number the record does not set stays the robot's own. Returns {"values", "options",
+    "record", "record_sha256"}.
+
+    Raises:
+        QlabError: a missing or unreadable record, one of another robot, or a value outside the
+            calibration's parameters.
+    """
+    from qlab.calibration.model import PARAMETERS
+
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        rec = json.loads(raw)
+    except FileNotFoundError:
+        raise QlabError(f"--at {path}: no such calibration record") from None
+    except (OSError, ValueError) as exc:
+        raise QlabError(f"--at {path}: not a readable calibration record ({exc})") from None
+    if not isinstance(rec, dict) or not isinstance(rec.get("fitted"), dict) or "robot" not in rec:
+        raise QlabError(f"--at {path}: not a calibration record (qlab calibrate writes them)")
+    values = {**rec["fitted"], **(rec.get("held") or {})}
+    unknown = sorted(set(values) - set(PARAMETERS))
+    if unknown:
+        raise QlabError(f"--at {path}: {', '.join(unknown)} is not a calibration parameter")
+    if not all(isinstance(v, int | float) and math.isfinite(v) for v in values.values()):
+        raise QlabError(f"--at {path}: its fitted values must be finite numbers")
+    robot = Path(str(rec["robot"])).name
+    names = {r for r, _ in ROBOTS.get(kind, ())}
+    options = {}
+    for o in box.options:
+        for label, name in o.values.items():
+            if name == robot:
+                options[o.name] = label
+    if robot not in names and not options:
+        raise QlabError(
+            f"--at {path}: a record of {robot}; a {kind} study measures {', '.join(sorted(names)) or 'no tables'}"
+            " (or their structural options)"
+        )
+    return {
+        "values": {k: float(v) for k, v in values.items()},
+        "options": options,
+        "record": path.name,
+        "record_sha256": hashlib.sha256(raw).hexdigest(),
+    }
+
+
 def run_study(
     box: Box,
     kind: str,
@@ -455,6 +505,7 @@ def run_study(
     executor=None,
     workers: int = 1,
     progress=None,
+    at: Sequence[str | Path] = (),
 ) -> dict:
     """Run (or resume, or extend) the study; returns the result dict written to ``out_dir``.
 
@@ -468,6 +519,9 @@ def run_study(
         executor: where the work units run (a ``concurrent.futures`` executor; None: in-process).
         workers: processes of a biped point's learning runs (they make their own pool).
         progress: called with (done, total, label) after each point.
+        at: calibration records (``qlab calibrate``'s JSON) whose robots are measured too, once
+            each, as the result's ``calibrated`` entries (:func:`record_point`): the claims a
+            fit was not made on, judged on the robot it made.
     """
     from qlab.formats.h5io import write_npz_atomic
     from qlab.measure.builder import BuildLock
@@ -501,12 +555,19 @@ def run_study(
         res["box"] = named  # a description (the identity is the fingerprint): as this run names it
         todo = [("point", i, p) for i, p in enumerate(points(box, kind, n_points, seed)) if i >= len(res["points"])]
         todo += [("noise", k, None) for k in range(len(res["noise"]), noise)]
+        res.setdefault("calibrated", [])
+        have = {c["record_sha256"] for c in res["calibrated"]}
+        for rec in at:  # the robots calibration records describe, each measured once
+            p = record_point(box, kind, rec)
+            if p["record_sha256"] not in have:
+                have.add(p["record_sha256"])
+                todo.append(("calibrated", len(res["calibrated"]) + sum(w == "calibrated" for w, *_ in todo), p))
         total, done = len(todo), 0
         tables_dir = out_dir / f"robustness-{kind}-tables"
         if ROBOTS[kind]:
             tables_dir.mkdir(exist_ok=True)
         for what, i, p in todo:
-            s = seed + i if what == "point" else seed + 1_000_000 + i
+            s = seed + {"point": 0, "noise": 1_000_000, "calibrated": 2_000_000}[what] + i
             r = run_point(box, kind, p, seed=s, executor=executor, workers=workers)
             raw = r.pop("_tables")
             if raw:
@@ -515,7 +576,7 @@ def run_study(
                     {f"{name}/{k}": v for name, tab in raw.items() for k, v in tab.items()},
                 )
             entry = {"index": i, "seed": s, **(p or {"values": {}, "options": {}}), **r}
-            res["points" if what == "point" else "noise"].append(entry)
+            res[{"point": "points", "noise": "noise", "calibrated": "calibrated"}[what]].append(entry)
             _write(path, res)
             done += 1
             if progress is not None:

@@ -138,3 +138,30 @@ def test_the_region_targets_file_spans_the_points_meeting_both_targets_and_reads
         "cycle_is_best",
     ]
     assert dataclasses.is_dataclass(t)
+
+
+def test_the_robot_a_calibration_record_describes_is_judged_on_every_claim_beside_the_map(tmp_path, monkeypatch):
+    import json
+
+    def fake(box_, kind, point, *, seed, executor=None, workers=1):
+        push = 5.0 if point is not None and "record" in point else -5.0  # only the calibrated robot: Type D best
+        tabs = {f"caterpillar-{t}": _type_d_tables(push) for t in ("flat", "uphill", "downhill")}
+        return {"robots": {k: "caterpillar" for k in tabs}, "numbers": R._numbers(tabs), "failed_transitions": 0,
+                "seconds": 1.0, "_tables": tabs}  # fmt: skip
+
+    monkeypatch.setattr(R, "run_point", fake)
+    rec = tmp_path / "region.json"
+    rec.write_text(json.dumps({"robot": "caterpillar", "fitted": {"servo.dead_band_deg": 1.0}, "held": {}}))
+    R.run_study(R.load_box(), "caterpillar", 2, tmp_path, at=[rec])
+    res = A.judge_study(tmp_path, "caterpillar")
+    summary = A.summarize(res)
+    assert [r["holding"] for r in summary["claims"] if r["key"] == "caterpillar.type_d_best"] == [0]
+    (c,) = summary["calibrated"]
+    assert c["record"] == "region.json" and c["claims"]["caterpillar.type_d_best"] is True
+    assert set(c["claims"]) == {r["key"] for r in summary["claims"]}
+    from tests.conftest import run_cli
+
+    proc = run_cli("robustness", tmp_path, "--robot", "caterpillar", prog="qlab.analysis.cli")
+    assert proc.returncode == 0, proc.stderr
+    assert "at the robot of region.json (tip_shape box):" in proc.stdout
+    assert "caterpillar.type_d_best" in proc.stdout.split("at the robot of")[1]

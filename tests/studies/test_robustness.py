@@ -156,3 +156,54 @@ def test_rewording_a_source_keeps_a_study_s_identity_and_a_new_range_changes_it(
     box = R.load_box()
     assert R.load_box(reworded).fingerprint("caterpillar") == box.fingerprint("caterpillar")
     assert R.load_box(moved).fingerprint("caterpillar") != box.fingerprint("caterpillar")
+
+
+def _record(tmp_path, robot="caterpillar-rounded", **fitted):
+    path = tmp_path / f"{robot}.json"
+    fitted = fitted or {"servo.dead_band_deg": 1.5, "carpet.lateral_friction": 0.9}
+    path.write_text(json.dumps({"robot": robot, "fitted": fitted, "held": {}, "fixed": {}}))
+    return path
+
+
+def test_the_robot_of_a_calibration_record_is_measured_once_with_its_values_and_structure(tmp_path, monkeypatch):
+    box = R.load_box()
+    seen = []
+
+    def fake(box_, kind, point, *, seed, executor=None, workers=1):
+        seen.append((seed, point))
+        return {"robots": {"caterpillar-flat": "caterpillar-rounded"}, "numbers": {}, "failed_transitions": 0,
+                "seconds": 0.0, "_tables": {"caterpillar-flat": {"dx": np.zeros((2, 2))}}}  # fmt: skip
+
+    monkeypatch.setattr(R, "run_point", fake)
+    rec = _record(tmp_path)
+    p = R.record_point(box, "caterpillar", rec)
+    assert p["options"] == {"tip_shape": "rounded"} and p["values"]["servo.dead_band_deg"] == 1.5
+    res = R.run_study(box, "caterpillar", 1, tmp_path / "s", at=[rec])
+    assert [s for s, _ in seen] == [0, 2_000_000] and seen[1][1]["options"] == {"tip_shape": "rounded"}
+    (c,) = res["calibrated"]
+    assert c["record"] == rec.name and c["values"] == p["values"] and c["index"] == 0
+    assert R.tables_of(tmp_path / "s", "caterpillar", "calibrated", 0)["caterpillar-flat"]["dx"].shape == (2, 2)
+    seen.clear()
+    res = R.run_study(box, "caterpillar", 1, tmp_path / "s", at=[rec])  # the same record: not measured again
+    assert seen == [] and len(res["calibrated"]) == 1
+    # the model of that point is the rounded caterpillar with the record's numbers
+    robot, terrain, _ = R._model(box, "caterpillar", "flat", p)
+    assert robot.name == "caterpillar-rounded"
+
+
+@pytest.mark.parametrize(
+    ("robot", "fitted", "fragment"),
+    [
+        ("caterpillar", {"servo.gear_ratio": 3.0}, "is not a calibration parameter"),
+        ("caterpillar", {"servo.dead_band_deg": float("nan")}, "finite numbers"),
+        ("lamp", {"servo.dead_band_deg": 1.0}, "a record of lamp"),
+    ],
+)
+def test_a_record_that_cannot_describe_a_study_robot_is_refused(tmp_path, robot, fitted, fragment):
+    with pytest.raises(QlabError, match=fragment):
+        R.record_point(R.load_box(), "caterpillar", _record(tmp_path, robot, **fitted))
+    with pytest.raises(QlabError, match="no such calibration record"):
+        R.record_point(R.load_box(), "caterpillar", tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(QlabError, match="not a readable"):
+        R.record_point(R.load_box(), "caterpillar", tmp_path / "bad.json")
