@@ -165,3 +165,30 @@ def test_the_robot_a_calibration_record_describes_is_judged_on_every_claim_besid
     assert proc.returncode == 0, proc.stderr
     assert "at the robot of region.json (tip_shape box):" in proc.stdout
     assert "caterpillar.type_d_best" in proc.stdout.split("at the robot of")[1]
+
+
+def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shipped_claims_file(tmp_path, monkeypatch):
+    import json
+
+    from qlab.analysis.report import Context
+    from qlab.analysis.report.sections import robustness as RS
+
+    res = _result(n=24)
+    res["noise"] = res["noise"][:3]
+    res["calibrated"] = [
+        {"record": "region.json", "record_sha256": "0" * 64, "values": {"servo.dead_band_deg": 1.0},
+         "options": {"tip_shape": "rounded"}, "numbers": {},
+         "claims": {k: {"holds": k == "c", "ours": f"ours of {k}"} for k in res["points"][0]["claims"]}}
+    ]  # fmt: skip
+    (tmp_path / "robustness-caterpillar-claims.json").write_text(json.dumps(res))
+    monkeypatch.setattr(RS, "preset", lambda robot: tmp_path / f"robustness-{robot}-claims.json")
+    monkeypatch.setattr(RS, "STUDIES", ("caterpillar",))
+    sec = RS.build(Context(out=tmp_path / "out"))
+    (caption, header, rows), (cal_caption, cal_header, cal_rows) = sec.tables
+    assert len(rows) == 4 and header[0] == "claim"
+    assert "region.json (tip_shape rounded; servo.dead_band_deg 1)" in cal_caption
+    got = {r[0]: r[1:] for r in cal_rows}
+    assert got["c"][0] == "holds" and got["a"][0] == "does not hold" and got["a"][1] == "ours of a"
+    assert got["c"][3] == "24 of 24" and got["c"][2] == "holds"  # the box and the shipped robot beside it
+    assert "the optimal motion form on flat carpet is Type D" in got  # a registered rule: its claim's words
+    assert len(sec.data["robustness"]["caterpillar"]["calibrated"][0]["claims"]) == len(got) == 4

@@ -128,6 +128,33 @@ def build(ctx: Context) -> Section:
         "centred, the light term at the desk, whenever off or none). Every point is judged by the other sections' own "
         "rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
     )
+    for robot, d in data.items():  # the robots calibration records describe: every claim beside the map
+        for c in d["map"].get("calibrated", []):
+            byk = {r["key"]: r for r in d["map"]["claims"]}
+            rows = []
+            for key, holds in c["claims"].items():
+                r = byk.get(key, {})
+                shipped = r.get("shipped_robot_holds")
+                rows.append(
+                    [
+                        RULES[key].rule.claim if key in RULES else key,
+                        "holds" if holds else "does not hold",
+                        c["ours"][key],
+                        "-" if shipped is None else ("holds" if shipped else "does not hold"),
+                        f"{r['holding']} of {r['points']}" if r else "-",
+                    ]
+                )
+            opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"
+            vals = ", ".join(f"{k} {v:.4g}" for k, v in c["values"].items())
+            s.tables.append(
+                (
+                    f"{robot}: every claim on the robot of the calibration record {c['record']} ({opts}; {vals}), "
+                    "measured as a point of the study (one repeat of every transition), beside the shipped robot "
+                    "(the majority of its repeat-noise runs) and the box",
+                    ["claim", "at the calibrated robot", "ours there", "shipped robot", "box"],
+                    rows,
+                )
+            )
     cat = data.get("caterpillar", {}).get("map", {})
     if cat.get("targets"):
         from qlab.analysis.robustness import targets_line
