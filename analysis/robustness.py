@@ -33,6 +33,8 @@ __all__ = [
     "summarize",
     "targets",
     "targets_line",
+    "target_trends",
+    "trends_lines",
     "region_targets",
     "wilson",
     "CLAIMS_FORMAT",
@@ -287,9 +289,6 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
     return out
 
 
-TARGET_BAND = 0.25  # Type D's travel within 25 % of the paper's 4.3 mm/step (the report's band)
-
-
 def targets(res: dict) -> dict:
     """Where the flat targets can be met: Type D the best cycle and travelling about 4.3 mm/step.
 
@@ -332,7 +331,65 @@ def targets(res: dict) -> dict:
                                      max((r["type_d_mm_per_step"] for r in rows), default=None)],
         "shortfall_range": [min((r["type_d_shortfall"] for r in rows), default=None),
                             max((r["type_d_shortfall"] for r in rows), default=None)],
+        "trends": target_trends(res, rows),
     }  # fmt: skip
+
+
+def target_trends(res: dict, rows: list[dict]) -> list[dict]:
+    """Which parameters move the flat targets: Spearman's rank correlation over the points.
+
+    Per box dimension, of the parameter with Type D's travel and with its shortfall against the
+    best cycle (p-values Holm-adjusted over the dimensions, each quantity apart); per structural
+    option, the mean difference of both between its values. Continuous where the claims are
+    all-or-nothing: it says in which direction the paper's 4.3 mm/step and a best Type D lie, even
+    where no point reaches them.
+    """
+    from scipy.stats import spearmanr
+
+    if len(rows) < 4:
+        return []
+    td = np.array([r["type_d_mm_per_step"] for r in rows], dtype=float)
+    short = np.array([r["type_d_shortfall"] for r in rows], dtype=float)
+    out = []
+    for d in res["dimensions"]:
+        x = np.array([r["values"][d["name"]] for r in rows], dtype=float)
+        if np.ptp(x) == 0:
+            continue
+        rt, pt = spearmanr(x, td)
+        rs, ps = spearmanr(x, short)
+        out.append({"parameter": d["name"], "rho_type_d": float(rt), "p_type_d": float(pt),
+                    "rho_shortfall": float(rs), "p_shortfall": float(ps)})  # fmt: skip
+    for key in ("p_type_d", "p_shortfall"):
+        for row, adj in zip(out, _holm([r[key] for r in out]), strict=True):
+            row[key.replace("p_", "p_adjusted_")] = adj
+    for o in res["options"]:
+        labels = [r["options"].get(o["name"]) for r in rows]
+        first, *others = list(o["values"])
+        sel = np.array([lab != first for lab in labels])
+        if sel.all() or not sel.any():
+            continue
+        out.append({"parameter": f"{o['name']}: {'/'.join(others)} - {first}",
+                    "type_d_difference": float(td[sel].mean() - td[~sel].mean()),
+                    "shortfall_difference": float(short[sel].mean() - short[~sel].mean())})  # fmt: skip
+    return out
+
+
+def trends_lines(t: dict) -> list[str]:
+    """The parameters that move Type D's travel or its shortfall (adjusted p <= 0.05), one line each."""
+    lines = []
+    for r in t.get("trends", []):
+        if "rho_type_d" in r:
+            parts = [f"{q} rho {r[f'rho_{k}']:+.2f} (adjusted p {r[f'p_adjusted_{k}']:.3g})"
+                     for k, q in (("type_d", "Type D's travel"), ("shortfall", "its shortfall"))
+                     if r[f"p_adjusted_{k}"] <= DECIDE_P]  # fmt: skip
+            if parts:
+                lines.append(f"{r['parameter']}: " + "; ".join(parts))
+        else:
+            lines.append(
+                f"{r['parameter']}: Type D's travel {r['type_d_difference']:+.2f} mm/step, its shortfall "
+                f"{100 * r['shortfall_difference']:+.1f} points"
+            )
+    return lines
 
 
 def targets_line(t: dict) -> str:

@@ -62,7 +62,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from qlab.analysis.robustness import judge_study, summarize, targets_line
+    from qlab.analysis.robustness import judge_study, summarize, targets_line, trends_lines
     from tqdm import tqdm
 
     bar = tqdm(unit="point", desc="judging", file=sys.stderr, disable=None)
@@ -89,6 +89,8 @@ def run(args) -> int:
         print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
     if summary.get("targets"):
         print(targets_line(summary["targets"]))
+        for line in trends_lines(summary["targets"]):
+            print(f"  {line}")
     for c in summary["calibrated"]:
         held = sum(c["claims"].values())
         opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"

@@ -7,6 +7,7 @@ by one parameter, one holding at random, one holding everywhere.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from qlab.analysis import robustness as A
 from qlab.studies import robustness as R
 
@@ -78,6 +79,12 @@ def test_the_targets_region_is_where_type_d_is_best_and_travels_about_4_3_mm_per
     assert t["closest"][0]["type_d_shortfall"] == 0.0 and t["closest"][0]["index"] in t["both"] + [
         i for i, v in f.items() if v > 0.9
     ]
+    # the trends: Type D's travel is friction's by construction (rank correlation 1), nothing else's
+    trends = {r["parameter"]: r for r in t["trends"] if "rho_type_d" in r}
+    assert trends["carpet.lateral_friction"]["rho_type_d"] == pytest.approx(1.0)
+    moving = [k for k, r in trends.items() if r["p_adjusted_type_d"] <= A.DECIDE_P]
+    assert moving == ["carpet.lateral_friction"]
+    assert A.trends_lines(t)[0].startswith("carpet.lateral_friction: Type D's travel rho +1.00")
 
 
 def test_a_lamp_point_is_judged_from_its_stored_evidence():

@@ -157,8 +157,14 @@ def build(ctx: Context) -> Section:
             )
     cat = data.get("caterpillar", {}).get("map", {})
     if cat.get("targets"):
-        from qlab.analysis.robustness import targets_line
+        from qlab.analysis.robustness import targets_line, trends_lines
 
         s.text += " Where the paper's flat measurements can be met, " + targets_line(cat["targets"]) + "."
+        moving = trends_lines(cat["targets"])
+        if moving:
+            s.text += (
+                " What moves Type D towards them (Spearman's rank correlation over the points, Holm-adjusted; "
+                "options: the mean difference): " + "; ".join(moving) + "."
+            )
     s.data = {"robustness": {k: {"command": v["command"], **v["map"]} for k, v in data.items()}}
     return s
