@@ -432,7 +432,7 @@ def region_targets(claims: dict, *, robot_targets: str | Path | None = None) -> 
     t = targets(claims)
     by_index = {p["index"]: p for p in claims["points"]}
     chosen = t["both"] or [r["index"] for r in t["closest"][:REGION_POINTS]]
-    basis = "meet both flat targets" if t["both"] else f"the {len(chosen)} closest to meeting both"
+    basis = "meet both flat targets" if t["both"] else f"are the {len(chosen)} closest to meeting both"
     pts = [by_index[i] for i in chosen]
     opts = [p["options"].get("tip_shape", "box") for p in pts]
     shape = max(set(opts), key=opts.count)
