@@ -226,7 +226,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 [(lambda u: holds[u].mean() - holds[~u].mean())(rng.permutation(upper)) for _ in range(PERMUTATIONS)]
             )
             eff.append((name, float(obs)))
-            pv.append(float((np.abs(perm) >= abs(obs) - 1e-12).mean()))
+            pv.append(float(((np.abs(perm) >= abs(obs) - 1e-12).sum() + 1) / (PERMUTATIONS + 1)))  # never 0
         adj = _holm(pv) if pv else []
         deciding = sorted(
             [
