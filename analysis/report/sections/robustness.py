@@ -126,7 +126,7 @@ def build(ctx: Context) -> Section:
         "sources and what is not tuned: docs/robustness.md), built with one repeat of every transition on each "
         "terrain; for the lamp, each point is one reading of its paper's Table 2 (the shoulder term as printed or "
         "centred, the light term at the desk, whenever off or none). Every point is judged by the other sections' own "
-        "rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values())
+        "rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values()) + "."
     )
     for robot, d in data.items():  # the robots calibration records describe: every claim beside the map
         for c in d["map"].get("calibrated", []):
@@ -159,7 +159,8 @@ def build(ctx: Context) -> Section:
     if cat.get("targets"):
         from qlab.analysis.robustness import targets_line, trends_lines
 
-        s.text += " Where the paper's flat measurements can be met, " + targets_line(cat["targets"]) + "."
+        line = targets_line(cat["targets"])
+        s.text += " Can a plausible robot meet the paper's flat measurements? " + line[:1].upper() + line[1:] + "."
         moving = trends_lines(cat["targets"])
         if moving:
             s.text += (
