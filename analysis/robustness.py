@@ -222,9 +222,9 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 pv.append(1.0)
                 continue
             obs = holds[upper].mean() - holds[~upper].mean()
-            perm = np.array(
-                [(lambda u: holds[u].mean() - holds[~u].mean())(rng.permutation(upper)) for _ in range(PERMUTATIONS)]
-            )
+            masks = rng.permuted(np.tile(upper, (PERMUTATIONS, 1)), axis=1)  # each row a permutation
+            k_up = masks.sum(axis=1)
+            perm = (masks @ holds) / k_up - ((~masks) @ holds) / (holds.size - k_up)
             eff.append((name, float(obs)))
             pv.append(float(((np.abs(perm) >= abs(obs) - 1e-12).sum() + 1) / (PERMUTATIONS + 1)))  # never 0
         adj = _holm(pv) if pv else []
