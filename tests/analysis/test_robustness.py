@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from qlab.analysis import robustness as A
+from qlab.errors import QlabError
 from qlab.studies import robustness as R
 
 
@@ -190,6 +191,9 @@ def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shippe
     (tmp_path / "robustness-caterpillar-claims.json").write_text(json.dumps(res))
     monkeypatch.setattr(RS, "preset", lambda robot: tmp_path / f"robustness-{robot}-claims.json")
     monkeypatch.setattr(RS, "STUDIES", ("caterpillar",))
+    with pytest.raises(QlabError, match="fingerprint changed"):  # not the shipped study: refused
+        RS.build(Context(out=tmp_path / "out"))
+    monkeypatch.setattr(RS, "PRESET_SHA256", {})
     sec = RS.build(Context(out=tmp_path / "out"))
     (caption, header, rows), (cal_caption, cal_header, cal_rows) = sec.tables
     assert len(rows) == 4 and header[0] == "claim"
@@ -199,3 +203,13 @@ def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shippe
     assert got["c"][3] == "24 of 24" and got["c"][2] == "holds"  # the box and the shipped robot beside it
     assert "the optimal motion form on flat carpet is Type D" in got  # a registered rule: its claim's words
     assert len(sec.data["robustness"]["caterpillar"]["calibrated"][0]["claims"]) == len(got) == 4
+
+
+def test_the_shipped_studies_match_their_pinned_fingerprints_and_name_the_box_as_the_package_does():
+    from qlab.analysis.report.sections import robustness as RS
+
+    assert set(RS.PRESET_SHA256) <= set(RS.STUDIES)
+    for robot in RS.PRESET_SHA256:
+        res = RS.load_preset(robot)
+        assert res is not None and res["robot"] == robot and res["box"] == "qlab/data/robustness-box.toml"
+        assert res["box_fingerprint"] == R.load_box().fingerprint(robot)  # measured over today's box

@@ -18,6 +18,37 @@ from qlab.analysis.report.claims import RULES
 from qlab.packaged import presets_dir
 
 STUDIES = ("caterpillar", "starfish", "lamp")
+# sha256 of the shipped judged studies (the report refuses a file that no longer matches; a new
+# study result is shipped with its fingerprint here and the command the section prints)
+PRESET_SHA256 = {
+    "caterpillar": "d467045d62c5a014dc6ccda9f9c4a2a1db50424172b3aa33d3f9c5daf7be8ab9",
+    "lamp": "1db9b725a81cda1c159c29399849d87ac98de465d7e60921b8267dc8d1777f2b",
+}
+
+
+def load_preset(robot: str) -> dict | None:
+    """The shipped judged study of ``robot``, its fingerprint checked; None where none is shipped.
+
+    Raises:
+        QlabError: the file is unreadable or not the one whose fingerprint is pinned.
+    """
+    import hashlib
+
+    from qlab.errors import QlabError
+
+    path = preset(robot)
+    if not path.exists():
+        return None
+    raw = path.read_bytes()
+    want = PRESET_SHA256.get(robot)
+    if want is not None and hashlib.sha256(raw).hexdigest() != want:
+        raise QlabError(
+            f"{path}: not the shipped {robot} study (its fingerprint changed); rebuild it as docs/robustness.md says"
+        )
+    try:
+        return json.loads(raw)
+    except ValueError as exc:
+        raise QlabError(f"{path}: not a readable study result ({exc})") from None
 
 
 def preset(robot: str):
@@ -76,10 +107,9 @@ def build(ctx: Context) -> Section:
     s = Section("robustness", "Which findings are robust: every claim over the box of plausible robots (qlab's study)")
     table, data = [], {}
     for robot in STUDIES:
-        path = preset(robot)
-        if not path.exists():
+        res = load_preset(robot)
+        if res is None:
             continue
-        res = json.loads(path.read_text())
         summary = summarize(res, seed=0)
         data[robot] = {"command": command(robot, res), "map": summary}
         for r in summary["claims"]:
