@@ -128,19 +128,20 @@ def run(args) -> int:
         f"{res['box_fingerprint'][:12]}), {len(res['noise'])} noise runs: {res['path']}"
     )
     for p in res["points"][-8:]:
-        nums = "; ".join(
-            f"{k} best {'-'.join(map(str, v['best_cycle']))} {v['best_mm_per_step']:.2f}"
-            + (f", Type D {v['type_d_mm_per_step']:.2f}" if "type_d_mm_per_step" in v else "")
-            for k, v in p["numbers"].items()
-        )
+        nums = _numbers_line(p["numbers"])
         opts = ", ".join(f"{k} {v}" for k, v in p["options"].items())
         print(f"  point {p['index']:>3} ({opts}; {p['seconds']:.0f} s): {nums or 'evidence stored'}")
     for c in res.get("calibrated", []):
-        nums = "; ".join(
-            f"{k} best {'-'.join(map(str, v['best_cycle']))} {v['best_mm_per_step']:.2f}"
-            + (f", Type D {v['type_d_mm_per_step']:.2f}" if "type_d_mm_per_step" in v else "")
-            for k, v in c["numbers"].items()
-        )
+        nums = _numbers_line(c["numbers"])
         print(f"  calibrated robot of {c['record']} ({c['seconds']:.0f} s): {nums}")
     print(f"judge the claims and draw the map: {judge}")
     return 0
+
+
+def _numbers_line(numbers: dict) -> str:
+    """A point's key numbers, one line: each table's best cycle and its travel, and Type D's."""
+    return "; ".join(
+        f"{k} best {'-'.join(map(str, v['best_cycle']))} {v['best_mm_per_step']:.2f}"
+        + (f", Type D {v['type_d_mm_per_step']:.2f}" if "type_d_mm_per_step" in v else "")
+        for k, v in numbers.items()
+    )
