@@ -13,7 +13,7 @@ import sys
 
 from qlab import __version__
 from qlab.errors import QlabError
-from qlab.interrupts import sigterm_as_interrupt, verb_signals
+from qlab.interrupts import caused_by_interrupt, interrupted, sigterm_as_interrupt, verb_signals
 
 # Verb modules, in the order they appear in ``qlab --help``.
 VERB_MODULES = [
@@ -77,13 +77,16 @@ def run_parser(make_parser, argv: list[str] | None, *, prog: str) -> int:
     try:
         parser = make_parser()
         args = parser.parse_args(argv)
-    except KeyboardInterrupt:
-        print("qlab: interrupted", file=sys.stderr)
-        return 130
-    if not getattr(args, "func", None):
-        parser.print_help(sys.stderr)
-        return 2
-    return guarded(args.func, args, prog=prog)
+        if not getattr(args, "func", None):
+            parser.print_help(sys.stderr)
+            return 2
+        return guarded(args.func, args, prog=prog)
+    except KeyboardInterrupt:  # while parsing, or between the verb's own handling and here
+        return interrupted(prog)
+    except Exception as exc:  # an interrupt wrapped while the verbs' modules were imported
+        if not caused_by_interrupt(exc):
+            raise
+        return interrupted(prog)
 
 
 def guarded(func, args, *, prog: str) -> int:
@@ -102,10 +105,13 @@ def guarded(func, args, *, prog: str) -> int:
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)  # always one line
         return 1
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
+        return interrupted(prog)
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # an interrupt that landed where it is wrapped (a C callback, a class body)
+        if not caused_by_interrupt(exc):
+            raise
+        return interrupted(prog)
 
 
 def main(argv: list[str] | None = None) -> None:

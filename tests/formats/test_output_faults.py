@@ -70,7 +70,7 @@ def test_kills_at_random_moments_leave_the_output_absent_or_complete(tmp_path, v
         proc = subprocess.Popen(
             argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
         )
-        time.sleep(float(rng.uniform(0.1, 0.9)) * full)
+        time.sleep(float(rng.uniform(0.15, 0.9)) * full)  # not before Python has started qlab
         if proc.poll() is None:
             os.killpg(proc.pid, sig)
             killed += 1
