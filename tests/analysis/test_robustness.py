@@ -203,6 +203,22 @@ def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shippe
     assert got["c"][3] == "24 of 24" and got["c"][2] == "holds"  # the box and the shipped robot beside it
     assert "the optimal motion form on flat carpet is Type D" in got  # a registered rule: its claim's words
     assert len(sec.data["robustness"]["caterpillar"]["calibrated"][0]["claims"]) == len(got) == 4
+    assert "fitted on" not in cal_caption  # its record is not shipped beside the study
+    # the record shipped beside it (the one measured, by its checksum): what it was fitted on, its residuals
+    import hashlib
+
+    record = {"robot": "caterpillar", "terrain": "flat", "evaluations": 24, "loss": 0.969, "best_cycle": [19, 20],
+              "best_mm_per_step": 11.15, "residuals": [{"target": "cycle 2-14-20 travels 4.3 mm/step",
+                                                         "model": 8.4, "want": 4.3, "residual": 0.95}]}  # fmt: skip
+    raw = json.dumps(record).encode()
+    (tmp_path / "region.json").write_bytes(raw)
+    monkeypatch.setattr(RS, "presets_dir", lambda: tmp_path)
+    assert "fitted on" not in RS.build(Context(out=tmp_path / "out")).tables[1][0]  # another record's checksum
+    res["calibrated"][0]["record_sha256"] = hashlib.sha256(raw).hexdigest()
+    (tmp_path / "robustness-caterpillar-claims.json").write_text(json.dumps(res))
+    cal_caption = RS.build(Context(out=tmp_path / "out")).tables[1][0]
+    assert "fitted on caterpillar-flat only (24 evaluations, loss 0.969" in cal_caption
+    assert "cycle 2-14-20 travels 4.3 mm/step: 8.40 against 4.3)" in cal_caption
 
 
 def test_the_shipped_studies_match_their_pinned_fingerprints_and_name_the_box_as_the_package_does():

@@ -21,7 +21,7 @@ STUDIES = ("caterpillar", "starfish", "lamp")
 # sha256 of the shipped judged studies (the report refuses a file that no longer matches; a new
 # study result is shipped with its fingerprint here and the command the section prints)
 PRESET_SHA256 = {
-    "caterpillar": "d467045d62c5a014dc6ccda9f9c4a2a1db50424172b3aa33d3f9c5daf7be8ab9",
+    "caterpillar": "a06555bb80801ca0a9d86bfa5d1811ee9f746e52923a0d447c92c72a1e1815e4",
     "lamp": "1db9b725a81cda1c159c29399849d87ac98de465d7e60921b8267dc8d1777f2b",
 }
 
@@ -97,6 +97,34 @@ def _plot(res: dict, summary: dict, rows: list[dict]):
     for ax in axes[len(pairs) :]:
         ax.set_visible(False)
     return fig
+
+
+def record_fit(calibrated: dict) -> str | None:
+    """What the shipped calibration record a calibrated point names was fitted on, and its residuals.
+
+    None where the record is not shipped beside the studies (or is not the one measured).
+    """
+    import hashlib
+
+    path = presets_dir() / calibrated["record"]
+    try:
+        raw = path.read_bytes()
+    except OSError:
+        return None
+    if hashlib.sha256(raw).hexdigest() != calibrated.get("record_sha256"):
+        return None
+    rec = json.loads(raw)
+    parts = []
+    for r in rec.get("residuals", []):
+        if "want" in r:
+            parts.append(f"{r['target']}: {r['model']:.2f} against {r['want']:g}")
+        else:
+            best = "-".join(map(str, rec.get("best_cycle", []))) or "the best cycle"
+            parts.append(f"{r['target']}: {r['model']:.2f} against {best}'s {r['best']:.2f}")
+    return (
+        f"The record was fitted on {rec['robot']}-{rec['terrain']} only ({rec.get('evaluations', '?')} evaluations, "
+        f"loss {rec['loss']:.3f}; {'; '.join(parts)}); every claim here was held out of it"
+    )
 
 
 @SECTIONS.add("robustness", order=90)
@@ -176,11 +204,12 @@ def build(ctx: Context) -> Section:
                 )
             opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"
             vals = ", ".join(f"{k} {v:.4g}" for k, v in c["values"].items())
+            fit = record_fit(c)
             s.tables.append(
                 (
                     f"{robot}: every claim on the robot of the calibration record {c['record']} ({opts}; {vals}), "
                     "measured as a point of the study (one repeat of every transition), beside the shipped robot "
-                    "(the majority of its repeat-noise runs) and the box",
+                    "(the majority of its repeat-noise runs) and the box" + (f". {fit}" if fit else ""),
                     ["claim", "at the calibrated robot", "ours there", "shipped robot", "box"],
                     rows,
                 )
