@@ -203,6 +203,7 @@ def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shippe
     assert got["c"][3] == "24 of 24" and got["c"][2] == "holds"  # the box and the shipped robot beside it
     assert "the optimal motion form on flat carpet is Type D" in got  # a registered rule: its claim's words
     assert len(sec.data["robustness"]["caterpillar"]["calibrated"][0]["claims"]) == len(got) == 4
+    assert " --at region.json " in sec.data["robustness"]["caterpillar"]["command"]  # rebuilt with its record
     assert "fitted on" not in cal_caption  # its record is not shipped beside the study
     # the record shipped beside it (the one measured, by its checksum): what it was fitted on, its residuals
     import hashlib

@@ -17,11 +17,12 @@ from qlab.analysis.report import SECTIONS, Context, Section
 from qlab.analysis.report.claims import RULES
 from qlab.packaged import presets_dir
 
-STUDIES = ("caterpillar", "starfish", "lamp")
+STUDIES = ("caterpillar", "starfish", "lamp", "biped")
 # sha256 of the shipped judged studies (the report refuses a file that no longer matches; a new
 # study result is shipped with its fingerprint here and the command the section prints)
 PRESET_SHA256 = {
     "caterpillar": "a06555bb80801ca0a9d86bfa5d1811ee9f746e52923a0d447c92c72a1e1815e4",
+    "starfish": "73de43e89ce4c76a6a937607bcc10ea843b2561b04f837f77fb441652c99031c",
     "lamp": "1db9b725a81cda1c159c29399849d87ac98de465d7e60921b8267dc8d1777f2b",
 }
 
@@ -59,8 +60,9 @@ def preset(robot: str):
 def command(robot: str, res: dict) -> str:
     """The command that rebuilds a shipped study result."""
     n, k = len(res["points"]), len(res.get("noise", []))
+    at = "".join(f" --at {c['record']}" for c in res.get("calibrated", []))  # the records, as shipped
     return (
-        f"qlab study robustness --robot {robot} --points {n} --noise {k} --seed {res['seed']} --workers 2 "
+        f"qlab study robustness --robot {robot} --points {n} --noise {k} --seed {res['seed']}{at} --workers 2 "
         f"--out study && qlab-analyze robustness study --robot {robot}"
     )
 
@@ -145,7 +147,7 @@ def build(ctx: Context) -> Section:
             flip = "-" if r["noise_flip_rate"] is None else f"{r['noise_flip_rate']:.0%} of {r['noise_runs']}"
             dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in r["deciding"][:3]) or "none found"
             claim = RULES[r["key"]].rule.claim if r["key"] in RULES else r["key"]
-            unit = "readings" if robot == "lamp" else "robots"
+            unit = "readings" if robot in ("lamp", "biped") else "robots"
             table.append(
                 [
                     f"{claim} ({r['key']})",
@@ -183,8 +185,11 @@ def build(ctx: Context) -> Section:
         "rest-detection numbers within their plausible ranges and a choice of its structural options (the box, its "
         "sources and what is not tuned: docs/robustness.md), built with one repeat of every transition on each "
         "terrain; for the lamp, each point is one reading of its paper's Table 2 (the shoulder term as printed or "
-        "centred, the light term at the desk, whenever off or none). Every point is judged by the other sections' own "
-        "rules. Rebuilt by: " + "; ".join(d["command"] for d in data.values()) + "."
+        "centred, the light term at the desk, whenever off or none); for the biped, one reading of its paper's open "
+        "choices (the two-mode step length, the failure limits, the push's decay, tau), each on paired seeds of both "
+        "learners. Every point is judged by the other sections' own rules. Rebuilt by: "
+        + "; ".join(d["command"] for d in data.values())
+        + "."
     )
     for robot, d in data.items():  # the robots calibration records describe: every claim beside the map
         for c in d["map"].get("calibrated", []):
