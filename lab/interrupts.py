@@ -13,6 +13,7 @@ __all__ = [
     "started_as_command",
     "verb_signals",
     "interrupted",
+    "caused_by_interrupt",
 ]
 
 COMMANDS = ("qlab", "qlab-analyze")
