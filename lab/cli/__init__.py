@@ -81,16 +81,19 @@ def run_parser(make_parser, argv: list[str] | None, *, prog: str) -> int:
             parser.print_help(sys.stderr)
             return 2
         return guarded(args.func, args, prog=prog)
-    except KeyboardInterrupt:  # while parsing, or between the verb's own handling and here
+    except KeyboardInterrupt:  # while parsing, in the verb (guarded leaves interrupts to this), or after
         return interrupted(prog)
-    except Exception as exc:  # an interrupt wrapped while the verbs' modules were imported
+    except Exception as exc:  # an interrupt wrapped where it landed (a C callback, a class body)
         if not caused_by_interrupt(exc):
             raise
         return interrupted(prog)
 
 
 def guarded(func, args, *, prog: str) -> int:
-    """Resolve the database arguments and call ``func(args)``; user errors become one line on stderr."""
+    """Resolve the database arguments and call ``func(args)``; user errors become one line on stderr.
+
+    An interrupt passes out to :func:`run_parser`, which reports every interrupt in one place.
+    """
     from qlab.cli.args import resolve_databases
 
     try:
@@ -104,14 +107,8 @@ def guarded(func, args, *, prog: str) -> int:
     except QlabError as exc:
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)  # always one line
         return 1
-    except KeyboardInterrupt:
-        return interrupted(prog)
     except BrokenPipeError:
         return 0
-    except Exception as exc:  # an interrupt that landed where it is wrapped (a C callback, a class body)
-        if not caused_by_interrupt(exc):
-            raise
-        return interrupted(prog)
 
 
 def main(argv: list[str] | None = None) -> None:
