@@ -172,6 +172,14 @@ def test_sigkill_and_resume_gives_identical_means(user_robot_dir, tmp_path):
             proc.wait()
             kills += 1
             leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+            if "inchworm-flat.h5" in leftovers:
+                # a resumed build is shorter than the reference: the kill came after it had published the
+                # database (its checkpoint may still be there; the next run removes it). What it published
+                # must be whole and final.
+                others = [n for n in leftovers if n != "inchworm-flat.h5"]
+                assert all(".ckpt" in n or n.endswith(".lock") for n in others), leftovers
+                assert run_cli("verify", out / "inchworm-flat.h5").returncode == 0
+                break
             # nothing but checkpoint / temp files before the resume
             assert all(".ckpt" in n or ".tmp" in n or n.endswith(".lock") for n in leftovers), leftovers
             ckpt = out / ".inchworm-flat.h5.ckpt"
