@@ -130,6 +130,8 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
     from qlab.studies.robustness import tables_of
 
     out_dir = Path(out_dir)
+    if out_dir.is_file():
+        raise QlabError(f"{out_dir} is a file; give the study's folder (qlab study robustness --out)")
     path = out_dir / f"robustness-{kind}.json"
     try:
         res = json.loads(path.read_text())
@@ -271,6 +273,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
             f"({PERMUTATIONS} permutations)"
         ),
         "claims": rows,
+        "options": [{"name": o["name"], "robot": o["robot"], "values": o["values"]} for o in res.get("options", [])],
     }
     if res["robot"] == "caterpillar":
         out["targets"] = targets(res)
@@ -390,6 +393,30 @@ def trends_lines(t: dict) -> list[str]:
                 f"{100 * r['shortfall_difference']:+.1f} points"
             )
     return lines
+
+
+def structure_text(calibrated: dict, study_options: list[dict]) -> str:
+    """The structural options of a calibrated robot, for a caption.
+
+    "tip_shape box" for the study's own options, the robot named for an option of another robot the
+    study also builds (the starfish study's caterpillar), and each of the study's options the record
+    leaves as shipped.
+    """
+    from qlab.studies.robustness import load_box
+
+    own = {o["name"]: o for o in study_options}
+    try:
+        of = {o.name: o.robot for o in load_box().options}
+    except QlabError:  # the shipped box only names the options' robots; a caption does without
+        of = {}
+    parts = []
+    for k, v in calibrated.get("options", {}).items():
+        parts.append(f"{k} {v}" if k in own or k not in of else f"the {of[k]}'s {k} {v}")
+    for name, o in own.items():
+        if name not in calibrated.get("options", {}):
+            shipped = [label for label, robot in o.get("values", {}).items() if robot == o.get("robot")]
+            parts.append(f"{name} {shipped[0]} (as shipped)" if shipped else f"{name} as shipped")
+    return ", ".join(parts) or "the shipped structure"
 
 
 def targets_line(t: dict) -> str:

@@ -62,7 +62,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from qlab.analysis.robustness import judge_study, summarize, targets_line, trends_lines
+    from qlab.analysis.robustness import judge_study, structure_text, summarize, targets_line, trends_lines
     from tqdm import tqdm
 
     bar = tqdm(unit="point", desc="judging", file=sys.stderr, disable=None)
@@ -93,7 +93,7 @@ def run(args) -> int:
             print(f"  {line}")
     for c in summary["calibrated"]:
         held = sum(c["claims"].values())
-        opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"
+        opts = structure_text(c, summary.get("options", []))
         print(f"at the robot of {c['record']} ({opts}): {held} of {len(c['claims'])} claims hold")
         shipped = {r["key"]: r["shipped_robot_holds"] for r in summary["claims"]}
         for key, holds in c["claims"].items():

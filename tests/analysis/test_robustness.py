@@ -175,6 +175,15 @@ def test_the_robot_a_calibration_record_describes_is_judged_on_every_claim_besid
     assert "caterpillar.type_d_best" in proc.stdout.split("at the robot of")[1]
 
 
+def test_a_calibrated_robot_s_structure_names_whose_option_it_is_and_what_stays_as_shipped():
+    starfish = [{"name": "module_layout", "robot": "starfish", "values": {"hub": "starfish", "legs": "x"}}]
+    # a caterpillar record in a starfish study: its tip is the caterpillar's, the starfish's layout stays shipped
+    got = A.structure_text({"options": {"tip_shape": "box"}}, starfish)
+    assert got == "the caterpillar's tip_shape box, module_layout hub (as shipped)"
+    assert A.structure_text({"options": {"module_layout": "legs"}}, starfish) == "module_layout legs"
+    assert A.structure_text({"options": {}}, []) == "the shipped structure"
+
+
 def test_the_report_section_draws_the_map_and_the_calibrated_robot_from_a_shipped_claims_file(tmp_path, monkeypatch):
     import json
 
@@ -230,3 +239,15 @@ def test_the_shipped_studies_match_their_pinned_fingerprints_and_name_the_box_as
         res = RS.load_preset(robot)
         assert res is not None and res["robot"] == robot and res["box"] == "qlab/data/robustness-box.toml"
         assert res["box_fingerprint"] == R.load_box().fingerprint(robot)  # measured over today's box
+
+
+def test_judging_a_file_or_an_empty_folder_says_what_to_give(tmp_path):
+    from tests.conftest import run_cli
+
+    f = tmp_path / "robustness-starfish-claims.json"
+    f.write_text("{}")
+    for target, says in ((f, "is a file; give the study's folder"), (tmp_path, "no study of starfish here")):
+        proc = run_cli("robustness", target, "--robot", "starfish", prog="qlab.analysis.cli")
+        assert proc.returncode == 1 and says in proc.stderr and "Traceback" not in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert f.read_text() == "{}"

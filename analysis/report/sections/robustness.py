@@ -133,7 +133,7 @@ def record_fit(calibrated: dict) -> str | None:
 @SECTIONS.add("robustness", order=90)
 def build(ctx: Context) -> Section:
     """The claim-robustness map from the shipped study results."""
-    from qlab.analysis.robustness import summarize
+    from qlab.analysis.robustness import structure_text, summarize
 
     s = Section("robustness", "Which findings are robust: every claim over the box of plausible robots (qlab's study)")
     table, data = [], {}
@@ -208,7 +208,7 @@ def build(ctx: Context) -> Section:
                         f"{r['holding']} of {r['points']}" if r else "-",
                     ]
                 )
-            opts = ", ".join(f"{k} {v}" for k, v in c["options"].items()) or "the shipped structure"
+            opts = structure_text(c, d["map"].get("options", []))
             vals = ", ".join(f"{k} {v:.4g}" for k, v in c["values"].items())
             fit = record_fit(c)
             s.tables.append(
