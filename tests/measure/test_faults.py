@@ -204,8 +204,11 @@ def test_kills_at_random_moments_then_a_bit_identical_resume(tmp_path, toml):
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             pytest.fail(f"after {sig.name} a worker kept the build's stdout open")
-        if proc.returncode == 0 and names(out) == ["inchworm-flat.h5"]:
-            break  # it finished between the poll above and the signal: nothing was killed (a race, not a fault)
+        if "inchworm-flat.h5" in names(out):
+            # it had published before the signal (between the poll above and the kill, or while it shut down):
+            # a race, not a fault. What it published is whole; a checkpoint left beside it goes at the next run.
+            assert reward_db.verify(out / "inchworm-flat.h5").ok
+            break
         kills.append(sig.name)
         if sig != signal.SIGKILL:
             assert proc.returncode == 130 and err.strip() == "qlab: interrupted", (sig.name, err)
