@@ -415,7 +415,7 @@ def structure_text(calibrated: dict, study_options: list[dict]) -> str:
     for name, o in own.items():
         if name not in calibrated.get("options", {}):
             shipped = [label for label, robot in o.get("values", {}).items() if robot == o.get("robot")]
-            parts.append(f"{name} {shipped[0]} (as shipped)" if shipped else f"{name} as shipped")
+            parts.append(f"{name} {shipped[0]} as shipped" if shipped else f"{name} as shipped")
     return ", ".join(parts) or "the shipped structure"
 
 

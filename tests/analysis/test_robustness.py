@@ -179,7 +179,7 @@ def test_a_calibrated_robot_s_structure_names_whose_option_it_is_and_what_stays_
     starfish = [{"name": "module_layout", "robot": "starfish", "values": {"hub": "starfish", "legs": "x"}}]
     # a caterpillar record in a starfish study: its tip is the caterpillar's, the starfish's layout stays shipped
     got = A.structure_text({"options": {"tip_shape": "box"}}, starfish)
-    assert got == "the caterpillar's tip_shape box, module_layout hub (as shipped)"
+    assert got == "the caterpillar's tip_shape box, module_layout hub as shipped"
     assert A.structure_text({"options": {"module_layout": "legs"}}, starfish) == "module_layout legs"
     assert A.structure_text({"options": {}}, []) == "the shipped structure"
 
