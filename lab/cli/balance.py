@@ -16,6 +16,7 @@ example:
   qlab balance --trials 40 --test-trials 10 --runs 2 --json
   qlab balance --learner two-mode --trials 800 --test-trials 80 --runs 5 --workers 2 --out balance.h5
   qlab balance --learner q --trials 100 --test-trials 5 --gif trial.gif
+  qlab balance --trials 800 --test-trials 80 --runs 40 --scheduler tcp://host:8786 --out balance.h5
 
 Each run learns for --trials trials (800 in [Park 2004]) with alpha 0.1, gamma 0.9 and
 Boltzmann selection (two-mode: pNmin 0.1, eta 0.9, c 4), then counts the successes (the whole
@@ -60,6 +61,11 @@ def register(subparsers) -> None:
         "--runs", type=count("--runs", maximum=1000), default=1, help="runs per learner, seeds S, S+1, ... (default 1)"
     )
     p.add_argument("--workers", type=count("--workers", maximum=64), default=1, help="processes (default 1)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDR",
+        help="run the runs on a Dask cluster, e.g. tcp://host:8786 (extra [cluster]); the results are the same",
+    )
     p.add_argument("--tau", type=float, default=None, help="Boltzmann temperature in reward units (default 10)")
     p.add_argument(
         "--step-length",
@@ -95,6 +101,7 @@ def run(args) -> int:
     """Run the learners, print the table (or JSON), write the results and the GIF."""
     from dataclasses import replace
 
+    from qlab.cli.build import scheduler_executor
     from qlab.paper import PARK_BIPED_RESULTS, cite
     from qlab.sim.biped import BipedWorld
     from qlab.tasks.balance.learning import RunConfig, run_many, summarize
@@ -117,8 +124,11 @@ def run(args) -> int:
             configs.append(replace(base, learner=learner))
             seeds.append(args.seed + i)
     total = sum(c.trials + c.test_trials for c in configs)
-    with tqdm(total=total, unit="trial", file=sys.stderr, desc="balance", disable=None) as bar:
-        runs = run_many(configs, seeds, workers=args.workers, progress=bar.update, record_test=0)
+    with (
+        scheduler_executor(args.scheduler) as dask,
+        tqdm(total=total, unit="trial", file=sys.stderr, desc="balance", disable=None) as bar,
+    ):
+        runs = run_many(configs, seeds, workers=args.workers, progress=bar.update, record_test=0, executor=dask)
     summary = summarize(runs)
     config = base.to_dict()
     config.pop("learner")

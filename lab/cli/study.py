@@ -69,7 +69,12 @@ def register(subparsers) -> None:
     p.add_argument(
         "--workers", type=count("--workers", maximum=64), default=None, help="processes (default: all cores)"
     )
-    p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786 (extra [cluster])")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDR",
+        help="Dask scheduler address, e.g. tcp://host:8786 (extra [cluster]): the caterpillar's and starfish's "
+        "transitions and the biped's learning runs run there (the lamp's runs stay local); the results are the same",
+    )
     p.add_argument(
         "--at",
         action="append",

@@ -369,7 +369,7 @@ def _lamp_point(point: dict | None, *, seed: int) -> dict:
             "_tables": {}}  # fmt: skip
 
 
-def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None) -> dict:
+def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None, executor=None) -> dict:
     """The evidence of the biped's two claims under one reading: successes per learner and paired seed."""
     from dataclasses import replace
 
@@ -386,7 +386,7 @@ def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int
         base = replace(base, trials=trials, test_trials=max(1, trials // 10))
     configs = [replace(base, learner=lr) for lr in ("q", "two-mode") for _ in range(BIPED_SEEDS)]
     seeds = [seed + i for _ in range(2) for i in range(BIPED_SEEDS)]
-    runs = run_many(configs, seeds, workers=workers, record_test=0)
+    runs = run_many(configs, seeds, workers=workers, record_test=0, executor=executor)
     ev = {lr: {k: [int(r[k]) for r in runs if r["learner"] == lr] for k in ("successes", "longer_than_100")}
           for lr in ("q", "two-mode")}  # fmt: skip
     ev["seeds"] = seeds[:BIPED_SEEDS]
@@ -400,7 +400,7 @@ def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=No
     if kind == "lamp":
         return _lamp_point(point, seed=seed)
     if kind == "biped":
-        return _biped_point(point, seed=seed, workers=workers)
+        return _biped_point(point, seed=seed, workers=workers, executor=executor)
     t0 = time.perf_counter()
     raw, failed, robots = {}, 0, {}
     for robot_name, terrain in ROBOTS[kind]:

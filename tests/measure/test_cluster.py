@@ -240,3 +240,28 @@ def test_worker_killed_mid_build_units_rerun_identical(cluster, user_robot_dir, 
     assert any(survivor in ran_by[k] for k in in_flight), f"no unit of the killed worker was rerun: {ran_by}"
     ref = _local_build(toml, tmp_path / "local", "--repeats", KILL_REPEATS)
     _assert_identical(out / "inchworm-flat.h5", ref)
+
+
+@pytest.mark.slow
+def test_biped_runs_on_the_cluster_give_the_local_results(cluster, tmp_path):
+    """qlab balance --scheduler and the biped study's readings: the same runs as on one local process."""
+    from qlab.studies.robustness import _biped_point
+
+    args = ["balance", "--trials", "4", "--test-trials", "2", "--runs", "2", "--seed", "3", "--json"]
+    proc = run_cli(*args, "--scheduler", cluster.address, timeout=300)
+    assert proc.returncode == 0, f"{proc.stderr}\n{cluster.log('w0')}\n{cluster.log('w1')}"
+    local = run_cli(*args, "--workers", "1", timeout=300)
+    assert local.returncode == 0, local.stderr
+    timing = ("seconds_mean", "sim_per_wall_second")
+
+    def runs(out: str) -> dict:
+        return {lr: {k: v for k, v in d.items() if k not in timing} for lr, d in json.loads(out)["learners"].items()}
+
+    assert (
+        runs(proc.stdout) == runs(local.stdout)
+        and json.loads(proc.stdout)["command"] == json.loads(local.stdout)["command"]
+    )
+    ran = {rec["worker"] for rec in cluster.client.get_task_stream() if "_worker" in str(rec["key"])}
+    assert ran == {cluster.worker_address("w0"), cluster.worker_address("w1")}, ran
+    on_cluster = _biped_point(None, seed=5, trials=3, executor=cluster.client.get_executor())
+    assert on_cluster["evidence"] == _biped_point(None, seed=5, trials=3, workers=1)["evidence"]

@@ -123,8 +123,8 @@ def test_the_biped_s_readings_are_sampled_evenly_and_each_sets_what_it_names(mon
     assert first8 == pts[:8] and {p["options"]["tau"] for p in first8} == {"3", "10", "30"}
     seen = {}
 
-    def fake_runs(configs, seeds, *, workers=1, record_test=None, progress=None):
-        seen["configs"], seen["seeds"] = configs, seeds
+    def fake_runs(configs, seeds, *, workers=1, record_test=None, progress=None, executor=None):
+        seen["configs"], seen["seeds"], seen["executor"] = configs, seeds, executor
         return [{"learner": c.learner, "successes": 1, "longer_than_100": 2} for c in configs]
 
     import qlab.tasks.balance.learning as L
@@ -134,7 +134,9 @@ def test_the_biped_s_readings_are_sampled_evenly_and_each_sets_what_it_names(mon
         "values": {},
         "options": {"step_length": "m/c", "failure_limits": "one bin beyond", "push_decay": "30 ticks", "tau": "3"},
     }
-    out = R.run_point(box, "biped", p, seed=5)
+    cluster = object()  # a --scheduler's executor: the runs go there
+    out = R.run_point(box, "biped", p, seed=5, executor=cluster)
+    assert seen["executor"] is cluster
     c = seen["configs"][0]
     assert (c.step_length, c.tau, c.task.angle_limit_deg, c.task.zmp_limit_mm, c.task.push_decay_ticks) == (
         "m/c",

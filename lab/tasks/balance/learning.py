@@ -208,16 +208,26 @@ def run_many(
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
     record_test: int | None = None,
+    executor=None,
 ) -> list[dict]:
     """Runs for every (config, seed) pair, on ``workers`` processes; results in input order.
 
-    Each run depends only on its config and seed, so the results do not depend on ``workers``.
-    ``progress`` is called with the number of trials of each finished run (per trial when
-    ``workers`` is 1).
+    Each run depends only on its config and seed, so the results do not depend on ``workers`` or
+    on where they run. ``executor`` (a ``concurrent.futures`` executor, e.g. a Dask client's)
+    runs them there instead of on local processes. ``progress`` is called with the number of
+    trials of each finished run (per trial when ``workers`` is 1 and there is no executor).
     """
     if len(configs) != len(seeds):
         raise QlabError("one seed per config")
     _count("workers", workers, 1, 256)
+    if executor is not None:
+        jobs = [(cfg, sd, record_test) for cfg, sd in zip(configs, seeds, strict=True)]
+        out = []
+        for (cfg, _, _), res in zip(jobs, executor.map(_worker, jobs), strict=True):
+            out.append(res)
+            if progress:
+                progress(cfg.trials + cfg.test_trials)
+        return out
     if workers == 1:
         out = []
         task = None
