@@ -273,7 +273,7 @@ def trial_frames(
     dots = a2.scatter(p0[:, 1], p0[:, 0], s=10, color="#e08000", alpha=0.8, label="pads (area ~ N)")
     (trail,) = a2.plot([], [], color="#c00000", lw=1, alpha=0.6)
     (zdot,) = a2.plot([], [], "o", color="#c00000", ms=7, label="ZMP")
-    a2.legend(fontsize=9, loc="upper right")
+    a2.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, frameon=False)  # off the pads
     title2 = a2.text(0.5, 1.02, "", transform=a2.transAxes, ha="center", fontsize=9)
     movers = [(a1, x) for x in (*legs, body, arrow, force_text, title1)] + [
         (a2, x) for x in (poly, dots, trail, zdot, title2)

@@ -64,7 +64,7 @@ def build(ctx: Context) -> Section:
             "Failures per block of 50 learning trials (mean over seeds, band: min-max).",
         )
     )
-    trace = B.pick_trace(runs) if hasattr(B, "pick_trace") else res.get("trace")
+    trace = B.pick_trace(runs)
     if not ctx.quick and trace:
         B.write_trial_gif(trace, ctx.out / "biped_trial.gif")
         s.figures.append(
