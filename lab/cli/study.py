@@ -119,6 +119,7 @@ def run(args) -> int:
                 workers=n,
                 progress=lambda done, tot, label: (setattr(bar, "total", tot), bar.update(1)),
                 at=args.at,
+                within=lambda label, done, tot: bar.set_postfix_str(f"{label}: {100 * done // tot} %"),
             )
         finally:
             bar.close()

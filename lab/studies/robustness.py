@@ -280,8 +280,11 @@ def _model(box: Box, robot_name: str, terrain_name: str, point: dict | None):
     return robot, terrain, world
 
 
-def measure(robot, terrain, world, *, seed, segment_length: int, executor=None) -> dict[str, np.ndarray]:
-    """One repeat of every transition: (S, S) mean dx, dy (mm), dyaw (deg); failed ones 0, counted in "failed"."""
+def measure(robot, terrain, world, *, seed, segment_length: int, executor=None, progress=None) -> dict[str, np.ndarray]:
+    """One repeat of every transition: (S, S) mean dx, dy (mm), dyaw (deg); failed ones 0, counted in "failed".
+
+    ``progress`` is called with (walks done, walks) as each segment of the tour finishes.
+    """
     from qlab.calibration.model import _run_walk
     from qlab.measure.tours import random_euler_tour
 
@@ -289,7 +292,11 @@ def measure(robot, terrain, world, *, seed, segment_length: int, executor=None) 
     tour = random_euler_tour(S, np.random.SeedSequence([seed, 29]), start=robot.home)
     cuts = list(range(0, len(tour) - 1, segment_length)) + [len(tour) - 1]
     jobs = [(robot, terrain, world, tour[a : b + 1]) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
-    results = list(executor.map(_run_walk, jobs)) if executor is not None else [_run_walk(j) for j in jobs]
+    results = []
+    for res in executor.map(_run_walk, jobs) if executor is not None else map(_run_walk, jobs):
+        results.append(res)
+        if progress is not None:
+            progress(len(results), len(jobs))
     out = {k: np.zeros((S, S)) for k in ("dx", "dy", "dyaw")}
     failed = np.zeros((S, S), dtype=np.int64)
     for res in results:
@@ -369,7 +376,9 @@ def _lamp_point(point: dict | None, *, seed: int) -> dict:
             "_tables": {}}  # fmt: skip
 
 
-def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None, executor=None) -> dict:
+def _biped_point(
+    point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None, executor=None, progress=None
+) -> dict:
     """The evidence of the biped's two claims under one reading: successes per learner and paired seed."""
     from dataclasses import replace
 
@@ -386,7 +395,15 @@ def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int
         base = replace(base, trials=trials, test_trials=max(1, trials // 10))
     configs = [replace(base, learner=lr) for lr in ("q", "two-mode") for _ in range(BIPED_SEEDS)]
     seeds = [seed + i for _ in range(2) for i in range(BIPED_SEEDS)]
-    runs = run_many(configs, seeds, workers=workers, record_test=0, executor=executor)
+    total, done = sum(c.trials + c.test_trials for c in configs), [0]
+
+    def count(trials: int) -> None:
+        done[0] += trials
+        progress(done[0], total)
+
+    runs = run_many(
+        configs, seeds, workers=workers, record_test=0, executor=executor, progress=count if progress else None
+    )
     ev = {lr: {k: [int(r[k]) for r in runs if r["learner"] == lr] for k in ("successes", "longer_than_100")}
           for lr in ("q", "two-mode")}  # fmt: skip
     ev["seeds"] = seeds[:BIPED_SEEDS]
@@ -395,17 +412,36 @@ def _biped_point(point: dict | None, *, seed: int, workers: int = 1, trials: int
             "_tables": {}}  # fmt: skip
 
 
-def run_point(box: Box, kind: str, point: dict | None, *, seed: int, executor=None, workers: int = 1) -> dict:
-    """Measure one point (``point`` None: the shipped robot, the noise runs)."""
+def run_point(
+    box: Box, kind: str, point: dict | None, *, seed: int, executor=None, workers: int = 1, progress=None
+) -> dict:
+    """Measure one point (``point`` None: the shipped robot, the noise runs).
+
+    ``progress`` (optional) is called with (done, total) as the point's work goes: the biped's
+    trials, the caterpillar's and starfish's walks over all their terrains (the lamp's: none).
+    """
     if kind == "lamp":
         return _lamp_point(point, seed=seed)
     if kind == "biped":
-        return _biped_point(point, seed=seed, workers=workers, executor=executor)
+        return _biped_point(point, seed=seed, workers=workers, executor=executor, progress=progress)
     t0 = time.perf_counter()
     raw, failed, robots = {}, 0, {}
-    for robot_name, terrain in ROBOTS[kind]:
+    n = len(ROBOTS[kind])
+    for j, (robot_name, terrain) in enumerate(ROBOTS[kind]):
         robot, terr, world = _model(box, robot_name, terrain, point)
-        tab = measure(robot, terr, world, seed=seed, segment_length=box.segment_length, executor=executor)
+
+        def walks(done: int, total: int, j: int = j) -> None:  # each terrain an equal share of the point
+            progress(j * total + done, n * total)
+
+        tab = measure(
+            robot,
+            terr,
+            world,
+            seed=seed,
+            segment_length=box.segment_length,
+            executor=executor,
+            progress=walks if progress else None,
+        )
         failed += int(tab["failed"].sum())
         raw[f"{robot_name}-{terrain}"] = tab
         robots[f"{robot_name}-{terrain}"] = robot.name
@@ -506,6 +542,7 @@ def run_study(
     workers: int = 1,
     progress=None,
     at: Sequence[str | Path] = (),
+    within=None,
 ) -> dict:
     """Run (or resume, or extend) the study; returns the result dict written to ``out_dir``.
 
@@ -519,6 +556,7 @@ def run_study(
         executor: where the work units run (a ``concurrent.futures`` executor; None: in-process).
         workers: processes of a biped point's learning runs (they make their own pool).
         progress: called with (done, total, label) after each point.
+        within: called with (label, done, total) as a point's work goes (:func:`run_point`).
         at: calibration records (``qlab calibrate``'s JSON) whose robots are measured too, once
             each, as the result's ``calibrated`` entries (:func:`record_point`): the claims a
             fit was not made on, judged on the robot it made.
@@ -568,7 +606,8 @@ def run_study(
             tables_dir.mkdir(exist_ok=True)
         for what, i, p in todo:
             s = seed + {"point": 0, "noise": 1_000_000, "calibrated": 2_000_000}[what] + i
-            r = run_point(box, kind, p, seed=s, executor=executor, workers=workers)
+            step = None if within is None else (lambda d, t, label=f"{what} {i}": within(label, d, t))
+            r = run_point(box, kind, p, seed=s, executor=executor, workers=workers, progress=step)
             raw = r.pop("_tables")
             if raw:
                 write_npz_atomic(

@@ -151,7 +151,7 @@ def test_the_region_targets_file_spans_the_points_meeting_both_targets_and_reads
 def test_the_robot_a_calibration_record_describes_is_judged_on_every_claim_beside_the_map(tmp_path, monkeypatch):
     import json
 
-    def fake(box_, kind, point, *, seed, executor=None, workers=1):
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
         push = 5.0 if point is not None and "record" in point else -5.0  # only the calibrated robot: Type D best
         tabs = {f"caterpillar-{t}": _type_d_tables(push) for t in ("flat", "uphill", "downhill")}
         return {"robots": {k: "caterpillar" for k in tabs}, "numbers": R._numbers(tabs), "failed_transitions": 0,

@@ -77,7 +77,7 @@ def test_a_study_resumes_from_its_file_and_refuses_another_study_s(tmp_path, mon
     box = R.load_box()
     calls = []
 
-    def fake(box_, kind, point, *, seed, executor=None, workers=1):
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
         calls.append(seed)
         return {"robots": {"caterpillar-flat": "caterpillar"}, "numbers": {}, "failed_transitions": 0, "seconds": 0.0,
                 "_tables": {"caterpillar-flat": {"dx": np.full((2, 2), float(seed))}}}  # fmt: skip
@@ -171,7 +171,7 @@ def test_the_robot_of_a_calibration_record_is_measured_once_with_its_values_and_
     box = R.load_box()
     seen = []
 
-    def fake(box_, kind, point, *, seed, executor=None, workers=1):
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
         seen.append((seed, point))
         return {"robots": {"caterpillar-flat": "caterpillar-rounded"}, "numbers": {}, "failed_transitions": 0,
                 "seconds": 0.0, "_tables": {"caterpillar-flat": {"dx": np.zeros((2, 2))}}}  # fmt: skip
@@ -209,3 +209,37 @@ def test_a_record_that_cannot_describe_a_study_robot_is_refused(tmp_path, robot,
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(QlabError, match="not a readable"):
         R.record_point(R.load_box(), "caterpillar", tmp_path / "bad.json")
+
+
+def test_a_point_reports_its_progress_as_its_work_goes(tmp_path, monkeypatch):
+    """A biped reading runs ~10 minutes: the study says how far the point is, not only which points are done."""
+    seen = []
+
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
+        for d in (1, 2, 4):
+            progress(d, 4)
+        return {"evidence": {}, "numbers": {}, "failed_transitions": 0, "seconds": 0.0, "_tables": {}}
+
+    monkeypatch.setattr(R, "run_point", fake)
+    R.run_study(R.load_box(), "biped", 2, tmp_path, within=lambda label, d, t: seen.append((label, d, t)))
+    assert seen == [("point 0", 1, 4), ("point 0", 2, 4), ("point 0", 4, 4)] + [("point 1", d, 4) for d in (1, 2, 4)]
+    # the real biped point counts trials of its runs up to all of them
+    counts = []
+    R._biped_point(None, seed=0, trials=2, progress=lambda d, t: counts.append((d, t)))
+    total = 2 * R.BIPED_SEEDS * (2 + 1)
+    assert counts[-1] == (total, total) and [d for d, _ in counts] == sorted(d for d, _ in counts)
+
+
+def test_a_caterpillar_point_s_progress_spans_its_three_terrains(monkeypatch):
+    counts = []
+
+    def fake_measure(robot, terrain, world, *, seed, segment_length, executor=None, progress=None):
+        for d in range(1, 6):
+            progress(d, 5)
+        return {k: np.zeros((2, 2)) for k in ("dx", "dy", "dyaw")} | {"failed": np.zeros((2, 2), dtype=int)}
+
+    monkeypatch.setattr(R, "measure", fake_measure)
+    monkeypatch.setattr(R, "_model", lambda box, name, terrain, point: (type("Robot", (), {"name": name}), None, None))
+    monkeypatch.setattr(R, "_numbers", lambda raw: {})
+    R.run_point(R.load_box(), "caterpillar", None, seed=0, progress=lambda d, t: counts.append((d, t)))
+    assert counts == [(d, 15) for d in range(1, 16)]
