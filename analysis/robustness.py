@@ -61,13 +61,24 @@ def _tables(key: str, robot: str, tab: dict):
     )
 
 
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
 def _outcome(rule, ev) -> dict:
     o = rule.test(ev)
-    return {"holds": bool(o.holds), "partly": bool(getattr(o, "partly", False)), "ours": o.ours}
+    e = getattr(o, "effect", None)
+    effect = None
+    if e is not None:  # an effect claim: its estimate and interval, for the figures (the "ours" text says it too)
+        effect = {"estimate": _finite(e.estimate), "ci95": [_finite(v) for v in e.ci95], "n": int(e.n),
+                  "paper": _finite(e.paper)}  # fmt: skip
+    return {"holds": bool(o.holds), "partly": bool(getattr(o, "partly", False)), "ours": o.ours, "effect": effect}
 
 
 def judge_point(kind: str, entry: dict, tables: dict | None, seed: int = 0) -> dict[str, dict]:
-    """Every claim a point decides, by the report's rules: key -> {holds, partly, ours}.
+    """Every claim a point decides, by the report's rules: key -> {holds, partly, ours, effect}.
+
+    ``effect`` is {estimate, ci95, n, paper} for a claim that is an effect (the biped's), else None.
 
     Args:
         kind: the study's robot ("caterpillar", "starfish" or "lamp").
@@ -150,7 +161,12 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
         try:
             old = json.loads(target.read_text())
             if {k: old.get(k) for k in ident} == ident:
-                done = {(w, p["index"]): p["claims"] for w in ("points", "noise", "calibrated") for p in old.get(w, [])}
+                done = {  # judged the way this version judges (each claim with its effect, or None)
+                    (w, p["index"]): p["claims"]
+                    for w in ("points", "noise", "calibrated")
+                    for p in old.get(w, [])
+                    if all("effect" in c for c in p["claims"].values())
+                }
         except (OSError, ValueError):
             done = {}
     out = {**{k: v for k, v in res.items() if k not in ("points", "noise", "calibrated")}, "format": CLAIMS_FORMAT}

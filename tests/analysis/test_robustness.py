@@ -251,3 +251,42 @@ def test_judging_a_file_or_an_empty_folder_says_what_to_give(tmp_path):
         assert proc.returncode == 1 and says in proc.stderr and "Traceback" not in proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert f.read_text() == "{}"
+
+
+def test_a_biped_study_s_effects_are_kept_and_drawn_and_older_judgements_are_redone(tmp_path, monkeypatch):
+    import json
+
+    from qlab.analysis.report import Context
+    from qlab.analysis.report.sections import robustness as RS
+
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
+        q = [10, 20, 15, 25, 12, 18, 22, 16]
+        lift = 20 if point["options"]["tau"] == "30" else 0  # only tau 30: two-mode well ahead
+        ev = {"q": {"successes": q, "longer_than_100": q}, "two-mode": {"successes": [x + lift for x in q],
+              "longer_than_100": q}, "seeds": list(range(8)), "test_trials": 80}  # fmt: skip
+        return {"evidence": ev, "numbers": {}, "failed_transitions": 0, "seconds": 1.0, "_tables": {}}
+
+    monkeypatch.setattr(R, "run_point", fake)
+    R.run_study(R.load_box(), "biped", 6, tmp_path)
+    res = A.judge_study(tmp_path, "biped")
+    for p in res["points"]:
+        c = p["claims"]["biped.two_mode_more_successes"]
+        e = c["effect"]
+        assert e["n"] == 8 and e["paper"] == 14.0 and e["ci95"][0] <= e["estimate"] <= e["ci95"][1]
+        assert c["holds"] == (p["options"]["tau"] == "30") and (e["estimate"] == 20.0) == c["holds"]
+    # a claims file judged before effects were kept: judged again, not reused
+    target = tmp_path / "robustness-biped-claims.json"
+    old = json.loads(target.read_text())
+    for p in old["points"]:
+        for c in p["claims"].values():
+            c.pop("effect")
+            c["ours"] = "stale"
+    target.write_text(json.dumps(old))
+    again = A.judge_study(tmp_path, "biped")
+    assert all(c["ours"] != "stale" and "effect" in c for p in again["points"] for c in p["claims"].values())
+    monkeypatch.setattr(RS, "preset", lambda robot: target)
+    monkeypatch.setattr(RS, "STUDIES", ("biped",))
+    monkeypatch.setattr(RS, "PRESET_SHA256", {})
+    sec = RS.build(Context(out=tmp_path / "out"))
+    assert any("robustness_biped_effects.png" in str(f[0]) for f in sec.figures)
+    assert (tmp_path / "out" / "robustness_biped_effects.png").stat().st_size > 0

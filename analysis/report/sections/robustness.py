@@ -102,6 +102,48 @@ def _plot(res: dict, summary: dict, rows: list[dict]):
     return fig
 
 
+SHORT = {"on the outermost edges": "edges", "one bin beyond": "beyond"}
+
+
+def _plot_effects(res: dict, rows: list[dict], xlabel: str):
+    """Per effect claim, every reading's estimate with its 95 % interval, beside no effect and the paper's.
+
+    One panel per claim whose points carry an effect (the biped's); a reading where the claim holds
+    is filled. None where no point carries one.
+    """
+    from qlab.analysis.style import new_figure
+
+    pts = [p for p in res["points"] if any((c.get("effect") or {}).get("ci95") for c in p["claims"].values())]
+    keys = [r["key"] for r in rows if any((p["claims"].get(r["key"]) or {}).get("effect") for p in pts)]
+    if not pts or not keys:
+        return None
+    labels = ["; ".join(SHORT.get(v, v) for v in p["options"].values()) for p in pts]
+    fig, axes = new_figure(5.0 * len(keys), 1.2 + 0.26 * len(pts), ncols=len(keys), sharey=True)
+    axes = np.atleast_1d(axes)
+    y = np.arange(len(pts))[::-1]
+    for ax, key in zip(axes, keys, strict=True):
+        paper = None
+        for yi, p in zip(y, pts, strict=True):
+            c = p["claims"][key]
+            e = c.get("effect") or {}
+            if e.get("estimate") is None:
+                continue
+            lo, hi = e["ci95"]
+            paper = e.get("paper", paper)
+            color = "#c44e52" if c["holds"] else "#4c72b0"
+            ax.plot([lo, hi], [yi, yi], color=color, lw=1.5)
+            ax.plot(e["estimate"], yi, "o", ms=5, color=color, mfc=color if c["holds"] else "white")
+        ax.axvline(0.0, color="0.4", lw=0.8)
+        if paper is not None:
+            ax.axvline(paper, color="#c44e52", ls="--", lw=1)
+        ax.set_title(key + ("" if paper is None else f" (dashed: the paper's {paper:+g})"), fontsize=9)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.grid(axis="x", color="0.9")
+    axes[0].set_yticks(y, labels, fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def record_fit(calibrated: dict) -> str | None:
     """What the shipped calibration record a calibrated point names was fitted on, and its residuals.
 
@@ -158,6 +200,16 @@ def build(ctx: Context) -> Section:
                     flip,
                     dec,
                 ]
+            )
+        eff = _plot_effects(res, summary["claims"], "two-mode minus Q-learning, of 80 test trials")
+        if eff is not None:
+            s.figures.append(
+                (
+                    ctx.figure(f"robustness_{robot}_effects.png", eff),
+                    f"{robot}: each reading (step length; failure limits; push decay; tau) with its effect and 95 % "
+                    "interval (filled, red: the claim holds there; open: it does not), beside no effect (grey) and "
+                    "the paper's effect (dashed).",
+                )
             )
         fig = _plot(res, summary, summary["claims"])
         if fig is not None:
