@@ -161,11 +161,14 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
         try:
             old = json.loads(target.read_text())
             if {k: old.get(k) for k in ident} == ident:
-                done = {  # judged the way this version judges (each claim with its effect, or None)
-                    (w, p["index"]): p["claims"]
+                # judged the way this version judges: each claim with its effect. Judged before effects were
+                # kept, only the biped's claims are effects, judged again from the evidence the study keeps
+                # (the tables the others would need may be gone; their effect is None).
+                done = {
+                    (w, p["index"]): {k: {"effect": None, **c} for k, c in p["claims"].items()}
                     for w in ("points", "noise", "calibrated")
                     for p in old.get(w, [])
-                    if all("effect" in c for c in p["claims"].values())
+                    if kind != "biped" or all("effect" in c for c in p["claims"].values())
                 }
         except (OSError, ValueError):
             done = {}
@@ -211,6 +214,34 @@ def _holm(p: list[float]) -> list[float]:
     return adj.tolist()
 
 
+def _screen(y: np.ndarray, effects: list[tuple[str, np.ndarray]], rng) -> tuple[list, list[float]]:
+    """Per split (name, upper mask): the mean of ``y`` in the upper part minus the lower's.
+
+    With each its Holm-adjusted two-sided permutation p-value (``PERMUTATIONS`` relabellings; never 0).
+    """
+    eff, pv = [], []
+    for name, upper in effects:
+        if upper.all() or not upper.any():
+            eff.append((name, None))
+            pv.append(1.0)
+            continue
+        obs = y[upper].mean() - y[~upper].mean()
+        masks = rng.permuted(np.tile(upper, (PERMUTATIONS, 1)), axis=1)  # each row a permutation
+        k_up = masks.sum(axis=1)
+        perm = (masks @ y) / k_up - ((~masks) @ y) / (y.size - k_up)
+        eff.append((name, float(obs)))
+        pv.append(float(((np.abs(perm) >= abs(obs) - 1e-12).sum() + 1) / (PERMUTATIONS + 1)))
+    return eff, (_holm(pv) if pv else [])
+
+
+def _deciding(eff: list, adj: list[float]) -> list[dict]:
+    """The splits that pass the screen, the largest effect first."""
+    return sorted(
+        [{"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True) if a <= DECIDE_P],
+        key=lambda r: -abs(r["effect"] or 0.0),
+    )
+
+
 def summarize(res: dict, *, seed: int = 0) -> dict:
     """The claim-robustness map of a judged study (:func:`judge_study`'s result; see the module's description)."""
     pts = res["points"]
@@ -220,6 +251,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
     opts = [Option(**o) for o in res["options"]]
     keys = list(pts[0]["claims"]) if pts else []
     rng = np.random.default_rng(np.random.SeedSequence([seed, 30]))
+    rng_effect = np.random.default_rng(np.random.SeedSequence([seed, 31]))  # the holding screen's draws unchanged
     rows = []
     for key in keys:
         holds = np.array([p["claims"][key]["holds"] for p in pts], dtype=float)
@@ -233,27 +265,13 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
             first, *others = list(o.values)
             label = f"{o.name}: {'/'.join(others)} - {first}"
             effects.append((label, np.array([p["options"][o.name] != first for p in pts])))
-        eff, pv = [], []
-        for name, upper in effects:
-            if upper.all() or not upper.any():
-                eff.append((name, None))
-                pv.append(1.0)
-                continue
-            obs = holds[upper].mean() - holds[~upper].mean()
-            masks = rng.permuted(np.tile(upper, (PERMUTATIONS, 1)), axis=1)  # each row a permutation
-            k_up = masks.sum(axis=1)
-            perm = (masks @ holds) / k_up - ((~masks) @ holds) / (holds.size - k_up)
-            eff.append((name, float(obs)))
-            pv.append(float(((np.abs(perm) >= abs(obs) - 1e-12).sum() + 1) / (PERMUTATIONS + 1)))  # never 0
-        adj = _holm(pv) if pv else []
-        deciding = sorted(
-            [
-                {"parameter": nm, "effect": e, "p_adjusted": a}
-                for (nm, e), a in zip(eff, adj, strict=True)
-                if a <= DECIDE_P
-            ],
-            key=lambda r: -abs(r["effect"] or 0.0),
-        )
+        eff, adj = _screen(holds, effects, rng)
+        deciding = _deciding(eff, adj)
+        estimates = [(p["claims"][key].get("effect") or {}).get("estimate") for p in pts]
+        moved = None
+        if pts and all(isinstance(v, int | float) for v in estimates):  # an effect claim: what moves its effect
+            m_eff, m_adj = _screen(np.array(estimates, dtype=float), effects, rng_effect)
+            moved = _deciding(m_eff, m_adj)
         noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
         flip = None
         if noise:
@@ -271,6 +289,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 "effects": [
                     {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
                 ],
+                **({} if moved is None else {"effect_deciding": moved}),
                 "noise_runs": len(noise),
                 "noise_flip_rate": flip,
                 "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
@@ -286,7 +305,8 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
             "fraction of the box's points on which the claim's rule holds (95 % Wilson interval); a parameter "
             "decides a claim when the holding fraction in the upper half of its range differs from the lower "
             f"half's with a permutation p-value <= {DECIDE_P} after Holm's adjustment over the parameters "
-            f"({PERMUTATIONS} permutations)"
+            f"({PERMUTATIONS} permutations); for a claim that is an effect, effect_deciding screens the effect's "
+            "estimate the same way (the mean estimate in the upper half minus the lower half's)"
         ),
         "claims": rows,
         "options": [{"name": o["name"], "robot": o["robot"], "values": o["values"]} for o in res.get("options", [])],
@@ -433,6 +453,15 @@ def structure_text(calibrated: dict, study_options: list[dict]) -> str:
             shipped = [label for label, robot in o.get("values", {}).items() if robot == o.get("robot")]
             parts.append(f"{name} {shipped[0]} as shipped" if shipped else f"{name} as shipped")
     return ", ".join(parts) or "the shipped structure"
+
+
+def deciding_text(row: dict, limit: int = 3) -> str:
+    """A map row's deciding parameters in words, and for an effect claim what moves its effect."""
+    dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in row["deciding"][:limit]) or "none found"
+    if "effect_deciding" in row:
+        moved = "; ".join(f"{d['parameter']} {d['effect']:+.1f}" for d in row["effect_deciding"][:limit])
+        dec += f" (its effect moved by: {moved or 'none found'})"
+    return dec
 
 
 def targets_line(t: dict) -> str:

@@ -62,7 +62,14 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Run the verb."""
-    from qlab.analysis.robustness import judge_study, structure_text, summarize, targets_line, trends_lines
+    from qlab.analysis.robustness import (
+        deciding_text,
+        judge_study,
+        structure_text,
+        summarize,
+        targets_line,
+        trends_lines,
+    )
     from tqdm import tqdm
 
     bar = tqdm(unit="point", desc="judging", file=sys.stderr, disable=None)
@@ -84,7 +91,7 @@ def run(args) -> int:
     for row in summary["claims"]:
         lo, hi = row["ci95"]
         flip = "-" if row["noise_flip_rate"] is None else f"{row['noise_flip_rate']:.0%}"
-        dec = ", ".join(f"{d['parameter']} ({d['effect']:+.2f})" for d in row["deciding"][:3]) or "none"
+        dec = deciding_text(row)
         share = f"{row['holding']:>4} of {row['points']:<4}"
         print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
     if summary.get("targets"):

@@ -290,3 +290,45 @@ def test_a_biped_study_s_effects_are_kept_and_drawn_and_older_judgements_are_red
     sec = RS.build(Context(out=tmp_path / "out"))
     assert any("robustness_biped_effects.png" in str(f[0]) for f in sec.figures)
     assert (tmp_path / "out" / "robustness_biped_effects.png").stat().st_size > 0
+
+
+def test_a_map_judged_before_effects_were_kept_still_reads_without_its_tables(tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
+        tabs = {f"caterpillar-{t}": _type_d_tables(-5.0) for t in ("flat", "uphill", "downhill")}
+        return {"robots": {k: "caterpillar" for k in tabs}, "numbers": R._numbers(tabs), "failed_transitions": 0,
+                "seconds": 1.0, "_tables": tabs}  # fmt: skip
+
+    monkeypatch.setattr(R, "run_point", fake)
+    R.run_study(R.load_box(), "caterpillar", 2, tmp_path)
+    first = A.judge_study(tmp_path, "caterpillar")
+    target = tmp_path / "robustness-caterpillar-claims.json"
+    old = json.loads(target.read_text())
+    for p in old["points"]:
+        for c in p["claims"].values():
+            assert c.pop("effect") is None  # no caterpillar claim is an effect
+    target.write_text(json.dumps(old))
+    shutil.rmtree(tmp_path / "robustness-caterpillar-tables")  # the tables of an old study, gone
+    again = A.judge_study(tmp_path, "caterpillar")
+    assert [p["claims"] for p in again["points"]] == [p["claims"] for p in first["points"]]
+
+
+def test_what_moves_an_effect_is_screened_beside_what_makes_the_claim_hold(tmp_path, monkeypatch):
+    def fake(box_, kind, point, *, seed, executor=None, workers=1, progress=None):
+        q = [10, 20, 15, 25, 12, 18, 22, 16]
+        lift = 6 if point["options"]["step_length"] == "m/c" else 0  # m/c moves the effect (and the claim holds)
+        ev = {"q": {"successes": q, "longer_than_100": q}, "two-mode": {"successes": [x + lift for x in q],
+              "longer_than_100": q}, "seeds": list(range(8)), "test_trials": 80}  # fmt: skip
+        return {"evidence": ev, "numbers": {}, "failed_transitions": 0, "seconds": 1.0, "_tables": {}}
+
+    monkeypatch.setattr(R, "run_point", fake)
+    R.run_study(R.load_box(), "biped", 24, tmp_path)
+    rows = {r["key"]: r for r in A.summarize(A.judge_study(tmp_path, "biped"))["claims"]}
+    succ = rows["biped.two_mode_more_successes"]
+    assert [d["parameter"] for d in succ["effect_deciding"]] == ["step_length: m/c - c"]
+    assert succ["effect_deciding"][0]["effect"] == 6.0
+    assert [d["parameter"] for d in succ["deciding"]] == ["step_length: m/c - c"]  # holding: the same split
+    assert rows["biped.two_mode_more_longer_than_100"]["effect_deciding"] == []  # no effect anywhere: nothing moves it
+    assert "its effect moved by: step_length: m/c - c +6.0" in A.deciding_text(succ)

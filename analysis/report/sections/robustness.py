@@ -175,7 +175,7 @@ def record_fit(calibrated: dict) -> str | None:
 @SECTIONS.add("robustness", order=90)
 def build(ctx: Context) -> Section:
     """The claim-robustness map from the shipped study results."""
-    from qlab.analysis.robustness import structure_text, summarize
+    from qlab.analysis.robustness import deciding_text, structure_text, summarize
 
     s = Section("robustness", "Which findings are robust: every claim over the box of plausible robots (qlab's study)")
     table, data = [], {}
@@ -188,7 +188,7 @@ def build(ctx: Context) -> Section:
         for r in summary["claims"]:
             lo, hi = r["ci95"]
             flip = "-" if r["noise_flip_rate"] is None else f"{r['noise_flip_rate']:.0%} of {r['noise_runs']}"
-            dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in r["deciding"][:3]) or "none found"
+            dec = deciding_text(r)
             claim = RULES[r["key"]].rule.claim if r["key"] in RULES else r["key"]
             unit = "readings" if robot in ("lamp", "biped") else "robots"
             table.append(
