@@ -136,12 +136,28 @@ def run(args) -> int:
     for p in res["points"][-8:]:
         nums = _numbers_line(p["numbers"])
         opts = ", ".join(f"{k} {v}" for k, v in p["options"].items())
-        print(f"  point {p['index']:>3} ({opts}; {p['seconds']:.0f} s): {nums or 'evidence stored'}")
+        print(f"  point {p['index']:>3} ({opts}; {p['seconds']:.0f} s): {nums or _evidence_line(p.get('evidence'))}")
     for c in res.get("calibrated", []):
         nums = _numbers_line(c["numbers"])
         print(f"  calibrated robot of {c['record']} ({c['seconds']:.0f} s): {nums}")
     print(f"judge the claims and draw the map: {judge}")
     return 0
+
+
+def _evidence_line(ev: dict | None) -> str:
+    """A biped reading's means, one line (the lamp's evidence is judged, not summarised here)."""
+    if not ev or "q" not in ev or "two-mode" not in ev:
+        return "evidence stored"
+
+    def mean(xs) -> float:
+        return sum(xs) / len(xs) if xs else float("nan")
+
+    n, trials = len(ev["q"]["successes"]), ev.get("test_trials", 80)
+    parts = "; ".join(
+        f"{label} {mean(ev['two-mode'][k]):.1f} vs {mean(ev['q'][k]):.1f}"
+        for k, label in (("successes", "successes"), ("longer_than_100", "longer than 100 ticks"))
+    )
+    return f"two-mode vs Q-learning of {trials} test trials (mean over {n} seeds): {parts}"
 
 
 def _numbers_line(numbers: dict) -> str:

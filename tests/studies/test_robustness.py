@@ -243,3 +243,15 @@ def test_a_caterpillar_point_s_progress_spans_its_three_terrains(monkeypatch):
     monkeypatch.setattr(R, "_numbers", lambda raw: {})
     R.run_point(R.load_box(), "caterpillar", None, seed=0, progress=lambda d, t: counts.append((d, t)))
     assert counts == [(d, 15) for d in range(1, 16)]
+
+
+def test_the_study_prints_a_biped_reading_s_means():
+    from qlab.cli.study import _evidence_line
+
+    ev = {"q": {"successes": [1, 3], "longer_than_100": [10, 20]}, "two-mode": {"successes": [5, 7],
+          "longer_than_100": [30, 30]}, "test_trials": 80}  # fmt: skip
+    assert _evidence_line(ev) == (
+        "two-mode vs Q-learning of 80 test trials (mean over 2 seeds): successes 6.0 vs 2.0; "
+        "longer than 100 ticks 30.0 vs 15.0"
+    )
+    assert _evidence_line({"person": {}}) == _evidence_line(None) == "evidence stored"  # the lamp's: judged later
