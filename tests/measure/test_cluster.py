@@ -265,3 +265,21 @@ def test_biped_runs_on_the_cluster_give_the_local_results(cluster, tmp_path):
     assert ran == {cluster.worker_address("w0"), cluster.worker_address("w1")}, ran
     on_cluster = _biped_point(None, seed=5, trials=3, executor=cluster.client.get_executor())
     assert on_cluster["evidence"] == _biped_point(None, seed=5, trials=3, workers=1)["evidence"]
+
+
+@pytest.mark.slow
+def test_a_study_s_table_on_the_cluster_is_the_local_one(cluster, user_robot_dir):
+    """qlab study robustness --scheduler: a point's one-repeat table is the one measured in this process."""
+    from qlab.robots import load_robot
+    from qlab.sim.replay import checked_world_config
+    from qlab.studies.robustness import measure
+    from qlab.terrains import load_terrain
+
+    robot, terrain, world = load_robot(user_robot_dir / "robot.toml"), load_terrain("flat"), checked_world_config({})
+    got = measure(robot, terrain, world, seed=4, segment_length=9, executor=cluster.client.get_executor())
+    ref = measure(robot, terrain, world, seed=4, segment_length=9)
+    for k in ("dx", "dy", "dyaw", "failed"):
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    assert np.count_nonzero(ref["dx"]) > 0.5 * ref["dx"].size  # a table, not zeros
+    ran = {rec["worker"] for rec in cluster.client.get_task_stream() if "_run_walk" in str(rec["key"])}
+    assert ran == {cluster.worker_address("w0"), cluster.worker_address("w1")}, ran
