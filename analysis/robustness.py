@@ -133,8 +133,8 @@ def judge_point(kind: str, entry: dict, tables: dict | None, seed: int = 0) -> d
 def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
     """Judge every point of the study in ``out_dir``; write and return ``robustness-<kind>-claims.json``.
 
-    The file holds the study's points (parameters, options, numbers) with each point's claims,
-    the same for the noise runs, and the study's identity; a point judged before (same study) is
+    The file holds the study's points (parameters, options, numbers, a reading's evidence) with
+    each point's claims, the same for the noise runs, and the study's identity; a point judged before (same study) is
     not judged again.
     """
     from qlab.formats.h5io import write_json_atomic
@@ -182,7 +182,9 @@ def judge_study(out_dir: str | Path, kind: str, *, progress=None) -> dict:
             if claims is None:
                 tables = None if kind in ("lamp", "biped") else tables_of(out_dir, kind, name, p["index"])
                 claims = judge_point(kind, p, tables, seed=int(p.get("seed", 0)))
-            rows.append({**{k: v for k, v in p.items() if k not in ("evidence", "claims")}, "claims": claims})
+            # a reading's evidence (the lamp's sweeps, the biped's successes per seed) is small and is what its
+            # claims were judged from: kept, so a shipped claims file can be judged again and checked
+            rows.append({**{k: v for k, v in p.items() if k != "claims"}, "claims": claims})
             n += 1
             if progress is not None:
                 progress(n, total)

@@ -239,6 +239,14 @@ def test_the_shipped_studies_match_their_pinned_fingerprints_and_name_the_box_as
         res = RS.load_preset(robot)
         assert res is not None and res["robot"] == robot and res["box"] == "qlab/data/robustness-box.toml"
         assert res["box_fingerprint"] == R.load_box().fingerprint(robot)  # measured over today's box
+    # the biped's readings ship with their evidence: each reading's claims are what its evidence gives
+    res = RS.load_preset("biped")
+    assert res["points"] and all("evidence" in p for p in res["points"])
+    for p in res["points"]:
+        again = A.judge_point("biped", p, None)
+        assert {k: (c["holds"], c["ours"], c["effect"]) for k, c in again.items()} == {
+            k: (c["holds"], c["ours"], c["effect"]) for k, c in p["claims"].items()
+        }, p["options"]
 
 
 def test_judging_a_file_or_an_empty_folder_says_what_to_give(tmp_path):
