@@ -466,6 +466,22 @@ def deciding_text(row: dict, limit: int = 3) -> str:
     return dec
 
 
+def effect_lines(res: dict) -> list[str]:
+    """One line per point whose claims are effects (the biped's readings): each effect with its interval."""
+    out = []
+    for p in res.get("points", []):
+        parts = []
+        for key, c in p["claims"].items():
+            e = c.get("effect") or {}
+            if e.get("estimate") is None:
+                continue
+            lo, hi = e["ci95"]
+            parts.append(f"{key} {e['estimate']:+.1f} [{lo:+.1f}, {hi:+.1f}]{'*' if c['holds'] else ''}")
+        if parts:
+            out.append(f"{'; '.join(p['options'].values()) or p['index']}: {', '.join(parts)}")
+    return out
+
+
 def targets_line(t: dict) -> str:
     """One sentence on where the flat targets (Type D best, about 4.3 mm/step) can be met."""
     lo, hi = t["type_d_mm_per_step_range"]

@@ -64,6 +64,7 @@ def run(args) -> int:
     """Run the verb."""
     from qlab.analysis.robustness import (
         deciding_text,
+        effect_lines,
         judge_study,
         structure_text,
         summarize,
@@ -94,6 +95,11 @@ def run(args) -> int:
         dec = deciding_text(row)
         share = f"{row['holding']:>4} of {row['points']:<4}"
         print(f"{row['key']:<44} {share} {100 * lo:>6.0f}-{100 * hi:.0f} % {flip:>11}  {dec}")
+    effects = effect_lines(res)
+    if effects:
+        print("each reading's effects (estimate [95 % interval]; * where the claim holds):")
+        for line in effects:
+            print(f"  {line}")
     if summary.get("targets"):
         print(targets_line(summary["targets"]))
         for line in trends_lines(summary["targets"]):

@@ -282,6 +282,8 @@ def test_a_biped_study_s_effects_are_kept_and_drawn_and_older_judgements_are_red
         e = c["effect"]
         assert e["n"] == 8 and e["paper"] == 14.0 and e["ci95"][0] <= e["estimate"] <= e["ci95"][1]
         assert c["holds"] == (p["options"]["tau"] == "30") and (e["estimate"] == 20.0) == c["holds"]
+    lines = A.effect_lines(res)
+    assert len(lines) == 6 and all(("+20.0 [+20.0, +20.0]*" in ln) == ("; 30:" in ln) for ln in lines), lines
     # a claims file judged before effects were kept: judged again, not reused
     target = tmp_path / "robustness-biped-claims.json"
     old = json.loads(target.read_text())
