@@ -29,7 +29,7 @@ robot: its servo, carpet and rest-detection numbers and its structural options s
 repeat of every transition on each terrain its claims read (the caterpillar: flat, uphill,
 downhill, about 3 CPU-minutes; the starfish: flat, with the caterpillar on flat at the same
 numbers, about 6; the lamp: every reading of its paper's Table 2, about 1.5; the biped: its
-paper's open readings, 8 paired seeds of both learners, about 17-28). --noise K also
+paper's open readings, 8 paired seeds of both learners, about 17-50). --noise K also
 measures the shipped robot K times with other seeds: how often a claim flips on repeat noise
 alone. The result (robustness-ROBOT.json and the points' tables, written after every point)
 resumes when rerun with the same box, robot and seed; asking for more points extends it. Then
