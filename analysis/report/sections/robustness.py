@@ -117,6 +117,12 @@ def _plot_effects(res: dict, rows: list[dict], xlabel: str):
     keys = [r["key"] for r in rows if any((p["claims"].get(r["key"]) or {}).get("effect") for p in pts)]
     if not pts or not keys:
         return None
+    order = {o["name"]: list(o["values"]) for o in res.get("options", [])}  # each choice's values as declared
+
+    def rank(p: dict) -> tuple:  # readings that share choices side by side
+        return tuple(order.get(k, [v]).index(v) if v in order.get(k, [v]) else 0 for k, v in p["options"].items())
+
+    pts = sorted(pts, key=rank)
     labels = ["; ".join(SHORT.get(v, v) for v in p["options"].values()) for p in pts]
     fig, axes = new_figure(5.0 * len(keys), 1.2 + 0.26 * len(pts), ncols=len(keys), sharey=True)
     axes = np.atleast_1d(axes)
