@@ -220,14 +220,18 @@ def run_many(
     if len(configs) != len(seeds):
         raise QlabError("one seed per config")
     _count("workers", workers, 1, 256)
-    if executor is not None:
-        jobs = [(cfg, sd, record_test) for cfg, sd in zip(configs, seeds, strict=True)]
+    jobs = [(cfg, sd, record_test) for cfg, sd in zip(configs, seeds, strict=True)]
+
+    def mapped(ex) -> list[dict]:  # each finished run in input order, its trials counted
         out = []
-        for (cfg, _, _), res in zip(jobs, executor.map(_worker, jobs), strict=True):
+        for (cfg, _, _), res in zip(jobs, ex.map(_worker, jobs), strict=True):
             out.append(res)
             if progress:
                 progress(cfg.trials + cfg.test_trials)
         return out
+
+    if executor is not None:
+        return mapped(executor)
     if workers == 1:
         out = []
         task = None
@@ -244,14 +248,8 @@ def run_many(
         return out
     from qlab.measure.pools import worker_pool
 
-    jobs = [(cfg, sd, record_test) for cfg, sd in zip(configs, seeds, strict=True)]
-    out = [None] * len(jobs)
     with worker_pool(min(workers, len(jobs))) as pool:  # workers die with the command, Ctrl-C included
-        for i, res in enumerate(pool.map(_worker, jobs)):
-            out[i] = res
-            if progress:
-                progress(jobs[i][0].trials + jobs[i][0].test_trials)
-    return out
+        return mapped(pool)
 
 
 def learning_curve(failures: np.ndarray, block: int = BLOCK) -> np.ndarray:
