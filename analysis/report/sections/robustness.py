@@ -120,7 +120,7 @@ def _plot_effects(res: dict, rows: list[dict], xlabel: str):
     order = {o["name"]: list(o["values"]) for o in res.get("options", [])}  # each choice's values as declared
 
     def rank(p: dict) -> tuple:  # readings that share choices side by side
-        return tuple(order.get(k, [v]).index(v) if v in order.get(k, [v]) else 0 for k, v in p["options"].items())
+        return tuple(order[k].index(v) if v in order.get(k, ()) else 0 for k, v in p["options"].items())
 
     pts = sorted(pts, key=rank)
     labels = ["; ".join(SHORT.get(v, v) for v in p["options"].values()) for p in pts]
