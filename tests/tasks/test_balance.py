@@ -14,6 +14,7 @@ from qlab.errors import QlabError
 from qlab.paper import PARK_BIPED
 from qlab.seeding import make_rng
 from qlab.sim.biped import BipedConfig, BipedWorld, convex_hull, default_biped_dir, load_biped, zmp_from_pads
+from qlab.studies.robustness import BIPED_READINGS
 from qlab.tasks.balance import encoding as enc
 from qlab.tasks.balance.learning import RunConfig, learn_and_test, learning_curve, run_many, summarize
 from qlab.tasks.balance.results import read_balance_results, write_balance_results
@@ -236,6 +237,27 @@ def test_a_hand_written_resisting_controller_succeeds(task, push):
 def test_a_controller_that_always_resists_one_way_hits_the_angle_constraint(task):
     res = task.run_trial(Push(20, 4.0, 1), lambda obs, tick: 2)
     assert res.failed and res.reason == "angle"
+
+
+@pytest.mark.parametrize("onset", [10, 100])
+def test_the_drawn_push_range_is_neither_trivial_nor_impossible_at_both_ends(task, onset):
+    """The smallest push drawn topples the robot standing still; the largest is survived by resisting."""
+    cfg = task.config
+    for side in (1, -1):
+        assert task.run_trial(Push(onset, cfg.push_min_n, side), no_control).reason == "zmp"
+        assert task.run_trial(Push(onset, cfg.push_max_n, side), resist_push).success
+
+
+def test_resisted_for_30_ticks_within_the_edges_the_largest_push_is_beyond_the_resisting_controller():
+    """Why the study's readings with the limits on the edges and a 30-tick push learn nothing (docs)."""
+    size = BalanceConfig().push_max_n
+    limits = BIPED_READINGS["failure_limits"]
+    edges = BalanceConfig(push_decay_ticks=30, **limits["on the outermost edges"])
+    beyond = BalanceConfig(push_decay_ticks=30, **limits["one bin beyond"])
+    with BalanceTask(edges) as t:
+        assert not t.run_trial(Push(55, size, 1), resist_push).success
+    with BalanceTask(beyond) as t:
+        assert t.run_trial(Push(55, size, 1), resist_push).success
 
 
 def test_pushes_are_drawn_in_the_configured_ranges_and_per_seed():
