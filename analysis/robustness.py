@@ -270,10 +270,13 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
         eff, adj = _screen(holds, effects, rng)
         deciding = _deciding(eff, adj)
         estimates = [(p["claims"][key].get("effect") or {}).get("estimate") for p in pts]
-        moved = None
+        moved = screened = None
         if pts and all(isinstance(v, int | float) for v in estimates):  # an effect claim: what moves its effect
             m_eff, m_adj = _screen(np.array(estimates, dtype=float), effects, rng_effect)
             moved = _deciding(m_eff, m_adj)
+            screened = [
+                {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(m_eff, m_adj, strict=True)
+            ]
         noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
         flip = None
         if noise:
@@ -291,7 +294,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 "effects": [
                     {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
                 ],
-                **({} if moved is None else {"effect_deciding": moved}),
+                **({} if moved is None else {"effect_deciding": moved, "effect_effects": screened}),
                 "noise_runs": len(noise),
                 "noise_flip_rate": flip,
                 "shipped_robot_holds": None if not noise else bool(sum(noise) * 2 >= len(noise)),
@@ -462,7 +465,15 @@ def deciding_text(row: dict, limit: int = 3) -> str:
     dec = "; ".join(f"{d['parameter']} {d['effect']:+.2f}" for d in row["deciding"][:limit]) or "none found"
     if "effect_deciding" in row:
         moved = "; ".join(f"{d['parameter']} {d['effect']:+.1f}" for d in row["effect_deciding"][:limit])
-        dec += f" (its effect moved by: {moved or 'none found'})"
+        if not moved:
+            moved = "none found"
+            tried = [d for d in row.get("effect_effects", []) if d["effect"] is not None]
+            near = min(tried, key=lambda d: d["p_adjusted"], default=None)
+            if near is not None and near["p_adjusted"] < 1.0:  # the nearest miss, and how far from passing it was
+                moved += (
+                    f"; the nearest, {near['parameter']} {near['effect']:+.1f} at adjusted p {near['p_adjusted']:.2f}"
+                )
+        dec += f" (its effect moved by: {moved})"
     return dec
 
 

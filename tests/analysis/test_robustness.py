@@ -342,3 +342,20 @@ def test_what_moves_an_effect_is_screened_beside_what_makes_the_claim_hold(tmp_p
     assert [d["parameter"] for d in succ["deciding"]] == ["step_length: m/c - c"]  # holding: the same split
     assert rows["biped.two_mode_more_longer_than_100"]["effect_deciding"] == []  # no effect anywhere: nothing moves it
     assert "its effect moved by: step_length: m/c - c +6.0" in A.deciding_text(succ)
+    screened = {d["parameter"]: d for d in succ["effect_effects"]}  # every split the effect screen tried
+    assert set(screened) == {d["parameter"] for d in succ["effects"]}
+    assert all(d["p_adjusted"] > 0.05 for name, d in screened.items() if name != "step_length: m/c - c")
+    assert A.deciding_text(rows["biped.two_mode_more_longer_than_100"]).endswith("(its effect moved by: none found)")
+
+
+def test_an_effect_screen_that_passes_nothing_names_its_nearest_miss():
+    row = {"deciding": [], "effect_deciding": [], "effect_effects": [
+        {"parameter": "tau", "effect": 2.0, "p_adjusted": 0.6},
+        {"parameter": "failure_limits: one bin beyond - on the outermost edges", "effect": 8.3, "p_adjusted": 0.08},
+        {"parameter": "push_decay", "effect": None, "p_adjusted": 1.0}]}  # fmt: skip
+    assert A.deciding_text(row) == (
+        "none found (its effect moved by: none found; the nearest, "
+        "failure_limits: one bin beyond - on the outermost edges +8.3 at adjusted p 0.08)"
+    )
+    row["effect_effects"] = [{"parameter": "tau", "effect": 0.0, "p_adjusted": 1.0}]
+    assert A.deciding_text(row) == "none found (its effect moved by: none found)"
