@@ -236,12 +236,14 @@ def _screen(y: np.ndarray, effects: list[tuple[str, np.ndarray]], rng) -> tuple[
     return eff, (_holm(pv) if pv else [])
 
 
+def _splits(eff: list, adj: list[float]) -> list[dict]:
+    """Every split a screen tried, with its effect and adjusted p."""
+    return [{"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)]
+
+
 def _deciding(eff: list, adj: list[float]) -> list[dict]:
     """The splits that pass the screen, the largest effect first."""
-    return sorted(
-        [{"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True) if a <= DECIDE_P],
-        key=lambda r: -abs(r["effect"] or 0.0),
-    )
+    return sorted([r for r in _splits(eff, adj) if r["p_adjusted"] <= DECIDE_P], key=lambda r: -abs(r["effect"] or 0.0))
 
 
 def summarize(res: dict, *, seed: int = 0) -> dict:
@@ -274,9 +276,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
         if pts and all(isinstance(v, int | float) for v in estimates):  # an effect claim: what moves its effect
             m_eff, m_adj = _screen(np.array(estimates, dtype=float), effects, rng_effect)
             moved = _deciding(m_eff, m_adj)
-            screened = [
-                {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(m_eff, m_adj, strict=True)
-            ]
+            screened = _splits(m_eff, m_adj)
         noise = [p["claims"][key]["holds"] for p in res.get("noise", []) if key in p["claims"]]
         flip = None
         if noise:
@@ -291,9 +291,7 @@ def summarize(res: dict, *, seed: int = 0) -> dict:
                 "fraction": k / n if n else None,
                 "ci95": [lo, hi],
                 "deciding": deciding,
-                "effects": [
-                    {"parameter": nm, "effect": e, "p_adjusted": a} for (nm, e), a in zip(eff, adj, strict=True)
-                ],
+                "effects": _splits(eff, adj),
                 **({} if moved is None else {"effect_deciding": moved, "effect_effects": screened}),
                 "noise_runs": len(noise),
                 "noise_flip_rate": flip,
