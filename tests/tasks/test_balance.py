@@ -551,22 +551,18 @@ def test_cli_help_has_an_example():
     assert proc.returncode == 0 and "example:" in proc.stdout and "[Park 2004]" in proc.stdout
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(pytest.main([__file__, "-q"]))
-
-
 def test_runs_on_a_local_pool_are_the_runs_of_one_process(tmp_path):
     """The same seeds give the same content whatever the number of workers (and the trials are all counted)."""
     cfgs = [RunConfig(learner=ln, **TINY) for ln in ("q", "q", "two-mode", "two-mode")]
     counted = []
     one = write_balance_results(tmp_path / "one.h5", run_many(cfgs, [0, 1, 0, 1], record_test=0), {}, "c")
     two = run_many(cfgs, [0, 1, 0, 1], workers=2, record_test=0, progress=counted.append)
-    assert [r["learner"] for r in two] == ["q", "q", "two-mode", "two-mode"] and [r["seed"] for r in two] == [
-        0,
-        1,
-        0,
-        1,
-    ]
+    assert [r["learner"] for r in two] == ["q", "q", "two-mode", "two-mode"]
+    assert [r["seed"] for r in two] == [0, 1, 0, 1]
     assert sum(counted) == 4 * (TINY["trials"] + TINY["test_trials"])
     pooled = write_balance_results(tmp_path / "two.h5", two, {}, "c")
     assert read_balance_results(pooled)["content_sha256"] == read_balance_results(one)["content_sha256"]
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q"]))
