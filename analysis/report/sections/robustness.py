@@ -23,7 +23,7 @@ STUDIES = ("caterpillar", "starfish", "lamp", "biped")
 PRESET_SHA256 = {
     "caterpillar": "a06555bb80801ca0a9d86bfa5d1811ee9f746e52923a0d447c92c72a1e1815e4",
     "starfish": "73de43e89ce4c76a6a937607bcc10ea843b2561b04f837f77fb441652c99031c",
-    "biped": "3af8177814235e525bc3314125a65badcd2cc72ed2799e2396625ac9abcc9046",
+    "biped": "28e520775b0d007a1086f9d38c9e8766b9b1dbdaf98ee9b5346e98b57969a487",
     "lamp": "1db9b725a81cda1c159c29399849d87ac98de465d7e60921b8267dc8d1777f2b",
 }
 
