@@ -74,7 +74,8 @@ def test_no_render_mode_renders_nothing_and_bad_mode_is_refused():
     env.reset(seed=0)
     assert env.render() is None
     env.close()
-    with pytest.raises(Exception, match="render_mode"):
+    # Gymnasium warns that the mode is not offered, then the environment refuses it
+    with pytest.warns(UserWarning, match="render_mode"), pytest.raises(Exception, match="render_mode"):
         gym.make("qlab/CaterpillarFlat-v0", render_mode="ansi")
 
 
@@ -82,12 +83,14 @@ def test_human_mode_is_gymnasiums_window_over_the_frames():
     """``render_mode="human"``: Gymnasium wraps the rgb_array frames in its HumanRendering (pygame, a screen)."""
     from gymnasium.wrappers import HumanRendering
 
-    env = gym.make("qlab/CaterpillarFlat-v0", render_mode="human")
+    with pytest.warns(UserWarning, match="HumanRendering wrapper is being applied"):
+        env = gym.make("qlab/CaterpillarFlat-v0", render_mode="human")
     chain = []
     e = env
     while hasattr(e, "env"):
         chain.append(type(e))
         e = e.env
+    env.close()
     assert HumanRendering in chain and e.render_mode == "rgb_array"
 
 
