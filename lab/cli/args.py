@@ -69,19 +69,20 @@ def seed(text: str) -> int:
 
 
 def number(what: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False):
-    """A finite float in the stated range."""
+    """A finite float in the stated range (the message leaves ``what`` to argparse, which names the option)."""
 
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
         if not ok:
             lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
-            raise argparse.ArgumentTypeError(f"{what} must lie in {lb}{lo:g}, {hi:g}{rb}, got {text}")
+            raise argparse.ArgumentTypeError(f"must lie in {lb}{lo:g}, {hi:g}{rb}, got {text}")
         return v
 
+    parse.__name__ = what.lstrip("-")
     return parse
 
 

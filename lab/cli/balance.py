@@ -17,6 +17,7 @@ example:
   qlab balance --learner two-mode --trials 800 --test-trials 80 --runs 5 --workers 2 --out balance.h5
   qlab balance --learner q --trials 100 --test-trials 5 --gif trial.gif
   qlab balance --trials 800 --test-trials 80 --runs 40 --scheduler tcp://host:8786 --out balance.h5
+  qlab balance --runs 8 --workers 2 --step-length m/c --tau 30 --angle-limit 14 --zmp-limit 95 --push-decay 30
 
 Each run learns for --trials trials (800 in [Park 2004]) with alpha 0.1, gamma 0.9 and
 Boltzmann selection (two-mode: pNmin 0.1, eta 0.9, c 4), then counts the successes (the whole
@@ -24,6 +25,11 @@ Boltzmann selection (two-mode: pNmin 0.1, eta 0.9, c 4), then counts the success
 --test-trials test trials (80) with the learned table. Run i uses seed S + i for both learners,
 so they meet the same pushes. One 800 + 80 trial run costs about 2-3 CPU-minutes (seeds 0-9: 124
 CPU-s on average; runs that learn to balance last longer).
+
+The paper gives neither the push nor the failure limits as numbers: --push-n, --push-decay,
+--angle-limit and --zmp-limit set qlab's readings of them (the last example is the reading of the
+robustness study where both of the paper's claims hold: limits one bin beyond Fig. 6's edges, the
+push resisted for 30 ticks).
 """
 
 MAX_TRIALS = 100_000
@@ -74,6 +80,34 @@ def register(subparsers) -> None:
         help="how two-mode's step length l(c) is read: c (default) or the failed trial's length over c",
     )
     p.add_argument(
+        "--push-n",
+        type=_push_range,
+        metavar="LO,HI",
+        default=None,
+        help="the push's size, drawn per trial uniformly in [LO, HI] newtons (default 3.5,6.5)",
+    )
+    p.add_argument(
+        "--push-decay",
+        type=count("--push-decay", maximum=10_000),
+        default=None,
+        metavar="TICKS",
+        help="resisted ticks that remove a whole push (default 15)",
+    )
+    p.add_argument(
+        "--angle-limit",
+        type=A.number("--angle-limit", 0, 90, lo_open=True),
+        default=None,
+        metavar="DEG",
+        help="the angle constraint: a trial fails beyond it, degrees (default 10, Fig. 6's outermost edge)",
+    )
+    p.add_argument(
+        "--zmp-limit",
+        type=A.number("--zmp-limit", 0, 1000, lo_open=True),
+        default=None,
+        metavar="MM",
+        help="the ZMP constraint: a trial fails beyond it, mm (default 70, Fig. 6's outermost edge)",
+    )
+    p.add_argument(
         "--robot", help="another biped: its name (qlab list), folder or robot.toml; default: the shipped biped"
     )
     A.add_json(p)
@@ -82,6 +116,30 @@ def register(subparsers) -> None:
         "--gif", type=A.output_file, help="render the first test trial of the last learner's first run as a GIF"
     )
     p.set_defaults(func=run)
+
+
+def _push_range(text: str) -> tuple[float, float]:
+    """``LO,HI``: two finite sizes in newtons, 0 <= LO <= HI."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"must be LO,HI in newtons (e.g. 3.5,6.5), got {text!r}")
+    size = A.number("--push-n", 0, 1000)
+    try:
+        lo, hi = size(parts[0].strip()), size(parts[1].strip())
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"each size {exc}") from None
+    if hi < lo:
+        raise argparse.ArgumentTypeError(f"LO must not exceed HI, got {text!r}")
+    return lo, hi
+
+
+# the task's options: argparse name -> BalanceConfig field(s)
+TASK_OPTIONS = {
+    "push_n": ("push_min_n", "push_max_n"),
+    "push_decay": ("push_decay_ticks",),
+    "angle_limit": ("angle_limit_deg",),
+    "zmp_limit": ("zmp_limit_mm",),
+}
 
 
 def _learners(text: str) -> list[str]:
@@ -97,6 +155,18 @@ def _learners(text: str) -> list[str]:
     return out
 
 
+def task_flags(task) -> list[str]:
+    """The options that give ``task`` where it differs from the default task (for the stored command)."""
+    from qlab.tasks.balance.task import BalanceConfig
+
+    default, flags = BalanceConfig(), []
+    for option, fields in TASK_OPTIONS.items():
+        values = [getattr(task, f) for f in fields]
+        if values != [getattr(default, f) for f in fields]:
+            flags += ["--" + option.replace("_", "-"), ",".join(f"{v:g}" for v in values)]
+    return flags
+
+
 def run(args) -> int:
     """Run the learners, print the table (or JSON), write the results and the GIF."""
     from dataclasses import replace
@@ -110,7 +180,12 @@ def run(args) -> int:
     from tqdm import tqdm
 
     learners = _learners(args.learner)
-    task = BalanceConfig(robot=args.robot)
+    task_kw = {}
+    for option, fields in TASK_OPTIONS.items():
+        value = getattr(args, option)
+        if value is not None:
+            task_kw.update(zip(fields, value if len(fields) > 1 else (value,), strict=True))
+    task = BalanceConfig(robot=args.robot, **task_kw)
     if args.robot is not None:
         BipedWorld(task.physics, args.robot).close()  # a broken robot fails here, before any work
     base = RunConfig(trials=args.trials, test_trials=args.test_trials, task=task)
@@ -138,6 +213,7 @@ def run(args) -> int:
             "--learner", ",".join(learners), "--trials", str(args.trials), "--test-trials", str(args.test_trials),
             "--seed", str(args.seed), "--runs", str(args.runs), "--tau", str(base.tau),
             *(("--step-length", base.step_length) if base.step_length != "c" else ()),
+            *task_flags(task),
         )
     )  # fmt: skip
     out = {

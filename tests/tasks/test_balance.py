@@ -534,10 +534,38 @@ def test_cli_json_out_and_gif(tmp_path):
         ("--test-trials", "-3"),
         ("--runs", "0"),
         ("--seed", "-1"),
+        ("--push-n", "5,3"),
+        ("--push-n", "nan,4"),
+        ("--push-n", "3.5"),
+        ("--push-decay", "0"),
+        ("--angle-limit", "inf"),
+        ("--zmp-limit", "-2"),
     ],
 )
 def test_cli_bad_input_is_one_line(args):
     assert_one_line_error(run_cli("balance", *args))
+
+
+def test_cli_reading_options_run_the_studys_reading(tmp_path):
+    """--angle-limit/--zmp-limit/--push-decay/--push-n give the task the study's reading names; the command says so."""
+    reading = BIPED_READINGS["failure_limits"]["one bin beyond"] | BIPED_READINGS["push_decay"]["30 ticks"]
+    task = BalanceConfig(**reading, push_min_n=3.5, push_max_n=5.0)
+    out = tmp_path / "r.h5"
+    proc = run_cli(
+        "balance", "--learner", "q", "--trials", 6, "--test-trials", 3, "--runs", 2, "--seed", 4, "--out", out,
+        "--angle-limit", reading["angle_limit_deg"], "--zmp-limit", reading["zmp_limit_mm"],
+        "--push-decay", reading["push_decay_ticks"], "--push-n", "3.5,5",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = read_balance_results(out)
+    assert got["config"]["task"] == task.to_dict()
+    assert got["command"].endswith("--push-n 3.5,5 --push-decay 30 --angle-limit 14 --zmp-limit 95")
+    want = run_many([RunConfig(learner="q", trials=6, test_trials=3, task=task)] * 2, [4, 5], record_test=0)
+    default = run_many([RunConfig(learner="q", trials=6, test_trials=3)] * 2, [4, 5], record_test=0)
+    for g, w, d in zip(got["runs"], want, default, strict=True):
+        assert np.array_equal(g["learning_ticks"], w["learning_ticks"])
+        assert np.array_equal(g["test_ticks"], w["test_ticks"])
+        assert not np.array_equal(g["learning_ticks"], d["learning_ticks"])  # the options took effect
 
 
 def test_cli_broken_urdf_is_one_line(tmp_path):
