@@ -167,6 +167,26 @@ def task_flags(task) -> list[str]:
     return flags
 
 
+def run_config(args):
+    """The run configuration (learner aside) the parsed options give."""
+    from dataclasses import replace
+
+    from qlab.tasks.balance.learning import RunConfig
+    from qlab.tasks.balance.task import BalanceConfig
+
+    task_kw = {}
+    for option, fields in TASK_OPTIONS.items():
+        value = getattr(args, option)
+        if value is not None:
+            task_kw.update(zip(fields, value if len(fields) > 1 else (value,), strict=True))
+    base = RunConfig(trials=args.trials, test_trials=args.test_trials, task=BalanceConfig(robot=args.robot, **task_kw))
+    if args.tau is not None:
+        base = replace(base, tau=args.tau)
+    if args.step_length != "c":
+        base = replace(base, step_length=args.step_length)
+    return base
+
+
 def run(args) -> int:
     """Run the learners, print the table (or JSON), write the results and the GIF."""
     from dataclasses import replace
@@ -174,25 +194,15 @@ def run(args) -> int:
     from qlab.cli.build import scheduler_executor
     from qlab.paper import PARK_BIPED_RESULTS, cite
     from qlab.sim.biped import BipedWorld
-    from qlab.tasks.balance.learning import RunConfig, run_many, summarize
+    from qlab.tasks.balance.learning import run_many, summarize
     from qlab.tasks.balance.results import write_balance_results
-    from qlab.tasks.balance.task import BalanceConfig
     from tqdm import tqdm
 
     learners = _learners(args.learner)
-    task_kw = {}
-    for option, fields in TASK_OPTIONS.items():
-        value = getattr(args, option)
-        if value is not None:
-            task_kw.update(zip(fields, value if len(fields) > 1 else (value,), strict=True))
-    task = BalanceConfig(robot=args.robot, **task_kw)
+    base = run_config(args)
+    task = base.task
     if args.robot is not None:
         BipedWorld(task.physics, args.robot).close()  # a broken robot fails here, before any work
-    base = RunConfig(trials=args.trials, test_trials=args.test_trials, task=task)
-    if args.tau is not None:
-        base = replace(base, tau=args.tau)
-    if args.step_length != "c":
-        base = replace(base, step_length=args.step_length)
     configs, seeds = [], []
     for learner in learners:
         for i in range(args.runs):

@@ -249,6 +249,40 @@ def test_the_shipped_studies_match_their_pinned_fingerprints_and_name_the_box_as
         }, p["options"]
 
 
+def test_shipped_push_size_runs_are_paired_with_the_studys_readings():
+    """Each half-range run is a shipped reading with only the push's size changed: its seeds, and its command
+    gives the study's run configuration of that reading with the push's range in the half."""
+    import json
+    import shlex
+    from dataclasses import replace
+
+    from qlab.analysis.report.sections import robustness as RS
+    from qlab.cli import build_parser
+    from qlab.cli.balance import run_config
+    from qlab.packaged import presets_dir
+    from qlab.tasks.balance.learning import RunConfig
+    from qlab.tasks.balance.task import BalanceConfig
+
+    shipped = RS.load_preset("biped")["points"]
+    runs = json.loads((presets_dir() / "robustness-biped-push-size.json").read_text())["points"]
+    assert {(r["index"], tuple(r["push_n"])) for r in runs} == {
+        (i, h) for i in (5, 6) for h in ((3.5, 5.0), (5.0, 6.5))
+    }
+    for r in runs:
+        reading = shipped[r["index"]]
+        assert r["options"] == reading["options"] and r["evidence"]["seeds"] == reading["evidence"]["seeds"]
+        assert r["evidence"]["test_trials"] == reading["evidence"]["test_trials"]
+        assert len(r["evidence"]["q"]["successes"]) == len(r["evidence"]["two-mode"]["successes"]) == R.BIPED_SEEDS
+        args = build_parser().parse_args(shlex.split(r["command"])[1:])
+        assert (args.seed, args.runs) == (r["evidence"]["seeds"][0], R.BIPED_SEEDS)
+        task_kw, run_kw = {"push_min_n": r["push_n"][0], "push_max_n": r["push_n"][1]}, {}
+        for name, value in r["options"].items():
+            for k, v in R.BIPED_READINGS[name][value].items():
+                (task_kw if k in BalanceConfig.__dataclass_fields__ else run_kw)[k] = v
+        want = RunConfig(task=BalanceConfig(**task_kw), **run_kw)
+        assert replace(run_config(args), learner=want.learner) == want, r["command"]
+
+
 def test_judging_a_file_or_an_empty_folder_says_what_to_give(tmp_path):
     from tests.conftest import run_cli
 
