@@ -79,34 +79,7 @@ def register(subparsers) -> None:
         default="c",
         help="how two-mode's step length l(c) is read: c (default) or the failed trial's length over c",
     )
-    p.add_argument(
-        "--push-n",
-        type=_push_range,
-        metavar="LO,HI",
-        default=None,
-        help="the push's size, drawn per trial uniformly in [LO, HI] newtons (default 3.5,6.5)",
-    )
-    p.add_argument(
-        "--push-decay",
-        type=count("--push-decay", maximum=10_000),
-        default=None,
-        metavar="TICKS",
-        help="resisted ticks that remove a whole push (default 15)",
-    )
-    p.add_argument(
-        "--angle-limit",
-        type=A.number("--angle-limit", 0, 90, lo_open=True),
-        default=None,
-        metavar="DEG",
-        help="the angle constraint: a trial fails beyond it, degrees (default 10, Fig. 6's outermost edge)",
-    )
-    p.add_argument(
-        "--zmp-limit",
-        type=A.number("--zmp-limit", 0, 1000, lo_open=True),
-        default=None,
-        metavar="MM",
-        help="the ZMP constraint: a trial fails beyond it, mm (default 70, Fig. 6's outermost edge)",
-    )
+    _add_task_options(p)
     p.add_argument(
         "--robot", help="another biped: its name (qlab list), folder or robot.toml; default: the shipped biped"
     )
@@ -133,13 +106,43 @@ def _push_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-# the task's options: argparse name -> BalanceConfig field(s)
+# the task's options: argparse name -> (BalanceConfig field(s), type, metavar, help); the help's
+# default is read from BalanceConfig, the one place it is set
 TASK_OPTIONS = {
-    "push_n": ("push_min_n", "push_max_n"),
-    "push_decay": ("push_decay_ticks",),
-    "angle_limit": ("angle_limit_deg",),
-    "zmp_limit": ("zmp_limit_mm",),
-}
+    "push_n": (
+        ("push_min_n", "push_max_n"), _push_range, "LO,HI",
+        "the push's size, drawn per trial uniformly in [LO, HI] newtons (default {})",
+    ),
+    "push_decay": (
+        ("push_decay_ticks",), count("--push-decay", maximum=10_000), "TICKS",
+        "resisted ticks that remove a whole push (default {})",
+    ),
+    "angle_limit": (
+        ("angle_limit_deg",), A.number("--angle-limit", 0, 90, lo_open=True), "DEG",
+        "the angle constraint: a trial fails beyond it, degrees (default {}, Fig. 6's outermost edge)",
+    ),
+    "zmp_limit": (
+        ("zmp_limit_mm",), A.number("--zmp-limit", 0, 1000, lo_open=True), "MM",
+        "the ZMP constraint: a trial fails beyond it, mm (default {}, Fig. 6's outermost edge)",
+    ),
+}  # fmt: skip
+
+
+def _task_values(task, fields) -> str:
+    """The fields' values as the option is written: ``3.5,6.5``."""
+    return ",".join(f"{getattr(task, f):g}" for f in fields)
+
+
+def _add_task_options(p) -> None:
+    """The task's options, each defaulting (None) to the default task's value."""
+    from qlab.tasks.balance.task import BalanceConfig
+
+    default = BalanceConfig()
+    for option, (fields, kind, metavar, text) in TASK_OPTIONS.items():
+        p.add_argument(
+            "--" + option.replace("_", "-"), type=kind, metavar=metavar, default=None,
+            help=text.format(_task_values(default, fields)),
+        )  # fmt: skip
 
 
 def _learners(text: str) -> list[str]:
@@ -160,10 +163,9 @@ def task_flags(task) -> list[str]:
     from qlab.tasks.balance.task import BalanceConfig
 
     default, flags = BalanceConfig(), []
-    for option, fields in TASK_OPTIONS.items():
-        values = [getattr(task, f) for f in fields]
-        if values != [getattr(default, f) for f in fields]:
-            flags += ["--" + option.replace("_", "-"), ",".join(f"{v:g}" for v in values)]
+    for option, (fields, *_) in TASK_OPTIONS.items():
+        if [getattr(task, f) for f in fields] != [getattr(default, f) for f in fields]:
+            flags += ["--" + option.replace("_", "-"), _task_values(task, fields)]
     return flags
 
 
@@ -175,7 +177,7 @@ def run_config(args):
     from qlab.tasks.balance.task import BalanceConfig
 
     task_kw = {}
-    for option, fields in TASK_OPTIONS.items():
+    for option, (fields, *_) in TASK_OPTIONS.items():
         value = getattr(args, option)
         if value is not None:
             task_kw.update(zip(fields, value if len(fields) > 1 else (value,), strict=True))
