@@ -376,21 +376,28 @@ def _lamp_point(point: dict | None, *, seed: int) -> dict:
             "_tables": {}}  # fmt: skip
 
 
+def biped_run_config(options: dict, **task: float):
+    """The learning run (learner aside) of one biped reading: its options' settings, ``task`` overriding the task's."""
+    from qlab.tasks.balance.learning import RunConfig
+    from qlab.tasks.balance.task import BalanceConfig
+
+    run_kw, task_kw = {}, dict(task)
+    for name, value in options.items():
+        for k, v in BIPED_READINGS[name][value].items():
+            (task_kw if k in {f.name for f in dataclasses.fields(BalanceConfig)} else run_kw)[k] = v
+    return RunConfig(task=BalanceConfig(**task_kw), **run_kw)
+
+
 def _biped_point(
     point: dict | None, *, seed: int, workers: int = 1, trials: int | None = None, executor=None, progress=None
 ) -> dict:
     """The evidence of the biped's two claims under one reading: successes per learner and paired seed."""
     from dataclasses import replace
 
-    from qlab.tasks.balance.learning import RunConfig, run_many
-    from qlab.tasks.balance.task import BalanceConfig
+    from qlab.tasks.balance.learning import run_many
 
     t0 = time.perf_counter()
-    run_kw, task_kw = {}, {}
-    for name, value in (point or {"options": {}})["options"].items():
-        for k, v in BIPED_READINGS[name][value].items():
-            (task_kw if k in {f.name for f in dataclasses.fields(BalanceConfig)} else run_kw)[k] = v
-    base = RunConfig(task=BalanceConfig(**task_kw), **run_kw)
+    base = biped_run_config((point or {"options": {}})["options"])
     if trials is not None:
         base = replace(base, trials=trials, test_trials=max(1, trials // 10))
     configs = [replace(base, learner=lr) for lr in ("q", "two-mode") for _ in range(BIPED_SEEDS)]

@@ -260,8 +260,6 @@ def test_shipped_push_size_runs_are_paired_with_the_studys_readings():
     from qlab.cli import build_parser
     from qlab.cli.balance import run_config
     from qlab.packaged import presets_dir
-    from qlab.tasks.balance.learning import RunConfig
-    from qlab.tasks.balance.task import BalanceConfig
 
     shipped = RS.load_preset("biped")["points"]
     runs = json.loads((presets_dir() / "robustness-biped-push-size.json").read_text())["points"]
@@ -275,11 +273,7 @@ def test_shipped_push_size_runs_are_paired_with_the_studys_readings():
         assert len(r["evidence"]["q"]["successes"]) == len(r["evidence"]["two-mode"]["successes"]) == R.BIPED_SEEDS
         args = build_parser().parse_args(shlex.split(r["command"])[1:])
         assert (args.seed, args.runs) == (r["evidence"]["seeds"][0], R.BIPED_SEEDS)
-        task_kw, run_kw = {"push_min_n": r["push_n"][0], "push_max_n": r["push_n"][1]}, {}
-        for name, value in r["options"].items():
-            for k, v in R.BIPED_READINGS[name][value].items():
-                (task_kw if k in BalanceConfig.__dataclass_fields__ else run_kw)[k] = v
-        want = RunConfig(task=BalanceConfig(**task_kw), **run_kw)
+        want = R.biped_run_config(r["options"], push_min_n=r["push_n"][0], push_max_n=r["push_n"][1])
         assert replace(run_config(args), learner=want.learner) == want, r["command"]
 
 
